@@ -21,7 +21,7 @@ from typing import Any
 from onboard import __version__
 from onboard.bus.recording import RecordingReader
 from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
-from onboard.eval import dataset, pipeline, report
+from onboard.eval import dataset, pipeline, report, results_doc
 from onboard.eval.collect import Collector, TruthArrays
 from onboard.eval.methods import Method, select
 from onboard.eval.metrics import Trajectory
@@ -465,7 +465,5 @@ def write_docs(results: dict, figures: dict[str, list[str]], opts: EvalOptions) 
         "landmarks by the trajectory's alignment. Implemented in onboard/eval/metrics.py and cross-checked against "
         "evo in tests/onboard/eval.\n")
     md = report.render_markdown(results, rel, command=_command_line(opts) + " --write-docs")
-    md = md.replace("# OASIS evaluation results\n", "# OASIS evaluation results\n\n" + intro, 1)
-    path = docs / "RESULTS.md"
-    path.write_text(md, encoding="utf-8")
-    return path
+    md = md.replace("# OASIS evaluation results\n", "## Simulated dives (`oasis eval`)\n\n" + intro, 1)
+    return results_doc.write_section(docs / "RESULTS.md", "eval", md)
