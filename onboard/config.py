@@ -536,7 +536,7 @@ def coerce_value(key: str, value: Any, tp: Any, meta: dict, *, error: type[Value
     """``value`` checked against a schema field (type, finiteness, choices, bounds, list length).
 
     Raises ``error`` naming the ``noun`` key, the value and the expected form; shared by the
-    OASIS config and the simulator's scenario files (``drivers/sim/scenario.py``).
+    OASIS config and the simulator's scenario files (``onboard/harness/sim/scenario.py``).
     """
     def bad() -> ValueError:
         return error(f"{noun} key '{key}': got {value!r}, expected {describe_type(tp, meta)}")

@@ -15,15 +15,15 @@ HELP = "run a benchmark and print its numbers (median, p95)"
 
 # name -> module
 BENCHMARKS: dict[str, str] = {
-    "oculus": "drivers.oculus.bench",
-    "dvl": "drivers.dvl.bench",
-    "perception": "onboard.perception.bench",
-    "ekf": "onboard.nav.bench_ekf",
-    "fusion": "onboard.nav.bench_fusion",
-    "sim": "drivers.sim.bench",
-    "mapper": "onboard.mapping.bench",
-    "mavlink": "drivers.ardusub.bench",
-    "record": "drivers.record.bench",
+    "oculus": "onboard.harness.bench.oculus",
+    "dvl": "onboard.harness.bench.dvl",
+    "perception": "onboard.harness.bench.perception",
+    "ekf": "onboard.harness.bench.ekf",
+    "fusion": "onboard.harness.bench.fusion",
+    "sim": "onboard.harness.bench.sim",
+    "mapper": "onboard.harness.bench.mapper",
+    "mavlink": "onboard.harness.bench.ardusub",
+    "record": "onboard.harness.bench.record",
 }
 
 

@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from onboard.eval.demo import DemoOptions, run_demo
+    from onboard.harness.eval.demo import DemoOptions, run_demo
 
     opts = DemoOptions(scenario=args.scenario, scenario_overrides=args.scenario_overrides, duration_s=args.duration,
                        rate=args.rate, out=args.out, in_process=args.in_process, config_file=args.config,

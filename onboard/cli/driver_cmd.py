@@ -2,7 +2,8 @@
 
 Each driver is a module exposing ``HELP`` and ``run_driver(config, bus, stop, args) -> int`` where
 ``stop`` is a ``threading.Event`` set on SIGINT/SIGTERM; the module may also expose
-``add_arguments(parser)``. Registered in :data:`DRIVERS`.
+``add_arguments(parser)``. Registered in :data:`onboard.service.registry.DRIVERS` (the service layer owns the
+unit table; the CLI only reads it).
 """
 
 from __future__ import annotations
@@ -13,16 +14,9 @@ import signal
 import threading
 
 from onboard.cli.common import add_action
+from onboard.service.registry import DRIVERS
 
 HELP = "run a hardware driver (oculus, dvl, camera, ardusub) and publish its streams"
-
-# name -> module
-DRIVERS: dict[str, str] = {
-    "oculus": "drivers.oculus.driver",
-    "dvl": "drivers.dvl.driver",
-    "ardusub": "drivers.ardusub.driver",
-    "camera": "drivers.camera.driver",
-}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

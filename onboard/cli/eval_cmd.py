@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from onboard.eval.runner import EvalOptions, evaluate
+    from onboard.harness.eval.runner import EvalOptions, evaluate
 
     opts = EvalOptions(out=args.out, cache=args.cache, quick=args.quick, methods=args.methods,
                        duration_s=args.duration, seed=args.seed, scenario_overrides=args.scenario_overrides,

@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.sim.scenario import BUILTIN, ScenarioError, load_scenario
+    from onboard.harness.sim.scenario import BUILTIN, ScenarioError, load_scenario
 
     if args.list:
         for name in BUILTIN:
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _offline(scenario, args: argparse.Namespace) -> int:
-    from drivers.sim.offline import write_recording
+    from onboard.harness.sim.offline import write_recording
 
     last = [0.0]
 
@@ -83,7 +83,7 @@ def _offline(scenario, args: argparse.Namespace) -> int:
 
 
 def _live(scenario, args: argparse.Namespace) -> int:
-    from drivers.sim.runner import Ports, SimulationRunner
+    from onboard.harness.sim.runner import Ports, SimulationRunner
 
     host, _, port = args.oculus_status.rpartition(":")
     ports = Ports(host=args.host, oculus_tcp=args.oculus_port, oculus_status_host=host or "127.0.0.1",

@@ -3,7 +3,7 @@
 The ping is in the ``sonar`` frame (x forward along the boresight, y starboard, z down). ``bearings_rad`` are
 azimuths about z, + = starboard, one per beam (column). The image is ``n_ranges x n_beams``, range-major
 (row 0 = nearest), 8-bit or 16-bit little-endian samples. Row ``i`` covers ranges [i, i + 1) * resolution and
-stands for its centre, ``(i + 0.5) * range_resolution_m``, as in drivers/oculus and drivers/sim (the paper's
+stands for its centre, ``(i + 0.5) * range_resolution_m``, as in drivers/oculus and onboard/harness/sim (the paper's
 code used ``i * resolution``, half a bin short).
 """
 

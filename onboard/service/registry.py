@@ -1,6 +1,6 @@
 """Every unit ``oasis run`` can start, and how units are grouped into processes.
 
-A *unit* is either a driver (a module of ``onboard.cli.driver_cmd.DRIVERS`` exposing
+A *unit* is either a driver (a module of :data:`DRIVERS` exposing
 ``run_driver(config, bus, stop, args)``) or a processing component (a factory
 ``factory(config) -> Component`` named ``"module:attribute"`` in :data:`COMPONENTS`). Each unit
 publishes ``health/<health_name>`` at 1 Hz: components through their :class:`~onboard.runtime.BusNode`
@@ -28,6 +28,15 @@ from onboard.config import OasisConfig
 DRIVER = "driver"
 COMPONENT = "component"
 UNKNOWN = "unknown"  # a name in [run] that no registry knows (yet): reported as missing
+
+# name -> driver module (``HELP``, ``run_driver(config, bus, stop, args)``, optional ``add_arguments``).
+# ``oasis driver NAME`` (onboard/cli/driver_cmd.py) takes its table from here.
+DRIVERS: dict[str, str] = {
+    "oculus": "drivers.oculus.driver",
+    "dvl": "drivers.dvl.driver",
+    "ardusub": "drivers.ardusub.driver",
+    "camera": "drivers.camera.driver",
+}
 
 # name -> ("module:factory", description). factory(config: OasisConfig) -> Component.
 COMPONENTS: dict[str, tuple[str, str]] = {
@@ -140,8 +149,6 @@ class Plan:
 
 
 def _drivers() -> dict[str, str]:
-    from onboard.cli.driver_cmd import DRIVERS
-
     return dict(DRIVERS)
 
 

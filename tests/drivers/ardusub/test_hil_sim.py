@@ -1,5 +1,5 @@
 """Hardware-in-loop: the ArduSub link and driver against the simulator's ArduSub-like emulator
-(drivers/sim/emulators/ardusub.py) over UDP on 127.0.0.1, including a forced disconnect."""
+(onboard/harness/sim/emulators/ardusub.py) over UDP on 127.0.0.1, including a forced disconnect."""
 
 from __future__ import annotations
 
@@ -14,13 +14,13 @@ from onboard.clock import WallClock
 from onboard.config import OasisConfig
 from tests.drivers.ardusub.test_link import fast_config, free_udp_port, wait_until
 
-sim_runner = pytest.importorskip("drivers.sim.runner", reason="simulator (drivers/sim) not available")
+sim_runner = pytest.importorskip("onboard.harness.sim.runner", reason="simulator (onboard/harness/sim) not available")
 ml = mavmod.mavlink
 
 
 @pytest.fixture(scope="module")
 def hil():
-    from drivers.sim.scenario import load_scenario
+    from onboard.harness.sim.scenario import load_scenario
 
     port = free_udp_port()
     runner = sim_runner.SimulationRunner(load_scenario("run1"), sim_runner.Ports(mavlink=f"udpout:127.0.0.1:{port}"),

@@ -1,5 +1,5 @@
 """Hardware-in-loop: the camera driver against the simulator's MJPEG-over-HTTP camera
-(drivers/sim/emulators/mjpeg.py), including a forced disconnect (emulator restart)."""
+(onboard/harness/sim/emulators/mjpeg.py), including a forced disconnect (emulator restart)."""
 
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ from onboard.clock import WallClock
 from onboard.config import CameraConfig
 from tests.drivers.camera.test_driver import Collector, wait_until
 
-sim_runner = pytest.importorskip("drivers.sim.runner", reason="simulator (drivers/sim) not available")
+sim_runner = pytest.importorskip("onboard.harness.sim.runner", reason="simulator (onboard/harness/sim) not available")
 
 
 def test_camera_driver_against_the_simulated_camera_with_restart() -> None:
-    from drivers.sim.scenario import load_scenario
+    from onboard.harness.sim.scenario import load_scenario
 
     runner = sim_runner.SimulationRunner(load_scenario("run1"), sim_runner.Ports(camera_http=free_tcp_port()),
                                          enable=("camera",)).start()

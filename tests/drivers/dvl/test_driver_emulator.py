@@ -11,11 +11,11 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("drivers.sim.emulators.a50")
+pytest.importorskip("onboard.harness.sim.emulators.a50")
 
 from drivers.dvl.driver import DvlDriver, run_driver  # noqa: E402
-from drivers.sim.runner import Ports, SimulationRunner  # noqa: E402
-from drivers.sim.scenario import load_scenario  # noqa: E402
+from onboard.harness.sim.runner import Ports, SimulationRunner  # noqa: E402
+from onboard.harness.sim.scenario import load_scenario  # noqa: E402
 from onboard import config as oconfig  # noqa: E402
 from onboard.bus import types as msgs  # noqa: E402
 from onboard.bus.session import free_tcp_port  # noqa: E402

@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-pytest.importorskip("drivers.sim.emulators.oculus")
+pytest.importorskip("onboard.harness.sim.emulators.oculus")
 
 from drivers.oculus.driver import OculusDriver, run_driver  # noqa: E402
-from drivers.sim.runner import Ports, SimulationRunner  # noqa: E402
-from drivers.sim.scenario import load_scenario  # noqa: E402
+from onboard.harness.sim.runner import Ports, SimulationRunner  # noqa: E402
+from onboard.harness.sim.scenario import load_scenario  # noqa: E402
 from onboard import config as oconfig  # noqa: E402
 from onboard.bus.session import free_tcp_port  # noqa: E402
 from onboard.clock import WallClock  # noqa: E402

@@ -1,4 +1,4 @@
-"""The driver's decoder against the simulator's independent Oculus encoder (drivers/sim/emulators/oculus_wire),
+"""The driver's decoder against the simulator's independent Oculus encoder (onboard/harness/sim/emulators/oculus_wire),
 so the live emulator and the driver agree byte for byte. Skips while that module is not in the tree."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 
 from drivers.oculus import protocol as P
 
-wire = pytest.importorskip("drivers.sim.emulators.oculus_wire")
+wire = pytest.importorskip("onboard.harness.sim.emulators.oculus_wire")
 
 
 @pytest.mark.parametrize("version", [1, 2])

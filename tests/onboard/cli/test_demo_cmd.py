@@ -35,13 +35,13 @@ def test_short_live_dive_reaches_the_autopilot_and_is_scored(tmp_path, capsys):
 # --- the demo's own behaviour, without the live stack ---------------------------------------------
 
 def _scenario():
-    from drivers.sim.scenario import load_scenario
+    from onboard.harness.sim.scenario import load_scenario
 
     return load_scenario("run3", ["duration_s=10"])
 
 
 def test_demo_config_points_at_the_emulators_and_tolerates_a_slow_perception():
-    from onboard.eval import demo
+    from onboard.harness.eval import demo
 
     ports = demo.DemoPorts.allocate()
     cfg = demo.demo_config(_scenario(), ports, demo.DemoOptions())
@@ -59,13 +59,13 @@ def test_demo_config_points_at_the_emulators_and_tolerates_a_slow_perception():
 def _script_stack(monkeypatch, code: str):
     import sys
 
-    from onboard.eval import demo
+    from onboard.harness.eval import demo
 
     monkeypatch.setattr(demo, "stack_command", lambda cfg_path, opts: [sys.executable, "-c", code])
 
 
 def test_a_stack_that_does_not_start_fails_the_demo_with_its_log(tmp_path, monkeypatch):
-    from onboard.eval import demo
+    from onboard.harness.eval import demo
 
     _script_stack(monkeypatch, "import sys; print('router: address in use'); sys.exit(3)")
     lines: list[str] = []
@@ -81,7 +81,7 @@ def test_the_stack_and_its_workers_are_stopped_when_the_demo_fails(tmp_path, mon
     import time
 
     from onboard import bus as busmod
-    from onboard.eval import demo
+    from onboard.harness.eval import demo
 
     pids = tmp_path / "pids"
     # a "supervisor" with one worker in its process group; both would run for minutes
@@ -116,7 +116,7 @@ def test_the_stack_and_its_workers_are_stopped_when_the_demo_fails(tmp_path, mon
 
 def test_the_camera_emulator_serves_the_perception_rate_unless_told_otherwise():
     from onboard.config import OasisConfig
-    from onboard.eval import demo
+    from onboard.harness.eval import demo
 
     ports = demo.DemoPorts.allocate()
     cfg = demo.demo_config(_scenario(), ports, demo.DemoOptions())

@@ -1,6 +1,6 @@
 """``oasis eval --quick`` on the real pipeline: the CI gate (semantics beats odometry, precision floor).
 
-The gates and why the floors sit where they do are in onboard/eval/runner.py (QUICK_*). From scratch
+The gates and why the floors sit where they do are in onboard/harness/eval/runner.py (QUICK_*). From scratch
 this simulates and perceives the first 130 s of Run 3 at 1 Hz (about 230 CPU-seconds, ~3 minutes on
 2 idle cores); the recording and the front end are cached in <project>/out/cache, so a rerun with
 unchanged simulator, perception and navigation code takes well under a minute (back ends only).
@@ -13,7 +13,7 @@ import json
 import pytest
 
 from onboard.cli.main import main
-from onboard.eval import pipeline
+from onboard.harness.eval import pipeline
 
 
 def test_eval_command_is_registered(capsys):

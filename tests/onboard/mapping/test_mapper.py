@@ -14,7 +14,7 @@ from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.mapping.mapper import Mapper, bearing_range_noise
 from onboard.mapping.odometry import odometry_msg, sample_from_msg
-from onboard.mapping.synthetic import DiveSpec, ape_rmse, make_dive
+from onboard.harness.synthetic.mapping import DiveSpec, ape_rmse, make_dive
 from onboard.runtime import HEALTH_DEGRADED
 
 NS = 1_000_000_000

@@ -1,4 +1,4 @@
-"""EKF + opti-acoustic fusion + the mapper over a simulated 2-lap pool dive (drivers/sim), in the LockstepPipeline.
+"""EKF + opti-acoustic fusion + the mapper over a simulated 2-lap pool dive (onboard/harness/sim), in the LockstepPipeline.
 
 Perception is replaced by the simulator's ground-truth masks (sim/truth_masks as perception/objects: real
 centroids and class ids, no embeddings), so the association runs the closed-set oracle. The sonar ranges are the
@@ -16,11 +16,11 @@ import pytest
 
 from onboard.bus.recording import RecordingReader
 from onboard.mapping.mapper import Mapper
-from onboard.mapping.synthetic import ape_rmse
+from onboard.harness.synthetic.mapping import ape_rmse
 from onboard.runtime import LockstepPipeline
 
-offline = pytest.importorskip("drivers.sim.offline", reason="the simulator (drivers/sim) is not available")
-scenario_mod = pytest.importorskip("drivers.sim.scenario")
+offline = pytest.importorskip("onboard.harness.sim.offline", reason="the simulator (onboard/harness/sim) is not available")
+scenario_mod = pytest.importorskip("onboard.harness.sim.scenario")
 ekf_mod = pytest.importorskip("onboard.nav.ekf")
 fusion_mod = pytest.importorskip("onboard.nav.fusion")
 

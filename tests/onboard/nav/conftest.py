@@ -6,7 +6,7 @@ import pytest
 
 from onboard.config import OasisConfig
 from onboard.nav.ekf import EkfComponent
-from onboard.nav.synthetic import SensorNoise, run_ekf, simulate
+from onboard.harness.synthetic.nav import SensorNoise, run_ekf, simulate
 
 
 @pytest.fixture(scope="session")

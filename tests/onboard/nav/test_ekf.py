@@ -12,8 +12,8 @@ from onboard.config import from_dict
 from onboard.frames import rot_from_quat
 from onboard.nav import so3
 from onboard.nav.ekf import EkfComponent
-from onboard.nav.synthetic import SensorNoise, run_ekf
-from onboard.nav.synthetic import simulate as _simulate
+from onboard.harness.synthetic.nav import SensorNoise, run_ekf
+from onboard.harness.synthetic.nav import simulate as _simulate
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING
 
 

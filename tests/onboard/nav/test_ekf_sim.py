@@ -1,4 +1,4 @@
-"""The EKF over short simulated dives (drivers/sim offline MCAP) in the LockstepPipeline, against ground truth."""
+"""The EKF over short simulated dives (onboard/harness/sim offline MCAP) in the LockstepPipeline, against ground truth."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from onboard.bus.recording import RecordingReader
-from onboard.eval.metrics import Trajectory, ape_translation
+from onboard.harness.eval.metrics import Trajectory, ape_translation
 from onboard.nav.ekf import EkfComponent
 from onboard.runtime import HEALTH_OK, LockstepPipeline
 
-offline = pytest.importorskip("drivers.sim.offline", reason="the simulator (drivers/sim) is not available")
-scenario_mod = pytest.importorskip("drivers.sim.scenario")
+offline = pytest.importorskip("onboard.harness.sim.offline", reason="the simulator (onboard/harness/sim) is not available")
+scenario_mod = pytest.importorskip("onboard.harness.sim.scenario")
 
 NAV_STREAMS = ["autopilot/imu", "autopilot/attitude", "autopilot/pressure", "dvl/velocity", "nav/fix", "sim/truth_pose"]
 

@@ -12,7 +12,7 @@ from onboard.bus import types as msgs
 from onboard.config import OasisConfig, from_dict
 from onboard.frames import RigidTransform
 from onboard.nav.fusion import FusionComponent
-from onboard.nav.synthetic import synthetic_ping
+from onboard.harness.synthetic.nav import synthetic_ping
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, LockstepPipeline
 
 S = 1_000_000_000

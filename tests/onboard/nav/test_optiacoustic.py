@@ -12,7 +12,7 @@ from onboard.frames import RigidTransform
 from onboard.nav.optiacoustic import (CameraModel, camera_angles, camera_ray, measurement_covariance, pick_return,
                                       point_and_jacobian, point_body, ray_at_ranges, rho_of_range)
 from onboard.nav.sonar_image import SonarImage
-from onboard.nav.synthetic import synthetic_ping
+from onboard.harness.synthetic.nav import synthetic_ping
 
 # camera optical frame looking forward from the nose: body_R_camera = Rz(90) Rx(90)
 BODY_T_CAMERA = RigidTransform.from_config(Transform(x=0.2, roll_deg=90.0, yaw_deg=90.0))

@@ -104,7 +104,7 @@ def test_take_reanchors():
 def test_relative_covariance_is_conservative_on_ekf_output(mode):
     """Relative-pose NEES of 1 s keyframes over EKF runs: below its 6 dof (conservative), not absurdly so."""
     from onboard.nav.ekf import EkfComponent
-    from onboard.nav.synthetic import run_ekf, simulate
+    from onboard.harness.synthetic.nav import run_ekf, simulate
 
     cfg = OasisConfig()
     values = []

@@ -9,7 +9,7 @@ import pytest
 
 from onboard.bus import types as msgs
 from onboard.nav.sonar_image import SonarImage, SonarImageError
-from onboard.nav.synthetic import synthetic_ping
+from onboard.harness.synthetic.nav import synthetic_ping
 
 
 def test_8bit_image_is_range_major_and_normalised():

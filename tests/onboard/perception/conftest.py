@@ -44,7 +44,7 @@ def default_discoverer(model_dir):
 @pytest.fixture(scope="session")
 def synthetic_views():
     """5 scenes x 3 views of 3 objects each (15 object identities, 5 classes), 640x480."""
-    from onboard.perception import synthetic
+    from onboard.harness.synthetic import perception as synthetic
 
     frames = []
     for k in range(5):

@@ -9,7 +9,7 @@ import pytest
 from onboard.bus import types as msgs
 from onboard.bus.masks import rle_decode
 from onboard.config import OasisConfig
-from onboard.perception import synthetic
+from onboard.harness.synthetic import perception as synthetic
 from onboard.perception.component import PerceptionComponent
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, Component, LockstepPipeline
 

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from onboard.config import OasisConfig
-from onboard.perception import embeddings, quality, synthetic
+from onboard.harness.synthetic import perception as synthetic
+from onboard.perception import embeddings, quality
 from onboard.perception.discovery import ObjectDiscoverer
 
 SUIM_COLOURS = {  # RGB colour code of the SUIM masks

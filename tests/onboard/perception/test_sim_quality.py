@@ -1,8 +1,8 @@
-"""Discovery and re-identification on simulator frames with ground-truth masks (drivers/sim).
+"""Discovery and re-identification on simulator frames with ground-truth masks (onboard/harness/sim).
 
 Frames of the run1 pool scenario (6 objects on a tiled floor, 2 laps on offset paths, so lap 2
 sees the objects from other viewpoints) go through the simulator's own message path
-(camera/image JPEG + sim/truth_masks RLE, drivers/sim/messages.py) and the PerceptionComponent in a
+(camera/image JPEG + sim/truth_masks RLE, onboard/harness/sim/messages.py) and the PerceptionComponent in a
 LockstepPipeline, exactly as an offline evaluation of a recording does. Evaluated objects: ground
 truth of at least 1500 px not touching the image border (border masks are dropped by design).
 
@@ -35,12 +35,12 @@ pytestmark = pytest.mark.slow  # renders ~20 simulator frames (about 10 s) and r
 def sim_messages():
     """[(stamp_ns, CompressedImage, truth ObjectObservations)] of run1 frames in both laps."""
     try:
-        from drivers.sim import messages as sm
-        from drivers.sim.camera import encode_jpeg
-        from drivers.sim.core import Simulation
-        from drivers.sim.scenario import load_scenario
+        from onboard.harness.sim import messages as sm
+        from onboard.harness.sim.camera import encode_jpeg
+        from onboard.harness.sim.core import Simulation
+        from onboard.harness.sim.scenario import load_scenario
     except ImportError as exc:
-        pytest.skip(f"simulator (drivers/sim) not usable here: {exc}")
+        pytest.skip(f"simulator (onboard/harness/sim) not usable here: {exc}")
     sc = load_scenario("run1")
     sim = Simulation(sc)
     half = sim.duration_s / 2.0

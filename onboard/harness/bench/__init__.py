@@ -1,0 +1,1 @@
+"""``oasis bench`` benchmarks: each module has ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``."""

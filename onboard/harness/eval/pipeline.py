@@ -1,0 +1,338 @@
+"""The offline pipeline of an evaluation, in two lockstep stages (onboard.runtime.LockstepPipeline).
+
+Stage 1, the front end (perception, fusion, EKF), does not depend on the data-association method,
+so it runs once per run and embedding; every message the back end consumes (its outputs and the
+recorded inputs the back end reads) is written, in dispatch order, to a front-end MCAP in the
+cache. Stage 2, the back end (the mapper), runs once per method on that file. Nothing is dropped
+in either stage. Per-component processing time is measured by :class:`Timed`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from onboard.bus.recording import RecordingReader, RecordingWriter
+from onboard.config import OasisConfig, asdict
+from onboard.harness.eval.truth_labels import TRUTH_MASKS, TruthLabeller
+from onboard.runtime import LockstepPipeline
+
+FRONTEND = ("perception", "fusion", "ekf")
+BACKEND = ("mapper",)
+
+
+def _registered() -> dict[str, tuple[str, str]]:
+    """component name -> (module, factory attribute), from the supervisor's unit registry (the one
+    list of what ``oasis run`` starts), so the evaluation runs exactly the live components."""
+    table = {
+        "perception": ("onboard.perception.component", "PerceptionComponent"),
+        "fusion": ("onboard.nav.fusion", "FusionComponent"),
+        "ekf": ("onboard.nav.ekf", "EkfComponent"),
+        "mapper": ("onboard.mapping.component", "MapperComponent"),
+    }
+    try:
+        from onboard.service.registry import COMPONENTS as registry
+    except ImportError:
+        return table
+    for name in FRONTEND + BACKEND:
+        if name in registry:
+            module, _, attr = registry[name][0].partition(":")
+            table[name] = (module, attr)
+    return table
+
+
+# component name -> (module, factory attribute). The factory takes the OasisConfig.
+COMPONENTS: dict[str, tuple[str, str]] = _registered()
+TRUTH_STREAMS = ("sim/truth_pose", "sim/truth_objects")
+# Code whose change invalidates a cached front end: the modules of these packages that are loaded
+# once the front-end components exist (configuration values are digested separately), and the models.
+FRONTEND_MODULES = ("onboard.perception", "onboard.nav", "onboard.bus", "onboard.frames", "onboard.runtime",
+                    "onboard.harness.eval.truth_labels", "onboard.harness.eval.pipeline")
+MODEL_DIR = "models/build"
+
+
+class MissingComponent(RuntimeError):
+    """A pipeline component is not in the tree (yet) or fails to import."""
+
+
+def component_module(name: str) -> Any:
+    module_name, _ = COMPONENTS[name]
+    try:
+        return importlib.import_module(module_name)
+    except ImportError as exc:
+        raise MissingComponent(f"pipeline component '{name}' is not available: cannot import {module_name} "
+                               f"({exc.__class__.__name__}: {exc})") from exc
+
+
+def make_component(name: str, config: OasisConfig) -> Any:
+    module_name, attr = COMPONENTS[name]
+    module = component_module(name)
+    factory = getattr(module, attr, None)
+    if factory is None:
+        raise MissingComponent(f"pipeline component '{name}': {module_name} has no {attr}")
+    comp = factory(config)
+    for required in ("name", "inputs", "handle"):
+        if not hasattr(comp, required):
+            raise MissingComponent(f"pipeline component '{name}' ({module_name}.{attr}) lacks '{required}'")
+    return comp
+
+
+def check_components(names: Iterable[str] = FRONTEND + BACKEND) -> list[str]:
+    """Messages naming every component that cannot be imported (empty when all are there)."""
+    problems = []
+    for name in names:
+        module_name, attr = COMPONENTS[name]
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            problems.append(f"'{name}' ({module_name}.{attr}): {exc.__class__.__name__}: {exc}")
+            continue
+        if not hasattr(module, attr):
+            problems.append(f"'{name}': {module_name} has no {attr}")
+    return problems
+
+
+class Timed:
+    """Wraps a component and adds up the wall time of its ``handle`` and ``tick`` calls, and the
+    process CPU time (all threads, e.g. onnxruntime's) spent in them: on a shared computer the wall
+    time depends on the other load, the CPU time much less."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.inputs = tuple(inner.inputs)
+        self.seconds = 0.0
+        self.cpu_seconds = 0.0
+        self.calls = 0
+        if callable(getattr(inner, "tick", None)):
+            self.tick = self._tick
+        if callable(getattr(inner, "health_status", None)):
+            self.health_status = inner.health_status
+
+    def handle(self, stream: str, msg: Any) -> list:
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            return self.inner.handle(stream, msg)
+        finally:
+            self.seconds += time.perf_counter() - t0
+            self.cpu_seconds += time.process_time() - c0
+            self.calls += 1
+
+    def _tick(self, now_ns: int) -> list:
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            return self.inner.tick(now_ns)
+        finally:
+            self.seconds += time.perf_counter() - t0
+            self.cpu_seconds += time.process_time() - c0
+
+
+def module_digest(prefixes: Iterable[str]) -> str:
+    """Digest of the source of every loaded module under ``prefixes`` (``onboard.nav`` covers
+    ``onboard.nav.ekf``): exactly the code a cached stage ran, not the whole tree."""
+    h = hashlib.sha256()
+    prefixes = tuple(prefixes)
+    for name in sorted(sys.modules):
+        if not any(name == p or name.startswith(p + ".") for p in prefixes):
+            continue
+        path = getattr(sys.modules[name], "__file__", None)
+        if path and path.endswith(".py") and os.path.isfile(path):
+            h.update(name.encode())
+            h.update(Path(path).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def files_digest(folder: Path, suffixes: tuple[str, ...] = (".onnx", ".json")) -> str:
+    """Digest of the model files (large ones by size and modification time)."""
+    h = hashlib.sha256()
+    if folder.is_dir():
+        for f in sorted(folder.rglob("*")):
+            if f.is_file() and f.suffix in suffixes:
+                st = f.stat()
+                h.update(f"{f.relative_to(folder)}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:16]
+
+
+def frontend_code_digest(root: Path) -> str:
+    """What the front end's output depends on besides data and configuration."""
+    for name in FRONTEND_MODULES:  # the same set whatever happened to be imported before
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass
+    return module_digest(FRONTEND_MODULES) + files_digest(root / MODEL_DIR)
+
+
+def config_digest(config: OasisConfig, drop: Iterable[str] = ("association", "mapper", "output", "eval", "zenoh")) -> str:
+    data = asdict(config)
+    for k in drop:
+        data.pop(k, None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass
+class StageStats:
+    """Wall time and counts of one lockstep stage."""
+
+    wall_s: float = 0.0
+    cpu_s: float = 0.0                                      # process CPU time, all threads
+    component_s: dict[str, float] = field(default_factory=dict)
+    component_cpu_s: dict[str, float] = field(default_factory=dict)
+    failures: dict[str, int] = field(default_factory=dict)
+    last_errors: dict[str, str] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    recorded_s: float = 0.0
+    cached: bool = False
+    status: dict[str, str] = field(default_factory=dict)   # each component's health_status() at the end
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+    @staticmethod
+    def from_dict(d: dict) -> StageStats:
+        return StageStats(**{k: v for k, v in d.items() if k in StageStats.__dataclass_fields__})
+
+
+def _recorded(reader: RecordingReader, streams: list[str] | None, end_ns: int | None) -> Iterator[tuple[str, int, Any]]:
+    return reader.decoded(streams, end_ns=end_ns)
+
+
+FLUSH_S = 2.0       # recorded time ticked past the last message, so rate-limited outputs (the map) get out
+END_STREAM = "_eval/end"
+
+
+def run_stage(components: list[Any], messages: Iterable[tuple[str, int, Any]], *, taps: list[Callable] = (),
+              start_ns: int, end_ns: int, progress: Any = None, tick_hz: float | None = None) -> StageStats:
+    """Run components in lockstep over messages; returns wall time, per-component time and failures.
+
+    ``tick`` runs at the fastest ``tick_hz`` the components ask for (10 Hz when none does), and
+    keeps running for :data:`FLUSH_S` after the last message.
+    """
+    timed = [Timed(c) for c in components]
+    if tick_hz is None:
+        tick_hz = max((float(getattr(c, "tick_hz", 0) or 0) for c in components), default=0.0) or 10.0
+    pipe = LockstepPipeline(timed, tick_hz=tick_hz)
+    counts: dict[str, int] = {}
+
+    def count(stream: str, stamp_ns: int, msg: Any) -> None:
+        counts[stream] = counts.get(stream, 0) + 1
+
+    pipe.taps.append(count)
+    pipe.taps.extend(taps)
+    span = max(1, end_ns - start_ns)
+    last = [0]
+
+    def fed() -> Iterator[tuple[str, int, Any]]:
+        newest = start_ns
+        for item in messages:
+            newest = max(newest, item[1])
+            if progress is not None and item[1] - last[0] > span // 500:
+                last[0] = item[1]
+                progress.update(int(1000 * (item[1] - start_ns) / span))
+            yield item
+        yield END_STREAM, newest + int(FLUSH_S * 1e9), None
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    pipe.run(fed())
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    counts.pop(END_STREAM, None)
+    if progress is not None:
+        progress.update(1000)
+    status = {}
+    for c in components:
+        fn = getattr(c, "health_status", None)
+        if callable(fn):
+            try:
+                status[c.name] = str(fn()[1])
+            except Exception as exc:  # noqa: BLE001 - a report, never fatal
+                status[c.name] = f"health_status failed: {exc}"
+    return StageStats(
+        status=status,
+        wall_s=wall,
+        cpu_s=cpu,
+        component_s={t.name: t.seconds for t in timed},
+        component_cpu_s={t.name: t.cpu_seconds for t in timed},
+        failures={n: h.failed for n, h in pipe.health.items() if h.failed},
+        last_errors={n: h.last_error for n, h in pipe.health.items() if h.failed},
+        counts=counts,
+        recorded_s=span * 1e-9,
+    )
+
+
+def run_frontend(recording: Path, config: OasisConfig, out_path: Path, backend_inputs: set[str], *,
+                 end_ns: int | None, progress_factory: Callable[[float], Any] | None = None) -> StageStats:
+    """Stage 1 to ``out_path`` (an MCAP of every message the back end reads, in dispatch order)."""
+    components = [make_component(n, config) for n in FRONTEND]
+    with RecordingReader(recording) as reader:
+        simulated = TRUTH_MASKS in reader.streams()
+    if simulated:  # closed-set labels for the oracle, from the simulator's true masks
+        components = [TruthLabeller(c, config.eval.truth_label_min_iou) if c.name == "perception" else c
+                      for c in components]
+    produced = set()
+    consumed = set(backend_inputs)
+    for c in components:
+        consumed.update(c.inputs)
+    with RecordingReader(recording) as reader:
+        t_start, t_end = reader.time_range_ns()
+        if end_ns is not None:
+            t_end = min(t_end, end_ns)
+        available = set(reader.streams())
+        wanted = sorted(s for s in available if s in consumed)
+        progress = progress_factory((t_end - t_start) * 1e-9) if progress_factory else None
+        tmp = out_path.with_suffix(".partial")
+        writer = RecordingWriter(tmp, metadata={"oasis_eval": {"stage": "frontend", "source": recording.name}})
+
+        measured = [0]
+
+        def keep(stream: str, stamp_ns: int, msg: Any) -> None:
+            if stream == "perception/measurements":
+                measured[0] += len(getattr(msg, "measurements", ()))
+            if stream in backend_inputs:
+                produced.add(stream)
+                writer.write(stream, msg, log_time_ns=stamp_ns)
+
+        try:
+            stats = run_stage(components, _recorded(reader, wanted, end_ns), taps=[keep], start_ns=t_start,
+                              end_ns=t_end, progress=progress)
+        finally:
+            writer.close()
+            if progress is not None:
+                progress.close()
+    tmp.replace(out_path)
+    missing = sorted(s for s in backend_inputs if s not in produced)
+    stats.counts["_missing_backend_inputs"] = len(missing)
+    stats.counts["_measured_objects"] = measured[0]
+    for c in components:
+        if isinstance(c, TruthLabeller):
+            stats.counts["_truth_labelled"] = c.labelled
+            stats.counts["_observations"] = c.observations
+    if missing:
+        stats.last_errors["_frontend"] = "back-end inputs never produced: " + ", ".join(missing)
+    return stats
+
+
+def run_backend(frontend: Path, config: OasisConfig, taps: list[Callable], *,
+                progress_factory: Callable[[float], Any] | None = None) -> StageStats:
+    """Stage 2: the back end over a front-end MCAP; ``taps`` see every message and output."""
+    components = [make_component(n, config) for n in BACKEND]
+    with RecordingReader(frontend) as reader:
+        t_start, t_end = reader.time_range_ns()
+        progress = progress_factory((t_end - t_start) * 1e-9) if progress_factory else None
+        try:
+            return run_stage(components, reader.decoded(), taps=taps, start_ns=t_start, end_ns=t_end,
+                             progress=progress)
+        finally:
+            if progress is not None:
+                progress.close()
+
+
+def backend_inputs(config: OasisConfig) -> set[str]:
+    return {s for n in BACKEND for s in make_component(n, config).inputs}

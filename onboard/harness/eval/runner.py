@@ -1,0 +1,469 @@
+"""``oasis eval``: the paper's evaluation on the built-in simulated dives.
+
+For each run: simulate the dive offline (cached), run the front end once per embedding (cached),
+run the back end once per method, score APE/RPE and map precision/recall against the simulator's
+ground truth, and write Markdown + JSON tables and PNG figures. ``--quick`` is the CI subset: a
+truncated Run 3 whose gates fail the command when +Semantics stops beating odometry.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from onboard import __version__
+from onboard.bus.recording import RecordingReader
+from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
+from onboard.harness.eval import dataset, pipeline, report, results_doc
+from onboard.harness.eval.collect import Collector, TruthArrays
+from onboard.harness.eval.methods import Method, select
+from onboard.harness.eval.metrics import Trajectory
+from onboard.harness.eval.progress import Progress
+from onboard.harness.eval.score import MethodScore, score_method
+
+PROJECT_ROOT = Path(__file__).resolve().parents[3]
+
+# --- the CI subset ------------------------------------------------------------------------------
+# Run 3 cut to its first QUICK_DURATION_S seconds: the start dwell, the whole first lap (it ends at
+# 100 s, every one of the 12 objects seen once) and the revisit of the first four objects on the
+# second lap, where the loop closures happen that must beat the odometry. It is made as cheap as it
+# can be without changing what the pipeline computes: the camera at 1 Hz (one frame per 0.3 m at
+# 0.3 m/s, each object still in about five frames of a pass) and the sonar at the camera's rate with
+# its pings 13 ms after the frames (the fusion uses only the ping nearest a frame; nothing else
+# reads the sonar), and only the two methods the gates compare. Perception is ~85 % of the cost.
+QUICK_RUNS = ("run3",)
+QUICK_DURATION_S = 130.0
+QUICK_SCENARIO_OVERRIDES = ("camera.offline_rate_hz=1", "sonar.rate_hz=1")
+QUICK_METHODS = ("odometry", "semantic-pa")
+# Gates (each must hold for the command to pass):
+# 1. +Semantics (PA) APE < Odometry APE: the whole point of the SLAM back end.
+# 2. +Semantics (PA) map precision >= QUICK_PRECISION_FLOOR.
+# 3. +Semantics (PA) map recall >= QUICK_RECALL_FLOOR.
+QUICK_PRECISION_FLOOR = 0.8
+QUICK_RECALL_FLOOR = 0.6
+QUICK_FLOOR_REASON = (
+    "precision floor 0.8: the paper's own PA precision on real dives is 0.73-0.86 and the full-run target here is "
+    "0.95; a truncated run leaves its newest objects with few observations, so the CI floor sits at the paper's level, "
+    "below the target. With the 9-12 landmarks of this subset it allows two false ones, while the failures it exists "
+    "to catch fail it: a map with a duplicate of every object (association broken) has precision 0.5, and one with a "
+    "false landmark for every third object (background or pool walls taken for objects) 0.75")
+QUICK_RECALL_REASON = ("recall floor 0.6: the truncated run has seen every object on the first lap, but the newest "
+                       "ones only once and briefly, so not all of them have enough observations to be promoted")
+
+
+@dataclass
+class EvalOptions:
+    runs: list[str] = field(default_factory=lambda: ["run1", "run2", "run3", "run4", "run5"])
+    methods: list[str] | None = None
+    out: Path = Path("out/eval")
+    cache: Path = Path("out/cache")
+    quick: bool = False
+    duration_s: float | None = None
+    seed: int | None = None
+    scenario_overrides: list[str] = field(default_factory=list)
+    config_file: str | None = None
+    config_overrides: list[str] = field(default_factory=list)
+    figures: bool = True
+    write_docs: bool = False
+    progress: bool = True
+    command: str = "oasis eval"
+    docs_dir: Path = PROJECT_ROOT / "docs"
+
+
+@dataclass
+class RunEvaluation:
+    dive: dataset.Dive
+    config: OasisConfig
+    truth: Trajectory
+    objects: TruthArrays | None
+    laps: list[tuple[int, int]]
+    camera_frames: int
+    frontend: dict[str, pipeline.StageStats]
+    scores: dict[str, MethodScore]
+
+    def summary(self, settings: Any) -> dict:
+        fe_s = sum(s.wall_s for s in self.frontend.values())
+        fe_comp: dict[str, float] = {}
+        for s in self.frontend.values():
+            for k, v in s.component_s.items():
+                fe_comp[k] = fe_comp.get(k, 0.0) + v
+        duration = (self.truth.stamps_ns[-1] - self.truth.stamps_ns[0]) * 1e-9 if len(self.truth) > 1 else 0.0
+        main = self.scores.get("semantic-pa") or next(iter(self.scores.values()), None)
+        pa_frontend = self.frontend.get("pa")
+        live_cost = (pa_frontend.wall_s if pa_frontend else fe_s) + (main.wall_s if main else 0.0)
+        return {
+            "title": self.dive.title, "description": self.dive.description, "scenario_key": self.dive.key,
+            "seed": getattr(self.dive.scenario, "seed", None), "duration_s": duration,
+            "camera_frames": self.camera_frames, "objects": len(self.objects) if self.objects is not None else 0,
+            "path_length_m": self.truth.path_length_m(),
+            "laps": [[int(self.truth.stamps_ns[i]), int(self.truth.stamps_ns[j])] for i, j in self.laps],
+            "sim_s": self.dive.generated_s, "sim_made": dict(self.dive.made),
+            "frontend_s": fe_s, "frontend_component_s": fe_comp,
+            "frontend_cpu_s": sum(s.cpu_s for s in self.frontend.values()),
+            "frontend_cached": all(s.cached for s in self.frontend.values()) if self.frontend else False,
+            "frontend_failures": {k: s.failures for k, s in self.frontend.items() if s.failures},
+            "frontend_errors": {k: s.last_errors for k, s in self.frontend.items() if s.last_errors},
+            "frontend_counts": {k: s.counts for k, s in self.frontend.items()},
+            "frontend_status": {k: s.status for k, s in self.frontend.items()},
+            "rtf": duration / live_cost if live_cost > 0 else None,
+            "methods": {k: s.as_dict() for k, s in self.scores.items()},
+        }
+
+
+class Logger:
+    def __init__(self, stream: Any = None) -> None:
+        self.stream = stream or sys.stderr
+
+    def __call__(self, text: str) -> None:
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def base_config(dive: dataset.Dive, opts: EvalOptions) -> OasisConfig:
+    """The scenario's matching configuration (on the user's file, if any), then ``--set`` overrides."""
+    from onboard import config as cfgmod
+
+    base = cfgmod.load(opts.config_file) if opts.config_file else OasisConfig()
+    cfg = dive.scenario.oasis_config(base)
+    if opts.config_overrides:
+        cfg = from_dict(apply_overrides(asdict(cfg), opts.config_overrides))
+    return cfg
+
+
+def _truth(recording: Path) -> tuple[Trajectory, TruthArrays | None, int]:
+    col = Collector(trajectory_streams=("sim/truth_pose",))
+    with RecordingReader(recording) as reader:
+        frames = reader.streams().get("camera/image", ("", 0))[1]
+        for stream, stamp, msg in reader.decoded(list(pipeline.TRUTH_STREAMS)):
+            col.tap(stream, stamp, msg)
+    return col.trajectory("sim/truth_pose"), col.truth(), int(frames)
+
+
+def _laps(dive: dataset.Dive, truth: Trajectory) -> list[tuple[int, int]]:
+    return dataset.lap_indices(dive.scenario, truth)
+
+
+def frontend_cache_path(cache: Path, dive: dataset.Dive, cfg: OasisConfig) -> Path:
+    h = hashlib.sha256()
+    h.update(dive.key.encode())
+    h.update(pipeline.config_digest(cfg).encode())
+    h.update(repr(cfg.eval.truth_label_min_iou).encode())
+    for name in pipeline.FRONTEND:  # import the front end's code, then digest what got loaded
+        pipeline.component_module(name)
+    h.update(pipeline.frontend_code_digest(PROJECT_ROOT).encode())
+    return cache / f"{dive.name}-frontend-{cfg.perception.embedding}-{h.hexdigest()[:12]}.mcap"
+
+
+def _progress_factory(label: str, enabled: bool) -> Callable[[float], Progress]:
+    return lambda recorded_s: Progress(1000, label, recorded_s=recorded_s, enabled=enabled)
+
+
+def evaluate_dive(dive: dataset.Dive, methods: list[Method], opts: EvalOptions, log: Callable[[str], None]) -> RunEvaluation:
+    cfg = base_config(dive, opts)
+    settings = cfg.eval
+    truth, objects, frames = _truth(dive.recording)
+    if len(truth) < 2:
+        raise RuntimeError(f"{dive.title}: the recording has no ground-truth pose (sim/truth_pose)")
+    laps = _laps(dive, truth)
+    frontends: dict[str, tuple[Path, pipeline.StageStats]] = {}
+    scores: dict[str, MethodScore] = {}
+    for method in methods:
+        mcfg = method.config(cfg)
+        emb = mcfg.perception.embedding
+        if emb not in frontends:
+            path = frontend_cache_path(opts.cache, dive, mcfg)
+            meta = path.with_suffix(".json")
+            if path.is_file() and meta.is_file():
+                stats = pipeline.StageStats.from_dict(json.loads(meta.read_text()))
+                stats.cached = True
+                log(f"[eval] {dive.title}: front end ({emb}) from cache {path.name} "
+                    f"(measured {stats.wall_s:.0f} s when made)")
+            else:
+                keep = pipeline.backend_inputs(mcfg) | {"nav/odometry"}
+                stats = pipeline.run_frontend(dive.recording, mcfg, path, keep, end_ns=None,
+                                              progress_factory=_progress_factory(f"{dive.title} front end ({emb})",
+                                                                                 opts.progress))
+                meta.write_text(json.dumps(stats.as_dict(), indent=1))
+                _warn_failures(log, f"{dive.title} front end", stats)
+            frontends[emb] = (path, stats)
+        path, _ = frontends[emb]
+        col = Collector()
+        stats = pipeline.run_backend(path, mcfg, [col.tap],
+                                     progress_factory=_progress_factory(f"{dive.title} {method.label}", opts.progress))
+        _warn_failures(log, f"{dive.title} {method.label}", stats)
+        est = col.trajectory(method.trajectory_stream)
+        sc = score_method(method.key, method.label, truth, est, col.landmarks(), objects, settings)
+        sc.wall_s = stats.wall_s
+        sc.cpu_s = stats.cpu_s
+        sc.component_s = stats.component_s
+        sc.failures = stats.failures
+        sc.status = stats.status
+        if stats.failures:
+            sc.notes.append("component failures: " + ", ".join(f"{k} {v}x ({stats.last_errors.get(k, '')})"
+                                                                 for k, v in stats.failures.items()))
+        scores[method.key] = sc
+        log(f"[eval] {dive.title} {method.label:<20} APE {_f(sc.ape.rmse if sc.ape else None)} m  "
+            f"P/R {sc.match.precision:.2f}/{sc.match.recall:.2f}  landmarks {sc.match.n_estimated} "
+            f"(objects {sc.match.n_truth}, duplicates {sc.match.duplicates})  {stats.wall_s:.1f} s")
+    return RunEvaluation(dive, cfg, truth, objects, laps, frames, {k: v[1] for k, v in frontends.items()}, scores)
+
+
+def _f(v: float | None) -> str:
+    return "  –  " if v is None else f"{v:5.2f}"
+
+
+def _warn_failures(log: Callable[[str], None], what: str, stats: pipeline.StageStats) -> None:
+    for name, n in stats.failures.items():
+        log(f"[eval] WARNING {what}: component {name} failed {n} times; last: {stats.last_errors.get(name, '')}")
+    if "_frontend" in stats.last_errors:
+        log(f"[eval] WARNING {what}: {stats.last_errors['_frontend']}")
+
+
+def quick_gates(results: dict) -> list[dict]:
+    """The CI gates of ``--quick`` on every evaluated run."""
+    gates = []
+    for r in results["runs"].values():
+        m = r["methods"]
+        sem, odo = m.get("semantic-pa"), m.get("odometry")
+        if sem is None or odo is None:
+            gates.append({"ok": False, "text": f"{r['title']}: +Semantics (PA) and Odometry must both be evaluated"})
+            continue
+        a_s, a_o = sem["ape_rmse_m"], odo["ape_rmse_m"]
+        ok = a_s is not None and a_o is not None and a_s < a_o
+        gates.append({"ok": ok, "text": f"{r['title']}: +Semantics (PA) APE {_f(a_s).strip()} m < Odometry APE "
+                                        f"{_f(a_o).strip()} m"})
+        p, rec = sem["map"]["precision"], sem["map"]["recall"]
+        gates.append({"ok": p >= QUICK_PRECISION_FLOOR,
+                      "text": f"{r['title']}: +Semantics (PA) map precision {p:.2f} >= {QUICK_PRECISION_FLOOR} "
+                              f"({QUICK_FLOOR_REASON})"})
+        gates.append({"ok": rec >= QUICK_RECALL_FLOOR,
+                      "text": f"{r['title']}: +Semantics (PA) map recall {rec:.2f} >= {QUICK_RECALL_FLOOR} "
+                              f"({QUICK_RECALL_REASON})"})
+    return gates
+
+
+def run_cost(r: dict) -> dict:
+    """What one evaluated run cost to make from scratch: simulation, front end and every back end, in
+    wall and process CPU seconds (from the measurements taken when the cached parts were made)."""
+    sim = r.get("sim_made") or {}
+    be_wall = sum(m.get("wall_s") or 0.0 for m in r["methods"].values())
+    be_cpu = sum(m.get("cpu_s") or 0.0 for m in r["methods"].values())
+    parts = (sim.get("cpu_s"), r.get("frontend_cpu_s"), be_cpu)
+    # a part cached by an older version has no CPU measurement: then the total is unknown, not smaller
+    cpu = sum(parts) if all(parts) else None
+    wall = (sim.get("wall_s") or 0.0) + (r.get("frontend_s") or 0.0) + be_wall
+    dur = r.get("duration_s") or 0.0
+    return {"sim_cpu_s": sim.get("cpu_s"), "frontend_cpu_s": r.get("frontend_cpu_s"), "backend_cpu_s": be_cpu,
+            "cpu_s": cpu, "wall_s": wall, "cpu_per_recorded_s": cpu / dur if cpu and dur > 0 else None}
+
+
+def cost_estimate(results: dict, all_runs: dict[str, float]) -> dict | None:
+    """CPU seconds for evaluating every built-in run with the evaluated methods, extrapolated from the
+    evaluated runs' CPU per recorded second (``all_runs``: run name -> recorded seconds)."""
+    rates = [run_cost(r)["cpu_per_recorded_s"] for r in results["runs"].values()]
+    rates = [x for x in rates if x]
+    if not rates or not all_runs:
+        return None
+    rate = sum(rates) / len(rates)
+    total = sum(all_runs.values())
+    return {"cpu_per_recorded_s": rate, "recorded_s": total, "cpu_s": rate * total, "runs": dict(all_runs)}
+
+
+def targets(results: dict) -> list[dict]:
+    """The project's stated targets (issue 7), checked where the runs were evaluated; reported, not gated."""
+    out = []
+    for run in ("run3", "run4"):
+        r = results["runs"].get(run)
+        sem = r and r["methods"].get("semantic-pa")
+        if not sem:
+            continue
+        p, rec = sem["map"]["precision"], sem["map"]["recall"]
+        out.append({"ok": p >= 0.95 and rec >= 0.95,
+                    "text": f"{r['title']}: +Semantics (PA) precision {p:.2f} and recall {rec:.2f} >= 0.95 "
+                            "(paper PA: 0.73-0.86 / 0.92-1.0)"})
+    r = results["runs"].get("run4")
+    if r and r["methods"].get("semantic-pa") and r["methods"].get("odometry"):
+        a_s, a_o = r["methods"]["semantic-pa"]["ape_rmse_m"], r["methods"]["odometry"]["ape_rmse_m"]
+        if a_s is not None and a_o:
+            out.append({"ok": a_s <= 0.6 * a_o,
+                        "text": f"Run 4: +Semantics (PA) APE {a_s:.2f} m at least 40 % below Odometry {a_o:.2f} m "
+                                f"({100 * (a_s - a_o) / a_o:+.0f} %; paper: 0.58 -> 0.56 m)"})
+    return out
+
+
+def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
+    from onboard.harness.eval import plots
+
+    out = []
+    series = []
+    for key in ("odometry", "semantic-pa", "semantic-umap"):
+        s = ev.scores.get(key)
+        if s is not None and s.ape is not None:
+            series.append((key, s.label, s.ape.aligned_est))
+    name = ev.dive.name
+    out.append(plots.plot_trajectories(fig_dir / f"{name}_trajectory.png", ev.truth, series, ev.laps,
+                                       f"{ev.dive.title}: trajectories (aligned, SE(3))"))
+    objs = ev.objects.positions if ev.objects is not None else []
+    names = ev.objects.class_names if ev.objects is not None else []
+    for key, s in ev.scores.items():
+        out.append(plots.plot_map(fig_dir / f"{name}_map_{key}.png", objs, names, s, ev.truth,
+                                  f"{ev.dive.title}: map, {s.label}"))
+    out.append(plots.plot_pr_vs_radius(fig_dir / f"{name}_pr_radius.png", list(ev.scores.values()), ev.dive.title))
+    return out
+
+
+def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tuple[int, dict]:
+    """Run the evaluation; returns (exit code, results dict). Writes into ``opts.out``."""
+    log = log or Logger()
+    if opts.quick:
+        opts.runs = list(QUICK_RUNS) if opts.runs == EvalOptions().runs else opts.runs
+        opts.methods = opts.methods or list(QUICK_METHODS)
+        opts.duration_s = opts.duration_s or QUICK_DURATION_S
+        opts.scenario_overrides = list(QUICK_SCENARIO_OVERRIDES) + list(opts.scenario_overrides)
+    methods, notes = select(opts.methods)
+    for n in notes:
+        log(f"[eval] {n}")
+    problems = pipeline.check_components()
+    try:
+        dataset.builtin_runs()
+    except pipeline.MissingComponent as exc:
+        problems.insert(0, str(exc))
+    if problems:
+        log("[eval] cannot run the evaluation, pipeline pieces are missing:")
+        for p in problems:
+            log(f"[eval]   - {p}")
+        return 2, {"error": "missing components", "problems": problems}
+    overrides = list(opts.scenario_overrides)
+    if opts.seed is not None:
+        overrides.append(f"seed={opts.seed}")
+    if opts.duration_s:
+        overrides.append(f"duration_s={opts.duration_s}")
+    opts.out.mkdir(parents=True, exist_ok=True)
+    fig_dir = opts.out / "figures"
+    evaluations: list[RunEvaluation] = []
+    results: dict = {"oasis_version": __version__, "quick": opts.quick, "seed": opts.seed,
+                     "duration_limit_s": opts.duration_s, "settings": {}, "notes": notes + ([QUICK_FLOOR_REASON, QUICK_RECALL_REASON] if opts.quick else []),
+                     "methods": [{"key": m.key, "label": m.label, "association": m.association,
+                                  "embedding": m.embedding, "trajectory": m.trajectory_stream} for m in methods],
+                     "runs": {}}
+    figures: dict[str, list[str]] = {}
+    t0 = time.perf_counter()
+    for name in opts.runs:
+        name = dataset.run_name(name)
+        dive = dataset.load_dive(name, opts.cache, overrides=overrides, log=log, progress=opts.progress)
+        ev = evaluate_dive(dive, methods, opts, log)
+        evaluations.append(ev)
+        results["settings"] = asdict(ev.config.eval)
+        results["runs"][dive.name] = ev.summary(ev.config.eval)
+        if opts.figures:
+            try:
+                from onboard.harness.eval import plots
+
+                if plots.available():
+                    figures[dive.name] = [str(p.relative_to(opts.out)) for p in _figures(ev, fig_dir)]
+                else:
+                    log("[eval] matplotlib is not installed (pip install 'oasis-slam[plots]'): no figures")
+            except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the tables
+                log(f"[eval] WARNING figures for {dive.title} failed: {exc.__class__.__name__}: {exc}")
+    if opts.figures and evaluations:
+        from onboard.harness.eval import plots
+
+        if plots.available():
+            table = {r["title"]: {k: v["ape_rmse_m"] for k, v in r["methods"].items()} for r in results["runs"].values()}
+            p = plots.plot_ape_summary(fig_dir / "ape_summary.png", table, {m.key: m.label for m in methods})
+            figures["summary"] = [str(p.relative_to(opts.out))]
+    results["wall_s"] = time.perf_counter() - t0
+    for r in results["runs"].values():
+        r["cost"] = run_cost(r)
+    if not opts.quick:
+        try:
+            all_runs = {n: dataset.run_duration_s(n, overrides) for n in dataset.builtin_runs()}
+        except Exception:  # noqa: BLE001 - an estimate only
+            all_runs = {}
+        results["cost_estimate"] = cost_estimate(results, all_runs)
+    code = 0
+    results["targets"] = targets(results)
+    if opts.quick:
+        results["gates"] = quick_gates(results)
+        code = 0 if all(g["ok"] for g in results["gates"]) else 1
+    md = report.render_markdown(results, figures, command=_command_line(opts))
+    report.write_json(opts.out / "results.json", results)
+    (opts.out / "results.md").write_text(md, encoding="utf-8")
+    if opts.write_docs:
+        write_docs(results, figures, opts)
+    print(md)
+    log(f"[eval] wrote {opts.out / 'results.md'}, {opts.out / 'results.json'} and {sum(map(len, figures.values()))} "
+        f"figures in {results['wall_s']:.0f} s")
+    for g in results.get("gates", []):
+        log(f"[eval] gate {'PASS' if g['ok'] else 'FAIL'}: {g['text']}")
+    return code, results
+
+
+def _command_line(opts: EvalOptions) -> str:
+    """The command that regenerates these results."""
+    parts = [opts.command]
+    if opts.quick:
+        parts.append("--quick")
+    else:
+        if opts.runs != EvalOptions().runs:
+            parts.append("--runs " + ",".join(opts.runs))
+        if opts.methods:
+            parts.append("--methods " + ",".join(opts.methods))
+        if opts.duration_s:
+            parts.append(f"--duration {opts.duration_s:g}")
+    if opts.seed is not None:
+        parts.append(f"--seed {opts.seed}")
+    quick_defaults = list(QUICK_SCENARIO_OVERRIDES) if opts.quick else []
+    parts += [f"--scenario-set {o}" for o in opts.scenario_overrides if o not in quick_defaults]
+    parts += [f"--set {o}" for o in opts.config_overrides]
+    return " ".join(parts)
+
+
+def write_docs(results: dict, figures: dict[str, list[str]], opts: EvalOptions) -> Path:
+    """docs/RESULTS.md with the tables, and the figures copied to docs/eval/ (figures of earlier
+    evaluations that this one did not make are removed there, so the page and the folder agree)."""
+    docs = opts.docs_dir
+    dst_dir = docs / "eval"
+    dst_dir.mkdir(parents=True, exist_ok=True)
+    rel: dict[str, list[str]] = {}
+    made = set()
+    for run, paths in figures.items():
+        for p in paths:
+            src = opts.out / p
+            shutil.copyfile(src, dst_dir / src.name)
+            made.add(src.name)
+            rel.setdefault(run, []).append(f"eval/{src.name}")
+    for old in dst_dir.glob("*.png"):
+        if old.name not in made:
+            old.unlink()
+    intro = (
+        "These are the latest numbers of `oasis eval` on the simulated replicas of the paper's five dives "
+        "(onboard/harness/sim/scenarios/run1..run5.toml). Every run goes through the full pipeline in lockstep replay: "
+        "simulated sensors -> perception (DINO + MaskCut) -> opti-acoustic fusion -> EKF -> mapper (iSAM2), once per "
+        "data-association method of the paper's ablation, and is scored against the simulator's ground truth.\n\n"
+        "The command that made this page is on the first line below the metrics (prefix `./run.sh` on a fresh "
+        "clone); recordings and front ends cached in `--cache` (default out/cache) are reused while the simulator, "
+        "perception and navigation code are unchanged, the back ends always run. Other subsets:\n\n"
+        "```sh\n./run.sh oasis eval --runs 3,4 --write-docs   # the benchmark runs of the targets, all methods\n"
+        "./run.sh oasis eval                           # all five runs (see the cost under Runtime)\n"
+        "./run.sh oasis eval --quick                   # the CI subset and its gates (tests/onboard/cli/test_eval_cmd.py)\n```\n\n"
+        "The whole five-run evaluation does not fit the 30 minutes on 2 cores the project aimed at: perception "
+        "(DINO ViT-S/14 + MaskCut) costs about 1.2 CPU-seconds per frame and the five dives have about 2500 "
+        "frames at the 2 Hz perception rate, and the simulator renders every frame and ping first; see the "
+        "estimate under Runtime. CI therefore runs `--quick` and the benchmark here is runs 3 and 4, the "
+        "runs the targets are stated for.\n\n"
+        "Metrics: APE = translation RMSE after SE(3) Umeyama alignment (no scale) of the time-associated trajectory; "
+        "RPE = translation error per metre travelled; map precision = matched / estimated landmarks, recall = "
+        "matched / ground-truth objects, one-to-one Hungarian matching within the radius after transforming the "
+        "landmarks by the trajectory's alignment. Implemented in onboard/harness/eval/metrics.py and cross-checked against "
+        "evo in tests/onboard/harness/eval.\n")
+    md = report.render_markdown(results, rel, command=_command_line(opts) + " --write-docs")
+    md = md.replace("# OASIS evaluation results\n", "## Simulated dives (`oasis eval`)\n\n" + intro, 1)
+    return results_doc.write_section(docs / "RESULTS.md", "eval", md)

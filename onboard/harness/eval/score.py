@@ -1,0 +1,94 @@
+"""Scores of one method on one run: APE, RPE, map precision/recall, from collected arrays.
+
+The map is scored after the same SE(3) alignment that the method's trajectory got for its APE
+(algorithms.md 5.2: never re-fit the alignment on the objects).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from onboard.config import EvalConfig
+from onboard.harness.eval.collect import LandmarkArrays, TruthArrays
+from onboard.harness.eval.metrics import (Alignment, ApeResult, MapMatch, RpeResult, Trajectory, ape_translation,
+                                  match_map, pr_curve, rpe_translation)
+
+
+@dataclass
+class MethodScore:
+    """What one method reached on one run."""
+
+    method: str
+    label: str
+    trajectory: Trajectory            # the scored estimate, in its own world
+    ape: ApeResult | None
+    rpe: RpeResult | None
+    landmarks: LandmarkArrays         # the scored landmarks (confirmed only unless configured)
+    match: MapMatch
+    curve: list[dict]
+    wall_s: float = 0.0               # processing wall time of this method's backend
+    cpu_s: float = 0.0                # its process CPU time (all threads)
+    component_s: dict[str, float] = field(default_factory=dict)
+    failures: dict[str, int] = field(default_factory=dict)
+    status: dict[str, str] = field(default_factory=dict)   # back-end components' final health text
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def alignment(self) -> Alignment:
+        return self.ape.alignment if self.ape is not None else Alignment.identity()
+
+    def as_dict(self) -> dict[str, Any]:
+        def num(x: float | None) -> float | None:
+            return None if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
+
+        return {
+            "method": self.method, "label": self.label,
+            "ape_rmse_m": num(self.ape.rmse) if self.ape else None,
+            "ape": self.ape.stats.as_dict() if self.ape else None,
+            "alignment": self.alignment.as_dict(),
+            "rpe_per_m": num(self.rpe.per_metre) if self.rpe else None,
+            "rpe": self.rpe.stats.as_dict() if self.rpe else None,
+            "poses": len(self.trajectory),
+            "map": self.match.as_dict(),
+            "pr_curve": self.curve,
+            "landmarks": {
+                "ids": self.landmarks.ids.tolist(), "positions": self.landmarks.positions.tolist(),
+                "semantic_groups": self.landmarks.semantic_groups.tolist(),
+                "observation_counts": self.landmarks.observation_counts.tolist(),
+                "labels": list(self.match.labels),
+            },
+            "wall_s": self.wall_s, "cpu_s": self.cpu_s, "component_s": self.component_s, "failures": self.failures, "status": self.status,
+            "notes": self.notes,
+        }
+
+
+def score_method(method: str, label: str, truth: Trajectory, estimate: Trajectory, landmarks: LandmarkArrays,
+                 objects: TruthArrays | None, settings: EvalConfig) -> MethodScore:
+    notes: list[str] = []
+    ape = rpe = None
+    if len(estimate) >= 3 and len(truth) >= 2:
+        try:
+            ape = ape_translation(truth, estimate, align=settings.align, max_diff_s=settings.max_time_diff_s,
+                                  sync=settings.sync)
+        except ValueError as exc:
+            notes.append(f"APE not computed: {exc}")
+        try:
+            rpe = rpe_translation(truth, estimate, delta_m=settings.rpe_delta_m, max_diff_s=settings.max_time_diff_s,
+                                  sync=settings.sync)
+        except ValueError as exc:
+            notes.append(f"RPE not computed: {exc}")
+    else:
+        notes.append(f"APE not computed: {len(estimate)} estimated poses")
+    lms = landmarks if settings.include_tentative else landmarks.confirmed()
+    gt = objects.positions if objects is not None else np.zeros((0, 3))
+    if objects is None:
+        notes.append("no ground-truth objects (sim/truth_objects) in the recording")
+    alignment = ape.alignment if ape is not None else Alignment.identity()
+    match = match_map(lms.positions, gt, radius_m=settings.match_radius_m, alignment=alignment,
+                      misplaced_radius_m=settings.misplaced_radius_m, planar=settings.planar)
+    curve = pr_curve(lms.positions, gt, settings.radii_m, alignment=alignment, planar=settings.planar)
+    return MethodScore(method, label, estimate, ape, rpe, lms, match, curve, notes=notes)
