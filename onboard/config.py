@@ -60,6 +60,19 @@ class ZenohConfig:
     multicast_scouting: bool = opt(False, "UDP multicast discovery on the LAN (224.0.0.224:7446)")
     gossip_scouting: bool = opt(False, "gossip discovery through connected peers")
     shared_memory: bool = opt(True, "zero-copy shared-memory transport between processes on one host")
+    tls: bool = opt(False, "mutual TLS on every link (endpoints must then be tls/HOST:PORT): a session without a "
+                    "certificate signed by ca_certificate cannot connect. Needs the files of `oasis security init`, "
+                    "hence off by default")
+    ca_certificate: str = opt("/var/lib/oasis/pki/ca.pem", "PEM CA certificate that signed every vehicle and topside certificate")
+    certificate: str = opt("/var/lib/oasis/pki/vehicle.pem", "PEM certificate this process presents (vehicle or topside)")
+    private_key: str = opt("/var/lib/oasis/pki/vehicle.key", "PEM private key of `certificate` (mode 0600)")
+    verify_name: bool = opt(True, "check that the router's certificate names the host dialled (IP/DNS subjectAltName); "
+                            "keep on: off would accept any publicly issued certificate")
+    access_control: bool = opt(True, "with tls on, a router (or listening peer) enforces the bus ACL: certificates named in "
+                               "vehicle_names may publish and subscribe everything, topside_names may only subscribe, "
+                               "anything else is denied")
+    vehicle_names: list[str] = opt(["oasis-vehicle"], "certificate common names of the vehicle's own processes")
+    topside_names: list[str] = opt(["oasis-topside"], "certificate common names of read-only topside tools (monitor, recorder)")
 
 
 @dataclass

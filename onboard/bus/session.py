@@ -8,12 +8,14 @@ be closed or a callback subscriber hangs interpreter exit.
 from __future__ import annotations
 
 import json
+import os
 import socket
 from collections.abc import Sequence
 
 import zenoh
 
-from onboard.config import ZenohConfig
+from onboard.bus.streams import KEY_ROOT
+from onboard.config import ConfigError, ZenohConfig
 
 
 def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -28,7 +30,72 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     if cfg.mode == "client":
         # A client's listen list must be empty; it only dials.
         zc.insert_json5("listen/endpoints", "[]")
+    if cfg.tls:
+        apply_tls(zc, cfg)
     return zc
+
+
+# Every message kind the Zenoh ACL knows (security-ecosystem.md 2).
+_ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+# ``**`` never matches a verbatim ``@`` chunk, so the admin keys (streams.ADMIN_KEYS) are named too.
+_VEHICLE_KEYS = [f"{KEY_ROOT}/**", f"{KEY_ROOT}/*/@lockstep/**"]
+
+
+def _check_tls_endpoints(cfg: ZenohConfig) -> None:
+    plain = [ep for ep in (*cfg.listen, *cfg.connect) if not ep.strip().startswith("tls/")]
+    if cfg.mode == "client":
+        plain = [ep for ep in cfg.connect if not ep.strip().startswith("tls/")]
+    if plain:
+        raise ConfigError(f"[zenoh] tls = true but endpoint(s) {plain} are not tls/HOST:PORT; "
+                          "a plain tcp/ or udp/ endpoint would bypass the certificates")
+    for key in ("ca_certificate", "certificate", "private_key"):
+        path = getattr(cfg, key)
+        if not os.path.isfile(path):
+            raise ConfigError(f"[zenoh] {key} = {path!r}: no such file (create them with `oasis security init`)")
+
+
+def access_control(cfg: ZenohConfig) -> dict:
+    """The router's ACL: vehicle certificates do everything, topside certificates only subscribe.
+
+    Flows are seen from the enforcing router: a topside's subscriber declaration comes in
+    (ingress) and the samples it receives go out (egress); its own puts would come in and fall to
+    ``default_permission: deny`` -- silently dropped at the router.
+    """
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            {"id": "vehicle_all", "messages": _ALL_MESSAGES, "flows": ["ingress", "egress"],
+             "permission": "allow", "key_exprs": _VEHICLE_KEYS},
+            {"id": "topside_subscribe", "messages": ["declare_subscriber", "declare_liveliness_subscriber",
+                                                     "liveliness_query"],
+             "flows": ["ingress"], "permission": "allow", "key_exprs": [f"{KEY_ROOT}/**"]},
+            {"id": "topside_receive", "messages": ["put", "delete", "liveliness_token", "reply"],
+             "flows": ["egress"], "permission": "allow", "key_exprs": [f"{KEY_ROOT}/**"]},
+        ],
+        "subjects": [{"id": "vehicle", "cert_common_names": list(cfg.vehicle_names)},
+                     {"id": "topside", "cert_common_names": list(cfg.topside_names)}],
+        "policies": [{"rules": ["vehicle_all"], "subjects": ["vehicle"]},
+                     {"rules": ["topside_subscribe", "topside_receive"], "subjects": ["topside"]}],
+    }
+
+
+def apply_tls(zc: zenoh.Config, cfg: ZenohConfig) -> None:
+    """Mutual TLS with ``cfg``'s certificate on both the listening and the dialling side, and the ACL.
+
+    Both sides need ``enable_mtls`` (on a client it is what presents the certificate); the ACL is
+    configured on sessions that accept connections (router, peer), the only place it is enforced.
+    """
+    _check_tls_endpoints(cfg)
+    tls = {"root_ca_certificate": cfg.ca_certificate, "enable_mtls": True,
+           "verify_name_on_connect": bool(cfg.verify_name),
+           "connect_certificate": cfg.certificate, "connect_private_key": cfg.private_key}
+    if cfg.mode != "client":
+        tls.update(listen_certificate=cfg.certificate, listen_private_key=cfg.private_key)
+    zc.insert_json5("transport/link/tls", json.dumps(tls))
+    if cfg.access_control and cfg.mode != "client":
+        zc.insert_json5("access_control", json.dumps(access_control(cfg)))
 
 
 def open_session(cfg: ZenohConfig) -> zenoh.Session:

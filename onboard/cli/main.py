@@ -28,6 +28,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("import", "onboard.cli.import_cmd"),
     ("run", "onboard.cli.run_cmd"),
     ("service", "onboard.cli.service_cmd"),
+    ("security", "onboard.cli.security_cmd"),
     ("monitor", "onboard.cli.monitor_cmd"),
     ("bench", "onboard.cli.bench_cmd"),
     ("models", "onboard.cli.models_cmd"),

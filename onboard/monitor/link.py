@@ -11,6 +11,7 @@ for ``reopen_after_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -28,9 +29,10 @@ def topside_zenoh(config: OasisConfig, *, connect: list[str] | None = None, mode
     """The monitor's session from ``[monitor]`` (and command-line overrides)."""
     m = config.monitor
     mode = mode or m.mode
-    return ZenohConfig(mode=mode, listen=[] if mode == "client" else list(m.listen),
-                       connect=list(connect if connect else m.connect),
-                       multicast_scouting=False, gossip_scouting=False, shared_memory=False)
+    # The TLS identity (tls, ca_certificate, certificate, private_key) comes from the topside's [zenoh].
+    return dataclasses.replace(config.zenoh, mode=mode, listen=[] if mode == "client" else list(m.listen),
+                               connect=list(connect if connect else m.connect),
+                               multicast_scouting=False, gossip_scouting=False, shared_memory=False)
 
 
 class VehicleLink:

@@ -7,6 +7,7 @@ that reported but are not in the plan, and the supervisor's restart counts.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -45,8 +46,8 @@ def status_zenoh(config: OasisConfig, connect: list[str] | None = None) -> Zenoh
     else:
         return config.zenoh
     z = config.zenoh
-    return ZenohConfig(mode="client", listen=[], connect=endpoints, multicast_scouting=False,
-                       gossip_scouting=False, shared_memory=z.shared_memory)
+    return dataclasses.replace(z, mode="client", listen=[], connect=endpoints, multicast_scouting=False,
+                               gossip_scouting=False)  # keeps the TLS identity of [zenoh]
 
 
 def collect(bus: Any, duration_s: float) -> HealthSnapshot:

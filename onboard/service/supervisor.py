@@ -20,6 +20,7 @@ the :class:`~onboard.service.registry.Plan` as a client of that router, and watc
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -70,9 +71,7 @@ def router_endpoint(listen: Sequence[str]) -> str:
 
 def router_zenoh(cfg: ZenohConfig) -> ZenohConfig:
     """The supervisor's own session: a router on the configured endpoints."""
-    return ZenohConfig(mode="router", listen=list(cfg.listen), connect=list(cfg.connect),
-                       multicast_scouting=cfg.multicast_scouting, gossip_scouting=cfg.gossip_scouting,
-                       shared_memory=cfg.shared_memory)
+    return dataclasses.replace(cfg, mode="router", listen=list(cfg.listen), connect=list(cfg.connect))
 
 
 def worker_overrides(config: OasisConfig) -> list[str]:
