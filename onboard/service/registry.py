@@ -47,11 +47,16 @@ COMPONENTS: dict[str, tuple[str, str]] = {
     "ekf": ("onboard.nav.ekf:EkfComponent",
             "odometry EKF: IMU + DVL + depth -> nav/odometry"),
     "mapper": ("onboard.mapping.mapper:Mapper",
-               "iSAM2 semantic mapper and data association -> map/landmarks, nav/corrected"),
+               "iSAM2 semantic mapper and data association -> map/landmarks, nav/map_estimate, nav/map_correction"),
+    "correction": ("onboard.mapping.correction:CorrectionComponent",
+                   "applied map->odom correction at the odometry rate (bounded rate, gated, declared resets) "
+                   "-> nav/corrected, nav/correction_status"),
     "autopilot_output": ("onboard.service.factories:autopilot_output",
                          "corrected position to ArduSub over MAVLink -> autopilot/output"),
     "health_alerts": ("onboard.service.alerts:HealthAlerts",
                       "STATUSTEXT to the pilot when a sensor or component degrades or recovers"),
+    "web": ("onboard.monitor.web:web_component",
+            "the vehicle's web page (BlueOS sidebar): health, output, map, camera; started when [web] enabled"),
 }
 
 # Units that run next to the MAVLink connection (the alerts go wherever the link is).
@@ -191,6 +196,8 @@ def plan(config: OasisConfig, *, drivers: list[str] | None = None, components: l
     names = list(config.run.drivers if drivers is None else drivers)
     names += list(config.run.components if components is None else components)
     notes: list[str] = []
+    if config.web.enabled and "web" not in names:
+        names.append("web")
     if config.run.statustext and "health_alerts" not in names:
         if any(n in names for n in MAVLINK_UNITS):
             names.append("health_alerts")
