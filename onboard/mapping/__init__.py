@@ -1,1 +1,2 @@
-"""Semantic landmark mapping: data association, tentative landmarks, the iSAM2 mapper (issue 6)."""
+"""Semantic landmark mapping: data association, tentative landmarks, relative motion between keyframes for the
+odometry factors (``relative``), the iSAM2 mapper (issue 6)."""

@@ -14,7 +14,7 @@ Graph (gtsam, keys ``X(k)`` keyframe poses world_T_body, ``L(j)`` landmark point
 
 - ``PriorFactorPose3`` on the first keyframe with the EKF's covariance there;
 - ``BetweenFactorPose3`` between consecutive keyframes: the EKF's relative motion with its
-  relative covariance from :mod:`onboard.nav.relative` (an accumulator fed every odometry
+  relative covariance from :mod:`onboard.mapping.relative` (an accumulator fed every odometry
   message; end points only where a keyframe is placed in the past), given the configured
   floors (:func:`onboard.mapping.odometry.with_floor`) so an EKF without covariance cannot make
   the graph singular;
@@ -73,7 +73,7 @@ from onboard.config import OasisConfig
 from onboard.mapping.association import Associator, Candidate, FramePose, Measurement, world_point
 from onboard.mapping.landmarks import Landmark, LandmarkTable, PendingObservation, parse_embedding
 from onboard.mapping.odometry import OdometryBuffer, OdometrySample, compose_covariance, odometry_msg, sample_from_msg, with_floor
-from onboard.nav import relative as navrel
+from onboard.mapping import relative as navrel
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
 
 log = logging.getLogger("oasis.mapper")
@@ -272,7 +272,7 @@ class Mapper:
         self._commit()
 
     def _between(self, rel) -> tuple[gtsam.Pose3, np.ndarray]:
-        """(a_T_b, covariance) of an :class:`onboard.nav.relative.RelativeMotion`, with the configured floors."""
+        """(a_T_b, covariance) of an :class:`onboard.mapping.relative.RelativeMotion`, with the configured floors."""
         delta = gtsam.Pose3(gtsam.Rot3(rel.rotation), np.asarray(rel.translation, dtype=float))
         dist = float(np.linalg.norm(rel.translation))
         ft = max(self.mcfg.odometry_floor_sigma_m, self.mcfg.odometry_floor_fraction * dist)

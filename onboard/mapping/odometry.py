@@ -15,7 +15,7 @@ To first order ``dtheta_w = R omega_b`` and ``dt_w = R v_b``, so the two are rel
 orthogonal matrix ``M = [[0, R], [R, 0]]``: ``cov_ros = M cov_gtsam M^T``.
 
 Relative motion between keyframes (for ``BetweenFactorPose3``) comes from the nav developer's
-:mod:`onboard.nav.relative` (it bounds the relative error from the absolute covariances and the
+:mod:`onboard.mapping.relative` (it bounds the relative error from the absolute covariances and the
 twist covariance, as the messages carry no cross-covariance); :func:`to_nav_sample` converts.
 :func:`with_floor` keeps its result positive definite when an EKF publishes no covariance.
 """
@@ -30,6 +30,7 @@ import gtsam
 import numpy as np
 
 from onboard.bus import types as msgs
+from onboard.mapping.relative import OdometrySample as NavSample
 
 _ROS_UNKNOWN = -1.0
 
@@ -100,9 +101,7 @@ class OdometrySample:
     cov_ros: np.ndarray | None = None
 
     def to_nav(self):
-        """The :class:`onboard.nav.relative.OdometrySample` of this sample."""
-        from onboard.nav.relative import OdometrySample as NavSample
-
+        """The :class:`onboard.mapping.relative.OdometrySample` of this sample."""
         cov_ros = self.cov_ros if self.cov_ros is not None else ros_cov_from_gtsam(self.pose.rotation().matrix(), self.cov)
         return NavSample(self.stamp_ns, self.pose.rotation().matrix(), np.asarray(self.pose.translation(), dtype=float),
                          cov_ros, self.twist_cov)

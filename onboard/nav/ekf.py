@@ -30,7 +30,7 @@ Output ``nav/odometry`` (nav_msgs/Odometry, every ``ekf.odometry_decimation``-th
 [x y z rotx roty rotz], position in world NED (m^2), rotation about the fixed world axes (rad^2,
 ``R_true = exp(dphi) R``); twist = body-FRD velocity of the body reference point and bias-corrected rate,
 twist.covariance [vx vy vz wx wy wz] (angular block = gyro-bias estimate covariance). The covariance is the
-*absolute* one; for the relative motion between two keyframes use :mod:`onboard.nav.relative`, which turns a
+*absolute* one; for the relative motion between two keyframes use :mod:`onboard.mapping.relative`, which turns a
 run of odometry messages into a gtsam-ordered [rot, trans] relative pose covariance.
 
 A state or covariance that turns non-finite resets the filter (counted); it restarts from the next IMU sample

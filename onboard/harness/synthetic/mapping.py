@@ -8,7 +8,7 @@ publish, with known errors:
   (time-correlated, as an EKF's) velocity error, a small scale error and a random-walk plus
   drifting heading error; depth and roll/pitch absolute with slowly varying errors. Its pose
   covariance (ROS order, world axes) grows as the integrated error does, and its twist
-  covariance states the velocity and gyro-bias uncertainty (which :mod:`onboard.nav.relative`
+  covariance states the velocity and gyro-bias uncertainty (which :mod:`onboard.mapping.relative`
   uses for the between-keyframe covariance).
 - ``perception/measurements``: every ``camera_rate_hz`` the objects inside the camera field of
   view and sonar range, as body-FRD points with spherical (bearing, elevation, range) noise and

@@ -12,7 +12,7 @@ from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.frames import quat_from_rot, rot_from_rpy
 from onboard.nav import so3
-from onboard.nav.relative import RelativeMotionAccumulator, relative_motion
+from onboard.mapping.relative import RelativeMotionAccumulator, relative_motion
 
 
 def odom(stamp_s: float, xyz, rpy, pose_cov=None, twist_cov=None):

@@ -46,8 +46,7 @@ from typing import Any
 import numpy as np
 
 from onboard.bus import types as msgs
-from onboard.frames import rot_from_quat
-from onboard.nav.so3 import skew
+from onboard.frames import rot_from_quat, skew
 
 __all__ = ["OdometrySample", "RelativeMotion", "RelativeMotionAccumulator", "relative_motion"]
 
