@@ -496,6 +496,19 @@ class MonitorConfig:
 
 
 @dataclass
+class WebConfig:
+    enabled: bool = opt(False, "serve the vehicle's web page (BlueOS sidebar): `oasis run` then starts the unit `web`")
+    host: str = opt("0.0.0.0", "interface the web page binds; BlueOS finds pages only on 0.0.0.0. The page is read-only: "
+                    "it changes nothing on the vehicle")
+    port: int = opt(9050, "web page TCP port (0 = any free port)", min=0, max=65535)
+    update_hz: float = opt(2.0, "server-sent-event updates per second to each open page", "Hz", min=0.1, max=20)
+    max_clients: int = opt(8, "most pages open at once (more get HTTP 503); each costs one thread", min=1, max=100)
+    trajectory_points: int = opt(4000, "most poses kept per trajectory on the map (older ones thinned)", min=100, max=100000)
+    camera: bool = opt(True, "show the latest camera frame (camera/image) with the objects perception discovered in it")
+    foxglove_url: str = opt("", "link target of 'Open in Foxglove'; empty: the Foxglove app on ws://<this host>:<monitor.foxglove_port>")
+
+
+@dataclass
 class OasisConfig:
     """The whole configuration. Sections map one-to-one to TOML tables."""
 
@@ -516,6 +529,7 @@ class OasisConfig:
     eval: EvalConfig = section(EvalConfig, "evaluation against ground truth (oasis eval, oasis demo)")
     run: RunConfig = section(RunConfig, "the onboard stack of `oasis run`: units, processes, supervision")
     monitor: MonitorConfig = section(MonitorConfig, "topside `oasis monitor`: vehicle endpoint, dashboard, Foxglove")
+    web: WebConfig = section(WebConfig, "the vehicle's web page (BlueOS extension page): health, output, map, camera")
 
 
 # --- loading and validation -------------------------------------------------------------------
