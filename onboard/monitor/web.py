@@ -27,15 +27,18 @@ import logging
 import math
 import threading
 import time
-from collections import deque
-from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import metadata
 from typing import Any
 from urllib.parse import quote, urlsplit
 
 from onboard.config import OasisConfig
-from onboard.monitor.state import STATE_NAMES, MonitorState, PoseView, health_stale_after
+from onboard.monitor.state import (
+    STATE_NAMES,
+    MonitorState,
+    PoseView,
+    health_stale_after,
+)
 from onboard.monitor.web_page import PAGE
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK
 

@@ -17,7 +17,13 @@ from onboard.bus import types as m
 from onboard.bus.recording import RecordingReader
 from onboard.bus.session import free_tcp_port
 from onboard.config import OasisConfig, ZenohConfig
-from onboard.monitor.web import REQUIRED_SERVICE_FIELDS, Trajectory, WebServer, WebView, register_service
+from onboard.monitor.web import (
+    REQUIRED_SERVICE_FIELDS,
+    Trajectory,
+    WebServer,
+    WebView,
+    register_service,
+)
 from onboard.service.registry import plan
 from tests.onboard.monitor.fake_vehicle import COMPONENTS, LANDMARKS, ReplayVehicle
 
