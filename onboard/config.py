@@ -480,6 +480,14 @@ class RunConfig:
     queue_sizes: list[str] = opt(["perception=2"], "per-component input queues, NAME=N, overriding queue_size. A component "
                                  "slower than its input (perception: seconds per frame) keeps only the newest messages, "
                                  "so its latency stays one message instead of a whole queue")
+    persist: bool = opt(True, "the EKF, the mapper and the MAVLink output checkpoint their state under state_dir and a "
+                        "restarted worker (or stack) resumes it within the same dive (onboard/state.py)")
+    state_dir: str = opt("", "directory of the dive identity and the checkpoints; empty = $STATE_DIRECTORY (systemd "
+                         "StateDirectory=oasis: /var/lib/oasis on the vehicle), else ~/.local/state/oasis")
+    checkpoint_interval_s: float = opt(2.0, "a component checkpoints its state at most this often (a kill -9 loses at "
+                                            "most this much)", "s", min=0.1, max=600.0)
+    resume_max_age_s: float = opt(30.0, "a checkpoint (and a dive) older than this is not resumed: the worker starts "
+                                        "fresh and says why", "s", min=1.0, max=86400.0)
 
 
 @dataclass
@@ -770,4 +778,3 @@ def describe_keys(cls: type = OasisConfig, prefix: str = "") -> list[tuple[str, 
             meta = dict(f.metadata)
             out.append((key, toml_value(getattr(default, name)), meta.get("unit", ""), meta.get("doc", "")))
     return out
-

@@ -10,6 +10,23 @@ PROJECT_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = PROJECT_ROOT.parent / "shared" / "data"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_state_dir(tmp_path_factory):
+    """Dive identity and checkpoints (onboard/state.py) go to a per-session directory, never ~/.local/state."""
+    import os
+
+    saved = {k: os.environ.get(k) for k in ("XDG_STATE_HOME", "OASIS_DIVE_ID", "OASIS_NEW_DIVE")}
+    os.environ["XDG_STATE_HOME"] = str(tmp_path_factory.mktemp("xdg-state"))
+    os.environ.pop("OASIS_DIVE_ID", None)
+    os.environ.pop("OASIS_NEW_DIVE", None)
+    yield
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 @pytest.fixture(scope="session")
 def project_root() -> Path:
     return PROJECT_ROOT

@@ -9,6 +9,7 @@ runs everything in one process (development; no restarts).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -29,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skip-missing", action="store_true",
                    help="start without the units whose code is not installed (default: refuse to start)")
     p.add_argument("--list", action="store_true", help="print the units and process groups, then exit")
+    p.add_argument("--new-dive", action="store_true",
+                   help="start a new dive: do not resume the state of the last one even if it is recent "
+                        "(same as OASIS_NEW_DIVE=1; see run.state_dir, run.resume_max_age_s)")
     p.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
 
 
@@ -88,6 +92,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
 
     stop = _install_stop_handlers()
+    if getattr(args, "new_dive", False):
+        os.environ["OASIS_NEW_DIVE"] = "1"   # read by onboard.state.establish_run (supervisor or this process)
+    if args.only or args.in_process:
+        from onboard.state import establish_run
+
+        establish_run(cfg)   # a worker keeps the supervisor's dive and epoch; a standalone process resolves its own
     if args.only:
         return _run_worker(cfg, plan, args, stop, journal)
     if args.in_process:

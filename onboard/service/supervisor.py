@@ -34,11 +34,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from onboard.clock import EPOCH_ENV, run_epoch_offset_ns
 from onboard.config import OasisConfig, ZenohConfig
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED, HealthTracker
 from onboard.service.registry import Group, Plan
 from onboard.service.sdnotify import SystemdNotifier, WatchdogKeeper, child_environment
 from onboard.service.worker import EXIT_CONFIG
+from onboard.state import DIVE_ENV, Dive, DiveFile, establish_run, state_dir
 
 log = logging.getLogger("oasis.supervisor")
 
@@ -143,6 +145,8 @@ class Supervisor:
         self.total_restarts = 0
         self.last_restart_reason = ""
         self.watchdog = WatchdogKeeper(self.notifier, self._service_ok, clock)
+        self.dive: Dive | None = None
+        self._dive_file: DiveFile | None = None
 
     # --- bus -------------------------------------------------------------------------------------
     def _zenoh(self) -> ZenohConfig:
@@ -195,6 +199,10 @@ class Supervisor:
         argv = self.command(child.group)
         env = child_environment()
         env.setdefault("PYTHONUNBUFFERED", "1")
+        # one time base and one dive for every worker, whenever it (re)starts (onboard/clock.py, onboard/state.py)
+        env[EPOCH_ENV] = str(run_epoch_offset_ns())
+        if self.dive is not None:
+            env[DIVE_ENV] = self.dive.id
         try:
             child.proc = subprocess.Popen(argv, env=env, cwd=self.cwd, stdin=subprocess.DEVNULL,
                                           start_new_session=True)
@@ -375,6 +383,9 @@ class Supervisor:
         from onboard.bus import Bus
 
         self._started = self.clock()
+        self.dive = establish_run(self.config)
+        self._dive_file = DiveFile(state_dir(self.config)) if self.config.run.persist else None
+        next_dive_touch = self._started
         zcfg = self._zenoh()
         try:
             self.bus = Bus.open(self.config, zenoh_cfg=zcfg)
@@ -398,6 +409,9 @@ class Supervisor:
                 if now >= next_health:
                     next_health = now + 1.0
                     self._publish_health(health_pub, now)
+                if self._dive_file is not None and now >= next_dive_touch:
+                    next_dive_touch = now + self.settings.checkpoint_interval_s
+                    self._touch_dive()
                 self._notify(now)
                 stop.wait(poll_s)
             log.info("stopping %d processes", sum(c.proc is not None for c in self.children))
@@ -409,6 +423,13 @@ class Supervisor:
             self._stop_all()
             self.bus.close()
         return 0
+
+    def _touch_dive(self) -> None:
+        """dive.json says the stack is alive (a restarted stack continues this dive within run.resume_max_age_s)."""
+        try:
+            self._dive_file.write(self.dive.id, run_epoch_offset_ns())
+        except OSError as exc:
+            log.warning("cannot write %s: %s", self._dive_file.path, exc)
 
     def _stop_all(self) -> None:
         """SIGTERM every worker, SIGKILL what is left after ``stop_timeout_s``."""
