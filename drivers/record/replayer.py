@@ -93,7 +93,8 @@ class Replayer:
             if spec.params:
                 template, concrete = spec.name.split("/"), name.split("/")
                 params = {t[1:-1]: c for t, c in zip(template, concrete) if t.startswith("{")}
-            pub = self._pubs[name] = self.bus.publisher(spec.name, **params)
+            # At max speed nothing paces the publisher: BLOCK so that every message arrives.
+            pub = self._pubs[name] = self.bus.publisher(spec.name, lossless=self.rate <= 0, **params)
         return pub
 
     def prepare(self) -> list[str]:

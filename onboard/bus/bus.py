@@ -29,13 +29,17 @@ import zenoh
 
 from onboard.bus import types as msgs
 from onboard.bus.session import open_session
-from onboard.bus.streams import KEY_ROOT, Stream, stream, stream_of_key
+from onboard.bus.streams import KEY_ROOT, PRIORITIES, Stream, stream, stream_of_key
 from onboard.clock import Clock, WallClock
 from onboard.config import OasisConfig, ZenohConfig
 
 log = logging.getLogger("oasis.bus")
 _SEQ = struct.Struct("<Q")
 _LOG_EVERY_S = 5.0
+
+
+_CONGESTION = {"drop": zenoh.CongestionControl.DROP, "block": zenoh.CongestionControl.BLOCK}
+_PRIORITY = {name: getattr(zenoh.Priority, name.upper()) for name in PRIORITIES}
 
 
 @dataclass
@@ -55,12 +59,14 @@ class StreamCounters:
 class Publisher:
     """Publishes typed messages of one stream."""
 
-    def __init__(self, bus: Bus, spec: Stream, key: str) -> None:
+    def __init__(self, bus: Bus, spec: Stream, key: str, *, lossless: bool = False) -> None:
         self.stream = spec
         self.key = key
         self._encoding = zenoh.Encoding.APPLICATION_CDR.with_schema(spec.msgtype)
+        congestion = "block" if lossless else spec.congestion
         self._pub = bus.session.declare_publisher(
-            key, encoding=self._encoding, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            key, encoding=self._encoding, congestion_control=_CONGESTION[congestion],
+            priority=_PRIORITY[spec.priority], express=spec.express)
         self._seq = 0
         self._lock = threading.Lock()
         self.published = 0
@@ -210,9 +216,14 @@ class Bus:
     def key(self, name: str, **params: str) -> str:
         return stream(name).key(self.vehicle, **params)
 
-    def publisher(self, name: str, **params: str) -> Publisher:
+    def publisher(self, name: str, *, lossless: bool = False, **params: str) -> Publisher:
+        """A publisher with the stream's congestion control, priority and express flag (streams.py).
+
+        ``lossless`` makes it BLOCK instead: for a consumer that must see every message and
+        no topside on the path (a max-speed replay into a recorder, a benchmark).
+        """
         spec = stream(name)
-        pub = Publisher(self, spec, spec.key(self.vehicle, **params))
+        pub = Publisher(self, spec, spec.key(self.vehicle, **params), lossless=lossless)
         with self._lock:
             self._entities.append(pub)
         return pub

@@ -25,6 +25,13 @@ class Stream:
     rate_hz: nominal publish rate; 0 means "on change".
     producer: component that publishes it.
     description: what it carries, with frame and units.
+    congestion: ``drop`` or ``block`` when a link's transmit queue is full. Everything a topside
+      may subscribe to is ``drop``: with ``block`` one stalled subscriber stalls the publisher
+      (and a router's dispatch to every other subscriber), then the link is closed
+      (security-ecosystem.md 3). Lossless paths (max-speed replay) ask for ``block`` explicitly.
+    priority: Zenoh priority (``real_time`` .. ``background``); each has its own transmit queue,
+      so bulky streams at ``data_low`` never queue ahead of control streams.
+    express: send at once instead of batching (lower latency, for small control messages).
     """
 
     name: str
@@ -32,6 +39,9 @@ class Stream:
     rate_hz: float
     producer: str
     description: str
+    congestion: str = "drop"
+    priority: str = "data"
+    express: bool = True
 
     @property
     def params(self) -> tuple[str, ...]:
@@ -60,42 +70,51 @@ class Stream:
         return re.match(pattern, stream_name) is not None
 
 
-def _s(name: str, msgtype: str, rate_hz: float, producer: str, description: str) -> Stream:
-    return Stream(name, msgtype, rate_hz, producer, description)
+CONGESTION = ("drop", "block")
+PRIORITIES = ("real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low", "background")
+BULKY = {"priority": "data_low", "express": False}  # images, pings, masks: droppable, batched, behind control
+CONTROL = {"priority": "interactive_high"}  # small navigation inputs
+
+
+def _s(name: str, msgtype: str, rate_hz: float, producer: str, description: str, **qos: object) -> Stream:
+    spec = Stream(name, msgtype, rate_hz, producer, description, **qos)  # type: ignore[arg-type]
+    if spec.congestion not in CONGESTION or spec.priority not in PRIORITIES:
+        raise ValueError(f"stream {name}: congestion {spec.congestion!r} / priority {spec.priority!r} unknown")
+    return spec
 
 
 _REGISTRY: tuple[Stream, ...] = (
     # drivers -------------------------------------------------------------------------------
     _s("camera/image", "sensor_msgs/msg/CompressedImage", 10.0, "driver_camera",
-       "JPEG frames as captured (distorted), stamp = capture time, frame camera"),
+       "JPEG frames as captured (distorted), stamp = capture time, frame camera", **BULKY),
     _s("camera/info", "sensor_msgs/msg/CameraInfo", 1.0, "driver_camera",
        "camera intrinsics and distortion (plumb_bob) from config, frame camera"),
     _s("sonar/ping", "oasis_msgs/msg/SonarPing", 10.0, "driver_oculus",
-       "multibeam ping: bearing table (rad, + starboard) and range-major intensity image, frame sonar"),
+       "multibeam ping: bearing table (rad, + starboard) and range-major intensity image, frame sonar", **BULKY),
     _s("dvl/velocity", "oasis_msgs/msg/DvlVelocity", 10.0, "driver_dvl",
-       "bottom-track velocity m/s with covariance, validity and figure of merit, frame body (FRD)"),
+       "bottom-track velocity m/s with covariance, validity and figure of merit, frame body (FRD)", **CONTROL),
     _s("dvl/dead_reckoning", "geometry_msgs/msg/PoseWithCovarianceStamped", 5.0, "driver_dvl",
        "the DVL's own dead-reckoning pose (A50 position_local), frame dvl_odom"),
     _s("autopilot/imu", "sensor_msgs/msg/Imu", 100.0, "driver_ardusub",
-       "gyro rad/s and specific force m/s^2 in body FRD; orientation_covariance[0] = -1"),
+       "gyro rad/s and specific force m/s^2 in body FRD; orientation_covariance[0] = -1", **CONTROL),
     _s("autopilot/attitude", "geometry_msgs/msg/QuaternionStamped", 20.0, "driver_ardusub",
-       "autopilot attitude, body FRD relative to world NED"),
+       "autopilot attitude, body FRD relative to world NED", **CONTROL),
     _s("autopilot/pressure", "sensor_msgs/msg/FluidPressure", 10.0, "driver_ardusub",
-       "external (Bar30) absolute pressure in Pa"),
+       "external (Bar30) absolute pressure in Pa", **CONTROL),
     _s("nav/fix", "geometry_msgs/msg/PoseWithCovarianceStamped", 1.0, "driver_fix",
        "absolute position fixes (USBL / iLBL) in world NED; orientation covariance -1 (unknown)"),
     # navigation and perception ---------------------------------------------------------------
     _s("nav/odometry", "nav_msgs/msg/Odometry", 50.0, "ekf",
-       "EKF dead-reckoning: pose of body in world NED, twist in body FRD, with covariance"),
+       "EKF dead-reckoning: pose of body in world NED, twist in body FRD, with covariance", **CONTROL),
     _s("perception/objects", "oasis_msgs/msg/ObjectObservations", 2.0, "perception",
-       "objects discovered in a frame: masks, centroids (px), embeddings; stamp = image time"),
+       "objects discovered in a frame: masks, centroids (px), embeddings; stamp = image time", **BULKY),
     _s("perception/measurements", "oasis_msgs/msg/ObjectMeasurements", 2.0, "fusion",
        "opti-acoustic 3-D object measurements in body FRD with covariance"),
     # mapping and output ----------------------------------------------------------------------
     _s("map/landmarks", "oasis_msgs/msg/LandmarkMap", 0.0, "mapper",
-       "landmark map in world NED: positions, covariances, embeddings, semantic groups; on change"),
+       "landmark map in world NED: positions, covariances, embeddings, semantic groups; on change", **BULKY),
     _s("nav/corrected", "nav_msgs/msg/Odometry", 10.0, "mapper",
-       "landmark-corrected pose of body in world NED with covariance"),
+       "landmark-corrected pose of body in world NED with covariance", priority="real_time"),
     _s("autopilot/output", "oasis_msgs/msg/NavOutputStatus", 1.0, "autopilot_output",
        "state of the MAVLink position output to ArduSub"),
     _s("health/{component}", "oasis_msgs/msg/Health", 1.0, "every component",
@@ -106,7 +125,7 @@ _REGISTRY: tuple[Stream, ...] = (
     _s("sim/truth_objects", "oasis_msgs/msg/TruthObjects", 0.2, "sim",
        "ground-truth object list in world NED"),
     _s("sim/truth_masks", "oasis_msgs/msg/ObjectObservations", 10.0, "sim",
-       "ground-truth instance masks of each camera frame (truth_id, class), no embeddings"),
+       "ground-truth instance masks of each camera frame (truth_id, class), no embeddings", **BULKY),
 )
 
 STREAMS: dict[str, Stream] = {s.name: s for s in _REGISTRY}

@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
         # 1. record
         path = tmp / "bench.mcap"
         rec = Recorder(a, path).start()
-        pub_p, pub_i = b.publisher("sonar/ping"), b.publisher("autopilot/imu")
+        # Max-speed publishing into the recorder: BLOCK, so that the count measures the recorder, not DROP.
+        pub_p, pub_i = b.publisher("sonar/ping", lossless=True), b.publisher("autopilot/imu", lossless=True)
         while "autopilot/imu" not in rec.stats:
             pub_i.put(_imu(t0))
             time.sleep(0.05)
