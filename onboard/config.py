@@ -504,6 +504,18 @@ class MonitorConfig:
 
 
 @dataclass
+class RangefinderConfig:
+    distance_sensor: str = opt("auto", "send the DVL altitude to ArduSub as DISTANCE_SENSOR (shown in QGroundControl/Cockpit; "
+                               "needs RNGFND1_TYPE = 10): on, off, or auto = on unless the Water Linked DVL extension "
+                               "answers at wl_extension_url (it sends its own)", choices=("auto", "on", "off"))
+    rate_hz: float = opt(5.0, "most DISTANCE_SENSOR messages per second (one per valid DVL altitude, thinned)", "Hz", min=0.1, max=50)
+    min_distance_m: float = opt(0.05, "altitudes at or below this are not sent (no bottom lock); also the message's min_distance", "m", min=0.0)
+    max_distance_m: float = opt(50.0, "the message's max_distance (A50: 50 m); larger altitudes are not sent", "m", min=0.1, max=655)
+    wl_extension_url: str = opt("http://127.0.0.1:9001/register_service", "where the BlueOS Water Linked DVL extension "
+                                "answers (checked once at start in auto mode)")
+
+
+@dataclass
 class WebConfig:
     enabled: bool = opt(False, "serve the vehicle's web page (BlueOS sidebar): `oasis run` then starts the unit `web`")
     host: str = opt("0.0.0.0", "interface the web page binds; BlueOS finds pages only on 0.0.0.0. The page is read-only: "
@@ -537,6 +549,7 @@ class OasisConfig:
     eval: EvalConfig = section(EvalConfig, "evaluation against ground truth (oasis eval, oasis demo)")
     run: RunConfig = section(RunConfig, "the onboard stack of `oasis run`: units, processes, supervision")
     monitor: MonitorConfig = section(MonitorConfig, "topside `oasis monitor`: vehicle endpoint, dashboard, Foxglove")
+    rangefinder: RangefinderConfig = section(RangefinderConfig, "DVL altitude to ArduSub as DISTANCE_SENSOR")
     web: WebConfig = section(WebConfig, "the vehicle's web page (BlueOS extension page): health, output, map, camera")
 
 

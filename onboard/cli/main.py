@@ -30,6 +30,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("service", "onboard.cli.service_cmd"),
     ("security", "onboard.cli.security_cmd"),
     ("monitor", "onboard.cli.monitor_cmd"),
+    ("autopilot", "onboard.cli.autopilot_cmd"),
     ("bench", "onboard.cli.bench_cmd"),
     ("models", "onboard.cli.models_cmd"),
     ("eval", "onboard.cli.eval_cmd"),

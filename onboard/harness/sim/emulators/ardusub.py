@@ -10,7 +10,8 @@ COMMAND_ACKs. Accepts and logs what a companion sends: VISION_POSITION_ESTIMATE,
 GLOBAL_VISION_POSITION_ESTIMATE, ODOMETRY (accepted only with frame_id MAV_FRAME_LOCAL_FRD and
 child_frame_id MAV_FRAME_BODY_FRD, as ArduPilot does), VISION_POSITION_DELTA,
 VISION_SPEED_ESTIMATE, SET_GPS_GLOBAL_ORIGIN (answered with GPS_GLOBAL_ORIGIN), STATUSTEXT,
-HEARTBEAT. Counters and the last message of every type are readable from Python.
+HEARTBEAT, DISTANCE_SENSOR. Holds a table of ArduSub parameters (:data:`DEFAULT_PARAMS`) served by
+PARAM_REQUEST_READ / PARAM_REQUEST_LIST / PARAM_SET (answered with PARAM_VALUE). Counters and the last message of every type are readable from Python.
 
 The default transport is ``udpout:127.0.0.1:14770``: the emulator plays mavlink-router sending to
 the companion's ``udpin:127.0.0.1:14770`` (the config default); ``tcpin:HOST:PORT`` serves TCP.
@@ -94,10 +95,20 @@ STREAM_GROUPS = {
     ML.MAV_DATA_STREAM_EXTRA2: (ML.MAVLINK_MSG_ID_VFR_HUD,),
     ML.MAV_DATA_STREAM_EXTRA3: (ML.MAVLINK_MSG_ID_SYSTEM_TIME,),
 }
+# ArduSub parameters the emulator holds (name -> (value, MAV_PARAM_TYPE)): a stock ArduSub 4.5 without
+# external navigation configured (AP_Int8 = 2, AP_Int16 = 4, AP_Float = 9). PARAM_REQUEST_READ,
+# PARAM_REQUEST_LIST and PARAM_SET work on them; an unknown name gets no answer, as on ArduPilot.
+DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
+    "AHRS_EKF_TYPE": (3, 2), "EK2_ENABLE": (0, 2), "EK3_ENABLE": (1, 2), "VISO_TYPE": (0, 2),
+    "VISO_DELAY_MS": (10, 4), "VISO_POS_M_NSE": (0.2, 9), "VISO_YAW_M_NSE": (0.2, 9),
+    "EK3_SRC1_POSXY": (3, 2), "EK3_SRC1_VELXY": (3, 2), "EK3_SRC1_POSZ": (1, 2), "EK3_SRC1_VELZ": (0, 2),
+    "EK3_SRC1_YAW": (1, 2), "EK3_VIS_VERR_MIN": (0.1, 9), "EK3_VIS_VERR_MAX": (0.9, 9), "GPS1_TYPE": (0, 2),
+    "RNGFND1_TYPE": (0, 2), "SYSID_THISMAV": (1, 4),
+}
 VISION_TYPES = ("VISION_POSITION_ESTIMATE", "GLOBAL_VISION_POSITION_ESTIMATE", "ODOMETRY")
 LOGGED_TYPES = VISION_TYPES + ("VISION_POSITION_DELTA", "VISION_SPEED_ESTIMATE", "SET_GPS_GLOBAL_ORIGIN",
                                "STATUSTEXT", "HEARTBEAT", "SYSTEM_TIME", "TIMESYNC", "COMMAND_LONG",
-                               "REQUEST_DATA_STREAM", "GPS_INPUT")
+                               "REQUEST_DATA_STREAM", "GPS_INPUT", "DISTANCE_SENSOR", "PARAM_SET")
 
 
 @dataclass
@@ -118,7 +129,7 @@ class ArduSubEmulator(Emulator):
 
     def __init__(self, sim: Simulation, clock: SimClock, *, endpoint: str = "udpout:127.0.0.1:14770",
                  system_id: int = 1, component_id: int = 1, firmware: tuple[int, int, int] = (4, 5, 1),
-                 boot_offset_s: float = 30.0) -> None:
+                 boot_offset_s: float = 30.0, params: dict[str, float] | None = None) -> None:
         super().__init__()
         self.sim = sim
         self.clock = clock
@@ -138,6 +149,10 @@ class ArduSubEmulator(Emulator):
         self.intervals: dict[int, float | None] = dict(DEFAULT_INTERVALS)
         self._conn: Any = None
         self._ext_nav_announced = False
+        self.params: dict[str, tuple[float, int]] = dict(DEFAULT_PARAMS)
+        for name, value in (params or {}).items():
+            self.params[name] = (float(value), self.params.get(name, (0.0, 9))[1])
+        self.params_set: list[tuple[str, float]] = []   # PARAM_SETs applied, in order
 
     # --- Python access (for tests) --------------------------------------------------------------
 
@@ -273,11 +288,43 @@ class ArduSubEmulator(Emulator):
                 conn.mav.timesync_send(int((t + self.boot_offset_s) * 1e9), msg.ts1)
         elif kind == "COMMAND_LONG":
             self._command(conn, msg, t)
+        elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
+            self._param(conn, msg, kind)
         elif kind == "REQUEST_DATA_STREAM":
             ids = [m for g, ms in STREAM_GROUPS.items() if msg.req_stream_id in (g, ML.MAV_DATA_STREAM_ALL) for m in ms]
             rate = float(msg.req_message_rate)
             for mid in ids:
                 self.intervals[mid] = (1.0 / rate) if (msg.start_stop and rate > 0) else None
+
+    def _param_value(self, conn: Any, name: str) -> None:
+        names = list(self.params)
+        value, ptype = self.params[name]
+        conn.mav.param_value_send(name.encode("ascii"), float(value), ptype, len(names), names.index(name))
+        self.sent["PARAM_VALUE"] += 1
+
+    def _param(self, conn: Any, msg: Any, kind: str) -> None:
+        """The parameter protocol on :data:`DEFAULT_PARAMS` (answers PARAM_VALUE like ArduPilot)."""
+        if msg.target_system != self.system_id:
+            return
+        if kind == "PARAM_REQUEST_LIST":
+            for name in list(self.params):
+                self._param_value(conn, name)
+            return
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+        name = name.rstrip("\x00")
+        if kind == "PARAM_REQUEST_READ" and not name and 0 <= msg.param_index < len(self.params):
+            name = list(self.params)[msg.param_index]
+        if name not in self.params:
+            return
+        if kind == "PARAM_SET":
+            value = float(msg.param_value)
+            if not math.isfinite(value):
+                return
+            ptype = self.params[name][1]
+            self.params[name] = (value if ptype == 9 else float(int(round(value))), ptype)
+            with self._lock:
+                self.params_set.append((name, self.params[name][0]))
+        self._param_value(conn, name)
 
     def _accept(self, conn: Any, kind: str) -> None:
         with self._lock:
