@@ -45,6 +45,7 @@ class TelemetryPublisher:
         self.pressure_choice = ap.pressure_message
         self.published: Counter = Counter()
         self.rejected: Counter = Counter()     # implausible / unstamped samples per message type
+        self.absent: Counter = Counter()       # all-zero samples of an IMU the vehicle does not have (SCALED_IMU3)
         self.imu_ignored = 0                   # valid samples of a non-selected IMU message
         self.unsynced = 0                      # stamped with the arrival time (no clock offset yet)
         self.imu_source: str | None = None
@@ -92,7 +93,10 @@ class TelemetryPublisher:
             return
         sample = tm.imu_sample(msg, ap.raw_imu_accel_scale_mps2, ap.raw_imu_gyro_scale_rps)
         if sample is None:
-            self.rejected[kind] += 1
+            if tm.is_absent_imu(msg):
+                self.absent[kind] += 1      # an IMU the autopilot does not have (all zeros): not a failure
+            else:
+                self.rejected[kind] += 1
             return
         self._imu_seen[kind] = recv_ns
         if self.imu_choice == "auto":

@@ -144,6 +144,9 @@ class ArduSubLink:
         self._intervals_due = True
         self._last_reboot_count = 0
         self._lost_since_ns: int | None = None
+        self.session = 0                   # see :attr:`session`
+        self._clock_confirmed = False      # an autopilot clock stamp arrived since the session began
+        self._statustext_id = 0
         for msg_id, hz in self._default_intervals():
             self._intervals[msg_id] = hz
 
@@ -181,6 +184,37 @@ class ArduSubLink:
     def has_highres_imu(self) -> bool | None:
         """HIGHRES_IMU exists in ArduSub >= 4.5 builds (not 4.1); None until the version is known."""
         return self.has_odometry
+
+    def _new_session(self, why: str) -> None:
+        """The autopilot may not be the one we talked to (transport reopened, heartbeat back after a loss,
+        reboot): its clock must be confirmed again before anything stamped is sent (:meth:`output_blocker`)."""
+        self.session += 1
+        self._clock_confirmed = False
+        log.info("ardusub link session %d: %s", self.session, why)
+
+    def output_blocker(self, need_version: bool = False) -> str | None:
+        """Why a position must not be sent now, or None.
+
+        After every new :attr:`session` (the transport reopened, the heartbeat came back after a loss,
+        a reboot) nothing stamped may go out until a telemetry stamp of the autopilot's clock has arrived
+        in that session (a reboot shows there, and resets the clock offset) and the offset is known again;
+        with ``need_version`` (the output's ``auto`` message choice) also until AUTOPILOT_VERSION is known.
+        """
+        if self.state != CONNECTED:
+            return "no autopilot heartbeat"
+        if not self._clock_confirmed or self.timesync.offset_ns is None:
+            return "waiting for the autopilot clock"
+        if need_version and self.firmware is None:
+            return "waiting for the autopilot firmware version"
+        return None
+
+    def statustext(self, severity: int, text: str) -> bool:
+        """STATUSTEXT ``text``: one message when it fits 50 characters, else MAVLink 2 chunks (one ``id``,
+        ``chunk_seq`` 0..n, a NUL in the last) so a ground station reassembles it. True when all went out."""
+        with self._send_lock:
+            self._statustext_id = self._statustext_id % 0xFFFF + 1
+            msgs = mavmod.statustext_messages(severity, text, self._statustext_id)
+        return all([self.send(m) for m in msgs])
 
     def capability_names(self) -> list[str]:
         return mavmod.capability_names(self.capabilities or 0)
@@ -334,6 +368,8 @@ class ArduSubLink:
                 self.last_heartbeat_ns = recv_ns
                 if self.state != CONNECTED:
                     log.info("ardusub link %s (after %s)", CONNECTED, self.state)
+                    if self.state == LOST:
+                        self._new_session("autopilot heartbeat back after a loss")
                     self.state = CONNECTED
                     self._intervals_due = True
                     self._lost_since_ns = None
@@ -361,7 +397,9 @@ class ArduSubLink:
                 self.counters.autopilot_reboots += 1
                 self._intervals_due = True
                 self.firmware = None
+                self._new_session("autopilot clock went backwards: reboot")
                 log.warning("autopilot clock went backwards: reboot assumed, re-requesting streams")
+            self._clock_confirmed = True
 
     def _on_timesync(self, msg: Any, recv_ns: int) -> None:
         tc1, ts1 = int(msg.tc1), int(msg.ts1)
@@ -433,6 +471,7 @@ class ArduSubLink:
             self._conn = conn
         self.counters.opens += 1
         self._intervals_due = True
+        self._new_session(f"transport opened ({self.counters.opens})")
         log.info("ardusub link opened %s as %d/%d", self.config.endpoint,
                  self.config.source_system, self.config.source_component)
         return True

@@ -87,3 +87,29 @@ def capability_names(capabilities: int) -> list[str]:
             if isinstance(bit, int) and bit and capabilities & bit:
                 out.append(name[len("MAV_PROTOCOL_CAPABILITY_"):])
     return sorted(out)
+
+
+STATUSTEXT_LEN = 50           # characters in one STATUSTEXT.text
+STATUSTEXT_MAX_CHUNKS = 4     # longer texts are cut (with a "~") after this many chunks
+
+
+def statustext_messages(severity: int, text: str, text_id: int) -> list:
+    """STATUSTEXT message objects for ``text`` (ASCII, whitespace folded).
+
+    A text of at most 50 characters is one message with ``id = 0`` ("the only chunk", MAVLink
+    common.xml). A longer one is split into 50-character chunks sharing ``id = text_id`` (1..65535)
+    with ``chunk_seq`` 0, 1, ...; a receiver takes a NUL in the text as the last chunk, so a text
+    that fills its last chunk exactly gets one more, empty, chunk. At most
+    :data:`STATUSTEXT_MAX_CHUNKS` chunks.
+    """
+    flat = " ".join(str(text).split()).encode("ascii", "replace")
+    if len(flat) <= STATUSTEXT_LEN:
+        return [mavlink.MAVLink_statustext_message(int(severity), flat, 0, 0)]
+    limit = STATUSTEXT_LEN * STATUSTEXT_MAX_CHUNKS - 1
+    if len(flat) > limit:
+        flat = flat[: limit - 1] + b"~"
+    chunks = [flat[i:i + STATUSTEXT_LEN] for i in range(0, len(flat), STATUSTEXT_LEN)]
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    tid = (int(text_id) - 1) % 0xFFFF + 1
+    return [mavlink.MAVLink_statustext_message(int(severity), c, tid, seq) for seq, c in enumerate(chunks)]

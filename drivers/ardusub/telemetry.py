@@ -101,6 +101,16 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+def is_absent_imu(msg: object) -> bool:
+    """An IMU message whose accelerometer and gyro read exactly zero: the autopilot has no such IMU (ArduSub
+    sends SCALED_IMU3 filled with zeros without a third IMU). Not a measurement, and not a fault either."""
+    try:
+        values = [float(getattr(msg, k)) for k in ("xgyro", "ygyro", "zgyro", "xacc", "yacc", "zacc")]
+    except (AttributeError, TypeError, ValueError):
+        return False
+    return not any(values)
+
+
 def imu_sample(msg: object, raw_accel_scale: float = MG, raw_gyro_scale: float = MRAD) -> ImuSample | None:
     """The IMU measurement in a HIGHRES_IMU / RAW_IMU / SCALED_IMU* message, or None if implausible."""
     kind = msg.get_type()  # type: ignore[attr-defined]

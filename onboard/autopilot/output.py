@@ -72,11 +72,13 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from drivers.ardusub.mav import statustext_messages
 from onboard.bus import types as msgs
 from onboard.clock import Clock
 from onboard.config import OasisConfig
 from onboard.frames import RigidTransform, rot_from_quat, rpy_from_rot
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
+from onboard.state import CheckpointStore
 
 log = logging.getLogger("oasis.autopilot.output")
 
@@ -207,6 +209,10 @@ class AutopilotOutput:
         self._origin_seen = threading.Event()
         self._body_R_dvl = RigidTransform.from_config(config.frames.body_T_dvl).R
         self.tick_hz = max(self.cfg.rate_hz, 1.0)
+        self._session: int | None = None             # the sender's link session (reconnect / reboot detection)
+        self._origin_listening = False
+        self._store = CheckpointStore.for_component(config, self.name)
+        self.resume_note = self._restore(self._store.load_for_resume())
 
     # --- time -----------------------------------------------------------------------------------
 
@@ -253,8 +259,11 @@ class AutopilotOutput:
 
     def tick(self, now_ns: int) -> list[Output]:
         now = self._now(now_ns)
+        self._follow_session()
         self._heartbeat(now)
         self._origin(now)
+        if self._store.due():
+            self._store.save(self.checkpoint_state(), now)
         if self._latest is not None and now - self._latest["stamp"] > int(self.cfg.max_age_s * 1e9):
             self._set_health(False, f"stale: no corrected position for {(now - self._latest['stamp']) * 1e-9:.1f} s")
         out: list[Output] = []
@@ -333,6 +342,12 @@ class AutopilotOutput:
             self._suppress("disconnected: no autopilot heartbeat")
             self.state = DISCONNECTED
             return
+        self._follow_session()
+        blocker = self._link_blocker()
+        if blocker:
+            self._suppress(f"waiting: {blocker}")
+            self.state = DISCONNECTED
+            return
         self._set_health(True, "")
         self._send_position(sample, sigma)
 
@@ -383,6 +398,7 @@ class AutopilotOutput:
             self.sent_count += 1
             self._last_sent = s
             self.state = SENDING
+            self.last_reason = ""
         else:
             self._suppress("send failed")
             self.state = DISCONNECTED
@@ -408,14 +424,51 @@ class AutopilotOutput:
             self.last_reason = ""
         else:
             self.state = HOLDING
-            self._statustext(mavlink2.MAV_SEVERITY_WARNING, f"OASIS nav hold: {reason}")
+            self._statustext(mavlink2.MAV_SEVERITY_WARNING, f"OASIS hold: {reason}")   # fits 50 chars mostly
 
     def _statustext(self, severity: int, text: str) -> None:
-        raw = text.encode("ascii", "replace")[:50]
+        """STATUSTEXT, chunked (MAVLink 2 ``id``/``chunk_seq``) when longer than 50 characters."""
         if getattr(self.sender, "connected", True) is False:
             return
-        if self._send(mavlink2.MAVLink_statustext_message(severity, raw, 0, 0)):
+        self._statustext_id = getattr(self, "_statustext_id", 0) % 0xFFFF + 1
+        if all([self._send(m) for m in statustext_messages(severity, text, self._statustext_id)]):
             self.counters["statustext"] += 1
+
+    # --- link sessions and persistence ----------------------------------------------------------
+
+    def _link_blocker(self) -> str | None:
+        """Why the link cannot take a stamped message now (``output_blocker``: after a reconnect or reboot,
+        until the autopilot clock and, with ``message = auto``, the firmware version are known again)."""
+        check = getattr(self.sender, "output_blocker", None)
+        return check(self.cfg.message == "auto") if callable(check) else None
+
+    def _follow_session(self) -> None:
+        """A new link session (transport reopened, heartbeat back, autopilot reboot): pick the clock of
+        ``time_usec`` again at the next send and check the EKF origin again (a rebooted EKF3 has none)."""
+        session = getattr(self.sender, "session", None)
+        if not isinstance(session, int) or session == self._session:
+            return
+        first, self._session = self._session is None, session
+        if first:
+            return
+        self._usec_domain, self._usec_offset_ns = None, None
+        if self._origin_state != "off":
+            self._origin_state, self._origin_attempts = "start", 0
+            self._origin_seen.clear()
+            self.counters["origin_rechecks"] += 1
+
+    def checkpoint_state(self) -> dict:
+        """What a restarted output continues from: the MAVLink reset_counter and the declared-reset base."""
+        return {"reset_counter": int(self.reset_counter),
+                "declared_resets": -1 if self._declared_resets is None else int(self._declared_resets),
+                "reset_due_ns": -1 if self._reset_due_ns is None else int(self._reset_due_ns)}
+
+    def _restore(self, resume: Any) -> str:
+        state = resume.state
+        if state is None:
+            if self._store.enabled:
+                log.info("autopilot_output: %s", resume.reason)
+            return resume.reason
 
     # --- velocity delta -------------------------------------------------------------------------
 
@@ -445,7 +498,7 @@ class AutopilotOutput:
         if not _finite32(pos_delta + ang_delta + [confidence]):
             self.counters["dvl_invalid"] += 1
             return
-        if getattr(self.sender, "connected", True) is False:
+        if getattr(self.sender, "connected", True) is False or self._link_blocker():
             return
         m = mavlink2.MAVLink_vision_position_delta_message(self._usec(stamp), int(round(dt * 1e6)), ang_delta, pos_delta, confidence)
         if self._send(m):
@@ -469,12 +522,14 @@ class AutopilotOutput:
         st = self._origin_state
         if st in ("off", "done"):
             return
-        if getattr(self.sender, "connected", True) is False:
+        if getattr(self.sender, "connected", True) is False or self._link_blocker():
             return
         can_ask = callable(getattr(self.sender, "on", None)) and callable(getattr(self.sender, "command", None))
         if st == "start":
             if can_ask:
-                self.sender.on("GPS_GLOBAL_ORIGIN", lambda _m, _t: self._origin_seen.set())
+                if not self._origin_listening:
+                    self._origin_listening = True
+                    self.sender.on("GPS_GLOBAL_ORIGIN", lambda _m, _t: self._origin_seen.set())
                 self.sender.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
                 self._origin_state, self._origin_asked_ns = "asked", now
             else:

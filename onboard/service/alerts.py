@@ -34,6 +34,7 @@ log = logging.getLogger("oasis.alerts")
 # MAV_SEVERITY
 SEVERITY_CRITICAL, SEVERITY_ERROR, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 3, 4, 5, 6
 STATUSTEXT_LEN = 50
+DELIVERY_MARGIN_NS = 500_000_000   # a heartbeat this long after a send confirms the link carried it
 
 # health name -> (what the pilot calls it, announce degraded/error states too)
 WATCHED: dict[str, tuple[str, bool]] = {
@@ -172,6 +173,9 @@ class HealthAlerts:
         self.dropped = 0
         self.last_text = ""
         self._link: Any = None
+        # sent over the link but not yet known delivered: (link session, run-clock ns at send, severity, text)
+        self._unconfirmed: list[tuple[int, int, int, str]] = []
+        self.resent = 0
         if send is None:
             from drivers.ardusub.link import acquire
             from onboard.clock import WallClock
@@ -181,7 +185,40 @@ class HealthAlerts:
         self._send = send
 
     def _send_statustext(self, severity: int, text: str) -> bool:
-        return bool(self._link.send("statustext", severity, text.encode("ascii")))
+        link = self._link
+        if link.state == "lost":
+            return False       # the autopilot is gone: keep it queued
+        session, sent_ns, connected = link.session, link.clock.now_ns(), link.state == "connected"
+        if not link.statustext(severity, text):
+            return False
+        if connected:          # (no autopilot heard yet: nothing could ever confirm it)
+            self._unconfirmed.append((session, sent_ns, severity, text))
+        return True
+
+    def _check_delivery(self) -> None:
+        """An alert counts as delivered once an autopilot heartbeat arrived, in the same link session, at
+        least ``DELIVERY_MARGIN_NS`` after it was sent. A send into a TCP connection the autopilot already
+        closed succeeds locally and is lost: such an alert sees the session end (transport reopened,
+        heartbeat lost) first, and goes back to the head of the queue to be sent again."""
+        link = self._link
+        if link is None or not self._unconfirmed:
+            return
+        keep, again = [], []
+        for item in self._unconfirmed:
+            session, sent_ns, severity, text = item
+            if session != link.session or link.state != "connected":
+                again.append((severity, text))
+            elif (link.last_heartbeat_ns or 0) >= sent_ns + DELIVERY_MARGIN_NS:
+                continue
+            else:
+                keep.append(item)
+        self._unconfirmed = keep
+        for item in reversed(again):
+            self._pending.appendleft(item)
+        if again:
+            self.resent += len(again)
+            self.sent -= len(again)
+            log.warning("%d pilot alert(s) sent before the link dropped: queued again", len(again))
 
     def _queue(self, items: list[tuple[int, str]]) -> None:
         for item in items:
@@ -194,6 +231,7 @@ class HealthAlerts:
         """Send what is due. An alert the link cannot take (still opening, or down) stays at the
         head of the queue and is retried at the next tick; the backlog bound drops the oldest."""
         now = self.clock()
+        self._check_delivery()
         while self._pending and now - self._last_sent >= self.min_interval_s:
             severity, text = self._pending[0]
             self._last_sent = now

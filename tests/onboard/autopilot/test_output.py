@@ -265,6 +265,10 @@ def test_through_the_ardusub_link(link):
     st.pack(boot)
     ap.ingest(st, T0 + 5_000_000)
     assert ap.connected and ap.timesync.offset_ns is not None
+    assert ap.output_blocker(True) == "waiting for the autopilot firmware version"   # auto: ODOMETRY or VPE?
+    ver = boot.autopilot_version_encode(0, (4 << 24) | (1 << 16) | 255, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+    ver.pack(boot)
+    ap.ingest(ver, T0 + 6_000_000)                                     # ArduSub 4.1: VISION_POSITION_ESTIMATE
     out.tick(T0 + 10_000_000)                                          # asks for the origin
     clock.set(T0 + 100_000_000)
     out.handle("nav/corrected", _corrected(T0 + 100_000_000))

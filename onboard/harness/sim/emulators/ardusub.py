@@ -33,6 +33,7 @@ import numpy as np
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from onboard.frames import quat_from_rot  # noqa: E402
 from onboard.harness.sim.core import Simulation  # noqa: E402
 from onboard.harness.sim.emulators.base import Emulator, SimClock  # noqa: E402
 from onboard.harness.sim.nav_sensors import GRAVITY, AttitudeModel, ImuModel, PressureModel  # noqa: E402
@@ -207,6 +208,21 @@ class ArduSubEmulator(Emulator):
                 pass
 
     # --- time -------------------------------------------------------------------------------------
+
+    def reboot(self, down_s: float = 0.0) -> None:
+        """A power cycle of the autopilot: the link drops, the boot clock starts again near 0, the EKF origin
+        is gone and the message intervals are back to their defaults (a SCALED_IMU3 stream is kept)."""
+        self.stop()
+        if down_s > 0:
+            time.sleep(down_s)
+        self.boot_offset_s = 0.5 - self.clock.now_s()    # the boot clock reads 0.5 s when it is back
+        self.origin = None
+        imu3 = self.intervals.get(ML.MAVLINK_MSG_ID_SCALED_IMU3)
+        self.intervals = dict(DEFAULT_INTERVALS)
+        if imu3:
+            self.intervals[ML.MAVLINK_MSG_ID_SCALED_IMU3] = imu3
+        self.boots = getattr(self, "boots", 1) + 1
+        self.start()
 
     def boot_ms(self, t_s: float) -> int:
         return int((t_s + self.boot_offset_s) * 1000) & 0xFFFFFFFF
@@ -387,8 +403,6 @@ class ArduSubEmulator(Emulator):
             if mid == ML.MAVLINK_MSG_ID_ATTITUDE:
                 mav.attitude_send(ms, *(float(x) for x in rpy[i]), *(float(x) for x in w))
             else:
-                from onboard.frames import quat_from_rot
-
                 q = quat_from_rot(R[i])
                 mav.attitude_quaternion_send(ms, *(float(x) for x in q), *(float(x) for x in w))
         elif mid in (ML.MAVLINK_MSG_ID_RAW_IMU, ML.MAVLINK_MSG_ID_SCALED_IMU2, ML.MAVLINK_MSG_ID_HIGHRES_IMU):
@@ -405,6 +419,9 @@ class ArduSubEmulator(Emulator):
             else:
                 mav.highres_imu_send(int((ts + self.boot_offset_s) * 1e6), *(float(x) for x in a), *(float(x) for x in g),
                                      0.22, 0.02, 0.41, float(p_pa[i]) / 100.0, 0.0, 0.0, 26.0, 0x1FFF)
+        elif mid == ML.MAVLINK_MSG_ID_SCALED_IMU3:
+            # a vehicle without a third IMU (set intervals[SCALED_IMU3] to stream it): ArduSub sends zeros
+            mav.scaled_imu3_send(ms, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         elif mid == ML.MAVLINK_MSG_ID_SCALED_PRESSURE:
             mav.scaled_pressure_send(ms, 1013.25 + 2.0, 0.0, 3050)
         elif mid == ML.MAVLINK_MSG_ID_SCALED_PRESSURE2:
