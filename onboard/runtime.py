@@ -36,6 +36,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from onboard.bus import types as msgs
+from onboard.bus.lockstep import LockstepAgent
+from onboard.bus.streams import STREAMS
 from onboard.bus.streams import stream as lookup_stream
 
 log = logging.getLogger("oasis.runtime")
@@ -101,8 +103,6 @@ class HealthTracker:
 
 def _resolve(stream_name: str) -> str:
     """Registry name of a concrete stream name (``health/mapper`` -> ``health/{component}``)."""
-    from onboard.bus.streams import STREAMS
-
     if stream_name in STREAMS:
         return stream_name
     for s in STREAMS.values():
@@ -133,8 +133,6 @@ class BusNode:
         self._subs = [self._subscribe(s) for s in component.inputs]
         self._lockstep: Any = None
         if lockstep:
-            from onboard.bus.lockstep import LockstepAgent
-
             self._next_tick_ns: int | None = None
             self._next_health_ns: int | None = None
             self._lockstep = LockstepAgent(bus, component.name, tuple(component.inputs), self._enqueue_for(_CLOCK_ITEM))

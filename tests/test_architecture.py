@@ -12,9 +12,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import importlinter  # noqa: F401  (dev extra: the check must run, not skip)
 import pytest
-
-pytest.importorskip("importlinter", reason="import-linter (dev extra) not installed")
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 LINT = "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"

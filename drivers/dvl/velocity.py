@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from onboard.bus import types as msgs
 from onboard.frames import quat_from_rpy
 
 
@@ -60,8 +61,6 @@ def body_velocity(sol: Solution, body_R_dvl: np.ndarray, *, default_sigma_mps: f
 def dvl_velocity_msg(sol: Solution, stamp_ns: int, source: str, body_R_dvl: np.ndarray, *,
                      default_sigma_mps: float, lost_sigma_mps: float) -> Any:
     """The bus ``DvlVelocity`` (frame_id "body")."""
-    from onboard.bus import types as msgs
-
     v, c, valid = body_velocity(sol, body_R_dvl, default_sigma_mps=default_sigma_mps, lost_sigma_mps=lost_sigma_mps)
     fom = sol.fom_mps if valid and math.isfinite(sol.fom_mps) and sol.fom_mps >= 0 else -1.0
     alt = sol.altitude_m if valid and math.isfinite(sol.altitude_m) and sol.altitude_m >= 0 else -1.0
@@ -79,8 +78,6 @@ def dead_reckoning_msg(x: float, y: float, z: float, roll_deg: float, pitch_deg:
     gives one figure for all axes), -1 on the rotation diagonal (unknown: the device states
     none).
     """
-    from onboard.bus import types as msgs
-
     q = quat_from_rpy(math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg))
     var = std_m**2 if math.isfinite(std_m) and std_m >= 0 else -1.0
     cov = np.zeros(36)

@@ -681,7 +681,7 @@ def to_sonar_ping(ping: SimplePing, stamp_ns: int, model: str = "", frame_id: st
     an unknown model gets the bearing-table span horizontally and NaN vertically.
     Samples wider than 16 bits are published as 4-byte little-endian words.
     """
-    from onboard.bus import types as msgs
+    from onboard.bus import types as msgs  # the codec itself needs no bus (~0.6 s import)
 
     geo = geometry(model, ping.fire.master_mode) if model else None
     if geo is not None:

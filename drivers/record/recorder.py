@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from onboard.bus import types as msgs
-from onboard.bus.recording import RecordingWriter
+from onboard.bus.recording import RecordingReader, RecordingWriter
 from onboard.bus.streams import KEY_ROOT, Stream, stream_of_key
 
 log = logging.getLogger("oasis.record")
@@ -264,8 +264,6 @@ def recover(broken: str | Path, out: str | Path) -> tuple[int, str]:
 
 def iter_payloads(path: str | Path) -> Iterator[tuple[str, bytes]]:
     """(stream, payload) in file order; for tests and tools."""
-    from onboard.bus.recording import RecordingReader
-
     with RecordingReader(path) as r:
         for m in r.messages():
             yield m.stream, m.payload

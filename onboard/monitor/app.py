@@ -22,6 +22,7 @@ from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.monitor.dashboard import DashboardInput, Screen, render
 from onboard.monitor.link import VehicleLink, topside_zenoh
+from onboard.monitor.recorder import TopsideRecorder
 from onboard.monitor.state import MonitorState, StreamTable
 
 log = logging.getLogger("oasis.monitor")
@@ -80,7 +81,7 @@ class MonitorApp:
         self.render_failures = 0
         self.bridge: Any = None
         if foxglove:
-            from onboard.monitor.foxglove_bridge import FoxgloveBridge
+            from onboard.monitor.foxglove_bridge import FoxgloveBridge  # optional extra (foxglove-sdk)
 
             host = foxglove_host or config.monitor.foxglove_host
             port = config.monitor.foxglove_port if foxglove_port is None else foxglove_port
@@ -88,8 +89,6 @@ class MonitorApp:
         self.recorder: Any = None
         zcfg = topside_zenoh(config, connect=connect, mode=mode)
         if record:
-            from onboard.monitor.recorder import TopsideRecorder
-
             self.recorder = TopsideRecorder(record, vehicle=config.vehicle.id, endpoint=", ".join(zcfg.connect))
         self.link = VehicleLink(config, zcfg, self._on_sample)
         self._decoder = threading.Thread(target=self._decode_loop, name="oasis-monitor-decode", daemon=True)

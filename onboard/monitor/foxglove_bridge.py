@@ -39,6 +39,8 @@ import numpy as np
 
 from onboard.bus import types as msgs
 from onboard.frames import RigidTransform, quat_from_rot
+from onboard.monitor.overlay import PALETTE_BGR, draw_overlay, label, mask_outlines
+from onboard.monitor.sonar_fan import encode_jpeg, fan_image
 
 log = logging.getLogger("oasis.monitor.foxglove")
 
@@ -222,9 +224,6 @@ class FoxgloveBridge:
         from foxglove.messages import (Color, ImageAnnotations, Point2, PointsAnnotation, PointsAnnotationType,
                                        TextAnnotation)
 
-        from onboard.monitor.overlay import PALETTE_BGR, draw_overlay, label, mask_outlines
-        from onboard.monitor.sonar_fan import encode_jpeg
-
         w, h = int(msg.image_width), int(msg.image_height)
         ts = self._ts(stamp_ns)
         points, texts = [], []
@@ -253,8 +252,6 @@ class FoxgloveBridge:
 
     def _sonar(self, msg: Any, stamp_ns: int) -> None:
         from foxglove.messages import CompressedImage
-
-        from onboard.monitor.sonar_fan import encode_jpeg, fan_image
 
         self.fan.log(CompressedImage(timestamp=self._ts(stamp_ns), frame_id="sonar", data=encode_jpeg(fan_image(msg)),
                                      format="jpeg"), log_time=stamp_ns)

@@ -74,7 +74,7 @@ class VehicleLink:
     def _open(self) -> bool:
         import zenoh
 
-        from onboard.bus import Bus
+        from onboard.bus import Bus  # zenoh loads here, in the link thread: the screen is up before
         from onboard.bus.session import open_session
 
         try:

@@ -21,6 +21,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from onboard.perception.model_setup import resolve_model_path
+
 log = logging.getLogger("oasis.perception.backbone")
 
 
@@ -94,8 +96,6 @@ class DinoBackbone:
     @classmethod
     def from_config(cls, cfg: Any) -> DinoBackbone:
         """From a ``PerceptionConfig`` (model path relative to the project root)."""
-        from onboard.perception.model_setup import resolve_model_path
-
         return cls(resolve_model_path(cfg.model), input_size=(cfg.input_width, cfg.input_height), threads=cfg.threads)
 
     def preprocess(self, image_bgr: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:

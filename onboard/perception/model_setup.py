@@ -220,7 +220,7 @@ def derive_model(source: Any, *, with_saliency: bool) -> Any:
     import onnx
     from onnx import TensorProto, helper
 
-    from onboard.perception import onnx_graph as og
+    from onboard.perception import onnx_graph as og  # onnx (~1.5 s import) only to derive models
 
     g = source.graph
     targets = [TOKENS_TENSOR, KEYS_TENSOR, RESIDUAL_TENSOR] + ([SALIENCY_LOGITS_TENSOR] if with_saliency else [])

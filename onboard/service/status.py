@@ -15,6 +15,8 @@ from typing import Any
 
 from onboard.config import OasisConfig, ZenohConfig
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED
+from onboard.service.registry import UnitError, plan
+from onboard.service.supervisor import router_endpoint
 
 STATE_NAMES = {HEALTH_OK: "OK", HEALTH_DEGRADED: "DEGRADED", HEALTH_ERROR: "ERROR",
                HEALTH_STARTING: "STARTING", HEALTH_STOPPED: "STOPPED"}
@@ -37,8 +39,6 @@ class HealthSnapshot:
 
 def status_zenoh(config: OasisConfig, connect: list[str] | None = None) -> ZenohConfig:
     """A client session to the vehicle: explicit endpoints, else the local supervisor's router."""
-    from onboard.service.supervisor import router_endpoint
-
     if connect:
         endpoints = list(connect)
     elif config.run.bus == "router":
@@ -75,8 +75,6 @@ def collect(bus: Any, duration_s: float) -> HealthSnapshot:
 
 def expected_units(config: OasisConfig) -> list[str]:
     """Health names the configured stack should publish (plus the supervisor)."""
-    from onboard.service.registry import UnitError, plan
-
     try:
         names = [u.health_name for u in plan(config).units]
     except UnitError:

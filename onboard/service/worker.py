@@ -19,7 +19,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from onboard.bus import Bus
+from onboard.bus.lockstep import follow_replay_clock
+from onboard.clock import ManualClock
 from onboard.config import OasisConfig, ZenohConfig
+from onboard.runtime import BusNode
 from onboard.service.registry import COMPONENT, DRIVER, UnitError, UnitSpec
 
 log = logging.getLogger("oasis.worker")
@@ -88,8 +92,6 @@ class Worker:
         return [(u, u.load()) for u in self.units]
 
     def _start_components(self, loaded: list[tuple[UnitSpec, Any]]) -> None:
-        from onboard.runtime import BusNode
-
         run = self.config.run
         for spec, factory in loaded:
             if spec.kind != COMPONENT:
@@ -144,8 +146,6 @@ class Worker:
     def run(self, stop: threading.Event, on_started: Callable[[Worker], None] | None = None,
             on_poll: Callable[[Worker], None] | None = None, poll_s: float = 0.2) -> int:
         """Start everything, wait for ``stop`` (or a failure), shut down. Returns the exit code."""
-        from onboard.bus import Bus
-
         try:
             loaded = self.load()
         except UnitError as exc:
@@ -155,8 +155,6 @@ class Worker:
         code = EXIT_OK
         clock = None
         if self.config.run.clock == "replay":
-            from onboard.clock import ManualClock
-
             clock = ManualClock()
         try:
             self.bus = Bus.open(self.config, clock, zenoh_cfg=self.zenoh_cfg)
@@ -165,8 +163,6 @@ class Worker:
             log.error("%s", self.exit_reason)
             return EXIT_FAILED
         if clock is not None:
-            from onboard.bus.lockstep import follow_replay_clock
-
             follow_replay_clock(self.bus, clock)
         try:
             try:

@@ -23,7 +23,7 @@ PROJECT_ROOT = Path(__file__).resolve().parents[3]
 
 def _sim() -> tuple[Any, Any]:
     try:
-        from onboard.harness.sim import offline, scenario
+        from onboard.harness.sim import offline, scenario  # a missing simulator is a MissingComponent, not a crash
     except ImportError as exc:
         raise MissingComponent(f"the simulator is not available: cannot import onboard.harness.sim.offline / "
                                f"onboard.harness.sim.scenario ({exc.__class__.__name__}: {exc})") from exc

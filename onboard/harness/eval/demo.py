@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 
 from drivers.oculus.protocol import PING_RATE_HZ
+from onboard import config as cfgmod
+from onboard.bus import Bus
 from onboard.config import (
     OasisConfig,
     ZenohConfig,
@@ -41,8 +43,9 @@ from onboard.config import (
 from onboard.harness.eval import report
 from onboard.harness.eval.collect import Collector, LandmarkArrays
 from onboard.harness.eval.dataset import lap_indices
-from onboard.harness.eval.metrics import Trajectory
+from onboard.harness.eval.metrics import Trajectory, umeyama_se3
 from onboard.harness.eval.score import MethodScore, score_method
+from onboard.service import registry
 
 HEALTH_NAMES = {0: "OK", 1: "DEGRADED", 2: "ERROR", 3: "STARTING", 4: "STOPPED"}
 # longest perception latency (s) the demo's fusion pairing and supervisor tolerate on a shared 2-core computer
@@ -96,8 +99,6 @@ class DemoPorts:
 
 def demo_config(scenario: Any, ports: DemoPorts, opts: DemoOptions) -> OasisConfig:
     """The onboard configuration of the demo: the scenario's sensors, the emulators' loopback ports."""
-    from onboard import config as cfgmod
-
     base = cfgmod.load(opts.config_file) if opts.config_file else OasisConfig()
     cfg = scenario.oasis_config(base)
     overrides = [
@@ -206,8 +207,6 @@ class AutopilotLog:
             self.rows.append((rec.sim_time_s, p, np.asarray(truth, dtype=float)))
 
     def ape(self) -> dict | None:
-        from onboard.harness.eval.metrics import umeyama_se3
-
         rows = [r for r in sorted(self.rows, key=lambda r: r[0]) if np.all(np.isfinite(r[1]))]
         if len(rows) < 3:
             return None
@@ -235,8 +234,6 @@ def _wait_port(port: int, timeout_s: float, proc: subprocess.Popen | None) -> bo
 
 
 def _missing_units(cfg: OasisConfig) -> dict[str, str]:
-    from onboard.service import registry
-
     try:
         return registry.plan(cfg).missing()
     except registry.UnitError as exc:
@@ -278,7 +275,7 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
     Ctrl-C, which ends the dive early and still scores it, and on SIGTERM)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     try:
-        from onboard.harness.sim.runner import Ports, SimulationRunner
+        from onboard.harness.sim.runner import Ports, SimulationRunner  # as in dataset._sim: a clear DemoFailed
         from onboard.harness.sim.scenario import load_scenario
     except ImportError as exc:
         log(f"[demo] FAILED: the simulator is not available: {exc}")
@@ -318,7 +315,6 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
             code = proc.poll()
             why = f"exited with code {code}" if code is not None else f"did not open its bus in {opts.startup_timeout_s:g} s"
             raise DemoFailed(f"the onboard stack {why}; see {stack_log_path}{_log_tail(stack_log_path)}")
-        from onboard.bus import Bus
 
         bus = Bus.open(cfg, zenoh_cfg=ZenohConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{ports.router}"],
                                                   multicast_scouting=False, gossip_scouting=False, shared_memory=False))
@@ -496,7 +492,7 @@ def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, 
     figures = []
     if opts.figures and len(truth) > 1:
         try:
-            from onboard.harness.eval import plots
+            from onboard.harness.eval import plots  # matplotlib: optional extra (plots)
 
             if plots.available():
                 fig = opts.out / "figures"

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from onboard.frames import quat_from_rot
+
 # --- trajectories ---------------------------------------------------------------------------
 
 
@@ -118,8 +120,6 @@ def rot_from_quats(q: np.ndarray) -> np.ndarray:
 
 def quats_from_rot(R: np.ndarray) -> np.ndarray:
     """(N, 4) quaternions (w, x, y, z), w >= 0, from (N, 3, 3) rotation matrices."""
-    from onboard.frames import quat_from_rot
-
     R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
     return np.array([quat_from_rot(r) for r in R]).reshape(-1, 4)
 

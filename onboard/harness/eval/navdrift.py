@@ -32,13 +32,15 @@ from typing import Any
 
 import numpy as np
 
+from onboard.config import OasisConfig
+from onboard.frames import rot_from_quat
 from onboard.harness.sim.offline import _Events, nav_generators
 from onboard.harness.sim.scenario import Scenario, load_scenario
 from onboard.harness.sim.trajectory import Trajectory
 from onboard.harness.sim.world import World
-from onboard.config import OasisConfig
-from onboard.frames import rot_from_quat
 from onboard.harness.synthetic.mapping import ape_rmse
+from onboard.nav.ekf import EkfComponent
+from onboard.runtime import LockstepPipeline
 
 
 @dataclass
@@ -73,9 +75,6 @@ def odometry_drift(sc: Scenario, config: OasisConfig | None = None) -> DriftResu
 
     ``config`` replaces ``sc.oasis_config()`` (to try EKF settings against the same dive).
     """
-    from onboard.nav.ekf import EkfComponent
-    from onboard.runtime import LockstepPipeline
-
     traj = Trajectory(sc)
     ekf = EkfComponent(config if config is not None else sc.oasis_config())
     stamps: list[int] = []

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from onboard import __version__
+from onboard import config as cfgmod
 from onboard.bus.recording import RecordingReader
 from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
 from onboard.harness.eval import dataset, pipeline, report, results_doc
@@ -128,8 +129,6 @@ class Logger:
 
 def base_config(dive: dataset.Dive, opts: EvalOptions) -> OasisConfig:
     """The scenario's matching configuration (on the user's file, if any), then ``--set`` overrides."""
-    from onboard import config as cfgmod
-
     base = cfgmod.load(opts.config_file) if opts.config_file else OasisConfig()
     cfg = dive.scenario.oasis_config(base)
     if opts.config_overrides:
@@ -299,7 +298,7 @@ def targets(results: dict) -> list[dict]:
 
 
 def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
-    from onboard.harness.eval import plots
+    from onboard.harness.eval import plots  # matplotlib: optional extra (plots)
 
     out = []
     series = []
@@ -364,7 +363,7 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
         results["runs"][dive.name] = ev.summary(ev.config.eval)
         if opts.figures:
             try:
-                from onboard.harness.eval import plots
+                from onboard.harness.eval import plots  # matplotlib: optional extra (plots)
 
                 if plots.available():
                     figures[dive.name] = [str(p.relative_to(opts.out)) for p in _figures(ev, fig_dir)]
@@ -373,7 +372,7 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
             except Exception as exc:  # noqa: BLE001 - a plotting problem must not lose the tables
                 log(f"[eval] WARNING figures for {dive.title} failed: {exc.__class__.__name__}: {exc}")
     if opts.figures and evaluations:
-        from onboard.harness.eval import plots
+        from onboard.harness.eval import plots  # matplotlib: optional extra (plots)
 
         if plots.available():
             table = {r["title"]: {k: v["ape_rmse_m"] for k, v in r["methods"].items()} for r in results["runs"].values()}

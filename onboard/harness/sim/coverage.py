@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from onboard.harness.sim.core import Simulation
 from onboard.frames import rot_z
+from onboard.harness.sim.core import Simulation
+from onboard.harness.sim.scenario import BUILTIN, load_scenario
 
 _CUBE = np.array([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)])
 
@@ -180,7 +181,6 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
     import json
 
-    from onboard.harness.sim.scenario import BUILTIN, load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scenarios", nargs="*", default=list(BUILTIN))
