@@ -57,6 +57,16 @@ setup_models() {
   fi
 }
 
+setup_browser() {
+  # Debian's Chromium for the web page's browser test (tests/onboard/monitor/test_web.py; skipped without it).
+  # Installed once when running as root with apt-get; OASIS_NO_BROWSER=1 skips this.
+  if [ -z "${OASIS_NO_BROWSER:-}" ] && [ ! -x /usr/bin/chromium ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "[oasis] installing chromium for the browser test (apt-get, once)"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null) ||
+      echo "[oasis] chromium not installed: the browser test will be skipped" >&2
+  fi
+}
+
 setup() {
   setup_venv
   setup_models
@@ -72,6 +82,7 @@ case "$cmd" in
     ;;
   test)
     setup
+    setup_browser
     cd "$ROOT"
     exec "$VENV/bin/python" -m pytest "$@"
     ;;
