@@ -62,7 +62,7 @@ setup_browser() {
   # Installed once when running as root with apt-get; OASIS_NO_BROWSER=1 skips this.
   if [ -z "${OASIS_NO_BROWSER:-}" ] && [ ! -x /usr/bin/chromium ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "[oasis] installing chromium for the browser test (apt-get, once)"
-    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null) ||
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) ||
       echo "[oasis] chromium not installed: the browser test will be skipped" >&2
   fi
 }
