@@ -59,8 +59,10 @@ from scipy.stats import chi2
 from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.frames import RigidTransform, quat_from_rot, rot_from_quat, rot_from_rpy
+from onboard.nav.checkpoint import ekf_state, restore_ekf
 from onboard.nav.ins import BG, P_, ImuStep, InsEkf, InsNoise, UpdateResult, euler_from_rot
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
+from onboard.state import CheckpointStore
 
 log = logging.getLogger("oasis.nav.ekf")
 
@@ -165,6 +167,9 @@ class EkfComponent:
         self._last_used = {DVL: None, FIX: None, ATTITUDE: None, PRESSURE: None}
         self._dvl_state = "no data"
         self._last_good: tuple[np.ndarray, float] | None = None   # (position, horizontal sigma) last published
+        # state that survives a restart (onboard/nav/checkpoint.py, onboard/state.py)
+        self._store = CheckpointStore.for_component(cfg, self.name)
+        self.resume_note = self._resume()
 
     # --- runtime interface -------------------------------------------------------------------
     @property
@@ -226,6 +231,8 @@ class EkfComponent:
             elif self._latest_ns - last_fix > timeout:
                 problems.append(f"no fix for {(self._latest_ns - last_fix) / 1e9:.1f} s")
         text = f"position sigma {sig:.2f} m; " + counts
+        if self._store.enabled:
+            text += f"; {self.resume_note}" if self.resume_note.startswith("resumed") else "; fresh start"
         if problems:
             return HEALTH_DEGRADED, "; ".join(problems) + "; " + text
         return HEALTH_OK, text
@@ -271,8 +278,26 @@ class EkfComponent:
             return []
         if self._steps % self.cfg.odometry_decimation == 0:
             self._last_good = (self.filter.x[P_].copy(), math.sqrt(float(np.trace(self.filter.P[0:2, 0:2]))))
+            if self._store.due():
+                self.save_checkpoint()
             return [(ODOMETRY, self.odometry())]
         return []
+
+    def save_checkpoint(self) -> bool:
+        """Write the filter state now (atomic; at most every ``run.checkpoint_interval_s`` from the IMU loop)."""
+        state = ekf_state(self)
+        return state is not None and self._store.save(state, self.t_ns)
+
+    def _resume(self) -> str:
+        """Continue from this dive's checkpoint when there is a young enough one (else start fresh, saying why)."""
+        found = self._store.load_for_resume()
+        if found.state is not None and restore_ekf(self, found.state):
+            log.warning("EKF %s: continuing at %s (t %.3f s)", found.reason,
+                        np.array2string(self.filter.x[P_], precision=2), self.t_ns / 1e9)
+            return found.reason
+        if self._store.enabled:
+            log.info("EKF: %s", found.reason)
+        return found.reason
 
     def _reset(self, why: str) -> None:
         """Start again from the next IMU sample (counted; health reports it)."""
