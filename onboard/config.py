@@ -516,6 +516,21 @@ class RangefinderConfig:
 
 
 @dataclass
+class Ros2Config:
+    enabled: bool = opt(False, "publish every bus stream the rmw_zenoh way too (ROS 2 key, attachment, liveliness), so ROS 2 "
+                        "nodes on rmw_zenoh_cpp see them: `oasis run` then starts the unit `ros2`")
+    domain_id: int = opt(0, "ROS_DOMAIN_ID of the publication", min=0, max=232)
+    namespace: str = opt("", "ROS namespace of the topics (/<namespace>/<stream>); empty = the vehicle id")
+    node_name: str = opt("oasis", "the ROS node name the streams appear under (ros2 node list)")
+    exclude: list[str] = opt(["sim/*"], "streams (glob patterns) not published to ROS 2")
+    map_frame: str = opt("map_ned", "frame id for OASIS's world frame where the map defines it (REP-105 map; NED)")
+    odom_frame: str = opt("odom_ned", "frame id for the world frame of the odometry (nav/odometry: REP-105 odom; NED)")
+    body_frame: str = opt("base_link_frd", "frame id for OASIS's body frame (FRD)")
+    tf_rate_hz: float = opt(10.0, "most /tf messages per second for map->odom (the correction) and odom->body", "Hz",
+                            min=0.1, max=100)
+
+
+@dataclass
 class WebConfig:
     enabled: bool = opt(False, "serve the vehicle's web page (BlueOS sidebar): `oasis run` then starts the unit `web`")
     host: str = opt("0.0.0.0", "interface the web page binds; BlueOS finds pages only on 0.0.0.0. The page is read-only: "
@@ -550,6 +565,7 @@ class OasisConfig:
     run: RunConfig = section(RunConfig, "the onboard stack of `oasis run`: units, processes, supervision")
     monitor: MonitorConfig = section(MonitorConfig, "topside `oasis monitor`: vehicle endpoint, dashboard, Foxglove")
     rangefinder: RangefinderConfig = section(RangefinderConfig, "DVL altitude to ArduSub as DISTANCE_SENSOR")
+    ros2: Ros2Config = section(Ros2Config, "ROS 2 visibility: the bus streams on rmw_zenoh keys")
     web: WebConfig = section(WebConfig, "the vehicle's web page (BlueOS extension page): health, output, map, camera")
 
 

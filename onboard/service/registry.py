@@ -36,6 +36,7 @@ DRIVERS: dict[str, str] = {
     "dvl": "drivers.dvl.driver",
     "ardusub": "drivers.ardusub.driver",
     "camera": "drivers.camera.driver",
+    "ros2": "onboard.service.ros2_bridge",   # not a sensor: the bus on rmw_zenoh keys ([ros2] enabled)
 }
 
 # name -> ("module:factory", description). factory(config: OasisConfig) -> Component.
@@ -198,6 +199,8 @@ def plan(config: OasisConfig, *, drivers: list[str] | None = None, components: l
     notes: list[str] = []
     if config.web.enabled and "web" not in names:
         names.append("web")
+    if config.ros2.enabled and "ros2" not in names:
+        names.append("ros2")
     if config.run.statustext and "health_alerts" not in names:
         if any(n in names for n in MAVLINK_UNITS):
             names.append("health_alerts")
