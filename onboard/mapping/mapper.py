@@ -71,10 +71,12 @@ from scipy.stats import chi2
 from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.mapping.association import Associator, Candidate, FramePose, Measurement, world_point
+from onboard.mapping.checkpoint import mapper_state, restore_mapper
 from onboard.mapping.landmarks import Landmark, LandmarkTable, PendingObservation, parse_embedding
 from onboard.mapping.odometry import OdometryBuffer, OdometrySample, compose_covariance, odometry_msg, sample_from_msg, with_floor
 from onboard.mapping import relative as navrel
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
+from onboard.state import CheckpointStore
 
 log = logging.getLogger("oasis.mapper")
 
@@ -185,9 +187,28 @@ class Mapper:
         self._last_tick_ns = 0
         self.tick_hz = self.mcfg.corrected_rate_hz
         self._correcting = False   # see :attr:`correcting`
+        self._store = CheckpointStore.for_component(config, self.name)   # onboard/mapping/checkpoint.py
+        self.resume_note = self._resume()
         gate = self.mcfg.correction_gate_confidence
         self._correction_gate = float(chi2.ppf(gate, 3)) if gate < 1.0 else math.inf
         self.correction_rejected = False   # the newest corrected pose failed the consistency test
+
+    # --- persistence (onboard/mapping/checkpoint.py) --------------------------------------------
+
+    def save_checkpoint(self, now_ns: int) -> bool:
+        """Write the map and trajectory now (atomic; from :meth:`tick` every ``run.checkpoint_interval_s``)."""
+        state = mapper_state(self)
+        return state is not None and self._store.save(state, now_ns)
+
+    def _resume(self) -> str:
+        found = self._store.load_for_resume()
+        if found.state is not None and restore_mapper(self, found.state):
+            log.warning("mapper %s: %d keyframes, %d landmarks", found.reason, len(self.keyframes),
+                        len(self.table.promoted()))
+            return found.reason
+        if self._store.enabled:
+            log.info("mapper: %s", found.reason)
+        return found.reason
 
     # --- component interface ------------------------------------------------------------------
 
@@ -201,6 +222,8 @@ class Mapper:
     def tick(self, now_ns: int) -> list[Output]:
         """nav/corrected at ``corrected_rate_hz`` and map/landmarks when it changed."""
         self._last_tick_ns = max(self._last_tick_ns, now_ns)
+        if self._store.due():
+            self.save_checkpoint(now_ns)
         out: list[Output] = []
         period = int(1e9 / self.mcfg.corrected_rate_hz)
         latest = self.odom.latest
