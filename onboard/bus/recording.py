@@ -23,6 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from onboard import __version__
 from onboard.bus import types as msgs
+from onboard.bus.ros2 import offered_qos_profiles_yaml, stream_qos
 from onboard.bus.streams import STREAMS, Stream
 
 PROFILE = "ros2"
@@ -83,7 +84,10 @@ class RecordingWriter:
         if sid is None:
             sid = self._writer.register_schema(name=msgtype, encoding="ros2msg", data=msgs.msgdef(msgtype).encode())
             self._schemas[msgtype] = sid
-        ch = self._writer.register_channel(topic=topic_of(stream_name), message_encoding="cdr", schema_id=sid)
+        # the ros2 profile's required channel metadata: what `ros2 bag play` offers (the map latched)
+        qos = {"offered_qos_profiles": offered_qos_profiles_yaml(stream_qos(stream_name))}
+        ch = self._writer.register_channel(topic=topic_of(stream_name), message_encoding="cdr", schema_id=sid,
+                                           metadata=qos)
         self._channels[stream_name] = ch
         return ch
 

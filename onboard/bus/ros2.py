@@ -57,6 +57,33 @@ class Qos:
     depth: int = DEFAULT_DEPTH
 
 
+# The QoS OASIS offers per stream (ROS 2 bridge tokens and MCAP ``offered_qos_profiles``): the map is
+# published on change, so a late subscriber (or ``ros2 bag play``) needs the last one: transient_local.
+LATCHED_STREAMS = frozenset({"map/landmarks"})
+STREAM_DEPTH = 10
+INFINITE_S, INFINITE_NS = 9223372036, 854775807  # RMW_DURATION_INFINITE as rosbag2 writes it
+
+
+def stream_qos(stream: str) -> Qos:
+    """The QoS OASIS offers on concrete stream ``stream``."""
+    if stream in LATCHED_STREAMS:
+        return Qos(durability=TRANSIENT_LOCAL, depth=1)
+    return Qos(depth=STREAM_DEPTH)
+
+
+def offered_qos_profiles_yaml(qos: Qos) -> str:
+    """MCAP ``ros2`` profile channel metadata ``offered_qos_profiles``: a YAML list of one profile with
+    the enums as strings (rosbag2 metadata version >= 9) [foxglove/mcap: docs/specification/appendix.md;
+    ros2/rosbag2: rosbag2_storage/src/rosbag2_storage/qos.cpp]."""
+    history = {KEEP_LAST: "keep_last", KEEP_ALL: "keep_all"}[qos.history]
+    reliability = {RELIABLE: "reliable", BEST_EFFORT: "best_effort"}[qos.reliability]
+    durability = {TRANSIENT_LOCAL: "transient_local", VOLATILE: "volatile"}[qos.durability]
+    infinite = f"\n    sec: {INFINITE_S}\n    nsec: {INFINITE_NS}"
+    return (f"- history: {history}\n  depth: {qos.depth}\n  reliability: {reliability}\n  durability: {durability}\n"
+            f"  deadline:{infinite}\n  lifespan:{infinite}\n  liveliness: automatic\n"
+            f"  liveliness_lease_duration:{infinite}\n  avoid_ros_namespace_conventions: false\n")
+
+
 def dds_type_name(msgtype: str) -> str:
     """``nav_msgs/msg/Odometry`` -> ``nav_msgs::msg::dds_::Odometry_``."""
     pkg, kind, name = msgtype.split("/")

@@ -46,7 +46,6 @@ log = logging.getLogger("oasis.ros2")
 HELP = "ROS 2 bridge: every bus stream on rmw_zenoh keys with liveliness tokens and attachments, + /tf"
 COMPONENT = "driver_ros2"
 NODE_ID = 0
-TRANSIENT = {"map/landmarks"}           # offered transient_local (depth 1)
 TF_TOPIC, TF_TYPE = "tf", "tf2_msgs/msg/TFMessage"
 
 
@@ -55,10 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def qos_of(stream: str) -> ros2.Qos:
-    """The QoS the bridge offers on ``stream`` (the map is latched for late joiners)."""
-    if stream in TRANSIENT:
-        return ros2.Qos(durability=ros2.TRANSIENT_LOCAL, depth=1)
-    return ros2.Qos()
+    """The QoS the bridge offers on ``stream`` (the map is latched for late joiners; /tf as a stream)."""
+    return ros2.stream_qos(stream)
 
 
 class FrameNames:

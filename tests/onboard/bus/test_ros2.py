@@ -64,3 +64,30 @@ def test_liveliness_tokens():
                            ros2.type_hash("oasis_msgs/msg/LandmarkMap")]
     assert parts[12] == ":1:,1:,:,:,," and len(parts) == 13
     assert len(ros2.gid_of(token)) == 16 and ros2.gid_of(token) != ros2.gid_of(token.replace("/4/", "/5/"))
+
+
+def test_mcap_channels_offer_their_qos_and_the_map_is_transient_local(tmp_path):
+    import yaml
+    from mcap.reader import make_reader
+
+    from onboard.bus import types as m
+    from onboard.bus.recording import RecordingWriter
+
+    path = tmp_path / "qos.mcap"
+    with RecordingWriter(path) as w:
+        w.write("map/landmarks", m.LandmarkMap(header=m.header(1, "world"), keyframe_count=0, landmarks=[]), 1)
+        w.write("health/ekf", m.Health(header=m.header(2), component="ekf", state=0, status="", input_names=[],
+                                       input_rates_hz=m.f32([]), latency_ms=0.0, processed=0, dropped=0, failed=0,
+                                       last_error=""), 2)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    channels = {c.topic: c for c in summary.channels.values()}
+    profiles = {topic: yaml.safe_load(c.metadata["offered_qos_profiles"]) for topic, c in channels.items()}
+    latched, health = profiles["/map/landmarks"], profiles["/health/ekf"]
+    assert isinstance(latched, list) and len(latched) == 1
+    assert latched[0]["durability"] == "transient_local" and latched[0]["depth"] == 1
+    assert latched[0]["reliability"] == "reliable" and latched[0]["history"] == "keep_last"
+    assert health[0]["durability"] == "volatile" and health[0]["depth"] == ros2.STREAM_DEPTH
+    keys = {"history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
+            "liveliness_lease_duration", "avoid_ros_namespace_conventions"}
+    assert set(latched[0]) == keys and latched[0]["deadline"] == {"sec": ros2.INFINITE_S, "nsec": ros2.INFINITE_NS}

@@ -126,7 +126,7 @@ def test_ros2_node_sees_oasis_streams_tokens_and_the_correction():
         assert f"@ros2_lv/0/{zid}/0/0/NN/%/%bluerov2/oasis" in tokens
         mp = [t for t in tokens if "/MP/" in t and "%bluerov2%nav%odometry/" in t]
         assert len(mp) == 1 and ros2.gid_of(mp[0]) in gids
-        assert mp[0].endswith("/nav_msgs::msg::dds_::Odometry_/" + ros2.type_hash("nav_msgs/msg/Odometry") + "/::,:,:,:,,")
+        assert mp[0].endswith("/nav_msgs::msg::dds_::Odometry_/" + ros2.type_hash("nav_msgs/msg/Odometry") + "/::,10:,:,:,,")
         assert any("%bluerov2%map%landmarks" in t and t.endswith("/:1:,1:,:,:,,") for t in tokens)
         # transient_local: a late joiner's query gets the newest map
         replies = [r.ok for r in ros.get(map_key, timeout=5.0) if r.ok is not None]
