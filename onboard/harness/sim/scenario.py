@@ -72,7 +72,10 @@ class ObjectSpec:
     east_m: float = opt(0.0, "centre, world y", "m")
     yaw_deg: float = opt(0.0, "heading of the object's long axis", "deg", min=-360, max=360)
     scale: float = opt(1.0, "size factor on the class' nominal size", min=0.2, max=5.0)
-    lean_against_wall: bool = opt(False, "stand against the nearest wall instead of lying free (ladders)")
+    lean_against_wall: bool = opt(False, "stand against the nearest wall instead of lying free (ladders, wall markings)")
+    excluded_from_score: bool = opt(False, "a distractor (e.g. algae on a wall) that the front end may detect but the map "
+                                           "score ignores: neither a ground-truth object nor, when a landmark lands on it, "
+                                           "a false positive (as the paper scored its Run 5)")
 
 
 @dataclass

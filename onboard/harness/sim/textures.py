@@ -201,6 +201,52 @@ def object_texture(name: str) -> tuple[np.ndarray, float]:
         return (_fill((n, n), (70, 74, 78)) * (0.8 + 0.3 * fine)[..., None]).astype(np.float32), 0.004
     if name == "handle_black":
         return (_fill((n, n), (20, 20, 20)) * (0.85 + 0.2 * fine)[..., None]).astype(np.float32), 0.004
+    if name == "net_green":
+        return (_fill((n, n), (40, 110, 60)) * (0.8 + 0.3 * fine)[..., None]).astype(np.float32), 0.004
+    if name == "step_white":
+        # white moulded plastic with grey anti-slip ribs every 3 cm
+        img = _fill((n, n), (232, 234, 230)) * (0.92 + 0.1 * fine)[..., None]
+        rib = (np.abs((x % 12) - 6) < 1.5).astype(np.float32)
+        img = _mix(img, _rgb((150, 156, 160)), rib * 0.7)
+        return img.astype(np.float32), 0.0025
+    if name == "hdpe_blue":
+        # recycling blue with a white arrow-triangle emblem and moulded horizontal ribs
+        img = _fill((n, n), (20, 70, 170)) * (0.88 + 0.16 * fine)[..., None]
+        rib = (np.abs((y % 32) - 16) < 2).astype(np.float32)
+        img = _mix(img, _rgb((12, 45, 120)), rib * 0.6)
+        cx, cy = x - 128, y - 128
+        emblem = ((np.abs(cx) < 40 - 0.6 * np.abs(cy + 20)) & (np.abs(cy) < 34)
+                  & ~(np.abs(cx) < 22 - 0.6 * np.abs(cy + 20))).astype(np.float32)
+        img = _mix(img, _rgb((235, 238, 240)), emblem)
+        return img.astype(np.float32), 0.002
+    if name == "bin_grey":
+        # dark grey moulded can with vertical ribs
+        img = _fill((n, n), (88, 92, 96)) * (0.85 + 0.2 * fine + 0.1 * (mid - 0.5))[..., None]
+        rib = (np.abs((x % 20) - 10) < 2.5).astype(np.float32)
+        img = _mix(img, _rgb((55, 58, 62)), rib * 0.7)
+        return img.astype(np.float32), 0.003
+    if name == "bin_inside":
+        return (_fill((n, n), (14, 16, 18)) * (0.8 + 0.3 * fine)[..., None]).astype(np.float32), 0.004
+    if name == "paddle_red":
+        img = _fill((n, n), (200, 30, 30)) * (0.88 + 0.18 * fine)[..., None]
+        tip = (np.abs(x - 200) < 6).astype(np.float32)
+        img = _mix(img, _rgb((30, 30, 30)), tip)
+        return img.astype(np.float32), 0.002
+    if name == "sub_grey":
+        # hull grey with panel seams and a white hull number
+        img = _fill((n, n), (105, 110, 118)) * (0.88 + 0.15 * fine)[..., None]
+        seam = ((np.abs((y % 64) - 32) < 1) | (np.abs((x % 128) - 64) < 1)).astype(np.float32)
+        img = _mix(img, _rgb((50, 52, 58)), seam * 0.8)
+        number = ((np.abs(y - 96) < 10) & (np.abs(x - 40) < 18) & ((x.astype(int) // 6) % 2 == 0)).astype(np.float32)
+        img = _mix(img, _rgb((238, 238, 235)), number)
+        return img.astype(np.float32), 0.003
+    if name == "sub_black":
+        return (_fill((n, n), (28, 30, 34)) * (0.85 + 0.25 * fine)[..., None]).astype(np.float32), 0.003
+    if name == "algae_wall":
+        # filamentous green-brown growth: blotchy, darker in the middle of a patch
+        img = _mix(_fill((n, n), (58, 88, 38)), _rgb((70, 62, 30)), mid)
+        img *= (0.65 + 0.45 * fine)[..., None]
+        return img.astype(np.float32), 0.004
     raise KeyError(f"unknown material {name!r}")
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from onboard.harness.sim.catalog import CLASSES, class_size, material
+from onboard.harness.sim.catalog import CLASSES, centre_height, class_size, material
 from onboard.harness.sim.geometry import Material, Primitive, hit_distances, outward_normal, to_local
 from onboard.harness.sim.scenario import ObjectSpec, Scenario
 from onboard.harness.sim.textures import floor_texture, wall_texture
@@ -35,10 +35,12 @@ class TruthObject:
     size: tuple[float, float, float]
     yaw_rad: float
     compact: bool
+    scored: bool = True  # False: a distractor the map score ignores (ObjectSpec.excluded_from_score)
 
     def as_dict(self) -> dict:
         return {"id": self.id, "class_id": self.class_id, "class_name": self.class_name,
-                "position_ned_m": list(self.position), "size_m": list(self.size), "yaw_rad": self.yaw_rad}
+                "position_ned_m": list(self.position), "size_m": list(self.size), "yaw_rad": self.yaw_rad,
+                "scored": self.scored}
 
 
 BIG_M = 1.0e4  # stand-in for "never" along a ray, metres (finite so that it interpolates)
@@ -106,8 +108,9 @@ class World:
                 kind=ps.kind, size=np.array(ps.size), R=R_obj @ ps.R, t=origin + R_obj @ np.array(ps.t, dtype=float),
                 material=material(ps.material), obj=index))
         size = class_size(spec.cls, spec.scale, self.depth)
-        centre = (n, e, self.depth - size[2] / 2)
-        self.objects.append(TruthObject(index, cls.class_id, cls.name, centre, size, yaw, cls.compact))
+        centre = (n, e, self.depth - centre_height(spec.cls, spec.scale, self.depth))
+        self.objects.append(TruthObject(index, cls.class_id, cls.name, centre, size, yaw, cls.compact,
+                                        scored=not spec.excluded_from_score))
 
     def _against_wall(self, n: float, e: float) -> tuple[float, float, float]:
         """Snap a position to 0.12 m from the nearest wall, object x axis facing the wall."""
