@@ -63,6 +63,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from onboard.config import AssociationConfig
+from onboard.frames import skew
 
 METHODS = ("odometry", "geometric", "uncertainty", "semantic", "oracle")
 INFEASIBLE = 1e9
@@ -75,16 +76,6 @@ def chi2_threshold(dof: int, confidence: float) -> float:
     from scipy.stats import chi2
 
     return float(chi2.ppf(confidence, dof))
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Skew-symmetric matrices [v]x for (3,) -> (3, 3) or (N, 3) -> (N, 3, 3)."""
-    v = np.asarray(v, dtype=float)
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
 
 
 def predict(R: np.ndarray, t: np.ndarray, landmarks_world: np.ndarray) -> np.ndarray:
@@ -209,8 +200,7 @@ class Associator:
             cost, feasible, d2 = self._euclidean(meas, pose, cands, res)
             near = feasible
         else:
-            cost, feasible, d2 = self._mahalanobis(meas, pose, cands, joint_cov, res)
-            near = np.isfinite(d2) & (d2 < self.new_gate)
+            cost, feasible, d2, near = self._mahalanobis(meas, pose, cands, joint_cov, res)
         feasible &= usable[:, None]
         self._assign(cost, feasible, near, d2, usable, cands, res)
         return res
@@ -226,8 +216,11 @@ class Associator:
         res.stats["gate_rejected"] += int((~feasible).sum())
         return d, feasible, d * d
 
-    def _semantic_mask(self, meas, cands, res: AssociationResult) -> np.ndarray:
+    def _semantic_mask(self, meas, cands, res: AssociationResult) -> tuple[np.ndarray, np.ndarray]:
+        """(pairs passing the appearance test, pairs alike enough that a geometrically near measurement is not a
+        new object): cosine >= ``cosine_min`` and >= ``uncertain_cosine_min`` (semantic), equal classes (oracle)."""
         mask = np.ones((len(meas), len(cands)), dtype=bool)
+        alike = np.ones((len(meas), len(cands)), dtype=bool)
         if self.method == "semantic":
             by_shape: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
             for j, c in enumerate(cands):
@@ -245,18 +238,21 @@ class Associator:
                 sim = E @ m.embedding.reshape(-1) / m.embedding.shape[0]      # mean row-wise cosine
                 res.stats["no_embedding"] += len(cands) - idx.size
                 mask[i, idx[sim < self.cfg.cosine_min]] = False
+                alike[i, idx[sim < min(self.cfg.uncertain_cosine_min, self.cfg.cosine_min)]] = False
         elif self.method == "oracle":
             mc = np.array([m.class_id for m in meas])
             cc = np.array([c.class_id for c in cands])
             mask = (mc[:, None] == cc[None, :]) & (mc[:, None] >= 0)
+            alike = mask
         res.stats["semantic_rejected"] += int((~mask).sum())
-        return mask
+        return mask, alike
 
     def _mahalanobis(self, meas, pose: FramePose, cands, joint_cov: JointCov | None,
-                     res: AssociationResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Costs = ``d^2 + ln|S|`` (ML) where the gate passes; ``d2`` the Mahalanobis distances."""
+                     res: AssociationResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Costs = ``d^2 + ln|S|`` (ML) where the gate passes; ``d2`` the Mahalanobis distances; ``near``: the
+        measurement lies within the new-landmark gate of a landmark it may be (see :meth:`_semantic_mask`)."""
         n_m, n_c = len(meas), len(cands)
-        mask = self._semantic_mask(meas, cands, res)
+        mask, alike = self._semantic_mask(meas, cands, res)
         L = np.stack([c.position for c in cands])
         Lcov = np.stack([c.cov for c in cands])
         q = predict(pose.R, pose.t, L)                                    # (N, 3)
@@ -320,7 +316,11 @@ class Associator:
         feasible = screen & (d2 < self.gate)
         res.stats["gate_rejected"] += int((screen & ~feasible).sum())
         cost = np.where(feasible, d2 + logdet, INFEASIBLE)
-        return cost, feasible, d2
+        # near: within the looser new-landmark gate of a landmark (exact d2 where computed, else block-diagonal) that
+        # the measurement resembles; a failed cosine test alone must not start a duplicate of the object in view
+        near = alike & np.where(np.isfinite(d2), d2, d2_bd) < self.new_gate
+        res.stats["near_rejected_by_appearance"] += int((near & ~mask).any(axis=1).sum())
+        return cost, feasible, d2, near
 
     # --- one-to-one ------------------------------------------------------------------------
 

@@ -19,7 +19,13 @@ The server speaks ``foxglove.sdk.v1`` (dependencies.md 2g; viewers that only off
   /viz/pose_odometry        PoseInFrame             latest odometry pose (world)
   /tf                       FrameTransforms         map->world, world->body, world->body_odometry, body->camera/sonar/dvl
   /viz/warnings             Log                     the dashboard's warning events
+  /location                 LocationFix             the corrected position as latitude/longitude (Map panel), from
+                                                    the configured origin (output.origin_*; not sent while 0, 0)
   ========================= ======================= ==================================================
+
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, CDR; Foxglove's Diagnostics panel): one status
+  per unit from its ``health/<unit>`` (OK/DEGRADED/ERROR -> OK/WARN/ERROR, silent -> STALE) with its
+  counts, latency and input rates as key/values, once per :meth:`FoxgloveBridge.tick`.
 
 Frames: ``world`` is local NED and ``body`` FRD (conventions.md). Foxglove's 3-D view is z-up, so a
 static ``map`` frame (ENU: x east, y north, z up) is the parent of ``world``; the shipped layout
@@ -54,7 +60,25 @@ GROUP_COLORS = [(0.90, 0.10, 0.29), (0.24, 0.71, 0.29), (1.00, 0.88, 0.10), (0.0
                 (0.67, 0.43, 0.16), (1.00, 0.98, 0.78), (0.50, 0.00, 0.00), (0.67, 1.00, 0.76)]
 GREY = (0.6, 0.6, 0.6)
 VIZ_TOPICS = ("/viz/camera_overlay", "/viz/masks", "/viz/sonar_fan", "/viz/trajectory", "/viz/landmarks",
-              "/viz/pose_corrected", "/viz/pose_odometry", "/tf", "/viz/warnings")
+              "/viz/pose_corrected", "/viz/pose_odometry", "/tf", "/viz/warnings", "/location", "/diagnostics")
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+# health state -> DiagnosticStatus level (OK 0, WARN 1, ERROR 2, STALE 3)
+DIAGNOSTIC_LEVEL = {0: 0, 1: 1, 2: 2, 3: 1, 4: 1}
+STALE_LEVEL = 3
+WGS84_A, WGS84_E2 = 6378137.0, 6.69437999014e-3
+
+
+def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float,
+                    ned: tuple[float, float, float]) -> tuple[float, float, float]:
+    """(latitude deg, longitude deg, altitude m) of a local NED offset from an origin (tangent plane:
+    metre-level over a dive's few hundred metres)."""
+    lat0 = math.radians(lat0_deg)
+    s = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
+    r_meridian = WGS84_A * (1.0 - WGS84_E2) / s ** 1.5
+    r_normal = WGS84_A / math.sqrt(s)
+    lat = lat0_deg + math.degrees(ned[0] / r_meridian)
+    lon = lon0_deg + math.degrees(ned[1] / (r_normal * max(math.cos(lat0), 1e-9)))
+    return lat, lon, alt0_m - ned[2]
 
 
 def group_color(group: int) -> tuple[float, float, float]:
@@ -121,6 +145,10 @@ class FoxgloveBridge:
         self.pose_odometry = ch.PoseInFrameChannel("/viz/pose_odometry", context=c)
         self.tf = ch.FrameTransformsChannel("/tf", context=c)
         self.warnings = ch.LogChannel("/viz/warnings", context=c)
+        self.location = ch.LocationFixChannel("/location", context=c)
+        self.diagnostics = foxglove.Channel("/diagnostics", message_encoding="cdr", context=c, schema=foxglove.Schema(
+            name=DIAGNOSTICS_TYPE, encoding="ros2msg", data=msgs.msgdef(DIAGNOSTICS_TYPE).encode()))
+        self._health: dict[str, tuple[Any, float]] = {}   # unit -> (Health, monotonic receive time)
         self._raw: dict[str, Any] = {}
         self._lock = threading.Lock()
         self.trails = {"odometry": Trail(config.monitor.trajectory_points),
@@ -197,6 +225,9 @@ class FoxgloveBridge:
                 self._odometry(stream_name, msg, stamp_ns)
             elif stream_name == "map/landmarks":
                 self._landmarks(msg, stamp_ns)
+            elif stream_name.startswith("health/"):
+                with self._lock:
+                    self._health[str(msg.component)] = (msg, time.monotonic())
             else:
                 return
             self.logged += 1
@@ -276,6 +307,48 @@ class FoxgloveBridge:
         if kind == "corrected":
             self._last_body_tf = now
         self.tf.log(FrameTransforms(transforms=tfs), log_time=stamp_ns)
+        if kind == "corrected":
+            self._location(msg, pos, stamp_ns)
+
+    def _location(self, msg: Any, pos: tuple[float, float, float], stamp_ns: int) -> None:
+        """The corrected position as a LocationFix (needs the origin of output.origin_*)."""
+        from foxglove.messages import LocationFix, LocationFixPositionCovarianceType
+
+        out = self.config.output
+        if out.origin_lat_deg == 0.0 and out.origin_lon_deg == 0.0:
+            return  # no origin configured: a position off West Africa would mislead
+        lat, lon, alt = ned_to_geodetic(out.origin_lat_deg, out.origin_lon_deg, out.origin_alt_m, pos)
+        cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)[:3, :3]
+        enu = cov[[1, 0, 2]][:, [1, 0, 2]]  # LocationFix's covariance is east, north, up (m^2)
+        known = bool(np.all(np.isfinite(enu)))
+        self.location.log(LocationFix(
+            timestamp=self._ts(stamp_ns), frame_id="world", latitude=lat, longitude=lon, altitude=alt,
+            position_covariance=[float(v) for v in enu.reshape(-1)] if known else [0.0] * 9,
+            position_covariance_type=(LocationFixPositionCovarianceType.Known if known
+                                      else LocationFixPositionCovarianceType.Unknown)), log_time=stamp_ns)
+
+    def diagnostics_message(self, stamp_ns: int, now: float | None = None) -> Any:
+        """The DiagnosticArray of every unit's latest health (STALE when it went silent)."""
+        from onboard.monitor.state import health_stale_after
+
+        now = time.monotonic() if now is None else now
+        ts = msgs.typestore().types
+        status_cls, kv = ts["diagnostic_msgs/msg/DiagnosticStatus"], ts["diagnostic_msgs/msg/KeyValue"]
+        with self._lock:
+            health = sorted(self._health.items())
+        statuses = []
+        for name, (h, rx) in health:
+            stale = now - rx > health_stale_after(h, self.config.monitor.stale_after_s)
+            values = [kv(key="processed", value=str(int(h.processed))), kv(key="dropped", value=str(int(h.dropped))),
+                      kv(key="failed", value=str(int(h.failed))), kv(key="latency_ms", value=f"{float(h.latency_ms):.1f}"),
+                      kv(key="age_s", value=f"{now - rx:.1f}")]
+            values += [kv(key=f"rate {i} Hz", value=f"{float(r):.2f}") for i, r in zip(h.input_names, h.input_rates_hz)]
+            if h.last_error:
+                values.append(kv(key="last_error", value=str(h.last_error)))
+            statuses.append(status_cls(level=STALE_LEVEL if stale else DIAGNOSTIC_LEVEL.get(int(h.state), 1),
+                                       name=f"oasis/{name}", message=("no health for %.0f s" % (now - rx)) if stale
+                                       else str(h.status), hardware_id=self.config.vehicle.id, values=values))
+        return ts[DIAGNOSTICS_TYPE](header=msgs.header(stamp_ns), status=statuses)
 
     def _landmarks(self, msg: Any, stamp_ns: int) -> None:
         from foxglove.messages import (Color, SceneEntity, SceneEntityDeletion, SceneEntityDeletionType, SceneUpdate,
@@ -326,6 +399,9 @@ class FoxgloveBridge:
                                             lines=[line]))
             if entities:
                 self.trajectory.log(SceneUpdate(entities=entities), log_time=stamp_ns)
+            if self._health:
+                self.diagnostics.log(msgs.encode(self.diagnostics_message(stamp_ns), DIAGNOSTICS_TYPE),
+                                     log_time=stamp_ns)
         except Exception as exc:
             self.failed += 1
             self.last_error = str(exc)

@@ -9,7 +9,7 @@ State (nominal, what is reported):
     b_h    heading error of the autopilot attitude (compass), rad: constant, or first-order Gauss-Markov
 
 Filter vector ``x`` (16) = [p, v, dtheta, b_g, b_a, b_h] and covariance ``P`` (16x16) in that order. The attitude
-slot holds the *error* ``dtheta`` with ``R_true = R @ so3.exp(dtheta)`` (a body-frame, right perturbation, the
+slot holds the *error* ``dtheta`` with ``R_true = R @ so3_exp(dtheta)`` (a body-frame, right perturbation, the
 convention of gtsam's Rot3). After every update the error is folded into ``R`` and reset to zero
 (multiplicative EKF). Why not Euler angles in the state: their kinematics divide by cos(pitch), so the filter
 breaks down near pitch +-90 deg and the error of a wrapped yaw is awkward; the error-state is small, additive and
@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from onboard.nav import so3
+from onboard.frames import rpy_from_rot, skew, so3_exp
 
 P_, V_, TH, BG, BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 HB = 15
@@ -92,7 +92,7 @@ def _euler_jacobian(R: np.ndarray) -> np.ndarray:
     n_yaw = r00 * r00 + r10 * r10
     c_pitch = math.sqrt(max(1e-12, 1.0 - r20 * r20))
     for k in range(3):
-        dR = R @ so3.skew(I3[k])   # dR/d(dtheta_k)
+        dR = R @ skew(I3[k])   # dR/d(dtheta_k)
         out[0, k] = (r22 * dR[2, 1] - r21 * dR[2, 2]) / n_roll
         out[1, k] = -dR[2, 0] / c_pitch
         out[2, k] = (r00 * dR[1, 0] - r10 * dR[0, 0]) / n_yaw
@@ -100,8 +100,8 @@ def _euler_jacobian(R: np.ndarray) -> np.ndarray:
 
 
 def euler_from_rot(R: np.ndarray) -> np.ndarray:
-    """(roll, pitch, yaw) radians, ZYX, of world_R_body."""
-    return np.array([math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0]))), math.atan2(R[1, 0], R[0, 0])])
+    """(roll, pitch, yaw) radians, ZYX, of world_R_body, as an array (:func:`onboard.frames.rpy_from_rot`)."""
+    return np.array(rpy_from_rot(R))
 
 
 def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
@@ -177,14 +177,14 @@ class InsEkf(ExtendedKalmanFilter):
             alpha = dt / (self.rate_tau + dt)
             self.omega_lp = self.omega_lp + alpha * (w - self.omega_lp)
             self._last_dt = dt
-            half = so3.exp(w * (0.5 * dt))
+            half = so3_exp(w * (0.5 * dt))
             R_mid = R @ half
             dR = half @ half
             a = R_mid @ f + self.g
             self.x[P_] += self.x[V_] * dt + 0.5 * dt * dt * a
             self.x[V_] += a * dt
             self.rot = R_mid @ half
-            F[V_, TH] = -(R_mid @ so3.skew(f)) * dt
+            F[V_, TH] = -(R_mid @ skew(f)) * dt
             F[V_, BA] = -R_mid * dt
             F[TH, TH] = dR.T
             F[TH, BG] = -I3 * dt
@@ -244,11 +244,11 @@ class InsEkf(ExtendedKalmanFilter):
         dth = self.x[TH].copy()
         if not dth.any():
             return
-        self.rot = self.rot @ so3.exp(dth)
+        self.rot = self.rot @ so3_exp(dth)
         self.x[TH] = 0.0
         # covariance of the reset error: G = I - 0.5 [dtheta]x on the attitude block
         G = np.eye(DIM)
-        G[TH, TH] = I3 - 0.5 * so3.skew(dth)
+        G[TH, TH] = I3 - 0.5 * skew(dth)
         self.P = G @ self.P @ G.T
         self.P = 0.5 * (self.P + self.P.T)
 
@@ -285,13 +285,13 @@ class InsEkf(ExtendedKalmanFilter):
                             w[0] * lever_arm[1] - w[1] * lever_arm[0]])
         H = np.zeros((3, DIM))
         H[:, V_] = self.rot.T
-        H[:, TH] = so3.skew(vb)
-        H[:, BG] = so3.skew(lever_arm)   # omega = w_m - b_g  ->  d(omega x r)/d b_g = [r]x
+        H[:, TH] = skew(vb)
+        H[:, BG] = skew(lever_arm)   # omega = w_m - b_g  ->  d(omega x r)/d b_g = [r]x
         return hx, H
 
     def lever_noise(self, lever_arm: np.ndarray) -> np.ndarray:
         """Covariance (3x3, (m/s)^2) that the rate noise adds to ``omega x r``: [r]x Var(omega) [r]x^T."""
-        S = so3.skew(lever_arm)
+        S = skew(lever_arm)
         return self.rate_variance() * (S @ S.T)
 
     def depth_model(self) -> tuple[np.ndarray, np.ndarray]:
@@ -341,7 +341,7 @@ class InsEkf(ExtendedKalmanFilter):
         """
         J = np.zeros((6, DIM))
         J[0:3, V_] = self.rot.T
-        J[0:3, TH] = so3.skew(self.body_velocity())
+        J[0:3, TH] = skew(self.body_velocity())
         J[3:6, BG] = I3
         C = J @ self.P @ J.T
         return 0.5 * (C + C.T)

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from onboard.frames import quat_from_rot
+from onboard import frames
+from onboard.frames import quats_from_rot, rot_from_quats
 
 # --- trajectories ---------------------------------------------------------------------------
 
@@ -104,24 +105,6 @@ class Trajectory:
         q = None if q is None else q[order]
         last = np.append(stamps[1:] != stamps[:-1], True)
         return Trajectory(stamps[last], pos[last], None if q is None else q[last])
-
-
-def rot_from_quats(q: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotation matrices from (N, 4) quaternions (w, x, y, z)."""
-    q = np.asarray(q, dtype=float).reshape(-1, 4)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=1)
-
-
-def quats_from_rot(R: np.ndarray) -> np.ndarray:
-    """(N, 4) quaternions (w, x, y, z), w >= 0, from (N, 3, 3) rotation matrices."""
-    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
-    return np.array([quat_from_rot(r) for r in R]).reshape(-1, 4)
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -240,26 +223,10 @@ class Alignment:
 def umeyama_se3(src: np.ndarray, dst: np.ndarray) -> Alignment:
     """Least-squares rigid motion (no scale) with dst_i ~= R src_i + t (Umeyama 1991, c = 1).
 
-    src, dst: (N, 3) corresponding points. Needs N >= 3 points that are not all on one line
-    (a planar trajectory is fine: the reflection case is handled by the sign correction).
+    src, dst: (N, 3) corresponding points; :func:`onboard.frames.umeyama_se3` (raises ValueError on fewer than
+    3 points or points on one line).
     """
-    X = np.asarray(src, dtype=float).reshape(-1, 3)
-    Y = np.asarray(dst, dtype=float).reshape(-1, 3)
-    if X.shape != Y.shape:
-        raise ValueError(f"point sets differ in shape: {X.shape} vs {Y.shape}")
-    if X.shape[0] < 3:
-        raise ValueError(f"Umeyama alignment needs at least 3 points, got {X.shape[0]}")
-    mx, my = X.mean(axis=0), Y.mean(axis=0)
-    Xc, Yc = X - mx, Y - my
-    cov = Yc.T @ Xc / X.shape[0]
-    U, d, Vt = np.linalg.svd(cov)
-    if d[1] <= 1e-12 * max(d[0], 1e-300):
-        raise ValueError("Umeyama alignment is degenerate: the points lie on a line")
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1.0
-    R = U @ S @ Vt
-    t = my - R @ mx
+    R, t = frames.umeyama_se3(src, dst)
     return Alignment(R, t, "se3")
 
 

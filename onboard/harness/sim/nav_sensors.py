@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.harness.sim.scenario import Scenario, sensor_mount_transform
-from onboard.harness.sim.trajectory import Trajectory, rot_batch
+from onboard.harness.sim.trajectory import Trajectory
 from onboard.harness.sim.world import World
-from onboard.frames import RigidTransform
+from onboard.frames import RigidTransform, rot_from_rpy_batch
 
 GRAVITY = 9.80665
 # A50 beam geometry: four beams 22.5 deg off vertical, at 45, 135, 225, 315 deg around z
@@ -160,7 +160,7 @@ class AttitudeModel:
         noise[:, 2] += self.heading_error(t, p)
         out = rpy + noise
         out[:, 2] = (out[:, 2] + math.pi) % (2 * math.pi) - math.pi
-        return out, rot_batch(out[:, 0], out[:, 1], out[:, 2])
+        return out, rot_from_rpy_batch(out[:, 0], out[:, 1], out[:, 2])
 
 
 class PressureModel:

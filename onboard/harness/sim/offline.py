@@ -29,10 +29,10 @@ from onboard.harness.sim.camera import encode_jpeg
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.nav_sensors import AttitudeModel, DeadReckoning, DvlModel, FixModel, ImuModel, PressureModel
 from onboard.harness.sim.scenario import Scenario, scenario_to_toml
-from onboard.harness.sim.trajectory import Trajectory, rot_batch
+from onboard.harness.sim.trajectory import Trajectory
 from onboard.harness.sim.world import World
 from onboard.bus.recording import RecordingWriter
-from onboard.frames import quat_from_rot
+from onboard.frames import quat_from_rot, rot_from_rpy_batch
 
 TRUTH_POSE_HZ = 50.0
 TRUTH_OBJECTS_PERIOD_S = 5.0
@@ -177,7 +177,7 @@ def nav_generators(sc: Scenario, traj: Trajectory, world: World, T: float,
         for chunk in _chunks(_times(sc.dvl.rate_hz, T, 0.009)):
             smp = model.sample(chunk)
             _p, rpy = traj.pose(chunk)
-            Rs = rot_batch(rpy[:, 0], rpy[:, 1], rpy[:, 2])
+            Rs = rot_from_rpy_batch(rpy[:, 0], rpy[:, 1], rpy[:, 2])
             for i, t in enumerate(chunk):
                 s = stamp(float(t))
                 yield s, "dvl/velocity", sm.dvl_velocity(s, smp.velocity_body[i], bool(smp.valid[i]), float(smp.fom[i]),
@@ -185,7 +185,7 @@ def nav_generators(sc: Scenario, traj: Trajectory, world: World, T: float,
                 pos, att = dr.update(float(t), smp.velocity_dvl[i], bool(smp.valid[i]), Rs[i] @ model.body_T_dvl.R)
                 if t + 1e-9 >= next_dr:
                     next_dr += dr_period
-                    q = quat_from_rot(rot_batch(att[0:1], att[1:2], att[2:3])[0])
+                    q = quat_from_rot(rot_from_rpy_batch(att[0:1], att[1:2], att[2:3])[0])
                     std = 0.01 + 0.002 * float(t)
                     yield s, "dvl/dead_reckoning", sm.pose_cov(s, "dvl_odom", pos, q, np.array([std, std, std]) ** 2, 1e-4)
 

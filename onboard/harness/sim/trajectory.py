@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.frames import rot_from_rpy_batch, so3_log_batch
 from onboard.harness.sim.scenario import Scenario
 
 
@@ -38,33 +39,6 @@ class State:
     @property
     def velocity_body(self) -> np.ndarray:
         return np.einsum("nji,nj->ni", self.R, self.velocity_world)
-
-
-def _rot_batch(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    R = np.empty(roll.shape + (3, 3))
-    R[..., 0, 0] = cy * cp
-    R[..., 0, 1] = cy * sp * sr - sy * cr
-    R[..., 0, 2] = cy * sp * cr + sy * sr
-    R[..., 1, 0] = sy * cp
-    R[..., 1, 1] = sy * sp * sr + cy * cr
-    R[..., 1, 2] = sy * sp * cr - cy * sr
-    R[..., 2, 0] = -sp
-    R[..., 2, 1] = cp * sr
-    R[..., 2, 2] = cp * cr
-    return R
-
-
-def _log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vectors of (N, 3, 3) rotations (small-angle safe)."""
-    tr = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    ang = np.arccos(tr)
-    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    s = np.sin(ang)
-    k = np.where(s > 1e-9, ang / (2 * np.maximum(s, 1e-12)), 0.5)
-    return w * k[:, None]
 
 
 class Trajectory:
@@ -246,23 +220,18 @@ class Trajectory:
         pp, rpp = self.pose(t + h)
         vel = (pp - pm) / (2 * h)
         acc = (pp - 2 * p0 + pm) / (h * h)
-        Rm = _rot_batch(rm[:, 0], rm[:, 1], rm[:, 2])
-        R0 = _rot_batch(r0[:, 0], r0[:, 1], r0[:, 2])
-        Rp = _rot_batch(rpp[:, 0], rpp[:, 1], rpp[:, 2])
-        omega = _log_so3(np.einsum("nji,njk->nik", Rm, Rp)) / (2 * h)
+        Rm = rot_from_rpy_batch(rm[:, 0], rm[:, 1], rm[:, 2])
+        R0 = rot_from_rpy_batch(r0[:, 0], r0[:, 1], r0[:, 2])
+        Rp = rot_from_rpy_batch(rpp[:, 0], rpp[:, 1], rpp[:, 2])
+        omega = so3_log_batch(np.einsum("nji,njk->nik", Rm, Rp)) / (2 * h)
         return State(t, p0, R0, r0, vel, acc, omega)
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(position (3,), world_R_body (3, 3)) at one time."""
         p, rpy = self.pose(t)
-        return p[0], _rot_batch(rpy[:, 0], rpy[:, 1], rpy[:, 2])[0]
+        return p[0], rot_from_rpy_batch(rpy[:, 0], rpy[:, 1], rpy[:, 2])[0]
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
-
-
-def rot_batch(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations Rz(yaw) Ry(pitch) Rx(roll)."""
-    return _rot_batch(np.asarray(roll), np.asarray(pitch), np.asarray(yaw))

@@ -29,7 +29,7 @@ import gtsam
 import numpy as np
 
 from onboard.bus import types as msgs
-from onboard.frames import rot_from_rpy
+from onboard.frames import rot_from_rpy, umeyama_se3
 
 
 @dataclass
@@ -265,19 +265,9 @@ def make_dive(spec: DiveSpec | None = None) -> SyntheticDive:
 # --- APE (tiny, internal) ---------------------------------------------------------------------
 
 
-def umeyama_se3(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising sum |ref - (R est + t)|^2 (Umeyama 1991 without scale)."""
-    mu_e, mu_r = est.mean(axis=0), ref.mean(axis=0)
-    C = (ref - mu_r).T @ (est - mu_e) / len(est)
-    U, _, Vt = np.linalg.svd(C)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
-    R = U @ D @ Vt
-    return R, mu_r - R @ mu_e
-
-
 def ape_rmse(est: np.ndarray, ref: np.ndarray, align: bool = True) -> float:
-    """Absolute position error RMSE (m) of (N, 3) estimated vs reference positions."""
+    """Absolute position error RMSE (m) of (N, 3) estimated vs reference positions (after an SE(3) Umeyama
+    alignment, :func:`onboard.frames.umeyama_se3`, unless ``align`` is False)."""
     est, ref = np.asarray(est, float), np.asarray(ref, float)
     if align:
         R, t = umeyama_se3(est, ref)

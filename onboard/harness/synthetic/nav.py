@@ -17,8 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onboard.bus import types as msgs
-from onboard.frames import quat_from_rpy, quat_from_rot, rpy_from_rot
-from onboard.nav import so3
+from onboard.frames import quat_from_rot, quat_from_rpy, rpy_from_rot, so3_exp
 
 NS = 1_000_000_000
 G = 9.80665
@@ -106,7 +105,7 @@ def _integrate(motion: Lawnmower, p: np.ndarray, R: np.ndarray, t: float, t_end:
     while t < t_end - 1e-12:
         step = min(h, t_end - t)
         tm = t + 0.5 * step
-        half = so3.exp(motion.body_rate(tm) * (0.5 * step))
+        half = so3_exp(motion.body_rate(tm) * (0.5 * step))
         Rm = R @ half
         dp = Rm @ motion.body_velocity(tm) * step
         distance += math.sqrt(float(dp @ dp))
@@ -147,7 +146,7 @@ def simulate(duration_s: float = 60.0, *, seed: int = 0, noise: SensorNoise = Se
     n_imu = int(duration_s * imu_hz) + 1
 
     p = np.array([0.0, 0.0, start_depth_m])
-    R = so3.exp(np.array([0.0, 0.0, start_yaw_rad]))
+    R = so3_exp(np.array([0.0, 0.0, start_yaw_rad]))
     out: list[tuple[str, int, object]] = []
     tt, tp, tv, tR = [], [], [], []
     distance = 0.0

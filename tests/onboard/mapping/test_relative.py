@@ -10,8 +10,7 @@ import pytest
 
 from onboard.bus import types as msgs
 from onboard.config import OasisConfig
-from onboard.frames import quat_from_rot, rot_from_rpy
-from onboard.nav import so3
+from onboard.frames import quat_from_rot, rot_from_rpy, so3_log
 from onboard.mapping.relative import RelativeMotionAccumulator, relative_motion
 
 
@@ -34,7 +33,7 @@ def test_relative_pose_hand_worked():
     b = odom(1.0, (1.0, 2.0, 5.0), (0.0, 0.0, math.pi))
     rel = relative_motion(a, b)
     np.testing.assert_allclose(rel.translation, [1.0, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(so3.log(rel.rotation), [0.0, 0.0, math.pi / 2], atol=1e-12)
+    np.testing.assert_allclose(so3_log(rel.rotation), [0.0, 0.0, math.pi / 2], atol=1e-12)
     assert rel.dt_s == pytest.approx(1.0)
 
 
@@ -124,7 +123,7 @@ def test_relative_covariance_is_conservative_on_ekf_output(mode):
                 rel = acc.take()
                 pa, _, Ra = dive.truth_at(start)
                 pb, _, Rb = dive.truth_at(stamp)
-                xi = np.concatenate([so3.log(rel.rotation.T @ Ra.T @ Rb), rel.rotation.T @ (Ra.T @ (pb - pa) - rel.translation)])
+                xi = np.concatenate([so3_log(rel.rotation.T @ Ra.T @ Rb), rel.rotation.T @ (Ra.T @ (pb - pa) - rel.translation)])
                 if mode == "dvl" or 15e9 <= start <= 27e9:
                     values.append(float(xi @ np.linalg.solve(rel.covariance, xi)))
                 start = stamp

@@ -9,8 +9,7 @@ import pytest
 
 from onboard.bus import types as msgs
 from onboard.config import from_dict
-from onboard.frames import rot_from_quat
-from onboard.nav import so3
+from onboard.frames import rot_from_quat, so3_exp, so3_log
 from onboard.nav.ekf import EkfComponent
 from onboard.harness.synthetic.nav import SensorNoise, run_ekf
 from onboard.harness.synthetic.nav import simulate as _simulate
@@ -42,7 +41,7 @@ def pose_cov(o) -> np.ndarray:
 def pose_error(dive, o) -> np.ndarray:
     """[dp (world), dphi (world-fixed axes)] of truth relative to the estimate, ROS order."""
     p, _, R = dive.truth_at(msgs.stamp_ns(o))
-    return np.concatenate([p - position(o), so3.log(R @ rotation(o).T)])
+    return np.concatenate([p - position(o), so3_log(R @ rotation(o).T)])
 
 
 def nees(dive, o, idx=slice(0, 6)) -> float:
@@ -164,7 +163,7 @@ def test_dvl_in_device_frame_with_mounting_rotation():
     yaw = math.radians(45.0)
     cfg = from_dict({"frames": {"body_T_dvl": {"x": -0.05, "z": 0.15, "yaw_deg": 45.0}}})
     dive = simulate(30.0, seed=7)
-    dvl_R_body = so3.exp(np.array([0.0, 0.0, yaw])).T
+    dvl_R_body = so3_exp(np.array([0.0, 0.0, yaw])).T
     converted = []
     for stream, stamp, m in dive.messages:
         if stream == "dvl/velocity":
@@ -239,7 +238,7 @@ def test_compass_bias_is_carried_with_dvl_and_estimated_with_fixes():
         for stream, stamp, m in d.messages:     # add the constant compass error to every attitude message
             if stream == "autopilot/attitude":
                 q = m.quaternion
-                R = so3.exp(np.array([0.0, 0.0, bias])) @ rot_from_quat(np.array([q.w, q.x, q.y, q.z]))
+                R = so3_exp(np.array([0.0, 0.0, bias])) @ rot_from_quat(np.array([q.w, q.x, q.y, q.z]))
                 from onboard.frames import quat_from_rot
                 m = msgs.QuaternionStamped(header=m.header, quaternion=msgs.quaternion(quat_from_rot(R)))
             msgs_list.append((stream, stamp, m))
@@ -336,7 +335,7 @@ def test_initialises_from_accelerometer_without_attitude():
     assert ekf.health_status()[0] == HEALTH_STARTING
     run = run_ekf(ekf, dive)
     assert run.stamps[0] >= 0.5e9           # ekf.init_wait_s of IMU first
-    roll, pitch = so3.log(dive.truth_at(run.stamps[-1])[2] @ rotation(run.odometry[-1]).T)[:2]
+    roll, pitch = so3_log(dive.truth_at(run.stamps[-1])[2] @ rotation(run.odometry[-1]).T)[:2]
     assert abs(roll) < math.radians(1.0) and abs(pitch) < math.radians(1.0)
 
 

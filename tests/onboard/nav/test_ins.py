@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from onboard.frames import rot_from_rpy
-from onboard.nav import so3
+from onboard.frames import rot_from_rpy, so3_exp, so3_log
 from onboard.nav.ins import ImuStep, InsEkf, InsNoise, _euler_jacobian, euler_from_rot
 
 NOISE = InsNoise(0.002, 0.02, 1e-5, 1e-4, 0.5, 0.05)
@@ -24,16 +23,16 @@ def make_filter(rot=np.eye(3), v=np.zeros(3)) -> InsEkf:
 @pytest.mark.parametrize("phi", [np.zeros(3), np.array([1e-9, -2e-9, 0.0]), np.array([0.3, -0.2, 0.1]),
                                  np.array([0.0, 0.0, math.pi - 1e-4]), np.array([2.0, 1.0, -0.5])])
 def test_so3_exp_log_round_trip(phi):
-    R = so3.exp(phi)
+    R = so3_exp(phi)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
-    np.testing.assert_allclose(so3.exp(so3.log(R)), R, atol=1e-9)
+    np.testing.assert_allclose(so3_exp(so3_log(R)), R, atol=1e-9)
     if np.linalg.norm(phi) < math.pi:
-        np.testing.assert_allclose(so3.log(R), phi, atol=1e-9)
+        np.testing.assert_allclose(so3_log(R), phi, atol=1e-9)
 
 
 def test_so3_exp_matches_hand_worked_rotation():
     # 90 deg about z takes x to y
-    np.testing.assert_allclose(so3.exp(np.array([0, 0, math.pi / 2])) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(so3_exp(np.array([0, 0, math.pi / 2])) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
 
 
 def test_at_rest_and_level_nothing_moves():
@@ -88,7 +87,7 @@ def _numeric_jacobian(fun, f: InsEkf, eps=1e-7) -> np.ndarray:
         dx = np.zeros(16)
         dx[k] = eps
         if 6 <= k < 9:
-            g.rot = f.rot @ so3.exp(dx[6:9])
+            g.rot = f.rot @ so3_exp(dx[6:9])
         else:
             g.x = g.x + dx
             if 9 <= k < 12:   # the rate used by the lever arm is corrected by the bias

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.frames import rot_from_rpy_batch
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.emulators.base import Emulator, SimClock
 from onboard.harness.sim.nav_sensors import DeadReckoning, DvlModel
-from onboard.harness.sim.trajectory import rot_batch
 
 FORMAT = "json_v3.3"
 _RANGE_MODE = re.compile(r"^(auto|wt|=[0-4]|[0-4]<=[0-4])$")
@@ -282,7 +282,7 @@ class A50Emulator(Emulator):
             t_prev = t
             report, v_dvl, valid = self.velocity_report(t, dt_ms)
             _p, rpy = self.sim.traj.pose(t)
-            R_wd = rot_batch(rpy[:, 0], rpy[:, 1], rpy[:, 2])[0] @ self.model.body_T_dvl.R
+            R_wd = rot_from_rpy_batch(rpy[:, 0], rpy[:, 1], rpy[:, 2])[0] @ self.model.body_T_dvl.R
             pos, att = self.dr.update(t, v_dvl, valid, R_wd)
             if self._broadcast(report):
                 self.counters.velocity_sent += 1
