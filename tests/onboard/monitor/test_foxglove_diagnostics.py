@@ -16,7 +16,11 @@ import websockets
 
 from onboard.bus import types as m
 from onboard.config import OasisConfig
-from onboard.monitor.foxglove_bridge import DIAGNOSTICS_TYPE, FoxgloveBridge, ned_to_geodetic
+from onboard.monitor.foxglove_bridge import (
+    DIAGNOSTICS_TYPE,
+    FoxgloveBridge,
+    ned_to_geodetic,
+)
 from tests.onboard.monitor.fake_vehicle import _odometry, health
 from tests.onboard.monitor.test_foxglove_bridge import protobuf_class
 
@@ -67,7 +71,7 @@ async def _collect(port: int, topics: list[str], feed, seconds: float = 15.0) ->
             feed()
             try:
                 frame = await asyncio.wait_for(ws.recv(), 0.5)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
             if isinstance(frame, bytes) and frame[0] == 0x01:
                 sub_id, _ = struct.unpack_from("<IQ", frame, 1)
