@@ -1,0 +1,181 @@
+"""kill -9 mid-dive, live: the supervisor's EKF worker, then the whole stack; the restarted EKF resumes.
+
+A synthetic dive (onboard/harness/synthetic/nav.py) is published in real time on a Zenoh router hosted
+by the test (``run.bus = external``: the supervisor and its workers are clients of it, so the feed and
+the observer outlive a killed stack). After each kill the new EKF worker resumes its checkpoint: its
+first nav/odometry is where the vehicle is, not at the dive origin, stamped on the same time line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from onboard.bus import Bus
+from onboard.bus import types as msgs
+from onboard.bus.session import free_tcp_port
+from onboard.clock import WallClock
+from onboard.config import OasisConfig, ZenohConfig
+from onboard.harness.synthetic.nav import simulate
+
+pytestmark = pytest.mark.slow
+NS = 1_000_000_000
+
+
+def wait_for(cond, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def ekf_workers(supervisor_pid: int) -> list[int]:
+    """Pids of the `oasis run --only ekf` children of a supervisor."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == supervisor_pid and b"--only" in argv and b"ekf" in argv and alive(int(d.name)):
+            out.append(int(d.name))
+    return out
+
+
+class Feed:
+    """Publishes the dive's sensor messages in real time, restamped on the run clock (t0 = start)."""
+
+    STREAMS = ("autopilot/imu", "autopilot/attitude", "autopilot/pressure", "dvl/velocity")
+
+    def __init__(self, bus: Bus, dive) -> None:
+        self.bus, self.dive = bus, dive
+        self.pubs = {s: bus.publisher(s) for s in self.STREAMS}
+        self.clock = WallClock()
+        self.t0_ns = self.clock.now_ns()
+        self.first_stamp = dive.messages[0][1]
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def truth_at(self, run_stamp_ns: int) -> np.ndarray:
+        return self.dive.truth_at(run_stamp_ns - self.t0_ns + self.first_stamp)[0]
+
+    def _run(self) -> None:
+        for stream, stamp, msg in self.dive.messages:
+            if self._stop.is_set() or stream not in self.pubs:
+                continue
+            due = self.t0_ns + (stamp - self.first_stamp)
+            while self.clock.now_ns() < due:
+                if self._stop.wait(min(0.02, max(0.0, (due - self.clock.now_ns()) / 1e9))):
+                    return
+            self.pubs[stream].put(dataclasses.replace(msg, header=msgs.header(due, msg.header.frame_id)))
+
+    def start(self) -> Feed:
+        self._t.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._t.join(5.0)
+
+
+def _stack(port: int, state_dir: Path, project_root: Path) -> subprocess.Popen:
+    sets = ["run.drivers=[]", 'run.components=["ekf"]', "run.bus=external", "run.health_timeout_s=3.0",
+            "run.restart_backoff_s=0.2", "run.stop_timeout_s=2.0", f'run.state_dir="{state_dir}"',
+            "run.checkpoint_interval_s=0.5", "zenoh.mode=client", f'zenoh.connect=["tcp/127.0.0.1:{port}"]',
+            "zenoh.listen=[]", "zenoh.shared_memory=false", "zenoh.multicast_scouting=false"]
+    env = dict(os.environ)
+    for key in ("OASIS_CONFIG", "OASIS_DIVE_ID", "OASIS_EPOCH_OFFSET_NS", "OASIS_NEW_DIVE"):
+        env.pop(key, None)
+    argv = [sys.executable, "-m", "onboard.cli.main", "run"] + [a for s in sets for a in ("--set", s)]
+    return subprocess.Popen(argv, cwd=project_root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+
+
+def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_path, project_root) -> None:
+    port = free_tcp_port()
+    hub = Bus.open(OasisConfig(), zenoh_cfg=ZenohConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"], connect=[],
+                                                        multicast_scouting=False, gossip_scouting=False,
+                                                        shared_memory=False))
+    odo: list[tuple[float, int, np.ndarray]] = []      # (arrival monotonic, stamp, position)
+    health: dict[str, str] = {}
+    hub.subscribe("nav/odometry", lambda m: odo.append((time.monotonic(), msgs.stamp_ns(m), np.array(
+        [m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]))))
+    hub.subscribe("health/{component}", lambda m: health.__setitem__(str(m.component), str(m.status)), component="*")
+    feed = Feed(hub, simulate(120.0, seed=5)).start()
+    stacks: list[subprocess.Popen] = []
+    try:
+        stacks.append(_stack(port, tmp_path / "state", project_root))
+        wait_for(lambda: len(odo) > 20 and np.linalg.norm(odo[-1][2][:2] - odo[0][2][:2]) > 2.0, 60, "the EKF moving")
+        ckpt = tmp_path / "state" / "ekf.ckpt.npz"
+        wait_for(lambda: ckpt.exists(), 20, "an EKF checkpoint")
+
+        def resumed_after(kill_time: float) -> tuple[int, np.ndarray]:
+            first = wait_for(lambda: next((o for o in odo if o[0] > kill_time + 0.05), None), 60, "odometry again")
+            return first[1], first[2]
+
+        def check(stamp: int, pos: np.ndarray, last_stamp: int) -> None:
+            before = [o for o in odo if o[1] <= last_stamp][-1]
+            err_before = before[2][:2] - feed.truth_at(before[1])[:2]            # the EKF's own drift until the kill
+            truth = feed.truth_at(stamp)
+            err = pos[:2] - truth[:2]
+            print(f"resumed {(stamp - last_stamp) / 1e9:.1f} s after the last output: error {np.linalg.norm(err):.2f} m "
+                  f"(before the kill {np.linalg.norm(err_before):.2f} m), {np.linalg.norm(truth[:2]):.1f} m from the origin")
+            assert stamp > last_stamp                                            # one time line, going on
+            assert np.linalg.norm(truth[:2]) > 3.0                                # far from the dive origin ...
+            assert np.linalg.norm(err - err_before) < 1.5, (pos, truth, err_before)   # ... and so is the estimate
+
+        # 1. kill -9 of the EKF worker: the supervisor restarts it, it resumes its checkpoint
+        sup = stacks[-1]
+        pid = wait_for(lambda: ekf_workers(sup.pid), 20, "the EKF worker")[0]
+        last = odo[-1][1]
+        killed = time.monotonic()
+        os.kill(pid, signal.SIGKILL)
+        stamp, pos = resumed_after(killed)
+        check(stamp, pos, last)
+        wait_for(lambda: "resumed" in health.get("ekf", ""), 20, "health/ekf to say it resumed")
+
+        # 2. kill -9 of the whole stack (supervisor first; its worker stops when its parent is gone), started again
+        workers = ekf_workers(sup.pid)
+        last = odo[-1][1]
+        os.kill(sup.pid, signal.SIGKILL)
+        sup.wait(10)
+        wait_for(lambda: not any(alive(p) for p in workers), 20, "the orphaned worker to stop")
+        health.pop("ekf", None)
+        killed = time.monotonic()
+        stacks.append(_stack(port, tmp_path / "state", project_root))
+        stamp, pos = resumed_after(killed)
+        check(stamp, pos, last)
+        wait_for(lambda: "resumed" in health.get("ekf", ""), 20, "health/ekf to say it resumed")
+    finally:
+        feed.stop()
+        for p in stacks:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(5)
+        hub.close()
