@@ -60,6 +60,9 @@ class ZenohConfig:
     multicast_scouting: bool = opt(False, "UDP multicast discovery on the LAN (224.0.0.224:7446)")
     gossip_scouting: bool = opt(False, "gossip discovery through connected peers")
     shared_memory: bool = opt(True, "zero-copy shared-memory transport between processes on one host")
+    tx_queue_batches: int = opt(16, "transmit queue per priority and link, in batches of up to 64 kB (allocated only when "
+                                "used): absorbs bursts before DROP streams drop; a stalled subscriber's link holds at most "
+                                "this much per priority (16: 1 MB; Zenoh's maximum)", min=1, max=16)
     tls: bool = opt(False, "mutual TLS on every link (endpoints must then be tls/HOST:PORT): a session without a "
                     "certificate signed by ca_certificate cannot connect. Needs the files of `oasis security init`, "
                     "hence off by default")
@@ -480,6 +483,9 @@ class RunConfig:
     queue_sizes: list[str] = opt(["perception=2"], "per-component input queues, NAME=N, overriding queue_size. A component "
                                  "slower than its input (perception: seconds per frame) keeps only the newest messages, "
                                  "so its latency stays one message instead of a whole queue")
+    nice: list[str] = opt(["perception=10"], "per-unit CPU niceness, NAME=N (0..19; a worker process takes the highest of "
+                          "its units): perception's ONNX inference yields the CPU to the navigation path and to "
+                          "mavlink-router. Only raises niceness, which needs no privilege")
     persist: bool = opt(True, "the EKF, the mapper and the MAVLink output checkpoint their state under state_dir and a "
                         "restarted worker (or stack) resumes it within the same dive (onboard/state.py)")
     state_dir: str = opt("", "directory of the dive identity and the checkpoints; empty = $STATE_DIRECTORY (systemd "
@@ -544,6 +550,12 @@ class WebConfig:
 
 
 @dataclass
+class RecordConfig:
+    fsync_interval_s: float = opt(1.0, "`oasis record` closes its chunk, flushes and fsyncs this often: a kill -9 or a "
+                                  "power cut loses at most this much of a recording", "s", min=0.05, max=60)
+
+
+@dataclass
 class OasisConfig:
     """The whole configuration. Sections map one-to-one to TOML tables."""
 
@@ -564,6 +576,7 @@ class OasisConfig:
     eval: EvalConfig = section(EvalConfig, "evaluation against ground truth (oasis eval, oasis demo)")
     run: RunConfig = section(RunConfig, "the onboard stack of `oasis run`: units, processes, supervision")
     monitor: MonitorConfig = section(MonitorConfig, "topside `oasis monitor`: vehicle endpoint, dashboard, Foxglove")
+    record: RecordConfig = section(RecordConfig, "recordings (`oasis record`)")
     rangefinder: RangefinderConfig = section(RangefinderConfig, "DVL altitude to ArduSub as DISTANCE_SENSOR")
     ros2: Ros2Config = section(Ros2Config, "ROS 2 visibility: the bus streams on rmw_zenoh keys")
     web: WebConfig = section(WebConfig, "the vehicle's web page (BlueOS extension page): health, output, map, camera")

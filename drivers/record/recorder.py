@@ -9,14 +9,16 @@ MCAP layout (onboard.bus.recording): topic ``/<stream>``, ``cdr`` messages with 
 schemas, ``log_time`` = the header stamp (measurement time, read straight from the CDR bytes),
 ``publish_time`` = the arrival time on the recorder's clock.
 
-Crash safety: the writer closes its chunk and flushes to the OS every ``flush_interval_s``,
-so a killed recorder loses at most that much; :func:`recover` rebuilds the summary of such a
-truncated file. Ctrl-C / SIGTERM finish the file properly.
+Crash safety: every ``fsync_interval_s`` (``[record]``, default 1 s) the writer closes its chunk,
+flushes and fsyncs, so a killed recorder or a power cut loses at most that much (``synced``
+counts what is on disk); :func:`recover` rebuilds such a truncated file and resynchronises past
+a torn or corrupt chunk in the middle. Ctrl-C / SIGTERM finish the file properly.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import struct
 import threading
@@ -29,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from onboard.bus import types as msgs
-from onboard.bus.recording import RecordingReader, RecordingWriter
+from onboard.bus.recording import CHANNEL_METADATA, RecordingIncomplete, RecordingReader, RecordingWriter
 from onboard.bus.streams import KEY_ROOT, Stream, stream_of_key
 
 log = logging.getLogger("oasis.record")
@@ -106,13 +108,14 @@ class Recorder:
     """Records ``bus``'s vehicle to ``path`` until :meth:`stop` (see module docstring)."""
 
     def __init__(self, bus: Any, path: str | Path, *, metadata: dict[str, str] | None = None,
-                 compression: str = "zstd", chunk_size: int = 1024 * 1024, flush_interval_s: float = 1.0,
+                 compression: str = "zstd", chunk_size: int = 1024 * 1024, fsync_interval_s: float = 1.0,
                  max_queue: int = 20_000, max_queue_bytes: int = 256 * 1024 * 1024) -> None:
         self.bus = bus
         self.path = Path(path)
         self.writer = RecordingWriter(self.path, vehicle=bus.vehicle, metadata=metadata,
                                       compression=compression, chunk_size=chunk_size)
-        self.flush_interval_s = flush_interval_s
+        self.fsync_interval_s = fsync_interval_s
+        self.synced = 0  # messages known to be on disk (fsynced)
         self.stats: dict[str, StreamStats] = {}
         self.dropped = 0
         self.unstamped = 0
@@ -149,7 +152,7 @@ class Recorder:
             self.stats.setdefault(name, StreamStats()).add(size, now)
 
     def _write_loop(self) -> None:
-        next_flush = time.monotonic() + self.flush_interval_s
+        next_flush = time.monotonic() + self.fsync_interval_s
         while True:
             try:
                 item = self._queue.get(timeout=0.1)
@@ -164,11 +167,13 @@ class Recorder:
                 self._write(name, payload, recv_ns)
             now = time.monotonic()
             if now >= next_flush:
-                next_flush = now + self.flush_interval_s
+                next_flush = now + self.fsync_interval_s
+                written = self.written
                 try:
-                    self.writer.flush()
+                    self.writer.flush(fsync=True)
+                    self.synced = written
                 except OSError as exc:
-                    log.error("record: flush failed: %s", exc)
+                    log.error("record: flush/fsync failed: %s", exc)
 
     def _write(self, name: str, payload: bytes, recv_ns: int) -> None:
         try:
@@ -219,47 +224,174 @@ class Recorder:
         return line if len(line) <= width else line[: max(10, width - 1)] + "~"
 
 
-# --- recovering a recording cut short (power loss, kill -9) -----------------------------------------
+# --- recovering a recording cut short (power loss, kill -9) or damaged in the middle ----------------
+
+_MAGIC = b"\x89MCAP0\r\n"
+_RESYNC_OPCODES = (0x06, 0x0C, 0x09)  # chunk, metadata, attachment: what the writer puts between chunks
+
+
+def _record_reader(opcode: int) -> Any:
+    from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+
+    return {0x03: Schema.read, 0x04: Channel.read, 0x05: Message.read, 0x06: Chunk.read, 0x09: Attachment.read,
+            0x0C: Metadata.read, 0x0F: DataEnd.read, 0x02: Footer.read}.get(opcode)
+
+
+def _parse_record(buf: Any, pos: int, *, strict: bool) -> tuple[list[Any], int] | None:
+    """The record at ``pos`` (a chunk broken up into its records) and its end, or None if invalid.
+
+    Strict (while resynchronising): the record must fill its length exactly, and a chunk must
+    carry a CRC that matches -- a random byte run passing both is vanishingly unlikely.
+    Records the recovery does not copy (indexes, statistics, ...) parse as an empty list.
+    """
+    import io
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Attachment, Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    size = len(buf)
+    if pos + 9 > size:
+        return None
+    opcode = buf[pos]
+    length = int.from_bytes(buf[pos + 1:pos + 9], "little")
+    end = pos + 9 + length
+    if end > size or not 0x01 <= opcode <= 0x0F:
+        return None
+    read = _record_reader(opcode)
+    if read is None:
+        return ([], end) if not strict else None
+    stream = ReadDataStream(io.BytesIO(buf[pos + 9:end]))
+    try:
+        rec = read(stream, length) if opcode == 0x05 else read(stream)
+        if strict and stream.count != length:
+            return None
+        if isinstance(rec, Chunk):
+            if strict and rec.uncompressed_crc == 0:
+                return None
+            return breakup_chunk(rec, validate_crc=True), end
+        if isinstance(rec, Attachment) and strict and rec.crc == 0:
+            return None
+        if isinstance(rec, Message) and strict:
+            return None
+    except Exception:  # torn/corrupt bytes: EndOfFile, struct, zstd/lz4, CRC, unicode errors
+        return None
+    return [rec], end
+
+
+def _resync(buf: Any, start: int) -> int | None:
+    """The offset of the next valid chunk/metadata/attachment record after ``start``, or None."""
+    size = len(buf)
+    pos = start
+    while pos < size:
+        hits = [h for h in (buf.find(bytes([op]), pos, size) for op in _RESYNC_OPCODES) if h >= 0]
+        if not hits:
+            return None
+        cand = min(hits)
+        length = int.from_bytes(buf[cand + 1:cand + 9], "little") if cand + 9 <= size else size
+        if cand + 9 + length <= size and _parse_record(buf, cand, strict=True) is not None:
+            return cand
+        pos = cand + 1
+    return None
 
 
 def recover(broken: str | Path, out: str | Path) -> tuple[int, str]:
-    """Copy every complete record of a truncated MCAP into a valid new file.
+    """Copy every intact record of a truncated or damaged MCAP into a valid new file.
 
-    Returns (messages recovered, why reading stopped). Schemas, channels, metadata and
-    attachments are kept; the first record that is cut off or corrupt ends the copy.
+    Reads record by record; at a record that is cut off or corrupt (bad length, failed
+    decompression, CRC mismatch) it scans forward for the next valid chunk (CRC-checked) and
+    carries on, so damage in the middle loses only the damaged chunk. Channels whose Channel
+    record was in a lost chunk are rebuilt from the writer's ``oasis.channel.<id>`` metadata.
+    Returns (messages recovered, what happened).
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Attachment, Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    import mmap
+
+    from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
     from mcap.writer import CompressionType, Writer
 
+
     n = 0
-    reason = "end of file"
+    skipped: list[tuple[int, int]] = []
+    end_reason = "end of file"
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
+    described: dict[int, dict[str, str]] = {}
+    schema_by_name: dict[str, int] = {}
     with open(broken, "rb") as fin, open(out, "wb") as fout:
+        size = os.fstat(fin.fileno()).st_size
         w = Writer(fout, compression=CompressionType.ZSTD)
         w.start(profile="ros2", library="oasis/recover")
+
+        def channel_for(cid: int) -> int | None:
+            if cid in channel_map:
+                return channel_map[cid]
+            desc = described.get(cid)
+            if desc is None:
+                return None
+            name = desc.get("schema", "")
+            if name not in schema_by_name:
+                try:
+                    schema_by_name[name] = w.register_schema(name, "ros2msg", msgs.msgdef(name).encode())
+                except Exception:
+                    schema_by_name[name] = 0
+            channel_map[cid] = w.register_channel(desc.get("topic", f"/unknown_{cid}"), "cdr", schema_by_name[name])
+            return channel_map[cid]
+
+        buf: Any = mmap.mmap(fin.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
         try:
-            for rec in StreamReader(fin, skip_magic=False).records:
-                if isinstance(rec, Schema):
-                    schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-                elif isinstance(rec, Channel):
-                    channel_map[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
-                                                             schema_map.get(rec.schema_id, 0), dict(rec.metadata))
-                elif isinstance(rec, Message) and rec.channel_id in channel_map:
-                    w.add_message(channel_map[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                    n += 1
-                elif isinstance(rec, Metadata):
-                    w.add_metadata(rec.name, dict(rec.metadata))
-                elif isinstance(rec, Attachment):
-                    w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-        except (McapError, EOFError, ValueError, struct.error) as exc:
-            reason = f"{exc.__class__.__name__}: {exc}" or "truncated"
-        except Exception as exc:  # zstd/lz4 errors on a half-written chunk
-            reason = f"{exc.__class__.__name__}: {exc}"
+            pos = len(_MAGIC) if buf[:len(_MAGIC)] == _MAGIC else 0
+            done = False
+            while pos < size and not done:
+                parsed = _parse_record(buf, pos, strict=False)
+                if parsed is None:
+                    nxt = _resync(buf, pos + 1)
+                    if nxt is None:
+                        end_reason = f"torn or corrupt record at byte {pos} with nothing valid after it"
+                        break
+                    skipped.append((pos, nxt))
+                    pos = nxt
+                    continue
+                records, pos = parsed
+                for rec in records:
+                    if isinstance(rec, Schema):
+                        schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                        schema_by_name.setdefault(rec.name, schema_map[rec.id])
+                    elif isinstance(rec, Channel):
+                        if rec.id not in channel_map:
+                            channel_map[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
+                                                                     schema_map.get(rec.schema_id, 0), dict(rec.metadata))
+                    elif isinstance(rec, Message):
+                        ch = channel_for(rec.channel_id)
+                        if ch is not None:
+                            w.add_message(ch, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                            n += 1
+                    elif isinstance(rec, Metadata):
+                        if rec.name.startswith(CHANNEL_METADATA) and rec.name[len(CHANNEL_METADATA):].isdigit():
+                            described[int(rec.name[len(CHANNEL_METADATA):])] = dict(rec.metadata)
+                        w.add_metadata(rec.name, dict(rec.metadata))
+                    elif isinstance(rec, Attachment):
+                        w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                    elif isinstance(rec, (DataEnd, Footer)):
+                        done = True  # the summary after it is rebuilt by the writer
+        finally:
+            if isinstance(buf, mmap.mmap):
+                buf.close()
         w.finish()
-    return n, reason
+    parts = [end_reason if not skipped or end_reason != "end of file" else "end of file"]
+    if skipped:
+        lost = sum(b - a for a, b in skipped)
+        parts.append(f"skipped {len(skipped)} damaged region(s), {lost} bytes: "
+                     + ", ".join(f"{a}-{b}" for a, b in skipped[:5]) + (" ..." if len(skipped) > 5 else ""))
+    return n, "; ".join(parts)
+
+
+def is_complete(path: str | Path) -> bool:
+    """Whether ``path`` ends in a valid MCAP footer and summary (a finished recording)."""
+    try:
+        RecordingReader(path).close()
+    except RecordingIncomplete:
+        return False
+    return True
 
 
 def iter_payloads(path: str | Path) -> Iterator[tuple[str, bytes]]:

@@ -7,7 +7,14 @@ record -> replay round trip is bit-identical. ``log_time`` is the header stamp o
 message (the measurement time on the run clock) unless the caller gives another time.
 
 Metadata records: ``oasis`` with the vehicle id and the OASIS version, and whatever else the
-writer adds (a simulator writes its scenario and ground truth there).
+writer adds (a simulator writes its scenario and ground truth there). Every channel is also
+described by a ``oasis.channel.<id>`` metadata record (topic, schema name), written outside the
+chunks: MCAP puts Channel records inside the chunk of their first message, so without it a torn
+first chunk would orphan every later message of its channels (drivers/record/recorder.recover).
+
+Durability: :meth:`RecordingWriter.flush` with ``fsync`` closes the open chunk and fsyncs, so
+a power cut loses only what came after the last such call (the recorder does it every
+``[record] fsync_interval_s``).
 """
 
 from __future__ import annotations
@@ -27,6 +34,11 @@ from onboard.bus.ros2 import offered_qos_profiles_yaml, stream_qos
 from onboard.bus.streams import STREAMS, Stream
 
 PROFILE = "ros2"
+CHANNEL_METADATA = "oasis.channel."  # + channel id: {"topic", "schema"}
+
+
+class RecordingIncomplete(ValueError):
+    """The file has no summary/footer (the recorder was killed or lost power)."""
 
 
 def topic_of(stream_name: str) -> str:
@@ -89,6 +101,7 @@ class RecordingWriter:
         ch = self._writer.register_channel(topic=topic_of(stream_name), message_encoding="cdr", schema_id=sid,
                                            metadata=qos)
         self._channels[stream_name] = ch
+        self._writer.add_metadata(f"{CHANNEL_METADATA}{ch}", {"topic": topic_of(stream_name), "schema": msgtype})
         return ch
 
     def write(self, stream_name: str, msg: Any, log_time_ns: int | None = None) -> None:
@@ -110,16 +123,21 @@ class RecordingWriter:
         self.count += 1
         self.bytes += len(payload)
 
-    def flush(self) -> None:
-        """Close the open chunk and push everything to the OS: a crash after this loses nothing
-        written so far (the file then lacks only its summary; ``oasis record --recover`` rebuilds it)."""
+    def flush(self, fsync: bool = False) -> None:
+        """Close the open chunk and push everything to the OS: a crash of the process after this
+        loses nothing written so far (the file then lacks only its summary; ``oasis record
+        --recover`` rebuilds it). With ``fsync`` also to the disk, so a power cut does not either."""
         if not self._closed:
             self._writer.flush()
+            if fsync:
+                os.fsync(self._file.fileno())
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
             self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())  # the footer too: a finished file survives a power cut
             self._file.close()
 
     def __enter__(self) -> RecordingWriter:
@@ -148,9 +166,18 @@ class RecordingReader:
         self.path = Path(path)
         self._file = open(self.path, "rb")
         self._reader = make_reader(self._file)
+        try:
+            self._reader.get_summary()
+        except Exception as exc:  # mcap raises several types for a missing or torn footer/summary
+            self._file.close()
+            raise RecordingIncomplete(
+                f"{self.path} has no valid summary/footer ({exc.__class__.__name__}: {exc}): the recorder was "
+                f"killed or lost power. Recover it with: oasis record {self.path.with_suffix('.recovered.mcap')} "
+                f"--recover {self.path}") from None
 
     def metadata(self) -> dict[str, dict[str, str]]:
-        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()
+                if not m.name.startswith(CHANNEL_METADATA)}
 
     def attachments(self) -> dict[str, bytes]:
         return {a.name: bytes(a.data) for a in self._reader.iter_attachments()}

@@ -27,6 +27,12 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(cfg.multicast_scouting)))
     zc.insert_json5("scouting/gossip/enabled", json.dumps(bool(cfg.gossip_scouting)))
     zc.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
+    # Zenoh's default is 2 batches per priority: a burst of small express messages (or one large
+    # fragmented frame) then overflows in a millisecond and DROP streams drop (streams.py).
+    n = int(cfg.tx_queue_batches)
+    zc.insert_json5("transport/link/tx/queue/size", json.dumps(
+        {"control": 2, "real_time": n, "interactive_high": n, "interactive_low": n, "data_high": n, "data": n,
+         "data_low": n, "background": 2}))
     if cfg.mode == "client":
         # A client's listen list must be empty; it only dials.
         zc.insert_json5("listen/endpoints", "[]")

@@ -31,7 +31,9 @@ class Stream:
       (security-ecosystem.md 3). Lossless paths (max-speed replay) ask for ``block`` explicitly.
     priority: Zenoh priority (``real_time`` .. ``background``); each has its own transmit queue,
       so bulky streams at ``data_low`` never queue ahead of control streams.
-    express: send at once instead of batching (lower latency, for small control messages).
+    express: send at once instead of batching. Batching costs at most ~1 ms here and lets a burst
+      of small messages share one 64 kB batch, so only ``nav/corrected`` (what the autopilot
+      steers by) is express; a burst of express messages fills the queue message by message.
     """
 
     name: str
@@ -41,7 +43,7 @@ class Stream:
     description: str
     congestion: str = "drop"
     priority: str = "data"
-    express: bool = True
+    express: bool = False
 
     @property
     def params(self) -> tuple[str, ...]:
@@ -73,7 +75,7 @@ class Stream:
 CONGESTION = ("drop", "block")
 PRIORITIES = ("real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low", "background")
 BULKY = {"priority": "data_low", "express": False}  # images, pings, masks: droppable, batched, behind control
-CONTROL = {"priority": "interactive_high"}  # small navigation inputs
+CONTROL = {"priority": "interactive_high"}  # small navigation inputs, ahead of bulk data
 
 
 def _s(name: str, msgtype: str, rate_hz: float, producer: str, description: str, **qos: object) -> Stream:
@@ -114,7 +116,7 @@ _REGISTRY: tuple[Stream, ...] = (
     _s("map/landmarks", "oasis_msgs/msg/LandmarkMap", 0.0, "mapper",
        "landmark map in world NED: positions, covariances, embeddings, semantic groups; on change", **BULKY),
     _s("nav/corrected", "nav_msgs/msg/Odometry", 10.0, "mapper",
-       "landmark-corrected pose of body in world NED with covariance", priority="real_time"),
+       "landmark-corrected pose of body in world NED with covariance", priority="real_time", express=True),
     _s("autopilot/output", "oasis_msgs/msg/NavOutputStatus", 1.0, "autopilot_output",
        "state of the MAVLink position output to ArduSub"),
     _s("health/{component}", "oasis_msgs/msg/Health", 1.0, "every component",

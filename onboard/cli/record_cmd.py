@@ -1,8 +1,9 @@
 """``oasis record OUT.mcap``: record every registry stream of the vehicle to MCAP.
 
 Prints one live status line (per-stream rate and size). Ctrl-C or SIGTERM finish the file
-cleanly; the file is also flushed every ``--flush-interval`` seconds, so even a killed recorder
-leaves a file that ``oasis record FIXED.mcap --recover BROKEN.mcap`` turns into a valid one.
+cleanly; the file is also flushed and fsynced every ``[record] fsync_interval_s`` (1 s), so a killed
+recorder or a power cut leaves a file that ``oasis record FIXED.mcap --recover BROKEN.mcap`` (or
+simply ``oasis replay BROKEN.mcap``) turns into a valid one, past damaged chunks too.
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0 = until Ctrl-C)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="chunk compression")
     p.add_argument("--chunk-size", type=int, default=1024 * 1024, metavar="BYTES", help="MCAP chunk size")
-    p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
-                   help="close the open chunk and flush to disk this often (bounds the loss on a crash)")
+    p.add_argument("--fsync-interval", "--flush-interval", dest="fsync_interval", type=float, default=None, metavar="S",
+                   help="close the open chunk, flush and fsync this often: a kill -9 or power cut loses at most "
+                        "this much (default [record] fsync_interval_s, 1 s)")
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", help="metadata stored in the file")
     p.add_argument("--quiet", "-q", action="store_true", help="no status line")
     p.add_argument("--recover", metavar="BROKEN.mcap",
@@ -51,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
     tty = sys.stdout.isatty()
     try:
         rec = Recorder(bus, args.output, metadata={"recorder": meta} if meta else None, compression=args.compression,
-                       chunk_size=args.chunk_size, flush_interval_s=args.flush_interval).start()
+                       chunk_size=args.chunk_size,
+                       fsync_interval_s=args.fsync_interval if args.fsync_interval is not None
+                       else cfg.record.fsync_interval_s).start()
         t_end = time.monotonic() + args.duration if args.duration > 0 else None
         next_plain = time.monotonic() + 5.0
         try:

@@ -10,10 +10,13 @@ The replay clock (recording time) drives this process's bus clock and is publish
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 HELP = "replay an MCAP recording on the bus (original timing, --rate, --start, --lockstep)"
 
@@ -56,7 +59,40 @@ def _info(path: str) -> int:
     return 0
 
 
+def usable_recording(path: str) -> str | None:
+    """``path`` if it is a finished recording, else a recovered copy of it (None if that fails).
+
+    A recorder killed by a signal or a power cut leaves no footer; rather than fail, recover it
+    (``drivers.record.recorder.recover``) to ``<name>.recovered.mcap`` beside it (or in the
+    temporary directory when that is not writable) and use that. An existing recovered copy
+    newer than the file is reused.
+    """
+    from drivers.record.recorder import is_complete, recover
+
+    src = Path(path)
+    if not src.is_file():
+        print(f"oasis replay: {path}: no such file", file=sys.stderr)
+        return None
+    if is_complete(src):
+        return path
+    out = src.with_name(src.stem + ".recovered.mcap")
+    if not os.access(src.parent, os.W_OK):
+        out = Path(tempfile.gettempdir()) / out.name
+    if out.is_file() and out.stat().st_mtime >= src.stat().st_mtime and is_complete(out):
+        print(f"oasis replay: {path} is incomplete (no footer); using the recovered copy {out}", file=sys.stderr)
+        return str(out)
+    print(f"oasis replay: {path} is incomplete (no footer: the recorder was killed or lost power); "
+          f"recovering it into {out} (same as `oasis record {out} --recover {path}`)", file=sys.stderr)
+    n, reason = recover(src, out)
+    print(f"oasis replay: recovered {n} messages ({reason})", file=sys.stderr)
+    return str(out) if n else None
+
+
 def run(args: argparse.Namespace) -> int:
+    usable = usable_recording(args.input)
+    if usable is None:
+        return 1
+    args.input = usable
     if args.info:
         return _info(args.input)
     from drivers.record.replayer import Replayer

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
+import pwd
 import sys
+from pathlib import Path
 
 from onboard.cli.common import add_action
 
@@ -20,6 +23,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                            "192.168.2.2 are always included)")
     init.add_argument("--days", type=int, default=3650, help="validity in days (default 3650)")
     init.add_argument("--force", action="store_true", help="replace an existing set (every topside needs the new files)")
+    init.add_argument("--owner", default="oasis", help="run as root: give the files to this user, the service's "
+                      "(default oasis, if it exists)")
+
+
+def _give_to(directory: Path, user: str) -> str:
+    """chown the directory and its files to ``user`` when running as root and the user exists; its name or ""."""
+    if os.geteuid() != 0 or not user:
+        return ""
+    try:
+        pw = pwd.getpwnam(user)
+    except KeyError:
+        return ""
+    for p in (directory, *directory.iterdir()):
+        os.chown(p, pw.pw_uid, pw.pw_gid)
+    return user
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,9 +52,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"oasis security init: {exc} (run as root or the oasis user, or pick --dir)", file=sys.stderr)
         return 1
     d = files.directory
-    print(f"wrote {d}/ca.pem ca.key vehicle.pem vehicle.key topside.pem topside.key (keys mode 0600)")
+    owner = _give_to(d, args.owner)
+    print(f"wrote {d}/ca.pem ca.key vehicle.pem vehicle.key topside.pem topside.key (keys mode 0600"
+          + (f", owner {owner})" if owner else ")"))
     print(f"vehicle CN {VEHICLE_NAME}, topside CN {TOPSIDE_NAME}. Keep ca.key off the vehicle if you can: it")
-    print("signs new identities. On a service install: chown -R oasis:oasis " + str(d))
+    print("signs new identities." + ("" if owner else f" The service reads them as its user: chown -R oasis:oasis {d}"))
     print()
     print("# Vehicle: add to /etc/oasis/oasis.toml (the tether address goes in listen)")
     print("[zenoh]")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -20,7 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     inst.add_argument("--prefix", default="/", metavar="DIR", help="install under DIR instead of / (packaging, tests)")
     inst.add_argument("--exec", dest="exec_path", default=None, metavar="PATH",
                       help="the oasis program the unit runs (default: this installation's)")
-    inst.add_argument("--user", default=None, help="run the service as this user (default: root)")
+    inst.add_argument("--user", default="oasis", help="the service's system user (default oasis; created if missing, "
+                      "in groups dialout and video)")
+    inst.add_argument("--allow-user-writable", action="store_true",
+                      help="install even if a non-root user can modify the program or its venv (root would run it)")
     inst.add_argument("--watchdog", type=int, default=10, metavar="S", help="WatchdogSec= in seconds (default 10)")
     inst.add_argument("--force", action="store_true", help="overwrite an existing /etc/oasis/oasis.toml")
     inst.add_argument("--enable", action="store_true", help="then `systemctl enable --now oasis` (prefix / only)")
@@ -46,6 +50,27 @@ def _install(cfg, args: argparse.Namespace) -> int:
     opts = units.UnitOptions(exec_path=args.exec_path or units.default_exec_path(), user=args.user,
                              watchdog_s=max(1, int(args.watchdog)))
     prefix = Path(args.prefix)
+    real = prefix.resolve() == Path("/")
+    unsafe = units.unsafe_exec_paths(opts.exec_path)
+    if unsafe:
+        head = (f"ExecStart={opts.exec_path}: code a non-root user can modify (systemd starts it; install OASIS "
+                "root-owned, e.g. `sudo python3 -m venv /opt/oasis/.venv && sudo /opt/oasis/.venv/bin/pip install .` "
+                "and pass --exec /opt/oasis/.venv/bin/oasis):")
+        print(("oasis service install: " if real and not args.allow_user_writable else "warning: ") + head
+              + "".join(f"\n  {u}" for u in unsafe), file=sys.stderr)
+        if real and not args.allow_user_writable and not args.dry_run:
+            print("refusing (--allow-user-writable overrides)", file=sys.stderr)
+            return 1
+    if real and not args.dry_run and not units.user_exists(opts.user):
+        cmd = units.create_user_command(opts.user, opts.groups)
+        if os.geteuid() != 0:
+            print(f"the service user {opts.user} does not exist; create it with: sudo {' '.join(cmd)}", file=sys.stderr)
+            return 1
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            print(f"oasis service install: {' '.join(cmd)}: {r.stderr.strip()}", file=sys.stderr)
+            return 1
+        print(f"created system user {opts.user}: {' '.join(cmd)}")
     files = units.plan_install(prefix, cfg, opts, force=args.force)
     if args.dry_run:
         for f in files:

@@ -25,6 +25,7 @@ import logging
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -82,6 +83,23 @@ def worker_overrides(config: OasisConfig) -> list[str]:
         return []
     ep = router_endpoint(config.zenoh.listen)
     return ["zenoh.mode=client", f'zenoh.connect=["{ep}"]', "zenoh.listen=[]"]
+
+
+def group_niceness(entries: Sequence[str], group: Group) -> int:
+    """The niceness of a worker: the highest ``NAME=N`` of ``[run] nice`` among its units (0..19)."""
+    names = {u.name for u in group.units}
+    best = 0
+    for entry in entries:
+        name, sep, value = entry.partition("=")
+        if not sep:
+            raise ValueError(f"run.nice entry {entry!r}: expected NAME=N")
+        try:
+            n = int(value)
+        except ValueError:
+            raise ValueError(f"run.nice entry {entry!r}: expected NAME=N with N an integer 0..19") from None
+        if name.strip() in names:
+            best = max(best, min(19, max(0, n)))
+    return best
 
 
 @dataclass
@@ -185,9 +203,13 @@ class Supervisor:
 
     # --- processes -------------------------------------------------------------------------------
     def command(self, group: Group) -> list[str]:
-        """The command line of a group's worker."""
+        """The command line of a group's worker (under ``nice -n N`` when ``[run] nice`` names one of its units)."""
         argv = [self.python, "-m", "onboard.cli.main", "run", "--only", ",".join(u.name for u in group.units),
                 "--parent-pid", str(os.getpid())]
+        niceness = group_niceness(self.config.run.nice, group)
+        nice_exe = shutil.which("nice")
+        if niceness > 0 and nice_exe:
+            argv = [nice_exe, "-n", str(niceness), *argv]  # before exec: every thread of the worker inherits it
         if self.config_path:
             argv += ["--config", str(self.config_path)]
         for o in self.overrides + worker_overrides(self.config):

@@ -9,14 +9,27 @@ supervisor restarts single workers itself; systemd restarts the whole stack when
 dies or hangs. ``KillMode=mixed``: SIGTERM goes to the supervisor, which stops its workers in
 order; whatever is left when ``TimeoutStopSec`` expires is SIGKILLed by systemd.
 
+Least privilege (systemd.exec(5), security-ecosystem.md 8): a dedicated system user ``oasis``
+(groups dialout for serial, video for cameras), no capabilities, no new privileges, a read-only
+system and no /home, a private /tmp, only IP/Unix/netlink sockets, devices limited to serial
+ports and cameras, state in ``StateDirectory=oasis`` (/var/lib/oasis: dive state, checkpoints,
+the bus certificates under pki/) and ``LogsDirectory=oasis`` (/var/log/oasis: recordings).
+``CPUWeight`` below the default 100 and no negative ``Nice``, so the stack (and its ONNX
+perception) cannot starve mavlink-router, which carries the pilot's joystick; ``MemoryMax``
+bounds it. ``systemd-analyze security --offline=true`` rates the default unit about 2
+("OK"); a test keeps it at or below :data:`MAX_EXPOSURE`.
+
 ``systemd/oasis.service`` in the repository is :func:`render_unit` with the defaults (a test
 keeps the two identical).
 """
 
 from __future__ import annotations
 
+import grp
 import os
+import pwd
 import shutil
+import stat
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -27,6 +40,47 @@ from onboard.config import DEFAULT_CONFIG_PATH, OasisConfig, to_toml
 UNIT_NAME = "oasis.service"
 UNIT_DIR = Path("/etc/systemd/system")
 DEFAULT_EXEC = "/opt/oasis/.venv/bin/oasis"
+DEFAULT_USER = "oasis"
+STATE_DIR = Path("/var/lib/oasis")
+MAX_EXPOSURE = 2.5  # systemd-analyze security, of 10
+
+# The sandbox (systemd.exec(5)); see the module docstring for why each is safe for the stack.
+HARDENING: tuple[str, ...] = (
+    "NoNewPrivileges=yes",
+    "CapabilityBoundingSet=",
+    "AmbientCapabilities=",
+    "ProtectSystem=strict",
+    "ProtectHome=yes",
+    "PrivateTmp=yes",
+    "UMask=0077",
+    "StateDirectory=oasis",
+    "LogsDirectory=oasis",
+    "CacheDirectory=oasis",
+    "Environment=HOME=/var/lib/oasis",
+    "Environment=XDG_CACHE_HOME=/var/cache/oasis",
+    "RestrictAddressFamilies=AF_INET AF_INET6 AF_UNIX AF_NETLINK",
+    "DevicePolicy=closed",
+    "DeviceAllow=char-ttyUSB rw",
+    "DeviceAllow=char-ttyACM rw",
+    "DeviceAllow=char-ttyAMA rw",
+    "DeviceAllow=char-video4linux rw",
+    "ProtectKernelTunables=yes",
+    "ProtectKernelModules=yes",
+    "ProtectKernelLogs=yes",
+    "ProtectControlGroups=yes",
+    "ProtectClock=yes",
+    "ProtectHostname=yes",
+    "ProtectProc=invisible",
+    "RestrictNamespaces=yes",
+    "RestrictRealtime=yes",
+    "RestrictSUIDSGID=yes",
+    "LockPersonality=yes",
+    "RemoveIPC=yes",
+    "SystemCallArchitectures=native",
+    "SystemCallFilter=@system-service",
+    "SystemCallFilter=~@privileged",
+    "SystemCallErrorNumber=EPERM",
+)
 EXIT_CONFIG_ERRORS = "2 78"  # `oasis run`: bad config / missing unit; a worker: EX_CONFIG
 
 
@@ -36,8 +90,10 @@ class UnitOptions:
 
     exec_path: str = DEFAULT_EXEC
     config_path: str = str(DEFAULT_CONFIG_PATH)
-    user: str | None = None
-    groups: tuple[str, ...] = ("video", "dialout")
+    user: str = DEFAULT_USER
+    groups: tuple[str, ...] = ("dialout", "video")
+    memory_max: str = "1G"
+    cpu_weight: int = 50
     watchdog_s: int = 10
     start_timeout_s: int = 120
     stop_timeout_s: int = 20
@@ -48,8 +104,7 @@ class UnitOptions:
 def render_unit(opts: UnitOptions = UnitOptions()) -> str:
     """The text of ``oasis.service``."""
     run = f"{opts.exec_path} run --config {opts.config_path}" + (" -v" if opts.verbose else "")
-    user = ([f"User={opts.user}", f"SupplementaryGroups={' '.join(opts.groups)}"] if opts.user else
-            ["# User=pi", f"# SupplementaryGroups={' '.join(opts.groups)}"])
+    user = [f"User={opts.user}", f"Group={opts.user}", f"SupplementaryGroups={' '.join(opts.groups)}"]
     lines = [
         "# OASIS onboard stack on the BlueROV2 companion computer. Written by `oasis service install`.",
         "# One supervisor (`oasis run`) starts a worker process per driver/component group, watches",
@@ -81,8 +136,13 @@ def render_unit(opts: UnitOptions = UnitOptions()) -> str:
         "StandardOutput=journal",
         "StandardError=journal",
         "SyslogIdentifier=oasis",
-        "Nice=-5",
+        "# Least privilege: a system user, no capabilities, a read-only system (`oasis service install`",
+        "# creates the user; `systemd-analyze security oasis.service` rates this unit).",
         *user,
+        *HARDENING,
+        "# Below the default weight (100) and no negative Nice: perception must not starve mavlink-router.",
+        f"CPUWeight={opts.cpu_weight}",
+        f"MemoryMax={opts.memory_max}",
         "",
         "[Install]",
         "WantedBy=multi-user.target",
@@ -99,6 +159,92 @@ def default_exec_path() -> str:
     if found:
         return str(Path(found).resolve())
     return DEFAULT_EXEC
+
+
+def _modifiable_by_others(path: Path, *, ancestor: bool) -> str | None:
+    """Why a non-root user could change ``path`` (or None). A root-owned sticky directory (/tmp)
+    is fine as an ancestor: nobody else can rename or replace what root created in it."""
+    try:
+        st = path.stat()
+    except OSError as exc:
+        return f"{path}: cannot be checked ({exc.strerror or exc})"
+    if st.st_uid != 0:
+        return f"{path} is owned by uid {st.st_uid}, not root"
+    if st.st_mode & 0o022 and not (ancestor and stat.S_ISDIR(st.st_mode) and st.st_mode & stat.S_ISVTX):
+        return f"{path} is writable by its group or by others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _chain(path: Path) -> list[Path]:
+    return [path, *path.parents]
+
+
+def unsafe_exec_paths(exec_path: str, *, limit: int = 20) -> list[str]:
+    """What a non-root user could modify of the code the (root-started) service would run.
+
+    Checks the program, every directory above it, and for a virtual environment every directory
+    in it plus the source trees its ``.pth`` files add (an editable install runs a checkout).
+    """
+    exe = Path(exec_path)
+    if not exe.exists():
+        return [f"{exe} does not exist"]
+    problems: list[str] = []
+    seen: set[Path] = set()
+
+    def check(path: Path, ancestor: bool) -> None:
+        if path in seen or len(problems) >= limit:
+            return
+        seen.add(path)
+        why = _modifiable_by_others(path, ancestor=ancestor)
+        if why:
+            problems.append(why)
+
+    def check_tree(root: Path) -> None:
+        for p in _chain(root)[1:]:
+            check(p, True)
+        for dirpath, dirnames, _files in os.walk(root):
+            dirnames[:] = [d for d in dirnames if d != "__pycache__"]
+            check(Path(dirpath), False)
+            if len(problems) >= limit:
+                return
+
+    resolved = exe.resolve()
+    check(resolved, False)
+    for p in _chain(resolved)[1:]:
+        check(p, True)
+    venv = exe.absolute().parent.parent
+    if (venv / "pyvenv.cfg").is_file():
+        check_tree(venv.resolve())
+        for pth in venv.glob("lib/python*/site-packages/*.pth"):
+            for line in pth.read_text(errors="replace").splitlines():
+                line = line.strip()
+                if line and not line.startswith(("#", "import")) and Path(line).is_dir():
+                    check_tree(Path(line).resolve())
+    return problems
+
+
+def user_exists(user: str) -> bool:
+    try:
+        pwd.getpwnam(user)
+    except KeyError:
+        return False
+    return True
+
+
+def create_user_command(user: str, groups: tuple[str, ...]) -> list[str]:
+    """``useradd`` for the service's system user: no login, home = the state directory."""
+    present = []
+    for g in groups:
+        try:
+            grp.getgrnam(g)
+            present.append(g)
+        except KeyError:
+            pass
+    cmd = ["useradd", "--system", "--user-group", "--home-dir", str(STATE_DIR), "--no-create-home",
+           "--shell", "/usr/sbin/nologin"]
+    if present:
+        cmd += ["--groups", ",".join(present)]
+    return [*cmd, user]
 
 
 def config_text(cfg: OasisConfig) -> str:

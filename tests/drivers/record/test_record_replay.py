@@ -68,7 +68,7 @@ def test_header_stamp_read_from_cdr_bytes() -> None:
 def test_record_replay_round_trip_is_bit_identical(zenoh_pair, tmp_path) -> None:
     a, b = zenoh_pair
     path = tmp_path / "run.mcap"
-    rec = Recorder(b, path, flush_interval_s=0.2).start()
+    rec = Recorder(b, path, fsync_interval_s=0.2).start()
     hs = a.publisher("health/{component}", component="handshake")
     # Zenoh needs a moment to connect: publish a handshake until the recorder has seen it
     assert wait_until(lambda: (hs.put(msgs.Health(header=msgs.header(1), component="handshake", state=0, status="",
