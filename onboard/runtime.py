@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import enum
 import logging
 import queue
 import threading
@@ -44,7 +45,30 @@ log = logging.getLogger("oasis.runtime")
 
 Output = tuple[str, Any]
 
-HEALTH_OK, HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_STARTING, HEALTH_STOPPED = range(5)
+
+class HealthState(enum.IntEnum):
+    """A unit's health, the ``state`` of every ``health/<name>`` message (Health.msg: uint8, same numbers)."""
+
+    OK = 0
+    DEGRADED = 1
+    ERROR = 2
+    STARTING = 3
+    STOPPED = 4
+
+
+# the short names the code uses (the same enum members)
+HEALTH_OK, HEALTH_DEGRADED, HEALTH_ERROR = HealthState.OK, HealthState.DEGRADED, HealthState.ERROR
+HEALTH_STARTING, HEALTH_STOPPED = HealthState.STARTING, HealthState.STOPPED
+
+
+def health_name(state: int) -> str:
+    """``"OK"``, ``"DEGRADED"``, ... of a Health ``state``; ``"state N"`` for a number no version defines."""
+    try:
+        return HealthState(int(state)).name
+    except ValueError:
+        return f"state {state}"
+
+
 _CLOCK_ITEM = "@clock"  # lockstep replay-clock item in a BusNode queue (onboard/bus/lockstep.CLOCK)
 _LOCKSTEP_PUT_TIMEOUT_S = 30.0
 

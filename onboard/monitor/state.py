@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HealthState
 
 _STAMP = struct.Struct("<iI")
 RATE_WINDOW_S = 5.0
@@ -195,8 +195,7 @@ class Event:
     text: str
 
 
-STATE_NAMES = {HEALTH_OK: "OK", HEALTH_DEGRADED: "DEGRADED", HEALTH_ERROR: "ERROR",
-               HEALTH_STARTING: "STARTING", HEALTH_STOPPED: "STOPPED"}
+STATE_NAMES = {int(s): s.name for s in HealthState}  # Health ``state`` -> "OK", "DEGRADED", ... (runtime.HealthState)
 
 
 class MonitorState:

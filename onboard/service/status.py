@@ -14,16 +14,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from onboard.config import OasisConfig, ZenohConfig
-from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED
+from onboard.runtime import health_name
 from onboard.service.registry import UnitError, plan
 from onboard.service.supervisor import router_endpoint
-
-STATE_NAMES = {HEALTH_OK: "OK", HEALTH_DEGRADED: "DEGRADED", HEALTH_ERROR: "ERROR",
-               HEALTH_STARTING: "STARTING", HEALTH_STOPPED: "STOPPED"}
-
-
-def state_name(state: int) -> str:
-    return STATE_NAMES.get(int(state), f"state {state}")
 
 
 @dataclass
@@ -98,7 +91,7 @@ def summarise(snap: HealthSnapshot, expected: list[str], *, stale_after_s: float
             bad += 1
             continue
         age = snap.ended - snap.received_at[name]
-        st = state_name(msg.state)
+        st = health_name(msg.state)
         if age > stale_after_s:
             st = "STALE"
         if st != "OK":

@@ -45,9 +45,9 @@ from onboard.harness.eval.collect import Collector, LandmarkArrays
 from onboard.harness.eval.dataset import lap_indices
 from onboard.harness.eval.metrics import Trajectory, umeyama_se3
 from onboard.harness.eval.score import MethodScore, score_method
+from onboard.runtime import health_name
 from onboard.service import registry
 
-HEALTH_NAMES = {0: "OK", 1: "DEGRADED", 2: "ERROR", 3: "STARTING", 4: "STOPPED"}
 # longest perception latency (s) the demo's fusion pairing and supervisor tolerate on a shared 2-core computer
 DEMO_MAX_LATENCY_S = 15.0
 # The demo renders the dive, serves it over the wire protocols and runs the whole stack on one computer
@@ -143,7 +143,7 @@ class LiveStatus:
             h = health.get(name)
             if h is None:
                 continue
-            flag = HEALTH_NAMES.get(int(h.state), "?")
+            flag = health_name(h.state)
             states.append(name.replace("driver_", "") + ("" if flag == "OK" else f":{flag}"))
         parts.append("units " + " ".join(states) if states else "units (no health yet)")
         lms = self.col.landmarks()
@@ -434,7 +434,7 @@ def _health_summary(col: Collector, baseline: dict[str, tuple[int, int, int]]) -
     out = {}
     for name, h in sorted(col.health.items()):
         p0, d0, f0 = baseline.get(name, (0, 0, 0))
-        out[name] = {"state": HEALTH_NAMES.get(int(h.state), str(h.state)), "status": str(h.status),
+        out[name] = {"state": health_name(h.state), "status": str(h.status),
                      # a restarted unit starts counting from zero again: never below zero
                      "processed": max(0, int(h.processed) - p0), "dropped": max(0, int(h.dropped) - d0),
                      "failed": max(0, int(h.failed) - f0),
