@@ -1,4 +1,4 @@
-"""One clock per run: every message stamp comes from here (conventions.md, "Time").
+"""One clock per run: every message stamp comes from here (docs/conventions.md, "Time").
 
 - :class:`WallClock` live on the companion: Unix-epoch nanoseconds read once per run (the
   supervisor's start, handed to every worker), advanced by the monotonic clock, so stamps are

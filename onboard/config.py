@@ -7,7 +7,7 @@ commented TOML and ``oasis config check FILE`` validates a file. A bad value fai
 with a :class:`ConfigError` naming the key, the value and the expected form.
 
 Angles are degrees in this file (keys end in ``_deg``) and radians in code; the helpers on the
-sections convert. Extrinsics are ``parent_T_child`` (conventions.md).
+sections convert. Extrinsics are ``parent_T_child`` (docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ def _sonar_mount() -> Transform:
 
 
 def _dvl_mount() -> Transform:
-    # BlueROV2 heavy: A50 under the frame, LED (x) forward -- protocols.md 2.1
+    # BlueROV2 heavy: A50 under the frame, LED (x) forward -- docs/protocols.md 2.1
     return Transform(x=-0.05, y=0.0, z=0.15, roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0)
 
 

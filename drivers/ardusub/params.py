@@ -11,7 +11,7 @@ Parameter protocol [mavlink/mavlink: common.xml; ArduPilot GCS_Param.cpp]: ``PAR
 with the value now in effect. ArduPilot sends integer parameters as float values (not byte-wise).
 A name the firmware does not have gets no answer (timeout: "missing").
 
-Sources of the values: protocols.md 3.2 (ArduPilot AP_VisualOdom, AP_NavEKF_Source, the Water
+Sources of the values: docs/protocols.md 3.2 (ArduPilot AP_VisualOdom, AP_NavEKF_Source, the Water
 Linked DVL extension's presets).
 """
 

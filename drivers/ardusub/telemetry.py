@@ -1,6 +1,6 @@
 """ArduSub telemetry -> OASIS bus messages (pure functions, no I/O).
 
-Units as ArduPilot fills the messages (protocols.md 3.5):
+Units as ArduPilot fills the messages (docs/protocols.md 3.5):
 
 | message | gyro | accel | stamp |
 |---|---|---|---|

@@ -1,7 +1,7 @@
 """The autopilot clock mapped onto the run clock.
 
 ArduSub stamps its telemetry with its own boot clock (``time_boot_ms``, ``time_usec`` since
-boot). OASIS stamps every message with the measurement time on the run clock (conventions.md,
+boot). OASIS stamps every message with the measurement time on the run clock (docs/conventions.md,
 "Time"), so the link estimates
 
     offset = t_run - t_autopilot        (nanoseconds; t_run = t_autopilot + offset)

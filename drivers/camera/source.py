@@ -4,7 +4,7 @@
 |---|---|---|
 | ``0``, ``/dev/video2`` | device (V4L2; the camera must not be held by mavlink-camera-manager) | CAP_V4L2 |
 | ``dive.mp4`` (any existing file but ``.sdp``) | file, played at its own frame rate, looped | CAP_FFMPEG |
-| ``bluerov.sdp`` | RTP/H.264 on UDP (BlueOS streams to udp 5600; FFmpeg needs the SDP, protocols.md 4.2) | CAP_FFMPEG |
+| ``bluerov.sdp`` | RTP/H.264 on UDP (BlueOS streams to udp 5600; FFmpeg needs the SDP, docs/protocols.md 4.2) | CAP_FFMPEG |
 | ``rtsp://192.168.2.2:8554/video_0`` | RTSP (over TCP) | CAP_FFMPEG |
 | ``http://host:port/stream.mjpg`` | MJPEG over HTTP (multipart/x-mixed-replace) | CAP_FFMPEG |
 | ``udpsrc ... ! appsink`` (contains ``!``) | GStreamer pipeline; needs a distribution OpenCV built with GStreamer | CAP_GSTREAMER |

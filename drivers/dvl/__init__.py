@@ -2,5 +2,5 @@
 
 Pure parsers (``a50``, ``pd0``, ``pd6``, ``lines``), the conversion to the bus's body-frame
 ``DvlVelocity`` (``velocity``) and the driver with its reconnect rules (``driver``).
-Formats: shared/reference/protocols.md section 2.
+Formats: docs/protocols.md section 2.
 """

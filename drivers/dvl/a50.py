@@ -1,4 +1,4 @@
-"""Water Linked DVL A50 TCP JSON API (port 16171, one JSON object per line; protocols.md 2.1).
+"""Water Linked DVL A50 TCP JSON API (port 16171, one JSON object per line; docs/protocols.md 2.1).
 
 Reports from the DVL, by ``type``:
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from drivers.dvl.lines import LineFramer
 
-#: Commands of the json_v3.x API (protocols.md 2.1). Others are sent as given.
+#: Commands of the json_v3.x API (docs/protocols.md 2.1). Others are sent as given.
 COMMANDS = frozenset({
     "reset_dead_reckoning", "calibrate_gyro", "trigger_ping", "get_config", "set_config", "get_version_info",
     "set_time_ntp", "get_time_ntp", "set_time_manual", "get_time_status", "force_sync_ntp",

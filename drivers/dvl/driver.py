@@ -4,7 +4,7 @@
     driver.run(stop_event)       # blocks until stop_event; device faults are counted, never raised
     driver.command("reset_dead_reckoning")   # A50 only: sends and waits for the matching response
 
-Links: the A50 is a TCP server on ``dvl.address:dvl.port`` (newline JSON, protocols.md 2.1);
+Links: the A50 is a TCP server on ``dvl.address:dvl.port`` (newline JSON, docs/protocols.md 2.1);
 Teledyne units are read with pyserial's ``serial_for_url(dvl.serial_port, dvl.baudrate)``, so
 ``/dev/ttyUSB0``, ``socket://host:port`` (e.g. an A50's PD6 port 1037) and ``loop://`` work.
 A link is dropped and re-opened (exponential backoff 0.5 s .. ``dvl.reconnect_max_s``) when the

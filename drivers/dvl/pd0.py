@@ -1,4 +1,4 @@
-"""Teledyne RDI PD0 binary ensembles (protocols.md 2.3): framing, checksum, decoding, bottom track.
+"""Teledyne RDI PD0 binary ensembles (docs/protocols.md 2.3): framing, checksum, decoding, bottom track.
 
 An ensemble is ``7F 7F``, ``num_bytes`` (u16, checksum excluded), a spare byte, the number of
 data types N, N u16 offsets from the ensemble start, the data types (each opening with a

@@ -1,4 +1,4 @@
-"""Teledyne RDI PD6 ASCII output (protocols.md 2.3; waterlinked/docs dvl-pd-formats.md).
+"""Teledyne RDI PD6 ASCII output (docs/protocols.md 2.3; waterlinked/docs dvl-pd-formats.md).
 
 One ensemble is a block of lines ``:XX,field,field...``: ``:SA`` attitude, ``:TS`` time and
 scaling, ``:WI/:WS/:WE/:WD`` water-mass, ``:BI`` bottom track instrument frame, ``:BS`` ship

@@ -2,5 +2,5 @@
 
 ``protocol`` is pure parsing/encoding (no sockets, no bus); ``driver`` owns the UDP status
 listener, the TCP data link and the reconnect rules, and publishes ``sonar/ping``.
-Byte layouts: shared/reference/protocols.md section 1.
+Byte layouts: docs/protocols.md section 1.
 """

@@ -3,7 +3,7 @@
     driver = OculusDriver(config.sonar, publish=bus.publisher("sonar/ping").put, clock=bus.clock)
     driver.run(stop_event)          # blocks until stop_event is set; never raises on device faults
 
-Sequence (protocols.md 1.1): a :class:`StatusListener` reads the UDP status broadcast
+Sequence (docs/protocols.md 1.1): a :class:`StatusListener` reads the UDP status broadcast
 (port ``sonar.status_port``); the sonar address is ``sonar.address`` or, when empty, the source
 address of the first valid status datagram. The driver connects TCP ``sonar.tcp_port``, sends
 the simple-fire message built from ``[sonar]`` (v2 by default), then reads the stream through

@@ -1,4 +1,4 @@
-"""Oculus M-series network protocol: pure, typed parsing and encoding (protocols.md section 1).
+"""Oculus M-series network protocol: pure, typed parsing and encoding (docs/protocols.md section 1).
 
 Everything on the wire is packed little-endian. A message is a 16-byte
 :class:`MessageHeader` followed by ``payload_size`` bytes:
@@ -15,7 +15,7 @@ Everything on the wire is packed little-endian. A message is a 16-byte
 counting every byte it skips; its memory is bounded by ``max_payload`` plus one input chunk.
 
 Frames and units of the decoded ping: the ``sonar`` frame (x forward along the boresight,
-y starboard, z down); bearings in radians, + = starboard (the table's sign, conventions.md);
+y starboard, z down); bearings in radians, + = starboard (the table's sign, docs/conventions.md);
 ranges in metres, row 0 = nearest range bin.
 """
 
@@ -100,7 +100,7 @@ def _mode(freq_hz: float, horizontal_deg: float, vertical_deg: float, max_range_
 
 
 #: (model family, masterMode) -> geometry. Elevation beamwidths and max ranges are liboculus'
-#: constants (protocols.md 1.10); horizontal apertures are Blueprint's datasheet values
+#: constants (docs/protocols.md 1.10); horizontal apertures are Blueprint's datasheet values
 #: (M750d 130 deg LF / 70 deg HF, M1200d 130 deg LF / 60 deg HF); the real M1200d HF
 #: capture's bearing table spans -30..+30 deg, which agrees.
 MODEL_GEOMETRY: dict[tuple[str, int], ModeGeometry] = {
@@ -110,7 +110,7 @@ MODEL_GEOMETRY: dict[tuple[str, int], ModeGeometry] = {
     ("M1200d", 2): _mode(2.1e6, 60.0, 12.0, 10.0),
 }
 
-#: Status-message part numbers (protocols.md 1.9).
+#: Status-message part numbers (docs/protocols.md 1.9).
 PART_NUMBERS: dict[int, str] = {
     1032: "M750d", 1134: "M750d_Fusion", 1135: "M750d_Artemis", 1042: "M1200d", 1219: "M1200d_Deep",
     1228: "M1200d_Artemis", 1041: "M370s", 2203: "M3000d", 1434: "MD750d", 2419: "MT750d",
@@ -389,14 +389,14 @@ class SimplePing:
         return self.layout.n_ranges * self.layout.range_resolution_m
 
     def ranges_m(self) -> np.ndarray:
-        """Range of each row, metres: bin centres ``(r + 0.5) * resolution`` (a convention, protocols.md 1.7)."""
+        """Range of each row, metres: bin centres ``(r + 0.5) * resolution`` (a convention, docs/protocols.md 1.7)."""
         return (np.arange(self.layout.n_ranges) + 0.5) * self.layout.range_resolution_m
 
 
 def _row_gains(raw: np.ndarray) -> np.ndarray:
     """Per-row gains from the 4-byte row prefixes, as float32.
 
-    The type is undocumented (protocols.md 1.7): liboculus reads float32, ENSTA and bps_oculus
+    The type is undocumented (docs/protocols.md 1.7): liboculus reads float32, ENSTA and bps_oculus
     read uint32. Read as float32 when every value is a finite normal float (or zero), which
     integer gains of plausible size never are (they would be denormals); otherwise as uint32.
     """

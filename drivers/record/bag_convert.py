@@ -1,6 +1,6 @@
 """ROS messages from bags -> OASIS bus messages (one function per source type).
 
-Frames. OASIS uses world NED / body FRD (conventions.md); ROS follows REP 103: world ENU, body
+Frames. OASIS uses world NED / body FRD (docs/conventions.md); ROS follows REP 103: world ENU, body
 FLU. With ``frames="ros"`` (default) poses, twists, IMU data and their covariances are rotated:
 
     p_ned = A p_enu, A = [[0,1,0],[1,0,0],[0,0,-1]]      v_frd = B v_flu, B = diag(1,-1,-1)
@@ -247,7 +247,7 @@ _APERTURES_DEG = {"M750d": ((1.0e6, 20.0, 1), (1.5e6, 12.0, 2)), "M1200d": ((1.5
 
 
 def _vertical_aperture_and_mode(frequency_hz: float, model: str) -> tuple[float, int]:
-    """Elevation beamwidth (rad) and master mode from the frequency (protocols.md 1.10)."""
+    """Elevation beamwidth (rad) and master mode from the frequency (docs/protocols.md 1.10)."""
     if not frequency_hz or not math.isfinite(frequency_hz):
         return NAN, 0
     for limit, deg, mode in _APERTURES_DEG.get(model, _APERTURES_DEG["M750d"]):

@@ -1,4 +1,4 @@
-"""The landmark-corrected position to ArduSub as MAVLink external navigation (protocols.md 3).
+"""The landmark-corrected position to ArduSub as MAVLink external navigation (docs/protocols.md 3).
 
 Component ``autopilot_output``: inputs ``nav/corrected`` (nav_msgs/Odometry, body in world NED)
 and ``dvl/velocity``; output ``autopilot/output`` (NavOutputStatus, 1 Hz from :meth:`tick`).
@@ -41,7 +41,7 @@ predicted from the previous sent fix and its body velocity (or a heading off by 
 ``output.reset_jump_deg`` from the rate-predicted one), and the first fix after a hold, bump
 ``reset_counter`` (mod 256) so EKF3 treats it as a reset rather than a measurement to fuse.
 
-ArduSub parameters for this output (protocols.md 3.2, 3.9): ``VISO_TYPE = 1`` (MAVLink; reboot),
+ArduSub parameters for this output (docs/protocols.md 3.2, 3.9): ``VISO_TYPE = 1`` (MAVLink; reboot),
 ``EK3_SRC1_POSXY = 6`` (ExternalNav), ``EK3_SRC1_VELXY = 6`` with ODOMETRY or VISION_POSITION_DELTA
 (0 with VISION_POSITION_ESTIMATE alone), ``EK3_SRC1_POSZ = 1`` (baro: the Bar30 depth),
 ``EK3_SRC1_YAW = 1`` (compass; 6 only for a heading you trust), ``GPS1_TYPE = 0`` on a vehicle

@@ -115,8 +115,16 @@ _REGISTRY: tuple[Stream, ...] = (
     # mapping and output ----------------------------------------------------------------------
     _s("map/landmarks", "oasis_msgs/msg/LandmarkMap", 0.0, "mapper",
        "landmark map in world NED: positions, covariances, embeddings, semantic groups; on change", **BULKY),
-    _s("nav/corrected", "nav_msgs/msg/Odometry", 10.0, "mapper",
-       "landmark-corrected pose of body in world NED with covariance", priority="real_time", express=True),
+    _s("nav/map_estimate", "nav_msgs/msg/Odometry", 10.0, "mapper",
+       "the map's estimate of the pose of body in world NED (newest keyframe composed with the odometry since), "
+       "with covariance; what the map says, not what is sent"),
+    _s("nav/map_correction", "oasis_msgs/msg/MapCorrection", 1.0, "mapper",
+       "the map->odom correction (translation m world NED, yaw rad) the map implies, per keyframe update"),
+    _s("nav/corrected", "nav_msgs/msg/Odometry", 50.0, "correction",
+       "the position sent to the autopilot: the applied map->odom correction composed with each odometry sample, "
+       "pose of body in world NED with covariance (odometry + applied correction)", priority="real_time", express=True),
+    _s("nav/correction_status", "oasis_msgs/msg/NavCorrectionStatus", 1.0, "correction",
+       "state of the applied correction: odometry/correcting/holding, declared resets, consistency gate; on change"),
     _s("autopilot/output", "oasis_msgs/msg/NavOutputStatus", 1.0, "autopilot_output",
        "state of the MAVLink position output to ArduSub"),
     _s("health/{component}", "oasis_msgs/msg/Health", 1.0, "every component",

@@ -94,6 +94,8 @@ Landmark = _ts.types["oasis_msgs/msg/Landmark"]
 LandmarkMap = _ts.types["oasis_msgs/msg/LandmarkMap"]
 Health = _ts.types["oasis_msgs/msg/Health"]
 NavOutputStatus = _ts.types["oasis_msgs/msg/NavOutputStatus"]
+MapCorrection = _ts.types["oasis_msgs/msg/MapCorrection"]
+NavCorrectionStatus = _ts.types["oasis_msgs/msg/NavCorrectionStatus"]
 TruthObject = _ts.types["oasis_msgs/msg/TruthObject"]
 TruthObjects = _ts.types["oasis_msgs/msg/TruthObjects"]
 del _ts

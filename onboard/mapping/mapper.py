@@ -2,13 +2,13 @@
 
 Component ``mapper``: inputs ``nav/odometry`` (nav_msgs/Odometry, world_T_body, ROS covariance)
 and ``perception/measurements`` (ObjectMeasurements: points in body FRD with 3x3 covariance);
-outputs ``nav/corrected`` (at ``mapper.corrected_rate_hz`` from :meth:`Mapper.tick`) and
-``map/landmarks`` (on change, at most every ``mapper.map_min_interval_s``). The corrected pose is the
-newest keyframe's estimate composed with the odometry since; it is the odometry itself until
-the map holds ``mapper.min_landmarks_for_correction`` landmarks (a map of one or two points does not
-fix a pose, and the position goes to the autopilot), and it falls back to the odometry whenever the
-corrected position lies beyond ``mapper.correction_gate_confidence`` of the odometry's own covariance
-(an inconsistent map must not steer the vehicle).
+outputs ``nav/map_estimate`` (at ``mapper.corrected_rate_hz`` from :meth:`Mapper.tick`: what the map says the
+pose is), ``nav/map_correction`` (after every keyframe update: the map->odom correction it implies, marked valid
+once the map holds ``mapper.min_landmarks_for_correction`` landmarks, as a map of one or two points does not fix a
+pose) and ``map/landmarks`` (on change, at most every ``mapper.map_min_interval_s``). The map estimate is the
+newest keyframe's estimate composed with the odometry since (the odometry itself until the map is valid).
+What reaches the autopilot is decided elsewhere, off this thread: :mod:`onboard.mapping.correction` moves the applied
+correction toward this one at a bounded rate, gated for consistency with hysteresis (ROS REP-105's map->odom).
 
 Graph (gtsam, keys ``X(k)`` keyframe poses world_T_body, ``L(j)`` landmark points world NED):
 
@@ -66,14 +66,14 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
-from scipy.stats import chi2
 
 from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.mapping.association import Associator, Candidate, FramePose, Measurement, world_point
 from onboard.mapping.checkpoint import mapper_state, restore_mapper
 from onboard.mapping.landmarks import Landmark, LandmarkTable, PendingObservation, parse_embedding
-from onboard.mapping.odometry import OdometryBuffer, OdometrySample, compose_covariance, odometry_msg, sample_from_msg, with_floor
+from onboard.mapping.odometry import (OdometryBuffer, OdometrySample, compose_covariance, odometry_msg, ros_cov_from_gtsam,
+                                      sample_from_msg, with_floor)
 from onboard.mapping import relative as navrel
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
 from onboard.state import CheckpointStore
@@ -189,9 +189,8 @@ class Mapper:
         self._correcting = False   # see :attr:`correcting`
         self._store = CheckpointStore.for_component(config, self.name)   # onboard/mapping/checkpoint.py
         self.resume_note = self._resume()
-        gate = self.mcfg.correction_gate_confidence
-        self._correction_gate = float(chi2.ppf(gate, 3)) if gate < 1.0 else math.inf
-        self.correction_rejected = False   # the newest corrected pose failed the consistency test
+        self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
+        self._correction_dirty = False   # a keyframe update since the last nav/map_correction
 
     # --- persistence (onboard/mapping/checkpoint.py) --------------------------------------------
 
@@ -217,10 +216,13 @@ class Mapper:
             self._on_odometry(msg)
         elif stream == "perception/measurements":
             self._on_measurements(msg)
+        if self._correction_dirty and self.keyframes:
+            self._correction_dirty = False
+            return [("nav/map_correction", self.correction_msg())]
         return []
 
     def tick(self, now_ns: int) -> list[Output]:
-        """nav/corrected at ``corrected_rate_hz`` and map/landmarks when it changed."""
+        """nav/map_estimate at ``corrected_rate_hz`` and map/landmarks when it changed."""
         self._last_tick_ns = max(self._last_tick_ns, now_ns)
         if self._store.due():
             self.save_checkpoint(now_ns)
@@ -229,7 +231,7 @@ class Mapper:
         latest = self.odom.latest
         if latest is not None and latest.stamp_ns != self._last_corrected_stamp and (
                 self._last_corrected_ns is None or now_ns - self._last_corrected_ns >= period - period // 10):
-            out.append(("nav/corrected", self.corrected_msg(latest)))
+            out.append(("nav/map_estimate", self.corrected_msg(latest)))
             self._last_corrected_ns, self._last_corrected_stamp = now_ns, latest.stamp_ns
         if self._map_dirty and (self._last_map_ns is None
                                 or now_ns - self._last_map_ns >= int(self.mcfg.map_min_interval_s * 1e9)):
@@ -245,8 +247,6 @@ class Mapper:
         if self.uses_graph:
             text += (", correcting" if self.correcting else
                      f", odometry until {self.mcfg.min_landmarks_for_correction} landmarks")
-            if self.counters["corrections_rejected"]:
-                text += f", {self.counters['corrections_rejected']} corrected poses held back as inconsistent"
         if self.update_times_s:
             text += f", update p50 {1e3 * float(np.median(self.update_times_s)):.1f} ms"
         if not self.keyframes:
@@ -254,8 +254,6 @@ class Mapper:
         latest = self.odom.latest
         if latest is not None and self._last_tick_ns and self._last_tick_ns - latest.stamp_ns > 2_000_000_000:
             return HEALTH_DEGRADED, "no odometry for 2 s; " + text
-        if self.correction_rejected:
-            return HEALTH_DEGRADED, "map correction inconsistent with the odometry, sending the odometry; " + text
         return HEALTH_OK, text
 
     # --- odometry and keyframes ---------------------------------------------------------------
@@ -393,6 +391,7 @@ class Mapper:
         for lm in self.table.promoted():
             lm.position = np.asarray(self.isam.calculateEstimatePoint3(L(lm.id)))
         self._map_dirty = True
+        self._correction_dirty = True
 
     def _recover(self, n_before: int, exc: Exception) -> None:
         """Rebuild iSAM2 without the landmark part of a failed update (a failed update leaves its factors and values
@@ -589,27 +588,9 @@ class Mapper:
             return False
         if not self._correcting and len(self.table.promoted()) >= self.mcfg.min_landmarks_for_correction:
             self._correcting = True   # once on, it stays on (the promoted landmarks stay in the graph)
-            log.info("%d landmarks in the map: nav/corrected now carries the map's correction",
+            log.info("%d landmarks in the map: nav/map_correction now valid",
                      len(self.table.promoted()))
         return self._correcting
-
-    def _consistent(self, corrected: gtsam.Pose3, s: OdometrySample) -> bool:
-        """Whether the corrected position is plausible given the odometry's own uncertainty:
-        ``e^T (R P_t R^T + floor^2 I)^-1 e`` below ``mapper.correction_gate_confidence`` (chi-square, 3 dof),
-        e the world-NED difference, P_t the body-frame translation block of the odometry covariance."""
-        if math.isinf(self._correction_gate):
-            return True
-        e = np.asarray(corrected.translation()) - np.asarray(s.pose.translation())
-        R = s.pose.rotation().matrix()
-        P = R @ np.asarray(s.cov)[3:, 3:] @ R.T + self.mcfg.correction_gate_floor_m ** 2 * np.eye(3)
-        ok = bool(np.isfinite(e).all()) and float(e @ np.linalg.solve(P, e)) <= self._correction_gate
-        if not ok and not self.correction_rejected:
-            log.warning("map correction of %.2f m is beyond the odometry's covariance: sending the odometry instead",
-                        float(np.linalg.norm(e)))
-        if not ok:
-            self.counters["corrections_rejected"] += 1
-        self.correction_rejected = not ok
-        return ok
 
     def corrected_pose(self, s: OdometrySample) -> tuple[gtsam.Pose3, np.ndarray]:
         """world_T_body corrected by the map, and its gtsam-tangent covariance, at EKF sample ``s``
@@ -617,8 +598,6 @@ class Mapper:
         if not self.correcting or not self.keyframes:
             return s.pose, s.cov
         pose = self.correction.compose(s.pose)
-        if not self._consistent(pose, s):
-            return s.pose, s.cov
         last = self.acc.last
         if last is not None and last.stamp_ns == s.stamp_ns and s.stamp_ns > self.keyframes[-1].stamp_ns:
             rel = self.acc.relative()
@@ -633,6 +612,30 @@ class Mapper:
     def corrected_msg(self, s: OdometrySample):
         pose, cov = self.corrected_pose(s)
         return odometry_msg(s.stamp_ns, pose, cov, linear=s.linear, angular=s.angular, twist_cov=s.twist_cov)
+
+    def correction_msg(self):
+        """nav/map_correction at the newest keyframe: the map->odom correction (translation, yaw) that carries the
+        odometry's keyframe pose onto the map's, with the map's and the odometry's (x, y, z, yaw) covariance there."""
+        kf = self.keyframes[-1]
+        odom_pose = kf.odom.pose
+        est = self._last_estimate if self._last_estimate is not None else odom_pose
+        R_o, R_m = odom_pose.rotation().matrix(), est.rotation().matrix()
+        yaw_o, yaw_m = math.atan2(R_o[1, 0], R_o[0, 0]), math.atan2(R_m[1, 0], R_m[0, 0])
+        dyaw = math.remainder(yaw_m - yaw_o, 2 * math.pi)
+        c, sn = math.cos(dyaw), math.sin(dyaw)
+        Rz = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+        p_o = np.asarray(odom_pose.translation(), dtype=float)
+        t = np.asarray(est.translation(), dtype=float) - Rz @ p_o
+        valid = self.correcting
+        if not valid:
+            t, dyaw = np.zeros(3), 0.0
+        idx = [0, 1, 2, 5]   # ROS order x y z rx ry rz: (x, y, z, yaw about world down)
+        map_cov = ros_cov_from_gtsam(R_m, self._last_marginal if self.uses_graph else kf.odom.cov)[np.ix_(idx, idx)]
+        odom_cov = ros_cov_from_gtsam(R_o, kf.odom.cov)[np.ix_(idx, idx)]
+        return msgs.MapCorrection(
+            header=msgs.header(kf.stamp_ns, "world"), valid=bool(valid), landmarks=len(self.table.promoted()),
+            keyframe=kf.index, translation=msgs.vector3(t), yaw=float(dyaw), covariance=msgs.f64(map_cov, 16),
+            odometry_position=msgs.point(p_o), odometry_covariance=msgs.f64(odom_cov, 16))
 
     def map_msg(self):
         if self.uses_graph:

@@ -2,7 +2,7 @@
 
 Frames: poses are ``world_T_body`` (world NED, body FRD), as ``gtsam.Pose3``.
 
-Two covariance conventions meet here (conventions.md: "the ordering stated next to them"):
+Two covariance conventions meet here (docs/conventions.md: "the ordering stated next to them"):
 
 - **ROS** (``nav_msgs/Odometry.pose.covariance``, row-major 6x6): order (x, y, z, rx, ry, rz);
   position error in the world frame, rotation error as a small rotation about the fixed world

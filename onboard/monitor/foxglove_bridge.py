@@ -27,7 +27,7 @@ The server speaks ``foxglove.sdk.v1`` (dependencies.md 2g; viewers that only off
   per unit from its ``health/<unit>`` (OK/DEGRADED/ERROR -> OK/WARN/ERROR, silent -> STALE) with its
   counts, latency and input rates as key/values, once per :meth:`FoxgloveBridge.tick`.
 
-Frames: ``world`` is local NED and ``body`` FRD (conventions.md). Foxglove's 3-D view is z-up, so a
+Frames: ``world`` is local NED and ``body`` FRD (docs/conventions.md). Foxglove's 3-D view is z-up, so a
 static ``map`` frame (ENU: x east, y north, z up) is the parent of ``world``; the shipped layout
 displays ``map`` so the vehicle is the right way up. Message log times are the bus stamps.
 """

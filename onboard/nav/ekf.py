@@ -1,6 +1,6 @@
 """The odometry EKF component: IMU + DVL + depth + autopilot attitude (+ absolute fixes) -> ``nav/odometry``.
 
-Frames and units (conventions.md): world = local NED with x, y from the point where navigation started and
+Frames and units (docs/conventions.md): world = local NED with x, y from the point where navigation started and
 z = depth (origin at the surface); body = FRD at the vehicle reference point. The filter itself is
 :class:`onboard.nav.ins.InsEkf` (16-state error-state EKF on filterpy).
 

@@ -2,7 +2,7 @@
 
 A service started with ``Type=notify`` tells systemd about itself by sending datagrams of
 newline-separated ``KEY=VALUE`` assignments to the ``AF_UNIX``/``SOCK_DGRAM`` socket named by
-``$NOTIFY_SOCKET`` (systemd's man/sd_notify.xml, protocols.md 6.1):
+``$NOTIFY_SOCKET`` (systemd's man/sd_notify.xml, docs/protocols.md 6.1):
 
 - ``READY=1``: start-up finished (systemd then considers the unit started);
 - ``STATUS=<text>``: one line shown by ``systemctl status``;

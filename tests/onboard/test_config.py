@@ -17,7 +17,7 @@ def test_defaults_are_valid_and_documented() -> None:
     assert len(keys) > 80
     for key, _default, _unit, doc in keys:
         assert doc, f"{key} has no doc"
-    # every angle in the file is in degrees and says so in its name (conventions.md)
+    # every angle in the file is in degrees and says so in its name (docs/conventions.md)
     for key, _d, unit, _doc in keys:
         if unit == "deg":
             assert key.endswith("_deg"), key

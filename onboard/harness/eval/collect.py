@@ -18,7 +18,9 @@ import numpy as np
 from onboard.bus import types as msgs
 from onboard.harness.eval.metrics import Trajectory
 
-TRAJECTORY_STREAMS = ("nav/odometry", "nav/corrected", "sim/truth_pose")
+TRAJECTORY_STREAMS = ("nav/odometry", "nav/map_estimate", "nav/corrected", "sim/truth_pose")
+# the three estimates scored for every method: the EKF, what the map says, what is sent to the autopilot
+SCORED_STREAMS = {"odometry": "nav/odometry", "map": "nav/map_estimate", "sent": "nav/corrected"}
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,17 @@ class _PoseBuffer:
         return Trajectory.sorted_unique(self.stamps, self.pos, self.quat)
 
 
+@dataclass(frozen=True)
+class CorrectionStatus:
+    """One nav/correction_status: state, declared resets and gate switches so far."""
+
+    stamp_ns: int
+    state: str
+    reset_count: int
+    gate_enter_count: int
+    gate_leave_count: int
+
+
 class Collector:
     """Collects what the metrics need from a stream of bus messages (thread-safe)."""
 
@@ -136,6 +149,7 @@ class Collector:
         self.first_stamp_ns: int | None = None
         self.last_stamp_ns: int | None = None
         self.health: dict[str, Any] = {}
+        self.correction_statuses: list[CorrectionStatus] = []
 
     def tap(self, stream: str, stamp_ns: int, msg: Any) -> None:
         """LockstepPipeline tap."""
@@ -152,6 +166,9 @@ class Collector:
                 self.landmark_msg = msg
             elif stream == "sim/truth_objects":
                 self.truth_msg = msg
+            elif stream == "nav/correction_status":
+                self.correction_statuses.append(CorrectionStatus(
+                    stamp_ns, str(msg.state), int(msg.reset_count), int(msg.gate_enter_count), int(msg.gate_leave_count)))
             elif stream.startswith("health/"):
                 self.health[stream[len("health/"):]] = msg
 

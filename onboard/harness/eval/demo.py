@@ -58,7 +58,7 @@ DEMO_MAX_LATENCY_S = 15.0
 DEMO_CAMERA_HZ = 1.0       # frames per second the camera emulator serves and perception processes
 DEMO_PING_RATE = 0         # Oculus ping rate code 0: normal, 10 Hz (a frame always has a ping within 0.05 s)
 SHOWN_UNITS = ("driver_oculus", "driver_dvl", "driver_camera", "driver_ardusub", "perception", "fusion", "ekf",
-               "mapper", "autopilot_output")
+               "mapper", "correction", "autopilot_output")
 
 
 @dataclass

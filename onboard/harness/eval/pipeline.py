@@ -21,12 +21,13 @@ from pathlib import Path
 from typing import Any
 
 from onboard.bus.recording import RecordingReader, RecordingWriter
+from onboard.bus.streams import STREAMS
 from onboard.config import OasisConfig, asdict
 from onboard.harness.eval.truth_labels import TRUTH_MASKS, TruthLabeller
 from onboard.runtime import LockstepPipeline
 
 FRONTEND = ("perception", "fusion", "ekf")
-BACKEND = ("mapper",)
+BACKEND = ("mapper", "correction")   # the map, then the applied map->odom correction (what is sent)
 
 
 def _registered() -> dict[str, tuple[str, str]]:
@@ -37,6 +38,7 @@ def _registered() -> dict[str, tuple[str, str]]:
         "fusion": ("onboard.nav.fusion", "FusionComponent"),
         "ekf": ("onboard.nav.ekf", "EkfComponent"),
         "mapper": ("onboard.mapping.component", "MapperComponent"),
+        "correction": ("onboard.mapping.correction", "CorrectionComponent"),
     }
     try:
         from onboard.service.registry import COMPONENTS as registry
@@ -171,7 +173,7 @@ def frontend_code_digest(root: Path) -> str:
     return module_digest(FRONTEND_MODULES) + files_digest(root / MODEL_DIR)
 
 
-def config_digest(config: OasisConfig, drop: Iterable[str] = ("association", "mapper", "output", "eval", "zenoh")) -> str:
+def config_digest(config: OasisConfig, drop: Iterable[str] = ("association", "mapper", "correction", "output", "eval", "zenoh")) -> str:
     data = asdict(config)
     for k in drop:
         data.pop(k, None)
@@ -335,4 +337,7 @@ def run_backend(frontend: Path, config: OasisConfig, taps: list[Callable], *,
 
 
 def backend_inputs(config: OasisConfig) -> set[str]:
-    return {s for n in BACKEND for s in make_component(n, config).inputs}
+    """What the back end reads from the front end (not what one back-end component feeds another: the stream
+    registry's producer names it)."""
+    inner = {s.name for s in STREAMS.values() if s.producer in BACKEND}
+    return {s for n in BACKEND for s in make_component(n, config).inputs if s not in inner}

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from onboard.config import EvalConfig
-from onboard.harness.eval.collect import LandmarkArrays, TruthArrays
+from onboard.harness.eval.collect import CorrectionStatus, LandmarkArrays, TruthArrays
 from onboard.harness.eval.metrics import (Alignment, ApeResult, MapMatch, RpeResult, Trajectory, ape_translation,
                                   match_map, pr_curve, rpe_translation)
 
@@ -36,6 +36,9 @@ class MethodScore:
     failures: dict[str, int] = field(default_factory=dict)
     status: dict[str, str] = field(default_factory=dict)   # back-end components' final health text
     notes: list[str] = field(default_factory=list)
+    streams: dict[str, dict] = field(default_factory=dict)  # odometry / map / sent: APE and RPE (trajectory_errors)
+    correction: dict = field(default_factory=dict)          # declared resets and gate switches (correction_events)
+    association: dict = field(default_factory=dict)         # association errors from truth labels (audit.py)
 
     @property
     def alignment(self) -> Alignment:
@@ -62,7 +65,8 @@ class MethodScore:
                 "labels": list(self.match.labels),
             },
             "wall_s": self.wall_s, "cpu_s": self.cpu_s, "component_s": self.component_s, "failures": self.failures, "status": self.status,
-            "notes": self.notes,
+            "notes": self.notes, "streams": self.streams, "correction": self.correction,
+            "association": self.association,
         }
 
 
@@ -92,3 +96,41 @@ def score_method(method: str, label: str, truth: Trajectory, estimate: Trajector
                       misplaced_radius_m=settings.misplaced_radius_m, planar=settings.planar)
     curve = pr_curve(lms.positions, gt, settings.radii_m, alignment=alignment, planar=settings.planar)
     return MethodScore(method, label, estimate, ape, rpe, lms, match, curve, notes=notes)
+
+
+def trajectory_errors(truth: Trajectory, estimate: Trajectory, settings: EvalConfig) -> dict[str, Any]:
+    """APE (m, after the configured alignment) and RPE (m/m) of one estimated stream; None where not computable."""
+    out: dict[str, Any] = {"poses": len(estimate), "ape_rmse_m": None, "rpe_per_m": None}
+    if len(estimate) < 3 or len(truth) < 2:
+        return out
+    try:
+        out["ape_rmse_m"] = float(ape_translation(truth, estimate, align=settings.align, max_diff_s=settings.max_time_diff_s,
+                                                  sync=settings.sync).rmse)
+        rpe = rpe_translation(truth, estimate, delta_m=settings.rpe_delta_m, max_diff_s=settings.max_time_diff_s,
+                              sync=settings.sync).per_metre
+        out["rpe_per_m"] = None if math.isnan(rpe) else float(rpe)
+    except ValueError:
+        pass
+    return out
+
+
+def correction_events(statuses: list[CorrectionStatus], duration_s: float, flip_flop_s: float) -> dict[str, Any]:
+    """Declared resets (total and per 10 minutes of dive), gate enters and leaves, and flip-flops: a leave followed
+    by an enter within ``flip_flop_s`` (``eval.gate_flip_flop_s``), from the nav/correction_status sequence."""
+    if not statuses:
+        return {"resets": 0, "resets_per_10min": 0.0, "gate_enters": 0, "gate_leaves": 0, "flip_flops": 0, "statuses": 0}
+    ordered = sorted(statuses, key=lambda s: s.stamp_ns)
+    flips, last_leave_ns = 0, None
+    prev = ordered[0]
+    for s in ordered[1:]:
+        if s.gate_leave_count > prev.gate_leave_count:
+            last_leave_ns = s.stamp_ns
+        if s.gate_enter_count > prev.gate_enter_count and last_leave_ns is not None \
+                and (s.stamp_ns - last_leave_ns) * 1e-9 < flip_flop_s:
+            flips += 1
+        prev = s
+    last = ordered[-1]
+    resets = last.reset_count      # counted from the correction's start, which is the dive's in an evaluation
+    return {"resets": int(resets), "resets_per_10min": 600.0 * resets / duration_s if duration_s > 0 else None,
+            "gate_enters": int(last.gate_enter_count), "gate_leaves": int(last.gate_leave_count), "flip_flops": int(flips),
+            "statuses": len(ordered)}

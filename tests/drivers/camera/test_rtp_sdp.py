@@ -1,4 +1,4 @@
-"""The SDP / RTP-over-UDP path (how BlueOS streams the camera, protocols.md 4.2), end to end.
+"""The SDP / RTP-over-UDP path (how BlueOS streams the camera, docs/protocols.md 4.2), end to end.
 
 The PyPI OpenCV has no H.264 encoder, so the test streams MPEG-4 Part 2 instead: frames written
 with cv2.VideoWriter('mp4v'), cut at VOP start codes and sent as RTP (RFC 3016, payload type

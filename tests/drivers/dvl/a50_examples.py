@@ -1,6 +1,6 @@
 """Example A50 reports and responses as published by Water Linked (waterlinked/docs:
 docs/dvl/dvl-json-protocol.md, json_v3.x), the conformance vectors for drivers.dvl.a50.
-protocols.md 2.1 describes the same fields but quotes no full example."""
+docs/protocols.md 2.1 describes the same fields but quotes no full example."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Test-side PD0 ensemble builder, packed from the protocols.md 2.3 tables (independent of drivers.dvl.pd0)."""
+"""Test-side PD0 ensemble builder, packed from the docs/protocols.md 2.3 tables (independent of drivers.dvl.pd0)."""
 
 from __future__ import annotations
 

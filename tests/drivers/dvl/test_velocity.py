@@ -25,7 +25,7 @@ def test_identity_mount_passes_velocity_and_covariance_through() -> None:
 
 
 def test_dvl_mounted_backwards_negates_x_and_y() -> None:
-    # BlueROV2 Heavy standard mount: the A50 faces backwards (yaw 180 deg, protocols.md 2.1)
+    # BlueROV2 Heavy standard mount: the A50 faces backwards (yaw 180 deg, docs/protocols.md 2.1)
     cov = np.array([[4.0, 1.0, 2.0], [1.0, 9.0, 0.5], [2.0, 0.5, 1.0]]) * 1e-6
     v, c, ok = body_velocity(Solution(np.array([0.5, -0.1, 0.02]), True, cov), _R(yaw_deg=180.0),
                              default_sigma_mps=0.01, lost_sigma_mps=10.0)

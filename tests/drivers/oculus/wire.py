@@ -1,6 +1,6 @@
 """Test-side Oculus wire code, written independently of drivers.oculus.protocol.
 
-Each message is packed field by field from protocols.md section 1 tables, so the driver's
+Each message is packed field by field from docs/protocols.md section 1 tables, so the driver's
 decoder is checked against a second reading of the spec rather than against itself.
 """
 

@@ -75,7 +75,7 @@ def test_ardupilot_cube_root_rule_recovers_sigma():
     for sigma in (0.05, 0.5, 2.0):
         c = ardupilot_entry(sigma)
         assert ardupilot_sigma(c, c, c) == pytest.approx(sigma)
-    assert ardupilot_entry(0.5) == pytest.approx(0.204, abs=1e-3)     # protocols.md 3.1
+    assert ardupilot_entry(0.5) == pytest.approx(0.204, abs=1e-3)     # docs/protocols.md 3.1
     cov = pose_covariance_for_ardupilot(0.5, 0.1)
     assert [i for i, v in enumerate(cov) if v] == list(UT_DIAG)
     M = np.arange(36).reshape(6, 6)

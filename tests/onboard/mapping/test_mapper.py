@@ -15,7 +15,6 @@ from onboard.config import OasisConfig
 from onboard.mapping.mapper import Mapper, bearing_range_noise
 from onboard.mapping.odometry import odometry_msg, sample_from_msg
 from onboard.harness.synthetic.mapping import DiveSpec, ape_rmse, make_dive
-from onboard.runtime import HEALTH_DEGRADED
 
 NS = 1_000_000_000
 
@@ -29,7 +28,7 @@ def _config(method: str = "semantic", **mapper) -> OasisConfig:
 
 def _run(mapper: Mapper, messages, tick_ns: int = 100_000_000) -> dict[str, list]:
     """Feed messages in order with ticks at the run clock; collect the outputs by stream."""
-    out: dict[str, list] = {"nav/corrected": [], "map/landmarks": []}
+    out: dict[str, list] = {"nav/map_estimate": [], "nav/map_correction": [], "map/landmarks": []}
     next_tick = None
     for stream, stamp, msg in messages:
         next_tick = stamp if next_tick is None else next_tick
@@ -37,7 +36,8 @@ def _run(mapper: Mapper, messages, tick_ns: int = 100_000_000) -> dict[str, list
             for name, m in mapper.tick(next_tick):
                 out[name].append(m)
             next_tick += tick_ns
-        mapper.handle(stream, msg)
+        for name, m in mapper.handle(stream, msg):
+            out[name].append(m)
     for name, m in mapper.tick(next_tick + NS):
         out[name].append(m)
     return out
@@ -229,7 +229,7 @@ def _evaluate(dive, mapper: Mapper, out) -> dict[str, float]:
     kt = mapper.keyframe_trajectory()
     smoothed = ape_rmse(np.array([p.translation() for _, p in kt]), np.array([dive.truth_at(t).translation() for t, _ in kt]))
     half = dive.stats["duration_s"] / 2 * 1e9
-    lap2 = [(msgs.stamp_ns(o), o.pose.pose.position) for o in out["nav/corrected"] if msgs.stamp_ns(o) > half]
+    lap2 = [(msgs.stamp_ns(o), o.pose.pose.position) for o in out["nav/map_estimate"] if msgs.stamp_ns(o) > half]
     odo_by_t = {t: sample_from_msg(o).pose.translation() for t, o in dive.odometry}
     lap2_c = np.sqrt(np.mean([np.sum((np.array([p.x, p.y, p.z]) - truth[t].translation()) ** 2) for t, p in lap2]))
     lap2_o = np.sqrt(np.mean([np.sum((odo_by_t[t] - truth[t].translation()) ** 2) for t, _ in lap2]))
@@ -251,7 +251,7 @@ def test_the_mapper_closes_the_loop_and_beats_odometry(dive, semantic_run):
     seen = {mm.truth_id for _, f in dive.measurements for mm in f.measurements}
     assert m.counters["loop_closures"] > 0
     assert r["smoothed"] < 0.6 * r["odometry"], r              # the smoothed trajectory (APE after Umeyama)
-    assert r["lap2_corrected"] < 0.75 * r["lap2_odometry"], r  # what the autopilot gets, on the revisit
+    assert r["lap2_corrected"] < 0.75 * r["lap2_odometry"], r  # the map's estimate, on the revisit
     assert r["landmarks"] == r["objects"] == len(seen), r       # every object once: no duplicates
     assert r["purity"] == 1.0
     final = out["map/landmarks"][-1]
@@ -263,32 +263,33 @@ def test_the_mapper_closes_the_loop_and_beats_odometry(dive, semantic_run):
         assert err @ np.linalg.solve(cov, err) < 4.0 ** 2 * 3, (lm.id, err, np.sqrt(np.diag(cov)))
 
 
-def test_corrected_pose_stream(dive, semantic_run):
+def test_map_estimate_stream(dive, semantic_run):
     m, out, _ = semantic_run
-    stamps = [msgs.stamp_ns(o) for o in out["nav/corrected"]]
+    stamps = [msgs.stamp_ns(o) for o in out["nav/map_estimate"]]
     assert stamps == sorted(set(stamps))                       # no repeats, in order
     rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / NS)
     assert rate == pytest.approx(m.mcfg.corrected_rate_hz, rel=0.05)
-    last = out["nav/corrected"][-1]
+    last = out["nav/map_estimate"][-1]
     assert last.header.frame_id == "world" and last.child_frame_id == "body"
     cov = np.asarray(last.pose.covariance).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov) > 0) and math.sqrt(cov[0, 0]) < 1.0
 
 
-def test_the_corrected_pose_is_the_odometry_until_the_map_has_enough_landmarks(dive):
-    """mapper.min_landmarks_for_correction: a map of one or two points does not fix the pose, so the stream the
-    autopilot gets is the odometry itself until the map holds that many landmarks."""
+def test_the_map_correction_is_valid_only_once_the_map_has_enough_landmarks(dive):
+    """mapper.min_landmarks_for_correction: a map of one or two points does not fix the pose, so the map estimate is
+    the odometry and nav/map_correction is marked invalid (identity) until the map holds that many landmarks."""
     need = 3
     m = Mapper(_config("semantic", min_landmarks_for_correction=need))
     odo = {t: sample_from_msg(o).pose.translation() for t, o in dive.odometry}
     switched_at = None
     gaps = []
+    corrections = []
     for stream, stamp, msg in dive.messages():
-        m.handle(stream, msg)
+        corrections += [o for name, o in m.handle(stream, msg) if name == "nav/map_correction"]
         if stream != "nav/odometry":
             continue
         for name, out in m.tick(stamp):
-            if name != "nav/corrected":
+            if name != "nav/map_estimate":
                 continue
             p = out.pose.pose.position
             gap = float(np.linalg.norm(np.array([p.x, p.y, p.z]) - odo[msgs.stamp_ns(out)]))
@@ -300,35 +301,35 @@ def test_the_corrected_pose_is_the_odometry_until_the_map_has_enough_landmarks(d
     assert m.correcting and switched_at is not None, len(m.table.promoted())
     assert max(gaps) > 0.05                                  # after that, the map's correction is carried
     assert "correcting" in m.health_status()[1]
+    assert len(corrections) >= len(m.keyframes) - 5          # one per keyframe update
+    invalid = [c for c in corrections if not c.valid]
+    assert invalid and all(c.landmarks < need and c.translation.x == c.translation.y == c.yaw == 0.0 for c in invalid)
+    assert all(c.landmarks >= need for c in corrections if c.valid)
 
 
-def test_a_correction_beyond_the_odometry_covariance_is_not_sent(dive, semantic_run):
-    """mapper.correction_gate_confidence: on a consistent dive no correction is rejected; a map that would move the
-    vehicle 20 m from a dead-reckoning good to ~1 m is inconsistent, so nav/corrected is the odometry (DEGRADED)."""
-    m, _, _ = semantic_run
-    assert m.counters["corrections_rejected"] == 0
-    s = m.odom.latest
-    good, _ = m.corrected_pose(s)
-    saved = m.correction
-    try:
-        m.correction = gtsam.Pose3(gtsam.Rot3(), np.array([20.0, 0.0, 0.0])).compose(saved)
-        pose, cov = m.corrected_pose(s)
-        assert np.allclose(pose.translation(), s.pose.translation()) and np.allclose(cov, s.cov)
-        assert m.counters["corrections_rejected"] == 1
-        state, text = m.health_status()
-        assert state == HEALTH_DEGRADED and "inconsistent" in text
-    finally:
-        m.correction = saved
-    again, _ = m.corrected_pose(s)                        # a consistent map is used again at once
-    assert np.allclose(again.translation(), good.translation()) and not m.correction_rejected
-    assert not np.allclose(good.translation(), s.pose.translation())
+def test_the_map_correction_carries_the_keyframe_odometry_onto_the_map_estimate(dive, semantic_run):
+    m, out, _ = semantic_run
+    from onboard.mapping.correction import CorrectionEstimate
+
+    last = out["nav/map_correction"][-1]
+    est = CorrectionEstimate.from_msg(last)
+    kf = m.keyframes[last.keyframe]
+    pose = m.isam.calculateEstimatePose3(X(kf.index))
+    assert np.allclose(est.correction.position(kf.odom.pose.translation()), pose.translation(), atol=1e-6)
+    R = pose.rotation().matrix()
+    assert est.correction.yaw == pytest.approx(math.remainder(math.atan2(R[1, 0], R[0, 0]) - math.atan2(
+        kf.odom.pose.rotation().matrix()[1, 0], kf.odom.pose.rotation().matrix()[0, 0]), 2 * math.pi), abs=1e-9)
+    assert np.all(np.linalg.eigvalsh(est.map_cov) > 0) and np.all(np.linalg.eigvalsh(est.odom_cov) > 0)
+    # a consistent dive: the map and the odometry agree within the gate's quantile
+    assert est.consistency_statistic(0.5) < 16.27
 
 
 def test_odometry_method_builds_a_map_but_never_corrects(dive):
     m = Mapper(_config("odometry"))
     out = _run(m, dive.messages())
     odo = {t: sample_from_msg(o).pose for t, o in dive.odometry}
-    for o in out["nav/corrected"][::20]:
+    assert not out["nav/map_correction"]                      # no graph, no correction
+    for o in out["nav/map_estimate"][::20]:
         p = o.pose.pose.position
         assert np.allclose([p.x, p.y, p.z], odo[msgs.stamp_ns(o)].translation(), atol=1e-9)
     assert m.isam is None and m.counters["landmark_factors"] == 0

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from onboard.bus.recording import RecordingReader
+from onboard.mapping.correction import CorrectionComponent
 from onboard.mapping.mapper import Mapper
 from onboard.harness.synthetic.mapping import ape_rmse
 from onboard.runtime import LockstepPipeline
@@ -47,14 +48,15 @@ def test_simulated_two_lap_dive_through_ekf_fusion_and_mapper(tmp_path):
     cfg = sc.oasis_config()
     cfg.association = dataclasses.replace(cfg.association, method="oracle")
     ekf, fusion, mapper = ekf_mod.EkfComponent(cfg), fusion_mod.FusionComponent(cfg), Mapper(cfg)
-    got: dict[str, list] = {"nav/odometry": [], "nav/corrected": [], "sim/truth_pose": [], "perception/measurements": [],
-                            "map/landmarks": []}
+    correction = CorrectionComponent(cfg)
+    got: dict[str, list] = {"nav/odometry": [], "nav/map_estimate": [], "nav/corrected": [], "sim/truth_pose": [],
+                            "perception/measurements": [], "map/landmarks": [], "nav/correction_status": []}
 
     def tap(stream: str, stamp: int, msg) -> None:
         if stream in got:
             got[stream].append((stamp, msg))
 
-    pipe = LockstepPipeline([ekf, TruthMasksAsObjects(), fusion, mapper], tick_hz=10)
+    pipe = LockstepPipeline([ekf, TruthMasksAsObjects(), fusion, mapper, correction], tick_hz=10)
     pipe.taps.append(tap)
     with RecordingReader(path) as reader:
         pipe.run(reader.decoded(STREAMS))
@@ -73,15 +75,19 @@ def test_simulated_two_lap_dive_through_ekf_fusion_and_mapper(tmp_path):
 
     kt = mapper.keyframe_trajectory()
     smoothed = ape_rmse(np.array([p.translation() for _, p in kt]), truth_at(np.array([t for t, _ in kt])))
-    odometry, corrected = ape("nav/odometry"), ape("nav/corrected")
+    odometry, estimate, corrected = ape("nav/odometry"), ape("nav/map_estimate"), ape("nav/corrected")
     n_meas = sum(len(m.measurements) for _, m in got["perception/measurements"])
     objects = {lm.truth_id for lm in mapper.table.promoted()}
     print(f"simulated run1, 2 laps, {sc.run_duration_s():.0f} s: APE (Umeyama SE3) odometry {odometry:.3f} m, "
-          f"corrected {corrected:.3f} m, smoothed keyframes {smoothed:.3f} m; {n_meas} measurements, "
+          f"map estimate {estimate:.3f} m, sent {corrected:.3f} m, smoothed keyframes {smoothed:.3f} m; {n_meas} measurements, "
           f"{len(mapper.table.promoted())} landmarks for {len(objects)} of {len(sc.objects)} objects, "
           f"{mapper.counters['loop_closures']} loop closures")
     assert mapper.counters["loop_closures"] > 0 and mapper.counters["landmark_factors"] > 50
-    assert corrected < odometry
+    assert estimate < odometry
+    assert corrected < odometry and corrected <= 1.1 * estimate       # what is sent follows the map
+    resets = got["nav/correction_status"][-1][1].reset_count
+    assert resets <= 1, resets
+    assert len(got["nav/corrected"]) == len(got["nav/odometry"])       # one sent pose per odometry sample
     assert smoothed < 0.6 * odometry
     assert len(objects) >= len(sc.objects) - 1
     final_map = got["map/landmarks"][-1][1]

@@ -1,4 +1,4 @@
-"""Water Linked DVL A50 emulator: the TCP JSON API (json_v3.3), protocols.md section 2.1.
+"""Water Linked DVL A50 emulator: the TCP JSON API (json_v3.3), docs/protocols.md section 2.1.
 
 A TCP server (16171) sending newline-terminated JSON to every client: ``velocity`` reports at the
 scenario's DVL rate (with ``transducers`` from the simulated beams, ``velocity_valid`` false on

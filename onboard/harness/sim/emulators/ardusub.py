@@ -1,4 +1,4 @@
-"""ArduSub-like MAVLink 2 endpoint (pymavlink, ardupilotmega dialect), protocols.md section 3.
+"""ArduSub-like MAVLink 2 endpoint (pymavlink, ardupilotmega dialect), docs/protocols.md section 3.
 
 Sends as sysid 1 / compid 1: HEARTBEAT (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA) at 1 Hz,
 and at per-message intervals (defaults like ArduSub's stream rates, changed by

@@ -1,6 +1,6 @@
 """Oculus M750d / M1200d emulator: UDP status datagrams and the TCP command/data stream.
 
-Behaves like the device as the drivers see it (protocols.md section 1): a 142-byte status
+Behaves like the device as the drivers see it (docs/protocols.md section 1): a 142-byte status
 datagram every ``status_period_s`` to ``status_addr`` (loopback 52102 by default); a TCP server
 (52100) that accepts simple-fire messages v1 (including the 53-byte ``msgVersion 0,
 payloadSize 0`` form some drivers send) and v2, then streams simple ping results of the same

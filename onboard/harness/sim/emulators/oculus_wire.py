@@ -1,5 +1,5 @@
 """Oculus M-series wire format, sonar side: status datagrams, simple ping results v1/v2, dummies,
-and parsing of the simple-fire messages a client sends (protocols.md section 1).
+and parsing of the simple-fire messages a client sends (docs/protocols.md section 1).
 
 Written independently of ``drivers/oculus`` (the driver decodes what this encodes; the tests
 check both against the real liboculus capture). All structures are packed little-endian.

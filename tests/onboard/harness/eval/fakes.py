@@ -122,7 +122,8 @@ class FakeMapper:
         out = np.array([p.x, p.y - (1 - keep) * self.drift, p.z])
         q = msg.pose.pose.orientation
         yaw = 2 * math.atan2(q.z, q.w)
-        outputs = [("nav/corrected", _odometry(msgs.stamp_ns(msg), out, yaw))]
+        pose = _odometry(msgs.stamp_ns(msg), out, yaw)
+        outputs = [("nav/map_estimate", pose), ("nav/corrected", pose)]   # sent = the map's (FakeCorrection adds nothing)
         if self.n % 100 == 0:
             lms = []
             for i, o in enumerate(OBJECTS):
@@ -142,9 +143,23 @@ class FakeMapper:
                              embedding_kind="pa", embedding_rows=0, embedding=np.zeros(0, np.float32))
 
 
+class FakeCorrection:
+    """The correction stage: the fake mapper already publishes what is sent."""
+
+    name = "correction"
+    inputs = ("nav/map_correction",)
+
+    def __init__(self, config: OasisConfig) -> None:
+        pass
+
+    def handle(self, stream, msg):
+        return []
+
+
 COMPONENTS = {
     "perception": (__name__, "FakePerception"),
     "fusion": (__name__, "FakeFusion"),
     "ekf": (__name__, "FakeEkf"),
     "mapper": (__name__, "FakeMapper"),
+    "correction": (__name__, "FakeCorrection"),
 }

@@ -23,7 +23,7 @@ TAIL2 = struct.Struct("<IIddddddddBdHH4IIII")
 
 
 def parse_ping(msg: bytes) -> dict:
-    """Independent decoder of a simple ping result (protocols.md 1.5-1.7)."""
+    """Independent decoder of a simple ping result (docs/protocols.md 1.5-1.7)."""
     magic, src, dst, mid, ver, payload, _ = HDR.unpack_from(msg, 0)
     flags = msg[20]
     if ver == 2:

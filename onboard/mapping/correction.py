@@ -1,0 +1,434 @@
+"""The applied map->odom correction (ROS REP-105): what reaches the autopilot.
+
+Component ``correction``: inputs ``nav/odometry`` (nav_msgs/Odometry, world_T_body) and ``nav/map_correction``
+(MapCorrection: the correction the mapper estimates after each keyframe update); outputs ``nav/corrected`` (the
+position sent, one per odometry sample) and ``nav/correction_status`` (NavCorrectionStatus, on change and at 1 Hz).
+
+The mapper says where the map puts the vehicle; this module decides what the autopilot is told. A correction is a
+translation ``t`` (world NED, m) and a rotation ``yaw`` about world down (rad): ``p_sent = Rz(yaw) p_odom + t``,
+``R_sent = Rz(yaw) R_odom``. Roll and pitch are never corrected: they are the autopilot's own attitude.
+
+- :class:`PlanarCorrection` is that transform; :func:`planar_correction` the one that maps an odometry pose onto a
+  map pose (exact in position and heading at that pose).
+- :class:`ConsistencyGate` decides whether the map is trusted, with hysteresis: it leaves (stops trusting) when the
+  map's pose lies beyond the ``correction.gate_leave_confidence`` chi-square(3) quantile of the odometry's and the
+  map's position covariance (plus ``gate_floor_m``), and enters again only when an estimate lies within the lower
+  ``gate_enter_confidence`` quantile and at least ``gate_min_dwell_s`` after the last leave. Leaving is immediate (an
+  inconsistent map must not steer the vehicle for a dwell time).
+- :class:`AppliedCorrection` holds the applied correction and moves it toward the trusted estimate at a bounded
+  rate, measured at the vehicle's position (so a heading correction far from the origin does not swing the position
+  through its lever arm): per step at most ``hold_translation_rate_mps * dt + translation_per_metre * travelled``,
+  capped at ``max_translation_rate_mps * dt`` (the heading likewise, ``*_yaw_*``). Spread over the vehicle's own
+  motion, a correction adds at most ``translation_per_metre`` to the drift per metre travelled. While the map is not trusted the applied
+  correction is held (not dropped back to the odometry): a gate switch is continuous. A gap larger than
+  ``reset_gap_m`` / ``reset_gap_deg`` is closed at once as a *declared reset*, at most one per
+  ``reset_min_interval_s``; ``reset_count`` counts them and the MAVLink output bumps its ``reset_counter`` on each
+  (and on nothing else).
+
+Covariance of what is sent (ROS order x, y, z, rx, ry, rz, world axes): the sent position differs from the map's
+estimate by the remaining gap ``d_m`` and from the odometry by the applied offset ``d_o``; both
+``P_map(t) + d_m d_m^T`` and ``P_odom(t) + d_o d_o^T`` bound its error, and the one with the smaller trace is
+published. ``P_map(t)`` is the map's keyframe covariance plus the odometry's covariance growth since that keyframe.
+Yaw the same way; roll and pitch are the odometry's.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from onboard.bus import types as msgs
+from onboard.config import CorrectionConfig, OasisConfig
+from onboard.frames import quat_from_rot, rot_from_quat, rot_z
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
+
+log = logging.getLogger("oasis.correction")
+
+ODOMETRY, CORRECTING, HOLDING = "odometry", "correcting", "holding"
+_MAX_STEP_S = 0.2          # longest interval one rate-limited step may use (an odometry gap is not a licence to jump)
+_STATUS_PERIOD_NS = 1_000_000_000
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """Heading (rad, about world down) of a world_R_body rotation, ZYX convention."""
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+def wrap(a: float) -> float:
+    """Angle in [-pi, pi)."""
+    return math.remainder(a, 2 * math.pi)
+
+
+@dataclass(frozen=True)
+class PlanarCorrection:
+    """map->odom correction: ``p_map = Rz(yaw) p_odom + t`` (world NED, m; yaw rad about world down)."""
+
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    yaw: float = 0.0
+
+    def position(self, p_odom: np.ndarray) -> np.ndarray:
+        return rot_z(self.yaw) @ np.asarray(p_odom, dtype=float) + self.t
+
+    def rotation(self, R_odom: np.ndarray) -> np.ndarray:
+        return rot_z(self.yaw) @ np.asarray(R_odom, dtype=float)
+
+    def is_identity(self) -> bool:
+        return not np.any(self.t) and self.yaw == 0.0
+
+
+def planar_correction(p_map: np.ndarray, yaw_map: float, p_odom: np.ndarray, yaw_odom: float) -> PlanarCorrection:
+    """The correction that carries the odometry pose (p_odom, yaw_odom) onto the map pose (p_map, yaw_map)."""
+    yaw = wrap(yaw_map - yaw_odom)
+    return PlanarCorrection(np.asarray(p_map, dtype=float) - rot_z(yaw) @ np.asarray(p_odom, dtype=float), yaw)
+
+
+@dataclass(frozen=True)
+class CorrectionEstimate:
+    """The mapper's correction at one keyframe (a MapCorrection message).
+
+    ``map_cov`` / ``odom_cov``: 4x4 (x, y, z, yaw; world NED) of the map's and the odometry's pose there;
+    ``odom_position``: the odometry's position there (world NED, m).
+    """
+
+    stamp_ns: int
+    valid: bool
+    correction: PlanarCorrection
+    map_cov: np.ndarray
+    odom_position: np.ndarray
+    odom_cov: np.ndarray
+    landmarks: int = 0
+
+    @staticmethod
+    def from_msg(msg: Any) -> CorrectionEstimate:
+        """Parse a MapCorrection; raises ValueError on non-finite content."""
+        t = np.array([msg.translation.x, msg.translation.y, msg.translation.z], dtype=float)
+        p = np.array([msg.odometry_position.x, msg.odometry_position.y, msg.odometry_position.z], dtype=float)
+        mc = np.asarray(msg.covariance, dtype=float)
+        oc = np.asarray(msg.odometry_covariance, dtype=float)
+        if mc.size != 16 or oc.size != 16:
+            raise ValueError("covariances must have 16 entries")
+        if not (np.isfinite(t).all() and np.isfinite(p).all() and math.isfinite(msg.yaw)
+                and np.isfinite(mc).all() and np.isfinite(oc).all()):
+            raise ValueError("non-finite map correction")
+        return CorrectionEstimate(msgs.stamp_ns(msg), bool(msg.valid), PlanarCorrection(t, wrap(float(msg.yaw))),
+                                  _sym(mc.reshape(4, 4)), p, _sym(oc.reshape(4, 4)), int(msg.landmarks))
+
+    def consistency_statistic(self, floor_m: float) -> float:
+        """Squared Mahalanobis distance between the map's and the odometry's position at the keyframe, in their
+        summed position covariance plus ``floor_m``^2 I (chi-square, 3 dof when both are honest)."""
+        e = self.correction.position(self.odom_position) - self.odom_position
+        P = self.map_cov[:3, :3] + self.odom_cov[:3, :3] + floor_m ** 2 * np.eye(3)
+        try:
+            return float(e @ np.linalg.solve(P, e))
+        except np.linalg.LinAlgError:
+            return math.inf
+
+
+def _sym(M: np.ndarray) -> np.ndarray:
+    return 0.5 * (M + M.T)
+
+
+def _psd(M: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(_sym(M))
+    return (V * np.maximum(w, 0.0)) @ V.T
+
+
+class ConsistencyGate:
+    """Whether the map is trusted, with hysteresis (see the module docstring). Times in ns of the run clock."""
+
+    def __init__(self, enter_confidence: float, leave_confidence: float, min_dwell_s: float) -> None:
+        if enter_confidence > leave_confidence:
+            raise ValueError("the gate's enter quantile must not exceed its leave quantile")
+        self.enter_threshold = float(chi2.ppf(enter_confidence, 3)) if enter_confidence < 1.0 else math.inf
+        self.leave_threshold = float(chi2.ppf(leave_confidence, 3)) if leave_confidence < 1.0 else math.inf
+        self.min_dwell_ns = int(min_dwell_s * 1e9)
+        self.trusted = False
+        self.enter_count = 0
+        self.leave_count = 0
+        self.last_leave_ns: int | None = None
+        self.last_statistic = math.nan
+
+    def update(self, stamp_ns: int, statistic: float) -> bool:
+        """Feed one estimate's statistic; returns whether the map is trusted after it."""
+        self.last_statistic = statistic
+        if self.trusted:
+            if not statistic <= self.leave_threshold:     # NaN leaves too
+                self.trusted = False
+                self.leave_count += 1
+                self.last_leave_ns = stamp_ns
+        elif statistic <= self.enter_threshold and (
+                self.last_leave_ns is None or stamp_ns - self.last_leave_ns >= self.min_dwell_ns):
+            self.trusted = True
+            self.enter_count += 1
+        return self.trusted
+
+    def distrust(self, stamp_ns: int) -> None:
+        """Leave now (the estimate went invalid or stale)."""
+        if self.trusted:
+            self.trusted = False
+            self.leave_count += 1
+            self.last_leave_ns = stamp_ns
+
+
+@dataclass(frozen=True)
+class SentPose:
+    """One corrected pose: world_T_body (position m, rotation matrix), ROS 6x6 covariance, and the state."""
+
+    stamp_ns: int
+    position: np.ndarray
+    rotation: np.ndarray
+    cov_ros: np.ndarray
+    state: str
+    reset: bool             # this pose is the first after a declared reset
+
+
+class AppliedCorrection:
+    """The applied correction and its bounded-rate motion toward the trusted estimate (module docstring)."""
+
+    def __init__(self, cfg: CorrectionConfig) -> None:
+        self.cfg = cfg
+        self.gate = ConsistencyGate(cfg.gate_enter_confidence, cfg.gate_leave_confidence, cfg.gate_min_dwell_s)
+        self.applied = PlanarCorrection()
+        self.estimate: CorrectionEstimate | None = None     # the newest valid estimate
+        self.trusted_estimate: CorrectionEstimate | None = None   # the newest one the gate accepted
+        self.ever_corrected = False
+        self.reset_count = 0
+        self.reset_stamp_ns = 0
+        self._last_reset_ns: int | None = None
+        self._last_step_ns: int | None = None
+        self.gap_m = 0.0
+        self.gap_yaw = 0.0
+        self.counters: Counter = Counter()
+        self._last_odom_position: np.ndarray | None = None
+
+    # --- estimates ------------------------------------------------------------------------------
+
+    def on_estimate(self, est: CorrectionEstimate) -> None:
+        """A new mapper estimate: update the gate (only valid estimates can be trusted)."""
+        if est.stamp_ns < (self.estimate.stamp_ns if self.estimate is not None else -1):
+            self.counters["estimates_out_of_order"] += 1
+            return
+        if not est.valid:
+            self.counters["estimates_invalid"] += 1
+            self.gate.distrust(est.stamp_ns)
+            self.estimate = None
+            return
+        self.estimate = est
+        stat = est.consistency_statistic(self.cfg.gate_floor_m)
+        before = self.gate.trusted
+        if self.gate.update(est.stamp_ns, stat):
+            self.trusted_estimate = est
+        if before and not self.gate.trusted:
+            log.warning("map pose %.1f sigma from the odometry: holding the applied correction", math.sqrt(max(stat, 0.0)))
+        elif not before and self.gate.trusted:
+            log.info("map consistent with the odometry (%d landmarks): correcting", est.landmarks)
+
+    @property
+    def state(self) -> str:
+        if self.gate.trusted:
+            return CORRECTING
+        return HOLDING if self.ever_corrected else ODOMETRY
+
+    # --- per odometry sample --------------------------------------------------------------------
+
+    def step(self, stamp_ns: int, p_odom: np.ndarray, R_odom: np.ndarray, cov_odom_ros: np.ndarray) -> SentPose:
+        """The pose to send at odometry sample (world NED position, world_R_body, ROS 6x6 covariance)."""
+        dt = 0.0 if self._last_step_ns is None else min(max((stamp_ns - self._last_step_ns) * 1e-9, 0.0), _MAX_STEP_S)
+        travelled = 0.0 if self._last_odom_position is None or dt == 0.0 else float(
+            np.linalg.norm(np.asarray(p_odom, dtype=float) - self._last_odom_position))
+        self._last_step_ns = stamp_ns
+        self._last_odom_position = np.array(p_odom, dtype=float)
+        est = self.estimate
+        if self.gate.trusted and est is not None and stamp_ns - est.stamp_ns > int(self.cfg.estimate_max_age_s * 1e9):
+            self.gate.distrust(stamp_ns)
+            self.counters["estimate_stale"] += 1
+            log.warning("no map estimate for %.0f s: holding the applied correction", self.cfg.estimate_max_age_s)
+        reset = False
+        target = self.trusted_estimate.correction if self.gate.trusted and self.trusted_estimate is not None else None
+        p_app = self.applied.position(p_odom)
+        if target is not None:
+            self.ever_corrected = True
+            p_tgt = target.position(p_odom)
+            gap = p_tgt - p_app
+            gap_yaw = wrap(target.yaw - self.applied.yaw)
+            big = np.linalg.norm(gap) > self.cfg.reset_gap_m or abs(gap_yaw) > math.radians(self.cfg.reset_gap_deg)
+            allowed = self._last_reset_ns is None or stamp_ns - self._last_reset_ns >= int(self.cfg.reset_min_interval_s * 1e9)
+            if big and allowed:
+                self.applied = target
+                self.reset_count += 1
+                self.reset_stamp_ns = stamp_ns
+                self._last_reset_ns = stamp_ns
+                reset = True
+                log.warning("declared reset %d: applied correction off by %.2f m / %.1f deg, closed at once",
+                            self.reset_count, float(np.linalg.norm(gap)), math.degrees(gap_yaw))
+            elif dt > 0.0:
+                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, dt, travelled)
+            p_app = self.applied.position(p_odom)
+            self.gap_m = float(np.linalg.norm(p_tgt - p_app))
+            self.gap_yaw = wrap(target.yaw - self.applied.yaw)
+        R_sent = self.applied.rotation(R_odom)
+        return SentPose(stamp_ns, p_app, R_sent, self._covariance(p_odom, R_odom, p_app, cov_odom_ros), self.state, reset)
+
+    def step_limits(self, dt: float, travelled_m: float) -> tuple[float, float]:
+        """Largest position (m) and heading (rad) change of the applied correction over one step of ``dt`` seconds in
+        which the odometry moved ``travelled_m``: the hold rate plus the per-metre share, capped by the maximum rate."""
+        c = self.cfg
+        pos = min(c.max_translation_rate_mps * dt, c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m)
+        yaw = min(c.max_yaw_rate_deg_s * dt, c.hold_yaw_rate_deg_s * dt + c.yaw_per_metre_deg * travelled_m)
+        return pos, math.radians(yaw)
+
+    def _toward(self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float, dt: float,
+                travelled_m: float) -> PlanarCorrection:
+        """The applied correction moved toward the target by at most :meth:`step_limits` at the vehicle's position,
+        the translation re-solved so the position step is exactly the clipped one."""
+        lim_p, lim_yaw = self.step_limits(dt, travelled_m)
+        n = float(np.linalg.norm(gap))
+        step = gap if n <= lim_p else gap * (lim_p / n)
+        dyaw = float(np.clip(gap_yaw, -lim_yaw, lim_yaw))
+        yaw = wrap(self.applied.yaw + dyaw)
+        return PlanarCorrection(p_app + step - rot_z(yaw) @ np.asarray(p_odom, dtype=float), yaw)
+
+    def _covariance(self, p_odom: np.ndarray, R_odom: np.ndarray, p_sent: np.ndarray, cov_odom_ros: np.ndarray) -> np.ndarray:
+        """ROS 6x6 covariance of the sent pose (module docstring)."""
+        C = _sym(np.asarray(cov_odom_ros, dtype=float).reshape(6, 6))
+        Rz = rot_z(self.applied.yaw)
+        P_o = Rz @ C[:3, :3] @ Rz.T
+        yaw_var_o = C[5, 5]
+        d_o = p_sent - np.asarray(p_odom, dtype=float)
+        pos = P_o + np.outer(d_o, d_o)
+        yaw_var = yaw_var_o + self.applied.yaw ** 2
+        ref = self.trusted_estimate if self.trusted_estimate is not None else None
+        if ref is not None:
+            growth_pos = _psd(C[:3, :3] - ref.odom_cov[:3, :3])
+            growth_yaw = max(yaw_var_o - ref.odom_cov[3, 3], 0.0)
+            d_m = p_sent - ref.correction.position(p_odom)
+            pos_m = ref.map_cov[:3, :3] + Rz @ growth_pos @ Rz.T + np.outer(d_m, d_m)
+            if np.trace(pos_m) < np.trace(pos):
+                pos = pos_m
+                yaw_var = ref.map_cov[3, 3] + growth_yaw + wrap(self.applied.yaw - ref.correction.yaw) ** 2
+        out = C.copy()
+        out[:3, :3] = pos
+        out[:3, 3:] = 0.0
+        out[3:, :3] = 0.0
+        out[5, 5] = yaw_var
+        out[3:5, 5] = out[5, 3:5] = 0.0
+        return _sym(out)
+
+    # --- state for a checkpoint (a restarted worker resumes without a jump) ---------------------
+
+    def state_dict(self) -> dict:
+        """What a restarted worker needs to continue without a jump: the applied correction and the reset count."""
+        return {"t": [float(v) for v in self.applied.t], "yaw": float(self.applied.yaw), "reset_count": int(self.reset_count),
+                "ever_corrected": bool(self.ever_corrected)}
+
+    def load_state(self, state: dict) -> None:
+        """Resume from :meth:`state_dict` (held until the map is trusted again)."""
+        self.applied = PlanarCorrection(np.asarray(state["t"], dtype=float).reshape(3), wrap(float(state["yaw"])))
+        self.reset_count = int(state.get("reset_count", 0))
+        self.ever_corrected = bool(state.get("ever_corrected", not self.applied.is_identity()))
+
+
+class CorrectionComponent:
+    """The ``correction`` runtime component (module docstring)."""
+
+    name = "correction"
+    inputs = ("nav/odometry", "nav/map_correction")
+
+    def __init__(self, config: OasisConfig) -> None:
+        self.config = config
+        self.filter = AppliedCorrection(config.correction)
+        self.counters: Counter = Counter()
+        self.tick_hz = 1.0
+        self._last_status_ns: int | None = None
+        self._last_stamp_ns: int | None = None
+        self._published_state: tuple | None = None
+
+    def handle(self, stream: str, msg: Any) -> list[Output]:
+        if stream == "nav/map_correction":
+            try:
+                est = CorrectionEstimate.from_msg(msg)
+            except (ValueError, AttributeError, TypeError) as exc:
+                self.counters["map_correction_bad"] += 1
+                log.debug("map correction skipped: %s", exc)
+                return []
+            self.filter.on_estimate(est)
+            return self._status_if_changed()
+        if stream == "nav/odometry":
+            return self._on_odometry(msg)
+        return []
+
+    def _on_odometry(self, msg: Any) -> list[Output]:
+        try:
+            stamp = msgs.stamp_ns(msg)
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            pos = np.array([p.x, p.y, p.z], dtype=float)
+            quat = np.array([q.w, q.x, q.y, q.z], dtype=float)
+            cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
+        except (AttributeError, TypeError, ValueError) as exc:
+            self.counters["odometry_bad"] += 1
+            log.debug("odometry skipped: %s", exc)
+            return []
+        if not (np.isfinite(pos).all() and np.isfinite(quat).all() and np.isfinite(cov).all()) or not 0.5 < np.linalg.norm(quat) < 1.5:
+            self.counters["odometry_bad"] += 1
+            return []
+        if self._last_stamp_ns is not None and stamp <= self._last_stamp_ns:
+            self.counters["odometry_out_of_order"] += 1
+            return []
+        self._last_stamp_ns = stamp
+        R = rot_from_quat(quat / np.linalg.norm(quat))
+        sent = self.filter.step(stamp, pos, R, cov)
+        out: list[Output] = [("nav/corrected", self._odometry_msg(msg, sent))]
+        if sent.reset:
+            self.counters["resets"] += 1
+        return out + self._status_if_changed()
+
+    @staticmethod
+    def _odometry_msg(src: Any, sent: SentPose) -> Any:
+        q = quat_from_rot(sent.rotation)
+        return msgs.Odometry(
+            header=msgs.header(sent.stamp_ns, "world"), child_frame_id="body",
+            pose=msgs.PoseWithCovariance(
+                pose=msgs.Pose(position=msgs.point(sent.position), orientation=msgs.quaternion(q)),
+                covariance=msgs.f64(sent.cov_ros, 36)),
+            twist=src.twist)      # body FRD: unchanged by a world-frame correction
+
+    def tick(self, now_ns: int) -> list[Output]:
+        if self._last_status_ns is None or now_ns - self._last_status_ns >= _STATUS_PERIOD_NS:
+            return [("nav/correction_status", self.status_msg(max(now_ns, self._last_stamp_ns or 0)))]
+        return []
+
+    def _status_if_changed(self) -> list[Output]:
+        f = self.filter
+        key = (f.state, f.reset_count, f.gate.enter_count, f.gate.leave_count)
+        if key == self._published_state:
+            return []
+        return [("nav/correction_status", self.status_msg(self._last_stamp_ns or 0))]
+
+    def status_msg(self, stamp_ns: int) -> Any:
+        f = self.filter
+        self._last_status_ns = stamp_ns
+        self._published_state = (f.state, f.reset_count, f.gate.enter_count, f.gate.leave_count)
+        stat = f.gate.last_statistic
+        return msgs.NavCorrectionStatus(
+            header=msgs.header(stamp_ns), state=f.state, reset_count=int(f.reset_count),
+            reset_stamp=msgs.time_from_ns(f.reset_stamp_ns), gate_enter_count=int(f.gate.enter_count),
+            gate_leave_count=int(f.gate.leave_count), gate_statistic=float(stat) if math.isfinite(stat) else -1.0,
+            gap_m=float(f.gap_m), gap_yaw=float(f.gap_yaw), applied_translation=msgs.vector3(f.applied.t),
+            applied_yaw=float(f.applied.yaw))
+
+    def health_status(self) -> tuple[int, str]:
+        f = self.filter
+        text = (f"{f.state}, applied ({f.applied.t[0]:+.2f}, {f.applied.t[1]:+.2f}, {f.applied.t[2]:+.2f}) m "
+                f"{math.degrees(f.applied.yaw):+.1f} deg, gap {f.gap_m:.2f} m, {f.reset_count} resets, "
+                f"gate in/out {f.gate.enter_count}/{f.gate.leave_count}")
+        if self._last_stamp_ns is None:
+            return HEALTH_STARTING, "waiting for odometry"
+        if f.state == HOLDING:
+            return HEALTH_DEGRADED, "map not trusted, holding the applied correction; " + text
+        return HEALTH_OK, text
