@@ -42,6 +42,17 @@ def test_the_tree_keeps_the_layers_contract() -> None:
     assert "0 broken" in result.stdout
 
 
+def test_every_package_and_module_is_in_a_layer() -> None:
+    """A new top-level module or package must be placed in a layer, or the contract would not see it."""
+    placed = set(layer_modules())
+    for root in ("onboard", "drivers"):
+        for entry in sorted((PROJECT_ROOT / root).iterdir()):
+            name = entry.stem if entry.suffix == ".py" else entry.name
+            if name.startswith(("_", ".")) or not (entry.suffix == ".py" or (entry / "__init__.py").is_file()):
+                continue
+            assert f"{root}.{name}" in placed, f"{root}.{name} is in no layer of [tool.importlinter] (pyproject.toml)"
+
+
 def make_tree(root: Path, modules: list[str], extra: dict[str, str]) -> None:
     """Empty packages for ``modules`` under ``root``, plus module files with the given source."""
     for name in modules + ["onboard.harness.sim"]:
