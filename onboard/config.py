@@ -416,6 +416,12 @@ class MapperConfig:
     loop_closure_gap_s: float = opt(30.0, "re-observing a landmark unseen this long counts as a loop closure (extra iSAM2 iterations)",
                                     "s", min=0.0)
     loop_closure_iterations: int = opt(1, "extra iSAM2 update() iterations after a loop closure", min=0, max=20)
+    prior_map: str = opt("", "start a new dive from this map file (`oasis map save`; onboard/mapping/prior_map.py): its landmarks "
+                         "enter the graph with their saved covariances; empty = the one `oasis map load` installed, if any")
+    prior_map_start_sigma_m: float = opt(3.0, "with a prior map: north/east 1-sigma of the first keyframe's prior (how far this "
+                                              "dive's start may lie from where the map's frame puts it)", "m", min=0.01, max=1000.0)
+    prior_map_start_yaw_sigma_deg: float = opt(15.0, "with a prior map: heading 1-sigma of the first keyframe's prior", "deg",
+                                               min=0.01, max=180.0)
 
 
 @dataclass

@@ -27,6 +27,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("replay", "onboard.cli.replay_cmd"),
     ("import", "onboard.cli.import_cmd"),
     ("run", "onboard.cli.run_cmd"),
+    ("map", "onboard.cli.map_cmd"),
     ("service", "onboard.cli.service_cmd"),
     ("security", "onboard.cli.security_cmd"),
     ("monitor", "onboard.cli.monitor_cmd"),

@@ -4,7 +4,8 @@ Saved, as plain arrays (no gtsam serialisation: ``PoseTranslationPrior3D`` has n
 records do not depend on the gtsam build):
 
 - the keyframes (stamp, the EKF sample at the keyframe: pose, covariance, twist);
-- the factors of the iSAM2 graph by kind: the first-pose prior, the between factors (measured
+- the factors of the iSAM2 graph by kind: the first-pose prior, the point priors of a prior map's
+  landmarks (onboard/mapping/prior_map.py), the between factors (measured
   relative pose and covariance), the landmark bearing-range factors (keyframe, landmark, measured
   body point, base covariance); the per-keyframe depth and roll/pitch priors are rebuilt from the
   keyframe samples and the configuration, the robust kernel from the configuration;
@@ -56,7 +57,7 @@ def mapper_state(mapper: Any) -> dict | None:
         "table": _table_state(mapper.table),
     }
     if mapper.uses_graph and mapper.isam is not None:
-        prior, between, lm = [], [], []
+        prior, between, lm, point_prior = [], [], [], []
         graphs = [mapper.isam.getFactorsUnsafe(), mapper._lm_graph]
         for g in graphs:
             for i in range(g.size()):
@@ -67,6 +68,8 @@ def mapper_state(mapper: Any) -> dict | None:
                     prior.append((f.keys()[0], f.prior().matrix(), _noise_cov(f.noiseModel())))
                 elif isinstance(f, gtsam.BetweenFactorPose3):
                     between.append((f.keys()[0], f.keys()[1], f.measured().matrix(), _noise_cov(f.noiseModel())))
+                elif isinstance(f, gtsam.PriorFactorPoint3):     # a landmark of a prior map
+                    point_prior.append((f.keys()[0], np.asarray(f.prior()), _noise_cov(f.noiseModel())))
                 elif isinstance(f, gtsam.BearingRangeFactor3D):
                     m = f.measured()
                     point = np.asarray(m.bearing().point3()) * float(m.range())
@@ -85,6 +88,9 @@ def mapper_state(mapper: Any) -> dict | None:
             "lm_keys": np.array([(f[0], f[1]) for f in lm], dtype=np.uint64).reshape(-1, 2),
             "lm_point": np.array([f[2] for f in lm]).reshape(-1, 3),
             "lm_cov": np.array([f[3] for f in lm]).reshape(-1, 3, 3),
+            "pp_key": np.array([q[0] for q in point_prior], dtype=np.uint64),
+            "pp_point": np.array([q[1] for q in point_prior]).reshape(-1, 3),
+            "pp_cov": np.array([q[2] for q in point_prior]).reshape(-1, 3, 3),
             "x_keys": np.array(x_keys, dtype=np.uint64),
             "x_pose": np.array([est.atPose3(k).matrix() for k in x_keys]).reshape(-1, 4, 4),
             "l_keys": np.array(l_keys, dtype=np.uint64),
@@ -152,6 +158,8 @@ def restore_mapper(mapper: Any, state: dict) -> bool:
             g.add(gtsam.PriorFactorPose3(int(key), gtsam.Pose3(pose), Gauss(cov)))
         for keys, pose, cov in zip(gs["between_keys"], gs["between_pose"], gs["between_cov"]):
             g.add(gtsam.BetweenFactorPose3(int(keys[0]), int(keys[1]), gtsam.Pose3(pose), Gauss(cov)))
+        for key, point, cov in zip(gs.get("pp_key", []), gs.get("pp_point", []), gs.get("pp_cov", [])):
+            g.add(gtsam.PriorFactorPoint3(int(key), gtsam.Point3(*point), Gauss(cov)))
         for kf in kfs:
             t = kf.odom.pose.translation()
             g.add(gtsam.PoseTranslationPrior3D(X(kf.index), gtsam.Point3(t[0], t[1], t[2]), mapper._depth_noise))

@@ -71,6 +71,7 @@ from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.mapping.association import Associator, Candidate, FramePose, Measurement, world_point
 from onboard.mapping.checkpoint import mapper_state, restore_mapper
+from onboard.mapping.prior_map import load_map, prior_map_path
 from onboard.mapping.landmarks import Landmark, LandmarkTable, PendingObservation, parse_embedding
 from onboard.mapping.odometry import (OdometryBuffer, OdometrySample, compose_covariance, odometry_msg, ros_cov_from_gtsam,
                                       sample_from_msg, with_floor)
@@ -188,7 +189,9 @@ class Mapper:
         self.tick_hz = self.mcfg.corrected_rate_hz
         self._correcting = False   # see :attr:`correcting`
         self._store = CheckpointStore.for_component(config, self.name)   # onboard/mapping/checkpoint.py
+        self._first_pose_floor = _FIRST_POSE_FLOOR
         self.resume_note = self._resume()
+        self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
         self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
         self._correction_dirty = False   # a keyframe update since the last nav/map_correction
 
@@ -208,6 +211,38 @@ class Mapper:
         if self._store.enabled:
             log.info("mapper: %s", found.reason)
         return found.reason
+
+    def _seed_prior_map(self) -> str:
+        """A fresh dive with a prior map (onboard/mapping/prior_map.py): its landmarks as promoted landmarks, each
+        held by a point prior (staged for the first update), and a wide prior on the first keyframe."""
+        path = prior_map_path(self.config)
+        if path is None:
+            return ""
+        try:
+            records = load_map(path)
+        except ValueError as exc:
+            log.error("mapper: prior map not used: %s", exc)
+            self.counters["prior_map_errors"] += 1
+            return f"prior map not used: {exc}"
+        for r in records:
+            lm = self.table.create(0, np.asarray(r["position"], dtype=float), np.asarray(r["cov"], dtype=float))
+            lm.tentative = False
+            lm.count = int(r.get("count", 1))
+            emb = r.get("embedding")
+            if emb is not None:
+                lm._emb_sum = np.asarray(emb, dtype=float) * max(1, lm.count)
+                lm.embedding_kind = str(r.get("embedding_kind", ""))
+            lm.class_counts = Counter({int(k): int(v) for k, v in r.get("class_counts", [])})
+            if self.uses_graph:
+                self._lm_values.insert(L(lm.id), gtsam.Point3(*lm.position))
+                self._lm_graph.add(gtsam.PriorFactorPoint3(L(lm.id), gtsam.Point3(*lm.position),
+                                                           gtsam.noiseModel.Gaussian.Covariance(lm.cov)))
+                self._staged = True
+        xy, yaw = self.mcfg.prior_map_start_sigma_m, math.radians(self.mcfg.prior_map_start_yaw_sigma_deg)
+        self._first_pose_floor = np.array([1e-3, 1e-3, yaw, xy, xy, 1e-3])
+        self.counters["prior_map_landmarks"] = len(records)
+        log.info("mapper: dive starts from the prior map %s (%d landmarks)", path, len(records))
+        return f"prior map {path.name}: {len(records)} landmarks"
 
     # --- component interface ------------------------------------------------------------------
 
@@ -329,7 +364,7 @@ class Mapper:
             for later in self.odom.after(s.stamp_ns):
                 self.acc.add(later.to_nav())
             guess = s.pose
-            cov = with_floor(s.cov, _FIRST_POSE_FLOOR) if s.cov_known else np.diag(_FIRST_POSE_FLOOR ** 2)
+            cov = with_floor(s.cov, self._first_pose_floor) if s.cov_known else np.diag(self._first_pose_floor ** 2)
             if self.uses_graph:
                 self._graph.add(gtsam.PriorFactorPose3(X(0), s.pose, gtsam.noiseModel.Gaussian.Covariance(cov)))
         else:

@@ -29,7 +29,7 @@ def _pos(m) -> np.ndarray:
 
 
 def test_a_restarted_mapper_resumes_its_map_and_continues_like_the_uninterrupted_one(tmp_path, monkeypatch) -> None:
-    dive = make_dive(DiveSpec(seed=1, laps=1.3))   # the loop closes after the restart
+    dive = make_dive(DiveSpec(seed=1, laps=1.3, length_m=16.0, width_m=8.0, n_objects=8))   # the loop closes after the restart
     messages = list(dive.messages())
     t_end = messages[-1][1]
     kill = messages[0][1] + (t_end - messages[0][1]) * 6 // 10
