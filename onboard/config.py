@@ -202,6 +202,11 @@ class AutopilotConfig:
     timesync_max_rtt_s: float = opt(0.25, "TIMESYNC round trips slower than this are discarded", "s", min=0.001)
     timesync_window_s: float = opt(60.0, "clock-offset evidence older than this is forgotten (bounds clock drift)", "s", min=1.0)
     reconnect_max_s: float = opt(5.0, "longest wait between reopen attempts (exponential backoff from 0.5 s)", "s", min=0.5)
+    signing_key_file: str = opt("", "MAVLink 2 signing key (32 raw bytes, mode 0600; `oasis autopilot signing --generate`): "
+                                "sign everything sent, reject and count unsigned or badly signed input. Empty = off "
+                                "(ArduSub must hold the same key: `oasis autopilot signing --provision`)")
+    signing_accept_unsigned: bool = opt(False, "with a signing key, still accept unsigned input (counted): for the "
+                                        "transition before ArduSub has the key")
 
 
 @dataclass

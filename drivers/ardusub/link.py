@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from drivers.ardusub import mav as mavmod
+from drivers.ardusub import signing
 from drivers.ardusub.telemetry import CLOCK_MESSAGES, autopilot_time_ns
 from drivers.ardusub.timesync import TimeSync
 from onboard.clock import Clock
@@ -462,6 +463,7 @@ class ArduSubLink:
         try:
             conn = mavmod.open_connection(self.config.endpoint, self.config.source_system,
                                           self.config.source_component)
+            signing.configure(conn, self.config.signing_key_file, self.config.signing_accept_unsigned)
         except Exception as exc:  # port busy, device absent, connection refused ...
             self.counters.open_failures += 1
             self.counters.last_error = f"open {self.config.endpoint}: {exc.__class__.__name__}: {exc}"

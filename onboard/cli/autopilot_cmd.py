@@ -5,6 +5,8 @@
     oasis autopilot params --apply --yes      # without asking
     oasis autopilot params --write FILE       # a QGroundControl parameter file of the same list
     oasis autopilot params --markdown         # the README table
+    oasis autopilot signing --generate        # a MAVLink 2 signing key (autopilot.signing_key_file, 0600)
+    oasis autopilot signing --provision       # SETUP_SIGNING: give ArduSub the key, then check it signs with it
 
 The list is :func:`drivers.ardusub.params.required_params` for the effective configuration. The
 connection is ``autopilot.endpoint`` (or ``--endpoint``); on BlueOS, while ``oasis run`` holds that
@@ -20,7 +22,8 @@ from pathlib import Path
 
 from onboard.cli.common import add_action
 
-HELP = "ArduSub parameters the output needs: check, apply, or write a QGroundControl .params file"
+HELP = ("ArduSub parameters the output needs (check, apply, write a QGroundControl .params file); "
+        "MAVLink 2 signing key (generate, provision)")
 EXIT_OK, EXIT_DIFFERS, EXIT_CONFIG, EXIT_UNREACHABLE = 0, 1, 2, 3
 
 
@@ -35,6 +38,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     params.add_argument("--yes", "-y", action="store_true", help="with --apply: do not ask")
     params.add_argument("--endpoint", help="pymavlink connection string (default autopilot.endpoint)")
     params.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the autopilot's heartbeat")
+    sign = add_action(sub, "signing", "MAVLink 2 signing: generate the key file, provision it to ArduSub")
+    do = sign.add_mutually_exclusive_group(required=True)
+    do.add_argument("--generate", action="store_true", help="write 32 random bytes to the key file (mode 0600)")
+    do.add_argument("--provision", action="store_true",
+                    help="send the key to ArduSub (SETUP_SIGNING) and wait for a HEARTBEAT signed with it")
+    sign.add_argument("--key-file", help="the key file (default autopilot.signing_key_file)")
+    sign.add_argument("--force", action="store_true", help="with --generate: replace an existing key file")
+    sign.add_argument("--endpoint", help="pymavlink connection string (default autopilot.endpoint)")
+    sign.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the autopilot")
 
 
 def _connect(cfg, endpoint: str, timeout_s: float):
@@ -55,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
     from onboard import config as oc
 
     cfg = oc.load(args.config, args.overrides)
+    if args.action == "signing":
+        return _signing(cfg, args)
     wanted = ap.required_params(cfg)
     if args.markdown:
         sys.stdout.write(ap.markdown_table(wanted))
@@ -106,5 +120,56 @@ def run(args: argparse.Namespace) -> int:
                   "(QGroundControl: Vehicle Setup -> Parameters -> Tools -> Reboot Vehicle; BlueOS: Autopilot Firmware -> Reboot)")
         left = len(differ) - len(done) + len(failed)
         return EXIT_OK if not left and not missing else EXIT_DIFFERS
+    finally:
+        conn.close()
+
+
+def _signing(cfg, args: argparse.Namespace) -> int:
+    """``oasis autopilot signing``: the key file, and SETUP_SIGNING with a check that ArduSub signs with it."""
+    from drivers.ardusub import signing
+
+    key_file = args.key_file or cfg.autopilot.signing_key_file
+    if not key_file:
+        print("oasis autopilot signing: no key file: set autopilot.signing_key_file (e.g. /var/lib/oasis/mavlink.key) "
+              "or pass --key-file", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.generate:
+        try:
+            signing.create_key_file(key_file, force=args.force)
+        except FileExistsError as exc:
+            print(f"oasis autopilot signing: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
+        print(f"wrote {key_file} (32 bytes, mode 0600). Next: oasis autopilot signing --provision, then set "
+              f"autopilot.signing_key_file = \"{key_file}\"")
+        return EXIT_OK
+    try:
+        key = signing.load_key(key_file)
+    except signing.SigningKeyError as exc:
+        print(f"oasis autopilot signing: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    endpoint = args.endpoint or cfg.autopilot.endpoint
+    conn = _connect(cfg, endpoint, args.timeout)  # without a key: signed or not, its heartbeats are read
+    if conn is None:
+        print(f"oasis autopilot signing: no heartbeat from system {cfg.autopilot.target_system} on {endpoint}",
+              file=sys.stderr)
+        return EXIT_UNREACHABLE
+    try:
+        signing.provision(conn, key, cfg.autopilot.target_system)
+        signing.enable(conn, key)
+        deadline = time.monotonic() + args.timeout
+        next_send = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if signing.counters(conn).get("good", 0) > 0:
+                print(f"ArduSub (system {cfg.autopilot.target_system}) signs with the key in {key_file}. "
+                      "It keeps the key across reboots; set autopilot.signing_key_file to use it.")
+                return EXIT_OK
+            if time.monotonic() >= next_send:  # a lost datagram: send it again (signed now, as a keyed link wants)
+                signing.provision(conn, key, cfg.autopilot.target_system)
+                next_send = time.monotonic() + 1.0
+        print(f"oasis autopilot signing: no HEARTBEAT signed with the new key within {args.timeout:g} s "
+              f"(counters {signing.counters(conn)}); ArduSub may hold another key: provision over channel 0 "
+              "(BlueOS' router or USB), which accepts unsigned SETUP_SIGNING", file=sys.stderr)
+        return EXIT_DIFFERS
     finally:
         conn.close()

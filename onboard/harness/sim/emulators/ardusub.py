@@ -130,8 +130,14 @@ class ArduSubEmulator(Emulator):
 
     def __init__(self, sim: Simulation, clock: SimClock, *, endpoint: str = "udpout:127.0.0.1:14770",
                  system_id: int = 1, component_id: int = 1, firmware: tuple[int, int, int] = (4, 5, 1),
-                 boot_offset_s: float = 30.0, params: dict[str, float] | None = None) -> None:
+                 boot_offset_s: float = 30.0, params: dict[str, float] | None = None,
+                 signing_key: bytes | None = None, channel0: bool = False) -> None:
+        """``signing_key``: ArduSub already holds this MAVLink 2 key (else it learns one from SETUP_SIGNING).
+        ``channel0``: the link is ArduPilot's channel 0 (BlueOS' router, USB), where unsigned input is
+        accepted even with a key (GCS_Signing.cpp accept_unsigned_callback); otherwise it is rejected."""
         super().__init__()
+        self.signing_key = signing_key
+        self.channel0 = channel0
         self.sim = sim
         self.clock = clock
         self.endpoint = endpoint
@@ -182,6 +188,8 @@ class ArduSubEmulator(Emulator):
     def _open(self) -> None:
         self._conn = mavutil.mavlink_connection(self.endpoint, source_system=self.system_id,
                                                 source_component=self.component_id, dialect="ardupilotmega")
+        if self.signing_key is not None:
+            self._enable_signing(self._conn, self.signing_key)
         sc, traj = self.sim.scenario, self.sim.traj
         # one stateful model per message (each streams on its own schedule), sampled a block ahead
         imu_name = {ML.MAVLINK_MSG_ID_SCALED_IMU2: "mav-imu2"}
@@ -304,6 +312,14 @@ class ArduSubEmulator(Emulator):
                 conn.mav.timesync_send(int((t + self.boot_offset_s) * 1e9), msg.ts1)
         elif kind == "COMMAND_LONG":
             self._command(conn, msg, t)
+        elif kind == "SETUP_SIGNING":
+            key = bytes(msg.secret_key)
+            self.signing_key = None if not any(key) and msg.initial_timestamp == 0 else key  # all zero: off
+            if self.signing_key is None:
+                conn.mav.signing.secret_key = None
+                conn.mav.signing.sign_outgoing = False
+            else:
+                self._enable_signing(conn, self.signing_key, msg.initial_timestamp)
         elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
             self._param(conn, msg, kind)
         elif kind == "REQUEST_DATA_STREAM":
@@ -311,6 +327,20 @@ class ArduSubEmulator(Emulator):
             rate = float(msg.req_message_rate)
             for mid in ids:
                 self.intervals[mid] = (1.0 / rate) if (msg.start_stop and rate > 0) else None
+
+    def _enable_signing(self, conn: Any, key: bytes, initial_timestamp: int | None = None) -> None:
+        """Sign everything sent; accept unsigned input only on channel 0 and for RADIO_STATUS/RADIO, as ArduPilot."""
+        radio = {ML.MAVLINK_MSG_ID_RADIO_STATUS, ML.MAVLINK_MSG_ID_RADIO}
+        channel0 = self.channel0
+        conn.setup_signing(key, sign_outgoing=True, initial_timestamp=initial_timestamp or None, link_id=0,
+                           allow_unsigned_callback=lambda _mav, msg_id: channel0 or msg_id in radio)
+
+    def signing_counters(self) -> dict[str, int]:
+        """good/bad signatures, unsigned seen and rejected frames of the emulator's link ({} without a key)."""
+        s = getattr(getattr(self._conn, "mav", None), "signing", None)
+        if s is None or s.secret_key is None:
+            return {}
+        return {"good": s.goodsig_count, "bad": s.badsig_count, "unsigned": s.unsigned_count, "rejected": s.reject_count}
 
     def _param_value(self, conn: Any, name: str) -> None:
         names = list(self.params)
