@@ -443,26 +443,11 @@ def write_docs(results: dict, figures: dict[str, list[str]], opts: EvalOptions) 
         if old.name not in made:
             old.unlink()
     intro = (
-        "These are the latest numbers of `oasis eval` on the simulated replicas of the paper's five dives "
-        "(onboard/harness/sim/scenarios/run1..run5.toml). Every run goes through the full pipeline in lockstep replay: "
-        "simulated sensors -> perception (DINO + MaskCut) -> opti-acoustic fusion -> EKF -> mapper (iSAM2), once per "
-        "data-association method of the paper's ablation, and is scored against the simulator's ground truth.\n\n"
-        "The command that made this page is on the first line below the metrics (prefix `./run.sh` on a fresh "
-        "clone); recordings and front ends cached in `--cache` (default out/cache) are reused while the simulator, "
-        "perception and navigation code are unchanged, the back ends always run. Other subsets:\n\n"
-        "```sh\n./run.sh oasis eval --runs 3,4 --write-docs   # the benchmark runs of the targets, all methods\n"
-        "./run.sh oasis eval                           # all five runs (see the cost under Runtime)\n"
-        "./run.sh oasis eval --quick                   # the CI subset and its gates (tests/onboard/cli/test_eval_cmd.py)\n```\n\n"
-        "The whole five-run evaluation does not fit the 30 minutes on 2 cores the project aimed at: perception "
-        "(DINO ViT-S/14 + MaskCut) costs about 1.2 CPU-seconds per frame and the five dives have about 2500 "
-        "frames at the 2 Hz perception rate, and the simulator renders every frame and ping first; see the "
-        "estimate under Runtime. CI therefore runs `--quick` and the benchmark here is runs 3 and 4, the "
-        "runs the targets are stated for.\n\n"
-        "Metrics: APE = translation RMSE after SE(3) Umeyama alignment (no scale) of the time-associated trajectory; "
-        "RPE = translation error per metre travelled; map precision = matched / estimated landmarks, recall = "
-        "matched / ground-truth objects, one-to-one Hungarian matching within the radius after transforming the "
-        "landmarks by the trajectory's alignment. Implemented in onboard/harness/eval/metrics.py and cross-checked against "
-        "evo in tests/onboard/harness/eval.\n")
+        "Written by `oasis eval --write-docs` (the exact command is the first line below the metrics): the simulated "
+        "replicas of the paper's dives (onboard/harness/sim/scenarios), full pipeline in lockstep replay, one back "
+        "end per data-association method, scored against the simulator's ground truth. APE: translation RMSE after "
+        "SE(3) Umeyama alignment; RPE: translation error per metre travelled; precision and recall: one-to-one "
+        "matching of landmarks to objects (onboard/harness/eval/metrics.py).\n")
     md = report.render_markdown(results, rel, command=_command_line(opts) + " --write-docs")
     md = md.replace("# OASIS evaluation results\n", "## Simulated dives (`oasis eval`)\n\n" + intro, 1)
     return results_doc.write_section(docs / "RESULTS.md", "eval", md)
