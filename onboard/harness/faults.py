@@ -84,8 +84,8 @@ def moved_object(truth_id: int, offset_world: np.ndarray, from_ns: int, world_R_
     def apply(items: Iterable[Item]) -> Iterator[Item]:
         for name, stamp, msg in items:
             if name == stream and stamp >= from_ns and any(int(m.truth_id) == truth_id for m in msg.measurements):
-                R = world_R_body_at(stamp)
-                msg = _with_points(msg, lambda i, m, p: p + R.T @ off if int(m.truth_id) == truth_id else None)
+                shift = world_R_body_at(stamp).T @ off
+                msg = _with_points(msg, lambda i, m, p, d=shift: p + d if int(m.truth_id) == truth_id else None)
             yield name, stamp, msg
     return apply
 

@@ -4,8 +4,9 @@ one fault injected between the dive and the pipeline. In each, what is sent (nav
 - continuous: no step beyond the odometry's own motion plus the correction's bounded rate and 1 cm, except a
   declared (rate-limited) reset;
 - consistent: NEES of the sent position against the truth below chi-square(3)'s 99 % quantile on at least 95 % of
-  the samples (the samples of a dive are correlated, so a mean-NEES interval would be far too narrow), and the mean
-  below 3 (the expected value for an honest covariance: conservative is allowed, over-confident is not);
+  the samples, and the mean NEES below the 97.5 % bound of a mean of ``n`` chi-square(3) draws, with ``n`` the
+  dive's duration over :data:`CORRELATION_S` (the samples of a dive are correlated: counting every sample as
+  independent would make the interval far too narrow). Conservative is allowed, over-confident is not;
 - never further from the truth than the odometry by more than :data:`MARGIN_M` at any time.
 
 The dive: 1.6 laps of a 16 m x 10 m circuit at 0.5 m/s with 8 objects (150 s), camera 1 Hz, odometry 10 Hz, the
@@ -27,6 +28,7 @@ from onboard.harness.synthetic.mapping import DiveSpec, make_dive
 NS = 1_000_000_000
 MARGIN_M = 0.6          # the sent error may exceed the odometry's by this much at any instant (map errors early on)
 NEES_SHARE_MAX = 0.05
+CORRELATION_S = 10.0    # errors of the sent position decorrelate over about this long (odometry drift, keyframes)
 
 
 def _config() -> OasisConfig:
@@ -54,7 +56,8 @@ def _check(dive, run: F.ClosedLoopRun, label: str) -> F.SentStreamReport:
     assert rep.samples == len(run.outputs["nav/odometry"])                # one sent pose per odometry sample
     assert rep.steps_over_bound == 0, rep.text()                          # continuous
     assert rep.declared_resets <= 1, rep.text()                           # 150 s < reset_min_interval_s
-    assert rep.nees_share_over_99 <= NEES_SHARE_MAX and rep.nees_mean <= 3.0, rep.text()   # consistent
+    n = max(1.0, dive.stats["duration_s"] / CORRELATION_S)
+    assert rep.nees_share_over_99 <= NEES_SHARE_MAX and rep.nees_mean <= chi2.ppf(0.975, 3 * n) / n, rep.text()
     assert rep.max_excess_over_odometry_m <= MARGIN_M, rep.text()         # never diverges beyond the odometry
     return rep
 

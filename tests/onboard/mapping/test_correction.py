@@ -13,17 +13,30 @@ from scipy.stats import chi2
 from onboard.bus import types as msgs
 from onboard.config import CorrectionConfig, OasisConfig
 from onboard.frames import rot_z
-from onboard.mapping.correction import (CORRECTING, HOLDING, ODOMETRY, AppliedCorrection, ConsistencyGate,
-                                        CorrectionComponent, CorrectionEstimate, PlanarCorrection, planar_correction)
+from onboard.mapping.correction import (
+    CORRECTING,
+    HOLDING,
+    ODOMETRY,
+    AppliedCorrection,
+    ConsistencyGate,
+    CorrectionComponent,
+    CorrectionEstimate,
+    PlanarCorrection,
+    planar_correction,
+)
 
 NS = 1_000_000_000
 STEP = NS // 10          # odometry at 10 Hz in these tests
 
 
 def _cfg(**kw) -> CorrectionConfig:
-    base = dict(max_translation_rate_mps=0.1, max_yaw_rate_deg_s=1.0, reset_gap_m=3.0, reset_gap_deg=20.0,
-                reset_min_interval_s=100.0, gate_floor_m=0.5, gate_min_dwell_s=30.0)
+    """A stationary vehicle in most tests: the hold rates are the rates (the per-metre share is tested on its own)."""
+    base = {"max_translation_rate_mps": 0.1, "max_yaw_rate_deg_s": 1.0, "reset_gap_m": 3.0, "reset_gap_deg": 20.0,
+            "reset_min_interval_s": 100.0, "gate_floor_m": 0.5, "gate_min_dwell_s": 30.0, "translation_per_metre": 0.0,
+            "yaw_per_metre_deg": 0.0}
     base.update(kw)
+    base.setdefault("hold_translation_rate_mps", base["max_translation_rate_mps"])
+    base.setdefault("hold_yaw_rate_deg_s", base["max_yaw_rate_deg_s"])
     return dataclasses.replace(CorrectionConfig(), **base)
 
 
@@ -61,6 +74,19 @@ def test_the_applied_correction_moves_at_the_bounded_rate_and_converges():
     assert np.allclose(np.diff(xs[:100]), 0.01)            # 0.1 m/s at 10 Hz: 1 cm per sample
     assert xs[10] == pytest.approx(5.1) and xs[100] == pytest.approx(6.0) and xs[150] == pytest.approx(6.0)
     assert f.reset_count == 0 and not any(s.reset for s in sent)
+
+
+def test_while_moving_the_correction_is_spread_over_the_distance_travelled():
+    """hold 0.005 m/s + 0.01 m per metre: at 0.5 m/s a 0.1 s step may move the correction 0.5 mm + 0.5 mm, capped
+    by the maximum rate (0.05 m/s = 5 mm per step)."""
+    f = AppliedCorrection(_cfg(max_translation_rate_mps=0.05, hold_translation_rate_mps=0.005, translation_per_metre=0.01))
+    assert f.step_limits(0.1, 0.05)[0] == pytest.approx(0.0005 + 0.0005)
+    assert f.step_limits(0.1, 2.0)[0] == pytest.approx(0.005)           # the cap
+    f.on_estimate(_estimate(0, t=(0.0, 1.0, 0.0), odom_sigma=1.0))
+    sent = [f.step(i * STEP, np.array([0.05 * i, 0.0, 3.0]), np.eye(3), _odom_cov(1.0)) for i in range(101)]
+    offsets = np.array([s.position[1] for s in sent])
+    assert np.allclose(np.diff(offsets), 0.001)                         # 1 mm per step, 10 cm over 5 m travelled
+    assert offsets[-1] == pytest.approx(0.1)
 
 
 def test_a_heading_correction_far_from_the_origin_does_not_swing_the_position():
@@ -195,8 +221,8 @@ def test_the_component_sends_every_odometry_sample_and_reports_its_state():
     assert [m.state for s, m in out if s == "nav/correction_status"] == [CORRECTING]
     comp.handle("nav/odometry", _odometry(NS + STEP, (1.0, 2.0, 3.0), yaw=0.3))
     out = comp.handle("nav/odometry", _odometry(NS + 2 * STEP, (1.0, 2.0, 3.0), yaw=0.3))
-    p = [m for s, m in out if s == "nav/corrected"][0].pose.pose.position
-    assert p.x == pytest.approx(1.0 + 2 * 0.1 * cfg.correction.max_translation_rate_mps)
+    p = next(m for s, m in out if s == "nav/corrected").pose.pose.position
+    assert p.x == pytest.approx(1.0 + 2 * comp.filter.step_limits(0.1, 0.0)[0])      # holding station
     bad = msgs.MapCorrection(header=msgs.header(NS, "world"), valid=True, landmarks=3, keyframe=4,
                              translation=msgs.vector3((math.nan, 0.0, 0.0)), yaw=0.0, covariance=msgs.f64(np.eye(4), 16),
                              odometry_position=msgs.point((1.0, 2.0, 3.0)), odometry_covariance=msgs.f64(np.eye(4), 16))
