@@ -87,6 +87,7 @@ class StatusListener:
         self.latest: proto.StatusMessage | None = None
         self.source_address = ""
         self.last_status_mono: float | None = None
+        self.other_sonars: set[str] = set()  # addresses whose valid status was ignored
         self.found = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -139,6 +140,10 @@ class StatusListener:
             return None
         if self.expect_address and addr != self.expect_address:
             self.counters.status_ignored += 1
+            if addr not in self.other_sonars:  # a second sonar (or a spoofer) answers: say so once per address
+                self.other_sonars.add(addr)
+                log.warning("a second sonar answers from %s; ignoring it and using %s (sonar.address pins one)",
+                            addr, self.expect_address)
             return None
         if not self.expect_address:
             self.expect_address = addr

@@ -21,7 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from onboard.perception.model_setup import resolve_model_path
+from onboard.perception.model_setup import resolve_model_path, verify_model_file
 
 log = logging.getLogger("oasis.perception.backbone")
 
@@ -68,6 +68,7 @@ class DinoBackbone:
         path = Path(model_path)
         if not path.is_file():
             raise FileNotFoundError(f"perception model {path} not found: run 'oasis models setup' (or ./run.sh setup)")
+        verify_model_file(path)  # sha256 against the manifest, before onnxruntime parses it
         so = ort.SessionOptions()
         so.intra_op_num_threads = int(threads)
         so.inter_op_num_threads = 1
