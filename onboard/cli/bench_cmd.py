@@ -24,6 +24,8 @@ BENCHMARKS: dict[str, str] = {
     "mapper": "onboard.harness.bench.mapper",
     "mavlink": "onboard.harness.bench.ardusub",
     "record": "onboard.harness.bench.record",
+    "fuzz": "onboard.harness.bench.fuzz",
+    "demo": "onboard.harness.bench.demo",
 }
 
 
