@@ -746,6 +746,8 @@ def read_toml(path: str | os.PathLike) -> dict:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read config file {p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:  # found by `oasis bench fuzz`: a binary file was a traceback
+        raise ConfigError(f"config file {p} is not UTF-8 text (byte {exc.start}): {exc.reason}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
