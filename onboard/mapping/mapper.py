@@ -284,6 +284,10 @@ class Mapper:
                      f", odometry until {self.mcfg.min_landmarks_for_correction} landmarks")
         if self.update_times_s:
             text += f", update p50 {1e3 * float(np.median(self.update_times_s)):.1f} ms"
+        if self.resume_note.startswith("resumed"):
+            text += f", {self.resume_note}"
+        if self.prior_map_note:
+            text += f", {self.prior_map_note}"
         if not self.keyframes:
             return HEALTH_STARTING, "waiting for odometry"
         latest = self.odom.latest

@@ -1,9 +1,13 @@
-"""kill -9 mid-dive, live: the supervisor's EKF worker, then the whole stack; the restarted EKF resumes.
+"""kill -9 mid-dive, live: the supervisor's EKF worker (and mapper), then the whole stack; they resume.
 
 A synthetic dive (onboard/harness/synthetic/nav.py) is published in real time on a Zenoh router hosted
 by the test (``run.bus = external``: the supervisor and its workers are clients of it, so the feed and
 the observer outlive a killed stack). After each kill the new EKF worker resumes its checkpoint: its
 first nav/odometry is where the vehicle is, not at the dive origin, stamped on the same time line.
+
+CI runs the EKF alone (~35 s). ``OASIS_LONG_RESTART_TEST=1`` adds the mapper to the stack and kills its worker
+too (~80 s on 2 loaded cores); the mapper's resume itself is tested in lockstep (tests/onboard/mapping/
+test_mapper_restart.py).
 """
 
 from __future__ import annotations
@@ -48,8 +52,8 @@ def alive(pid: int) -> bool:
         return False
 
 
-def ekf_workers(supervisor_pid: int) -> list[int]:
-    """Pids of the `oasis run --only ekf` children of a supervisor."""
+def ekf_workers(supervisor_pid: int, unit: bytes = b"ekf") -> list[int]:
+    """Pids of the `oasis run --only UNIT` children of a supervisor."""
     out = []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -59,7 +63,7 @@ def ekf_workers(supervisor_pid: int) -> list[int]:
             ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
         except (OSError, ValueError, IndexError):
             continue
-        if ppid == supervisor_pid and b"--only" in argv and b"ekf" in argv and alive(int(d.name)):
+        if ppid == supervisor_pid and b"--only" in argv and unit in argv and alive(int(d.name)):
             out.append(int(d.name))
     return out
 
@@ -100,8 +104,12 @@ class Feed:
         self._t.join(5.0)
 
 
+LONG = os.environ.get("OASIS_LONG_RESTART_TEST", "") not in ("", "0")
+
+
 def _stack(port: int, state_dir: Path, project_root: Path) -> subprocess.Popen:
-    sets = ["run.drivers=[]", 'run.components=["ekf"]', "run.bus=external", "run.health_timeout_s=3.0",
+    components = '["ekf", "mapper"]' if LONG else '["ekf"]'
+    sets = ["run.drivers=[]", f"run.components={components}", "run.bus=external", "run.health_timeout_s=3.0",
             "run.restart_backoff_s=0.2", "run.stop_timeout_s=2.0", f'run.state_dir="{state_dir}"',
             "run.checkpoint_interval_s=0.5", "zenoh.mode=client", f'zenoh.connect=["tcp/127.0.0.1:{port}"]',
             "zenoh.listen=[]", "zenoh.shared_memory=false", "zenoh.multicast_scouting=false"]
@@ -118,10 +126,11 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
     hub = Bus.open(OasisConfig(), zenoh_cfg=ZenohConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"], connect=[],
                                                         multicast_scouting=False, gossip_scouting=False,
                                                         shared_memory=False))
-    odo: list[tuple[float, int, np.ndarray]] = []      # (arrival monotonic, stamp, position)
+    odo: list[tuple[float, int, np.ndarray, np.ndarray]] = []   # (arrival monotonic, stamp, position, xy covariance)
     health: dict[str, str] = {}
     hub.subscribe("nav/odometry", lambda m: odo.append((time.monotonic(), msgs.stamp_ns(m), np.array(
-        [m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]))))
+        [m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]),
+        np.asarray(m.pose.covariance, dtype=float).reshape(6, 6)[:2, :2])))
     hub.subscribe("health/{component}", lambda m: health.__setitem__(str(m.component), str(m.status)), component="*")
     feed = Feed(hub, simulate(120.0, seed=5)).start()
     stacks: list[subprocess.Popen] = []
@@ -131,20 +140,26 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
         ckpt = tmp_path / "state" / "ekf.ckpt.npz"
         wait_for(lambda: ckpt.exists(), 20, "an EKF checkpoint")
 
-        def resumed_after(kill_time: float) -> tuple[int, np.ndarray]:
+        def resumed_after(kill_time: float) -> tuple[int, np.ndarray, np.ndarray]:
             first = wait_for(lambda: next((o for o in odo if o[0] > kill_time + 0.05), None), 60, "odometry again")
-            return first[1], first[2]
+            return first[1], first[2], first[3]
 
-        def check(stamp: int, pos: np.ndarray, last_stamp: int) -> None:
+        def check(stamp: int, pos: np.ndarray, cov: np.ndarray, last_stamp: int, bound_m: float | None) -> None:
             before = [o for o in odo if o[1] <= last_stamp][-1]
             err_before = before[2][:2] - feed.truth_at(before[1])[:2]            # the EKF's own drift until the kill
             truth = feed.truth_at(stamp)
             err = pos[:2] - truth[:2]
+            added = err - err_before                                             # what the restart added
+            nees = float(added @ np.linalg.solve(cov, added))
             print(f"resumed {(stamp - last_stamp) / 1e9:.1f} s after the last output: error {np.linalg.norm(err):.2f} m "
-                  f"(before the kill {np.linalg.norm(err_before):.2f} m), {np.linalg.norm(truth[:2]):.1f} m from the origin")
+                  f"(before the kill {np.linalg.norm(err_before):.2f} m; added {np.linalg.norm(added):.2f} m, "
+                  f"{nees:.1f} in its own covariance), {np.linalg.norm(truth[:2]):.1f} m from the origin")
             assert stamp > last_stamp                                            # one time line, going on
             assert np.linalg.norm(truth[:2]) > 3.0                                # far from the dive origin ...
-            assert np.linalg.norm(err - err_before) < 1.5, (pos, truth, err_before)   # ... and so is the estimate
+            assert np.linalg.norm(added) < np.linalg.norm(truth[:2])             # ... closer than a restart there
+            if bound_m is not None:                                              # a quick restart: a short coast
+                assert np.linalg.norm(added) < bound_m, (pos, truth, err_before)
+            assert nees < 13.8                                                   # chi2(2) 99.9 %: it knows it coasted
 
         # 1. kill -9 of the EKF worker: the supervisor restarts it, it resumes its checkpoint
         sup = stacks[-1]
@@ -152,12 +167,27 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
         last = odo[-1][1]
         killed = time.monotonic()
         os.kill(pid, signal.SIGKILL)
-        stamp, pos = resumed_after(killed)
-        check(stamp, pos, last)
+        stamp, pos, cov = resumed_after(killed)
+        check(stamp, pos, cov, last, 1.5)
         wait_for(lambda: "resumed" in health.get("ekf", ""), 20, "health/ekf to say it resumed")
 
-        # 2. kill -9 of the whole stack (supervisor first; its worker stops when its parent is gone), started again
-        workers = ekf_workers(sup.pid)
+        # 2. kill -9 of the mapper worker: it resumes its keyframes (its health says so)
+        def keyframes() -> int:
+            text = health.get("mapper", "")
+            return int(text.split(" keyframes")[0].split()[-1]) if " keyframes" in text else 0
+
+        if LONG:
+            wait_for(lambda: keyframes() >= 5 and (tmp_path / "state" / "mapper.ckpt.npz").exists(), 30,
+                     "mapper keyframes")
+            mapper_pid = wait_for(lambda: ekf_workers(sup.pid, b"mapper"), 20, "the mapper worker")[0]
+            before = keyframes()
+            os.kill(mapper_pid, signal.SIGKILL)
+            health.pop("mapper", None)
+            wait_for(lambda: "resumed" in health.get("mapper", ""), 60, "health/mapper to say it resumed")
+            assert keyframes() >= before - 3          # at most a checkpoint interval of keyframes lost
+
+        # 3. kill -9 of the whole stack (supervisor first; its worker stops when its parent is gone), started again
+        workers = ekf_workers(sup.pid) + ekf_workers(sup.pid, b"mapper")
         last = odo[-1][1]
         os.kill(sup.pid, signal.SIGKILL)
         sup.wait(10)
@@ -165,8 +195,8 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
         health.pop("ekf", None)
         killed = time.monotonic()
         stacks.append(_stack(port, tmp_path / "state", project_root))
-        stamp, pos = resumed_after(killed)
-        check(stamp, pos, last)
+        stamp, pos, cov = resumed_after(killed)
+        check(stamp, pos, cov, last, None)      # coasted over the whole stack's start-up (~10 s on 2 loaded cores)
         wait_for(lambda: "resumed" in health.get("ekf", ""), 20, "health/ekf to say it resumed")
     finally:
         feed.stop()
