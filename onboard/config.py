@@ -134,6 +134,10 @@ class CameraConfig:
     rate_hz: float = opt(10.0, "frames published per second (capture is decimated to this)", "Hz", min=0.1, max=120)
     jpeg_quality: int = opt(85, "JPEG quality of published frames", min=10, max=100)
     queue_size: int = opt(4, "frames buffered between capture and publish; older ones are dropped and counted", min=1, max=256)
+    rtp_sources: list[str] = opt(["127.0.0.1", "192.168.2.2"], "RTP senders an SDP source accepts (the vehicle's own "
+                                 "addresses: BlueOS' camera manager runs there); FFmpeg drops packets from any other "
+                                 "host. It binds every interface for a unicast SDP, so this is what pins the input. "
+                                 "[] = any sender")
     timeout_s: float = opt(5.0, "no frame for this long (or a failed open) -> release and reopen the source", "s", min=0.5)
     latency_s: float = opt(0.0, "capture-to-read latency subtracted from frame stamps (calibrate per pipeline)", "s", min=0.0, max=5.0)
     reconnect_max_s: float = opt(10.0, "longest wait between reopen attempts (exponential backoff from 0.5 s)", "s", min=0.5)

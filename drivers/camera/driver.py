@@ -19,7 +19,9 @@ is dropped and counted (``dropped``). ``health/driver_camera`` reports rates and
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import os
 import queue
 import threading
 import time
@@ -30,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from drivers.camera.frames import Decimator, camera_info, compressed_image, encode_jpeg, fit_to
-from drivers.camera.source import CameraSource, SourceError, open_capture, parse_source
+from drivers.camera.source import CameraSource, SourceError, open_capture, parse_source, pinned_sdp
 from onboard.clock import Clock
 from onboard.config import CameraConfig, OasisConfig
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HealthTracker
@@ -114,8 +116,9 @@ class CameraDriver:
 
     def _open(self) -> Any:
         c = self.config
+        opened = pinned_sdp(self.source, c.rtp_sources)  # an SDP accepts only the configured RTP senders
         try:
-            cap = open_capture(self.source, timeout_s=c.timeout_s, width=c.width, height=c.height)
+            cap = open_capture(opened, timeout_s=c.timeout_s, width=c.width, height=c.height)
         except SourceError as exc:
             self.counters.open_failures += 1
             self.counters.last_error = str(exc)
@@ -126,6 +129,10 @@ class CameraDriver:
             self.counters.last_error = f"open {self.source}: {exc.__class__.__name__}: {exc}"
             log.warning("camera: %s", self.counters.last_error)
             return None
+        finally:
+            if opened is not self.source:  # FFmpeg read the filtered SDP copy at open
+                with contextlib.suppress(OSError):
+                    os.unlink(str(opened.target))
         self.counters.opens += 1
         log.info("camera: opened %s", self.source)
         return cap
@@ -252,7 +259,7 @@ def run_driver(config: OasisConfig, bus: Any, stop: threading.Event, args: argpa
     if args is not None and getattr(args, "write_sdp", None):
         from drivers.camera.source import write_sdp
 
-        print(write_sdp(args.write_sdp))
+        print(write_sdp(args.write_sdp, sources=list(config.camera.rtp_sources)))
         return 0
     cam_cfg = config.camera
     if args is not None and getattr(args, "source", None):

@@ -19,6 +19,7 @@ before opening.
 from __future__ import annotations
 
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,15 +76,49 @@ def parse_source(text: str) -> CameraSource:
     return CameraSource("file", s)
 
 
-def write_sdp(path: str | os.PathLike, port: int = 5600, payload: int = 96, address: str = "0.0.0.0") -> Path:
-    """Write the SDP description of an RTP/H.264 stream arriving on UDP ``port`` (BlueOS default 5600)."""
+def write_sdp(path: str | os.PathLike, port: int = 5600, payload: int = 96, address: str = "0.0.0.0",
+              sources: list[str] | None = None) -> Path:
+    """Write the SDP description of an RTP/H.264 stream arriving on UDP ``port`` (BlueOS default 5600),
+    accepting packets only from ``sources`` when given (see :func:`with_source_filter`)."""
     text = "\n".join([
         "v=0", f"o=- 0 0 IN IP4 {address}", "s=BlueROV2 camera", f"c=IN IP4 {address}", "t=0 0",
         f"m=video {port} RTP/AVP {payload}", f"a=rtpmap:{payload} H264/90000", "",
     ])
+    if sources:
+        text = with_source_filter(text, sources)
     p = Path(path)
     p.write_text(text, encoding="ascii")
     return p
+
+
+def with_source_filter(sdp: str, sources: list[str]) -> str:
+    """``sdp`` with an RFC 4570 ``a=source-filter: incl`` for ``sources`` in every media section.
+
+    FFmpeg binds every interface for a unicast SDP (it has no option to bind one), but it drops RTP
+    packets whose sender is not in a source filter: so only the configured senders (the camera
+    manager on the vehicle itself) can feed the decoder, not any host on the tether. Filters the
+    file already has are replaced.
+    """
+    lines = [ln for ln in sdp.splitlines() if not ln.startswith("a=source-filter:")]
+    conn = next((ln.split()[-1] for ln in lines if ln.startswith("c=IN IP4")), "*")
+    out: list[str] = []
+    for ln in lines:
+        out.append(ln)
+        if ln.startswith("m="):
+            out.append(f"a=source-filter: incl IN IP4 {conn} {' '.join(sources)}")
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
+def pinned_sdp(source: CameraSource, sources: list[str]) -> CameraSource:
+    """An SDP source whose senders are limited to ``sources`` (a filtered copy in the temporary directory)."""
+    original = Path(str(source.target))
+    if source.kind != "sdp" or not sources or not original.is_file():
+        return source
+    text = original.read_text(encoding="utf-8", errors="replace")
+    fd, name = tempfile.mkstemp(prefix=f"oasis-{original.stem}-", suffix=".sdp")
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(with_source_filter(text, sources))
+    return CameraSource("sdp", name)
 
 
 def open_capture(source: CameraSource, *, timeout_s: float, width: int = 0, height: int = 0) -> cv2.VideoCapture:
