@@ -21,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--in-process", action="store_true",
                    help="run the onboard stack in one process instead of one supervised process per unit")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="numbers only")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.mcap",
+                   help="record the whole bus of the dive to an MCAP (replay it with oasis replay --lockstep)")
     p.add_argument("--startup-timeout", type=float, default=120.0, metavar="S",
                    help="how long the onboard stack may take to come up")
 
@@ -31,5 +33,5 @@ def run(args: argparse.Namespace) -> int:
     opts = DemoOptions(scenario=args.scenario, scenario_overrides=args.scenario_overrides, duration_s=args.duration,
                        rate=args.rate, out=args.out, in_process=args.in_process, config_file=args.config,
                        config_overrides=args.overrides, startup_timeout_s=args.startup_timeout,
-                       figures=args.figures, verbose=args.verbose)
+                       figures=args.figures, verbose=args.verbose, record=args.record)
     return run_demo(opts)

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from drivers.oculus.protocol import PING_RATE_HZ
+from drivers.record.recorder import Recorder
 from onboard import config as cfgmod
 from onboard.bus import Bus
 from onboard.config import (
@@ -41,10 +42,10 @@ from onboard.config import (
     to_toml,
 )
 from onboard.harness.eval import report
-from onboard.harness.eval.collect import Collector, LandmarkArrays
+from onboard.harness.eval.collect import SCORED_STREAMS, Collector, LandmarkArrays
 from onboard.harness.eval.dataset import lap_indices
 from onboard.harness.eval.metrics import Trajectory, umeyama_se3
-from onboard.harness.eval.score import MethodScore, score_method
+from onboard.harness.eval.score import MethodScore, correction_events, score_method, trajectory_errors
 from onboard.runtime import health_name
 from onboard.service import registry
 
@@ -74,6 +75,7 @@ class DemoOptions:
     startup_timeout_s: float = 120.0
     figures: bool = True
     verbose: int = 0
+    record: Path | None = None          # record the whole bus to this MCAP (replay it with oasis replay --lockstep)
 
 
 def _free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -307,7 +309,7 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
     old_term = signal.signal(signal.SIGTERM, _raise_on_sigterm) if threading.current_thread() is threading.main_thread() else None
     stack_log = open(stack_log_path, "w", encoding="utf-8")
     proc = subprocess.Popen(cmd, stdout=stack_log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-    runner = bus = None
+    runner = bus = recorder = None
     col = Collector()
     t_wall0 = time.monotonic()
     try:
@@ -318,8 +320,10 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
 
         bus = Bus.open(cfg, zenoh_cfg=ZenohConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{ports.router}"],
                                                   multicast_scouting=False, gossip_scouting=False, shared_memory=False))
-        for name in ("nav/odometry", "nav/corrected", "map/landmarks", "sim/truth_pose", "sim/truth_objects"):
+        for name in ("nav/odometry", "nav/corrected", "map/landmarks", "sim/truth_pose", "sim/truth_objects",
+                     *INTEGRITY_STREAMS):
             bus.subscribe(name, (lambda n: (lambda msg: col.on(n, msg)))(name))
+        recorder = start_recording(bus, opts, log)
         bus.subscribe("health/{component}", lambda msg: col.on(f"health/{msg.component}", msg), component="*")
         want = set(cfg.run.components) | {f"driver_{d}" for d in cfg.run.drivers}
         log(f"[demo] waiting for {len(want)} units to report health ...")
@@ -374,6 +378,7 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
             except Exception as exc:  # noqa: BLE001 - keep cleaning up
                 log(f"[demo] WARNING stopping the simulator: {exc}")
         _stop_process(proc)
+        stop_recording(recorder, log)
         if bus is not None:
             try:
                 bus.close()
@@ -382,6 +387,51 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
         stack_log.close()
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+
+
+# what the navigation-integrity scores read besides nav/odometry and nav/corrected (issue 11)
+INTEGRITY_STREAMS = ("nav/map_estimate", "nav/correction_status")
+
+
+def start_recording(bus: Any, opts: DemoOptions, log: Any) -> Any:
+    """``--record``: every bus stream of the dive to an MCAP, so a live failure can be replayed in lockstep."""
+    if opts.record is None:
+        return None
+    opts.record.parent.mkdir(parents=True, exist_ok=True)
+    log(f"[demo] recording the bus to {opts.record} (replay: oasis replay --lockstep {opts.record})")
+    return Recorder(bus, opts.record, metadata={"oasis_demo": opts.scenario}).start()
+
+
+def stop_recording(recorder: Any, log: Any) -> None:
+    if recorder is None:
+        return
+    try:
+        recorder.stop()
+        log(f"[demo] recorded {recorder.written} messages ({recorder.dropped} dropped) to {recorder.path}")
+    except Exception as exc:  # noqa: BLE001 - the scores must not be lost to the recording
+        log(f"[demo] WARNING the recording did not close cleanly: {exc}")
+
+
+def integrity_scores(col: Collector, truth: Trajectory, settings: Any) -> dict:
+    """APE / RPE of the odometry, the map's estimate and the sent stream, and the correction's declared resets and
+    gate switches (as ``oasis eval`` scores them)."""
+    streams = {k: trajectory_errors(truth, col.trajectory(s), settings) for k, s in SCORED_STREAMS.items()}
+    dive_s = (truth.stamps_ns[-1] - truth.stamps_ns[0]) * 1e-9 if len(truth) > 1 else 0.0
+    return {"streams": streams, "correction": correction_events(col.correction_statuses, dive_s, settings.gate_flip_flop_s)}
+
+
+def integrity_line(integrity: dict) -> str:
+    st, c = integrity["streams"], integrity["correction"]
+
+    def f(key: str, what: str, fmt: str) -> str:
+        v = (st.get(key) or {}).get(what)
+        return "–" if v is None else fmt.format(v)
+
+    return (f"What ArduSub was sent: APE {f('sent', 'ape_rmse_m', '{:.3f}')} m, RPE {f('sent', 'rpe_per_m', '{:.3f}')} "
+            f"m/m (odometry {f('odometry', 'ape_rmse_m', '{:.3f}')} m / {f('odometry', 'rpe_per_m', '{:.3f}')}, "
+            f"map estimate {f('map', 'ape_rmse_m', '{:.3f}')} m / {f('map', 'rpe_per_m', '{:.3f}')}); "
+            f"{c.get('resets', 0)} declared resets, gate in/out {c.get('gate_enters', 0)}/{c.get('gate_leaves', 0)}, "
+            f"{c.get('flip_flops', 0)} flip-flops.")
 
 
 def _log_tail(path: Path, lines: int = 8) -> str:
@@ -455,11 +505,12 @@ def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, 
              "nav/corrected", col.landmarks())):
         scores[key] = score_method(key, label, truth, col.trajectory(stream), lms, objects, settings)
     autopilot = ap.ape()
+    integrity = integrity_scores(col, truth, settings)
     results = {
         "scenario": scenario.name, "description": scenario.description, "seed": scenario.seed, "rate": opts.rate,
         "wall_s": wall_s, "settings": asdict(settings), "counts": dict(col.counts),
         "methods": {k: s.as_dict() for k, s in scores.items()}, "autopilot": autopilot,
-        "health": _health_summary(col, baseline),
+        "health": _health_summary(col, baseline), "integrity": integrity,
     }
     report.write_json(opts.out / "results.json", results)
     lines = [f"OASIS demo: {scenario.name} ({scenario.description}), live at x{opts.rate:g}, {wall_s:.0f} s wall", ""]
@@ -480,6 +531,7 @@ def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, 
     lines.append("")
     lines.append(f"Map precision/recall at {settings.match_radius_m:g} m (one-to-one Hungarian after the corrected "
                  f"trajectory's SE(3) alignment); {len(objects) if objects else 0} ground-truth objects.")
+    lines.append(integrity_line(integrity))
     if autopilot:
         lines.append(f"ArduSub (emulated) accepted {autopilot['messages']} positions; their APE against the truth at "
                      f"arrival is {autopilot['ape_rmse_m']:.3f} m (max {autopilot['max_m']:.2f} m).")
