@@ -12,7 +12,9 @@ sections convert. Extrinsics are ``parent_T_child`` (docs/conventions.md).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import math
 import os
 import tomllib
@@ -34,7 +36,7 @@ def opt(default: Any, doc: str, unit: str = "", *, choices: tuple | None = None,
     """A config field with its documentation, unit and constraints."""
     meta = {"doc": doc, "unit": unit, "choices": choices, "min": min, "max": max, "length": length}
     if isinstance(default, (list, dict)):
-        return field(default_factory=lambda d=default: list(d) if isinstance(d, list) else dict(d), metadata=meta)
+        return field(default_factory=functools.partial(copy.copy, default), metadata=meta)  # a fresh list/dict
     return field(default=default, metadata=meta)
 
 
@@ -685,7 +687,7 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     values = {}
     for name, (f, tp) in known.items():
         key = f"{prefix}.{name}" if prefix else name
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             default = f.default_factory() if f.default_factory is not dataclasses.MISSING else tp()
             merged = _merge(asdict(default), data.get(name, {}), key)
             values[name] = _build(tp, merged, key)
@@ -804,7 +806,8 @@ def to_toml(cfg: Any, *, comments: bool = True) -> str:
     lines: list[str] = []
 
     def emit(obj: Any, prefix: str, doc: str) -> None:
-        scalars, tables = [], []
+        scalars: list[tuple[str, Any, Any]] = []
+        tables: list[tuple[str, Any, Any]] = []
         for name, (f, tp) in _fields(type(obj)).items():
             (tables if dataclasses.is_dataclass(tp) else scalars).append((name, f, tp))
         if prefix:

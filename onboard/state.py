@@ -100,7 +100,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def encode_tree(tree: Any) -> bytes:
     """A tree of dict/list/str/int/float/bool/None/numpy arrays as npz bytes (JSON header + arrays)."""
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, Any] = {}
 
     def walk(x: Any) -> Any:
         if isinstance(x, np.ndarray):

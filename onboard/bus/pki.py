@@ -111,7 +111,7 @@ def create_pki(directory: str | os.PathLike, *, vehicle_addresses: list[str] | N
         raise FileExistsError(f"{', '.join(map(str, existing))} already exist (use --force to replace the whole set; "
                               "every topside then needs the new files)")
     files.directory.mkdir(parents=True, exist_ok=True, mode=0o700)
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA_NAME)])
     ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from functools import cache
 from importlib import resources
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
@@ -62,7 +62,7 @@ def encode(msg: Any, msgtype: str | None = None) -> bytes:
 
 def decode(raw: bytes | bytearray | memoryview, msgtype: str) -> Any:
     """Deserialize ROS 2 CDR bytes into a message of ``msgtype``; raises on malformed input."""
-    return typestore().deserialize_cdr(raw, msgtype)
+    return typestore().deserialize_cdr(cast(bytes, raw), msgtype)  # rosbags reads any buffer
 
 
 # --- typed message classes -------------------------------------------------------------------

@@ -222,7 +222,7 @@ class Associator:
         mask = np.ones((len(meas), len(cands)), dtype=bool)
         alike = np.ones((len(meas), len(cands)), dtype=bool)
         if self.method == "semantic":
-            by_shape: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+            by_shape: dict[tuple, tuple[list[int], list[np.ndarray]]] = {}
             for j, c in enumerate(cands):
                 if c.embedding is not None:
                     by_shape.setdefault(c.embedding.shape, ([], []))

@@ -203,7 +203,7 @@ class LandmarkTable:
             adj = (E @ E.T) >= self.group_cosine_min
             parent = list(range(len(members)))
 
-            def find(a: int) -> int:
+            def find(a: int, parent: list[int] = parent) -> int:  # union-find over this group's members
                 while parent[a] != a:
                     parent[a] = parent[parent[a]]
                     a = parent[a]

@@ -25,6 +25,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -135,7 +136,7 @@ def odometry_msg(stamp_ns: int, pose: gtsam.Pose3, cov: np.ndarray, *, linear: n
                  angular: np.ndarray | None = None, twist_cov: np.ndarray | None = None) -> object:
     """nav_msgs/Odometry of body in world NED from a Pose3 and a gtsam-order covariance."""
     R = pose.rotation().matrix()
-    q = pose.rotation().toQuaternion()
+    q: Any = pose.rotation().toQuaternion()  # gtsam's stubs leave Quaternion untyped
     cov_ros = ros_cov_from_gtsam(R, cov)
     lin = np.zeros(3) if linear is None else linear
     ang = np.zeros(3) if angular is None else angular

@@ -164,7 +164,7 @@ class EkfComponent:
         self._init_accel: list[np.ndarray] = []
         self._first_imu_ns: int | None = None
         self._rejections = {DVL: 0, PRESSURE: 0, FIX: 0}
-        self._last_used = {DVL: None, FIX: None, ATTITUDE: None, PRESSURE: None}
+        self._last_used: dict[str, int | None] = {DVL: None, FIX: None, ATTITUDE: None, PRESSURE: None}
         self._dvl_state = "no data"
         self._last_good: tuple[np.ndarray, float] | None = None   # (position, horizontal sigma) last published
         # state that survives a restart (onboard/nav/checkpoint.py, onboard/state.py)

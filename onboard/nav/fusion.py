@@ -70,7 +70,8 @@ class _Ping:
     __slots__ = ("stamp_ns", "msg", "_image", "error", "_background")
 
     def __init__(self, stamp_ns: int, msg: Any) -> None:
-        self.stamp_ns, self.msg, self._image, self.error = stamp_ns, msg, None, ""
+        self.stamp_ns, self.msg, self.error = stamp_ns, msg, ""
+        self._image: SonarImage | None = None
         self._background: np.ndarray | None = None
 
     def background(self) -> np.ndarray:

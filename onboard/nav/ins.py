@@ -104,7 +104,7 @@ def euler_from_rot(R: np.ndarray) -> np.ndarray:
     return np.array(rpy_from_rot(R))
 
 
-def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+def _angle_residual(z: np.ndarray | float, hx: np.ndarray | float) -> np.ndarray:
     return (np.asarray(z) - np.asarray(hx) + math.pi) % (2.0 * math.pi) - math.pi
 
 

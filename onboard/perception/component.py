@@ -65,7 +65,7 @@ class PerceptionComponent:
         self.objects = 0
         self.skipped_rate = 0
         self.bad_images = 0
-        self._latency = deque(maxlen=50)
+        self._latency: deque[float] = deque(maxlen=50)
 
     def warm_up(self) -> None:
         """Run the model once (and compile UMAP when configured) before the first live frame."""

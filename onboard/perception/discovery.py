@@ -96,7 +96,7 @@ def touches_border(mask: np.ndarray, ring_px: int = 0, max_fraction: float = 0.0
         return True
     inner = mask[ring_px:-ring_px, ring_px:-ring_px]
     total = np.count_nonzero(mask)
-    return (total - np.count_nonzero(inner)) > max_fraction * total
+    return bool((total - np.count_nonzero(inner)) > max_fraction * total)
 
 
 def spans_frame(mask: np.ndarray, max_fraction: float) -> bool:

@@ -89,6 +89,12 @@ def fiedler_vector(affinity: np.ndarray) -> tuple[np.ndarray, float]:
     return inv_sqrt.astype(np.float64) * u, float(vals[order[0]])
 
 
+def _cell(flat_index: int | np.integer, shape: tuple[int, ...]) -> tuple[int, int]:
+    """(row, col) of a flat index into a 2-D grid of ``shape``."""
+    r, c = np.unravel_index(flat_index, shape)
+    return int(r), int(c)
+
+
 def _component(mask: np.ndarray, seed: tuple[int, int]) -> np.ndarray:
     labels, _ = ndimage.label(mask)  # 4-connectivity
     lab = labels[seed]
@@ -111,7 +117,7 @@ def cut_once(similarity: np.ndarray, grid: tuple[int, int], active: np.ndarray, 
         return None
     sub = similarity if idx.size == rows * cols else similarity[np.ix_(idx, idx)]
     y_act, lam = fiedler_vector(binary_affinity(sub, params.tau, params.eps))
-    y = np.zeros(rows * cols)
+    y: np.ndarray = np.zeros(rows * cols)
     y[idx] = y_act
     y = y.reshape(rows, cols)
     fg = np.zeros((rows, cols), dtype=bool)
@@ -125,12 +131,12 @@ def cut_once(similarity: np.ndarray, grid: tuple[int, int], active: np.ndarray, 
     if reverse:
         fg, bg, y = bg, fg, -y
     y_masked = np.where(active, y, -np.inf)
-    seed = tuple(int(v) for v in np.unravel_index(np.argmax(y_masked), y.shape))
+    seed = _cell(np.argmax(y_masked), y.shape)
     comp = _component(fg, seed)
     if saliency is not None and bg.any():
         # The other side's best component; take it when it is clearly more salient.
         y_other = np.where(bg, -y, -np.inf)
-        seed_o = tuple(int(v) for v in np.unravel_index(np.argmax(y_other), y.shape))
+        seed_o = _cell(np.argmax(y_other), y.shape)
         comp_o = _component(bg, seed_o)
         if comp_o.any() and _mean_or_nan(saliency, comp_o) > _mean_or_nan(saliency, comp) + params.saliency_margin:
             comp, seed, y, reverse = comp_o, seed_o, -y, not reverse

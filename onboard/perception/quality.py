@@ -39,7 +39,8 @@ def pair_scores(embeddings: Sequence[np.ndarray], identities: Sequence[int],
                 frames: Sequence[int]) -> tuple[list[float], list[float]]:
     """(same-identity cosines, different-identity cosines) over pairs from different frames.
     Multi-row embeddings (UMAP 3 x D) are compared row by row and averaged."""
-    same, diff = [], []
+    same: list[float] = []
+    diff: list[float] = []
     for i in range(len(embeddings)):
         for j in range(i + 1, len(embeddings)):
             if frames[i] == frames[j]:

@@ -124,7 +124,7 @@ class Worker:
                 except Exception as exc:  # reported by the main loop, which exits non-zero
                     entry.error = f"{exc.__class__.__name__}: {exc}"
                     entry.result = EXIT_FAILED
-                    log.exception("driver %s raised", spec.name)
+                    log.exception("driver %s raised", entry.spec.name)  # entry is bound: spec moves on
 
             entry.thread = threading.Thread(target=body, name=f"oasis-driver-{spec.name}", daemon=True)
             self.drivers.append(entry)

@@ -23,11 +23,9 @@ import argparse
 import contextlib
 import os
 import random
-import struct
 import sys
 import tempfile
 import time
-import tomllib
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -424,7 +422,7 @@ def run_all(n: int, *, only: list[str] | None = None, seed: int = 1, data_dir: P
 
 
 def table(results: list[Result], n: int) -> str:
-    lines = [f"| parser | inputs | inputs/s | handled errors | unhandled | slowest input |",
+    lines = ["| parser | inputs | inputs/s | handled errors | unhandled | slowest input |",
              "|---|---:|---:|---:|---:|---:|"]
     for r in results:
         lines.append(f"| {r.name} | {r.inputs} | {r.rate:,.0f} | {r.handled} | {sum(r.unhandled.values())} | "

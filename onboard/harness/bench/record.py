@@ -128,8 +128,8 @@ def run(args: argparse.Namespace) -> int:
 
             def timed() -> bool:
                 t = time.perf_counter()
-                ok = orig()
-                per.append(time.perf_counter() - t)
+                ok = orig()  # noqa: B023 (called within this iteration)
+                per.append(time.perf_counter() - t)  # noqa: B023
                 return ok
             coord.wait_quiescent = timed  # type: ignore[method-assign]
             st = rp.run()

@@ -68,12 +68,12 @@ def run(args: argparse.Namespace) -> int:
         sim.render_frame(0.5 * T, 0)  # warm caches (textures, banks)
         cam_wall, cam_cpu, son_wall, son_cpu = [], [], [], []
         for k, t in enumerate(np.linspace(0.05 * T, 0.95 * T, args.frames)):
-            _timed(lambda t=t, k=k: sim.render_frame(float(t), k), cam_wall, cam_cpu)
+            _timed(lambda t=t, k=k: sim.render_frame(float(t), k), cam_wall, cam_cpu)  # noqa: B023 (timed now)
         settings = sim.sonar_settings()
         for k, t in enumerate(np.linspace(0.05 * T, 0.95 * T, args.pings)):
             rng = np.random.default_rng(k)
-            _timed(lambda t=t, rng=rng: sim.sonar.quantise(sim.render_ping(float(t), settings, rng), settings,
-                                                           sc.sonar.bits), son_wall, son_cpu)
+            _timed(lambda t=t, rng=rng: sim.sonar.quantise(sim.render_ping(float(t), settings, rng), settings,  # noqa: B023
+                                                           sc.sonar.bits), son_wall, son_cpu)  # noqa: B023
         print(f"{name}: camera {sc.camera.width}x{sc.camera.height}, {len(sc.objects)} objects: "
               f"cpu {_stats(cam_cpu)} | wall {_stats(cam_wall)}")
         print(f"{name}: sonar {settings.beams} beams x {settings.n_ranges} bins: "

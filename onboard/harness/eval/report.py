@@ -35,7 +35,7 @@ def table_map(results: dict) -> str:
     sep = "|---|---:|" + "---:|" * len(methods)
     lines = [f"**Table II: map accuracy**, precision / recall of the final map at {radius:g} m "
              "(one-to-one Hungarian matching after the trajectory alignment)", "", head, sep]
-    for run, r in _run_rows(results):
+    for _run, r in _run_rows(results):
         cells = []
         for key, _ in methods:
             s = r["methods"].get(key)
@@ -50,7 +50,7 @@ def table_ape(results: dict) -> str:
     sep = "|---|---:|" + "---:|" * len(methods) + "---:|"
     lines = ["**Table III: trajectory error**, APE translation RMSE in metres (SE(3) Umeyama alignment, no scale)",
              "", head, sep]
-    for run, r in _run_rows(results):
+    for _run, r in _run_rows(results):
         cells = []
         vals = {}
         for key, _ in methods:
@@ -76,7 +76,7 @@ def table_rpe(results: dict) -> str:
     sep = "|---|" + "---:|" * len(methods)
     lines = [f"**RPE**, translation drift per metre travelled (m/m, segments of {delta:g} m along the ground truth)",
              "", head, sep]
-    for run, r in _run_rows(results):
+    for _run, r in _run_rows(results):
         cells = [_num(None if r["methods"].get(k) is None else r["methods"][k]["rpe_per_m"], "{:.3f}")
                  for k, _ in methods]
         lines.append(f"| {r['title']} | " + " | ".join(cells) + " |")
@@ -88,7 +88,7 @@ def table_map_details(results: dict) -> str:
              "RMSE of matched landmarks (m), F1", "",
              "| Run | method | landmarks | matched | duplicates | misplaced | other FP | matched RMSE (m) | F1 |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for run, r in _run_rows(results):
+    for _run, r in _run_rows(results):
         for key, label in _methods(results):
             s = r["methods"].get(key)
             if s is None:
@@ -106,13 +106,13 @@ def table_runtime(results: dict) -> str:
              "which depend less on other load; real-time factor = recorded duration / (front end + +Semantics back "
              "end) wall time, > 1 is faster than real time)", "",
              "| Run | recorded (s) | camera frames | frames perceived | front end (s) | "
-             + " | ".join(f"{l} (s)" for _, l in methods) + " | real-time factor |",
+             + " | ".join(f"{label} (s)" for _, label in methods) + " | real-time factor |",
              "|---|---:|---:|---:|---:|" + "---:|" * len(methods) + "---:|"]
 
     def wall_cpu(wall: Any, cpu: Any) -> str:
         return _num(wall, "{:.1f}") + (f" ({cpu:.0f})" if cpu else "")
 
-    for run, r in _run_rows(results):
+    for _run, r in _run_rows(results):
         cells = [("–" if r["methods"].get(k) is None else
                   wall_cpu(r["methods"][k]["wall_s"], r["methods"][k].get("cpu_s"))) for k, _ in methods]
         counts = next(iter(r.get("frontend_counts", {}).values()), {})

@@ -44,7 +44,7 @@ def write_samples(out_dir: Path, names: tuple[str, ...] = BUILTIN, per_scenario:
             n = len([v for v in sim.visible_objects(float(t), fr) if v.area > 300])
             scored.append((n, k, float(t), fr))
         picks = sorted(scored, key=lambda s: (-s[0], s[1]))[:per_scenario]
-        for j, (_n, k, t, fr) in enumerate(sorted(picks, key=lambda s: s[1])):
+        for j, (_n, _k, _t, fr) in enumerate(sorted(picks, key=lambda s: s[1])):
             p = out_dir / f"{name}_frame{j}.png"
             cv2.imwrite(str(p), fr.bgr)
             written.append(p)

@@ -252,7 +252,7 @@ class EkfRun:
 def run_ekf(component, dive: SyntheticDive, *, on_output: Callable[[object], None] | None = None) -> EkfRun:
     """Feed a dive's messages (in order) to an EKF component and collect its nav/odometry output."""
     run = EkfRun()
-    for stream, stamp, msg in dive.messages:
+    for stream, _stamp, msg in dive.messages:
         for name, out in component.handle(stream, msg):
             if name == "nav/odometry":
                 run.stamps.append(msgs.stamp_ns(out))

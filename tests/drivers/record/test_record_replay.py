@@ -61,7 +61,7 @@ def concrete(name: str, msg: object) -> str:
 
 
 def test_header_stamp_read_from_cdr_bytes() -> None:
-    for name, msg in sample_messages(3):
+    for _name, msg in sample_messages(3):
         assert header_stamp_ns(msgs.encode(msg), msg.__msgtype__) == msgs.stamp_ns(msg)
 
 
@@ -212,7 +212,7 @@ def test_recover_a_recording_cut_off_mid_write(tmp_path) -> None:
     with open(broken, "r+b") as f:                  # and the last write was torn
         f.truncate(size_at_crash - 7)
     w.close()
-    with pytest.raises(Exception):
+    with pytest.raises(Exception):  # noqa: B017 (whichever error the MCAP reader gives, as long as it raises)
         RecordingReader(broken).streams()
     fixed = tmp_path / "fixed.mcap"
     n, reason = recover(broken, fixed)

@@ -51,7 +51,7 @@ def test_every_stream_round_trips_between_two_sessions(zenoh_pair: tuple[Bus, Bu
         time.sleep(0.05)
         for msg in sent:
             pub.put(msg)
-        assert _wait(lambda: len(received) >= 3), f"{name}: got {len(received)} of 3"
+        assert _wait(lambda received=received: len(received) >= 3), f"{name}: got {len(received)} of 3"
         assert all(equal(x, y) for x, y in zip(received, sent)), name
         assert sub.counters.decode_failures == 0
         sub.close()

@@ -49,5 +49,5 @@ def test_covariance_helper_checks_length() -> None:
 
 def test_truncated_payload_raises_on_decode() -> None:
     raw = t.encode(sample("oasis_msgs/msg/SonarPing"))
-    with pytest.raises(Exception):
+    with pytest.raises(Exception):  # noqa: B017 (whichever error rosbags gives, as long as it raises)
         t.decode(raw[: len(raw) // 2], "oasis_msgs/msg/SonarPing")

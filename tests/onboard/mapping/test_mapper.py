@@ -374,7 +374,7 @@ def test_a_failing_update_is_recovered_without_its_landmark_batch():
     good_noise = m._landmark_noise
     m._landmark_noise = lambda meas: gtsam.noiseModel.Diagonal.Precisions(np.zeros(3))
     items = _merge(odo, frames)
-    for n, item in enumerate(items):
+    for item in items:
         if item[1] > 60 * 50_000_000:
             m._landmark_noise = good_noise
         m.handle(item[0], item[2])

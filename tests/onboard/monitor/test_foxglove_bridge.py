@@ -72,7 +72,7 @@ async def session(port: int, seconds: float) -> tuple[str, dict, dict[str, list[
                 await subscribe([t for t in WANTED if not got[t]])
             try:
                 frame = await asyncio.wait_for(ws.recv(), 1.0)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
             if isinstance(frame, bytes) and frame[0] == 0x01:  # MessageData
                 sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)

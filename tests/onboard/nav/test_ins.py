@@ -14,7 +14,9 @@ NOISE = InsNoise(0.002, 0.02, 1e-5, 1e-4, 0.5, 0.05)
 G = 9.80665
 
 
-def make_filter(rot=np.eye(3), v=np.zeros(3)) -> InsEkf:
+def make_filter(rot: np.ndarray | None = None, v: np.ndarray | None = None) -> InsEkf:
+    rot = np.eye(3) if rot is None else rot
+    v = np.zeros(3) if v is None else v
     f = InsEkf(NOISE, G, rate_smoothing_s=0.0)
     f.initialise(np.zeros(3), v, rot, np.zeros(3), np.zeros(3), np.full(16, 0.1))
     return f

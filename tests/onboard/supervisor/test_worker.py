@@ -86,7 +86,7 @@ def test_in_process_mode_notifies_and_stops_cleanly(tmp_path, project_root):
     try:
         while "STOPPING=1" not in got:
             got += sock.recv(4096).decode().split("\n")
-    except socket.timeout:
+    except TimeoutError:
         pass
     sock.close()
     assert proc.returncode == 0, out

@@ -228,7 +228,7 @@ class A50Emulator(Emulator):
     def _rfc3339(unix_s: float) -> str:
         import datetime
 
-        return datetime.datetime.fromtimestamp(unix_s, tz=datetime.timezone.utc).isoformat()
+        return datetime.datetime.fromtimestamp(unix_s, tz=datetime.UTC).isoformat()
 
     # --- reports ----------------------------------------------------------------------------------
 
