@@ -27,6 +27,7 @@ ENV OASIS_DATA_DIR=/app PYTHONUNBUFFERED=1
 VOLUME ["/app"]
 EXPOSE 9050
 
+# readme/links: point them at the repository you publish from ({tag} is replaced by the image tag)
 LABEL version="0.1.0"
 LABEL permissions='\
 {\
