@@ -51,7 +51,10 @@ SERVICE_COMPANY = "The OASIS developers"
 # fields BlueOS' helper requires in /register_service [bluerobotics/BlueOS: core/services/helper/main.py]
 REQUIRED_SERVICE_FIELDS = ("name", "description", "icon", "company", "version", "webpage", "api")
 INPUTS = ("nav/odometry", "nav/corrected", "map/landmarks", "autopilot/output", "perception/objects",
-          "perception/measurements", "dvl/velocity", "camera/image", "health/*")
+          "perception/measurements", "dvl/velocity", "camera/image", "nav/correction_status", "health/*")
+CORRECTION_WHY = {"odometry": "the odometry alone (the map has no correction yet)",
+                  "correcting": "the odometry with the map's correction applied",
+                  "holding": "the odometry with the last trusted correction, held (the map is not trusted now)"}
 
 
 def package_version() -> str:
@@ -69,8 +72,8 @@ def register_service(version: str | None = None) -> dict[str, Any]:
             "api": "/api/state", "works_in_relative_paths": True}
 
 
-def output_explanation(status: dict[str, Any] | None) -> str:
-    """One sentence on what ArduSub receives and why, from the ``autopilot/output`` fields."""
+def output_explanation(status: dict[str, Any] | None, correction: dict[str, Any] | None = None) -> str:
+    """One sentence on what ArduSub receives and why, from ``autopilot/output`` (and ``nav/correction_status``)."""
     if status is None:
         return "no status from the MAVLink output yet (is autopilot_output running?)"
     state, kind = status["state"], status["message_type"] or "position"
@@ -78,8 +81,13 @@ def output_explanation(status: dict[str, Any] | None) -> str:
     if state == "sending":
         rate = status.get("rate_hz")
         at = f" at {rate:.1f} Hz" if rate is not None and math.isfinite(rate) else ""
-        return (f"ArduSub receives {kind}{at}: the landmark-corrected position (nav/corrected), "
-                f"reset counter {status['reset_counter']}")
+        what = "the landmark-corrected position (nav/corrected)"
+        if correction is not None and correction["state"] in CORRECTION_WHY:
+            what = CORRECTION_WHY[correction["state"]]
+            if correction["state"] != "odometry":
+                what += (f": {correction['applied_m']:.2f} m, {correction['applied_yaw_deg']:.1f} deg, "
+                         f"{correction['resets']} declared reset(s)")
+        return f"ArduSub receives {kind}{at}, {what}; reset counter {status['reset_counter']}"
     if state == "holding":
         return f"ArduSub receives nothing: the position is held back ({reason or 'estimate stale or uncertain'})"
     if state == "disconnected":
@@ -143,6 +151,7 @@ class WebView:
         self.camera_stamp_ns = 0
         self.objects: dict[str, Any] | None = None
         self.dvl_altitude_m: float | None = None
+        self.correction: dict[str, Any] | None = None
 
     def update(self, stream: str, msg: Any, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
@@ -172,6 +181,12 @@ class WebView:
                     "boxes": [{"x": int(o.bbox_x), "y": int(o.bbox_y), "w": int(o.bbox_width), "h": int(o.bbox_height),
                                "score": round(float(o.score), 3), "label": o.class_name or f"object {int(o.index)}"}
                               for o in msg.objects]}
+            elif stream == "nav/correction_status":
+                t = msg.applied_translation
+                self.correction = {"state": str(msg.state), "resets": int(msg.reset_count),
+                                   "applied_m": _finite(math.hypot(float(t.x), float(t.y))) or 0.0,
+                                   "applied_yaw_deg": _finite(math.degrees(float(msg.applied_yaw))) or 0.0,
+                                   "gap_m": _finite(float(msg.gap_m))}
             elif stream == "dvl/velocity":
                 alt = float(msg.altitude_m)
                 self.dvl_altitude_m = alt if math.isfinite(alt) and alt > 0 else None
@@ -213,11 +228,13 @@ class WebView:
             camera = {"seq": self.camera_seq, "stamp_ns": self.camera_stamp_ns} if self.camera_jpeg else None
             objects = self.objects
             altitude = self.dvl_altitude_m
+            correction = self.correction
         worst = max((h for h in health), key=lambda h: _RANK.get(h["state"], 0), default=None)
         return {
             "vehicle": self.config.vehicle.id, "wall_time_s": time.time(),
             "overall": worst["state"] if worst else "NO DATA",
-            "health": health, "output": output, "output_explanation": output_explanation(output),
+            "health": health, "output": output, "output_explanation": output_explanation(output, correction),
+            "correction": correction,
             "odometry": _pose_json(snap["odometry"], now), "corrected": _pose_json(snap["corrected"], now),
             "map": None if map_view is None else {"keyframes": map_view.keyframes, "confirmed": map_view.confirmed,
                                                   "tentative": map_view.tentative, "groups": map_view.groups},

@@ -193,3 +193,15 @@ def test_the_page_in_headless_chromium_shows_live_data_from_a_replay(dive, tmp_p
         comp.close()
         bus.close()
         vehicle.stop()
+
+
+def test_the_explanation_names_the_correction_state(dive):
+    view = _fed_view(dive, _config())
+    status = dict(header=m.header(1), reset_count=2, reset_stamp=m.time_from_ns(1), gate_enter_count=1,
+                  gate_leave_count=1, gate_statistic=30.0, gap_m=1.5, gap_yaw=0.0,
+                  applied_translation=m.vector3((0.6, 0.8, 0.0)), applied_yaw=0.05)
+    view.update("nav/correction_status", m.NavCorrectionStatus(state="holding", **status))
+    why = view.snapshot()["output_explanation"]
+    assert "held" in why and "1.00 m" in why and "2 declared reset" in why
+    view.update("nav/correction_status", m.NavCorrectionStatus(state="odometry", **status))
+    assert "odometry alone" in view.snapshot()["output_explanation"]
