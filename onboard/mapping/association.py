@@ -316,9 +316,11 @@ class Associator:
         feasible = screen & (d2 < self.gate)
         res.stats["gate_rejected"] += int((screen & ~feasible).sum())
         cost = np.where(feasible, d2 + logdet, INFEASIBLE)
-        # near: within the looser new-landmark gate of a landmark (exact d2 where computed, else block-diagonal) that
-        # the measurement resembles; a failed cosine test alone must not start a duplicate of the object in view
-        near = alike & np.where(np.isfinite(d2), d2, d2_bd) < self.new_gate
+        # near: within the looser new-landmark gate of a landmark that passed the appearance test, or within the
+        # association gate itself of one the measurement still resembles (exact d2 where computed, else block-diagonal):
+        # a failed cosine test alone must not start a duplicate of the object in view
+        d2_any = np.where(np.isfinite(d2), d2, d2_bd)
+        near = np.where(mask, d2_any < self.new_gate, alike & (d2_any < self.gate))
         res.stats["near_rejected_by_appearance"] += int((near & ~mask).any(axis=1).sum())
         return cost, feasible, d2, near
 

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from onboard.bus import types as msgs
+from onboard.bus.masks import MaskError, rle_decode
 from onboard.config import OasisConfig
 from onboard.frames import RigidTransform
 from onboard.nav.optiacoustic import (CameraModel, camera_angles, camera_ray, measurement_covariance, pick_return,
@@ -59,6 +60,7 @@ class FusionStats:
     bad_pings: int = 0
     resolved_early: int = 0
     below_seabed: int = 0      # objects whose whole ray in the sonar fan lies below the seabed (DVL altitude)
+    ranged_by_extent: int = 0  # centroid ray outside the fan, another part of the object's mask ranged
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -148,6 +150,7 @@ class FusionComponent:
         s = self.stats
         text = (f"frames {s.frames}, objects {s.objects}, measured {s.measured}, unranged {s.unranged} "
                 f"(unpaired frames {s.unpaired_frames}, no return {s.no_return}, outside fov {s.outside_fov}), "
+                f"ranged by extent {s.ranged_by_extent}, "
                 f"pings {s.pings} (bad {s.bad_pings})")
         if s.frames == 0:
             return HEALTH_STARTING, "waiting for objects; " + text
@@ -258,7 +261,6 @@ class FusionComponent:
             return None
         x_n, y_n = camera.undistort(np.array([u]), np.array([v]))[0]
         theta, phi = camera_angles(float(x_n), float(y_n))
-        d = camera_ray(theta, phi)
         res = image.range_resolution_m
         r_lo = max(c.range_min_m, 0.5 * res)
         r_hi = min(c.range_max_m, image.range_max_m)
@@ -268,6 +270,73 @@ class FusionComponent:
         if rows.size == 0:
             s.no_return += 1
             return None
+        ret, reason, below = self._return_on_ray(theta, phi, rows, image, ping, seabed_z)
+        extent_var = 0.0
+        if ret is None and reason.startswith("outside") and not below and c.extent_samples > 0:
+            ret, extent_var = self._return_on_mask(obs, camera, theta, phi, rows, image, ping, seabed_z)
+        if ret is None:
+            if reason.startswith("outside"):
+                if below:
+                    s.below_seabed += 1
+                else:
+                    s.outside_fov += 1
+            else:
+                s.no_return += 1
+            return None
+        try:
+            p_body, J = point_and_jacobian(theta, phi, ret.range_m, self.body_T_camera, self.sonar_T_camera)
+        except ValueError:
+            s.outside_fov += 1
+            return None
+        sigma_r = math.sqrt(self.sigmas[2] ** 2 + image.range_resolution_m ** 2 / 12.0)
+        C = measurement_covariance(J, self.sigmas[0], self.sigmas[1], sigma_r) + extent_var * np.eye(3)
+        return msgs.ObjectMeasurement(
+            observation_index=int(obs.index), truth_id=int(obs.truth_id), class_id=int(obs.class_id),
+            bearing_rad=theta, elevation_rad=phi, range_m=ret.range_m, point_body=msgs.point(p_body),
+            covariance_body=msgs.f64(C, 9), embedding_kind=obs.embedding_kind, embedding_rows=int(obs.embedding_rows),
+            embedding=msgs.f32(obs.embedding))
+
+    def _return_on_mask(self, obs: Any, camera: CameraModel, theta: float, phi: float, rows: np.ndarray,
+                        image: SonarImage, ping: _Ping | None, seabed_z: float | None) -> tuple[Any | None, float]:
+        """The object's centroid ray is outside the sonar's fan (a narrow vertical aperture): range another part
+        of the object instead. Up to ``fusion.extent_samples`` pixels of its mask, nearest the centroid first,
+        are tried; the first return found gives the sonar range, which is then put on the centroid ray. Returns
+        (return, extra isotropic variance m^2): the object's parts lie at different ranges, so the 3-D offset
+        between the ranged part and the centroid at that range, halved, is added as a 1-sigma."""
+        try:
+            mask = rle_decode(obs.mask_rle, int(obs.mask_height), int(obs.mask_width))
+        except (MaskError, ValueError):
+            return None, 0.0
+        ys, xs = np.nonzero(mask)
+        if xs.size == 0:
+            return None, 0.0
+        us = (xs + 0.5) * camera.width / mask.shape[1]
+        vs = (ys + 0.5) * camera.height / mask.shape[0]
+        order = np.argsort((us - obs.centroid_u) ** 2 + (vs - obs.centroid_v) ** 2)
+        n = int(self.cfg.extent_samples)
+        pick = order[np.unique(np.linspace(0, order.size - 1, min(n, order.size)).round().astype(int))]
+        norm = camera.undistort(us[pick], vs[pick])
+        for x_n, y_n in norm:
+            th, ph = camera_angles(float(x_n), float(y_n))
+            ret, _reason, _below = self._return_on_ray(th, ph, rows, image, ping, seabed_z)
+            if ret is None:
+                continue
+            try:
+                p_centre, _ = point_and_jacobian(theta, phi, ret.range_m, self.body_T_camera, self.sonar_T_camera)
+                p_part, _ = point_and_jacobian(th, ph, ret.range_m, self.body_T_camera, self.sonar_T_camera)
+            except ValueError:
+                continue
+            self.stats.ranged_by_extent += 1
+            return ret, (0.5 * float(np.linalg.norm(p_centre - p_part))) ** 2
+        return None, 0.0
+
+    def _return_on_ray(self, theta: float, phi: float, rows: np.ndarray, image: SonarImage, ping: _Ping | None,
+                       seabed_z: float | None) -> tuple[Any | None, str, bool]:
+        """The sonar return along the camera ray (bearing ``theta``, elevation ``phi``): (return or None, reason,
+        whether the whole ray in the fan lies below the seabed)."""
+        c = self.cfg
+        d = camera_ray(theta, phi)
+        res = image.range_resolution_m
         ray = ray_at_ranges(d, self.sonar_T_camera, (rows + 0.5) * res)
         aperture = None
         if c.check_vertical_aperture:
@@ -283,24 +352,4 @@ class FusionComponent:
         ret, reason = pick_return(image, ray, rows, threshold=c.intensity_threshold, mode=c.range_pick,
                                   vertical_aperture_rad=aperture, allowed=allowed, background=background,
                                   min_contrast=c.min_contrast)
-        if ret is None:
-            if reason.startswith("outside"):
-                if allowed is not None and not allowed.any():
-                    s.below_seabed += 1
-                else:
-                    s.outside_fov += 1
-            else:
-                s.no_return += 1
-            return None
-        try:
-            p_body, J = point_and_jacobian(theta, phi, ret.range_m, self.body_T_camera, self.sonar_T_camera)
-        except ValueError:
-            s.outside_fov += 1
-            return None
-        sigma_r = math.sqrt(self.sigmas[2] ** 2 + image.range_resolution_m ** 2 / 12.0)
-        C = measurement_covariance(J, self.sigmas[0], self.sigmas[1], sigma_r)
-        return msgs.ObjectMeasurement(
-            observation_index=int(obs.index), truth_id=int(obs.truth_id), class_id=int(obs.class_id),
-            bearing_rad=theta, elevation_rad=phi, range_m=ret.range_m, point_body=msgs.point(p_body),
-            covariance_body=msgs.f64(C, 9), embedding_kind=obs.embedding_kind, embedding_rows=int(obs.embedding_rows),
-            embedding=msgs.f32(obs.embedding))
+        return ret, reason, bool(allowed is not None and not allowed.any())

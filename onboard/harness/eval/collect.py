@@ -8,6 +8,7 @@ list, and counts every stream it sees. Frames: world NED metres, body FRD.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections import Counter
 from dataclasses import dataclass
@@ -81,9 +82,20 @@ class TruthArrays:
     class_names: list[str]
     positions: np.ndarray   # (K, 3)
     sizes: np.ndarray       # (K, 3)
+    scored: np.ndarray | None = None   # (K,) bool: False for distractors the map score ignores; None = all scored
 
     def __len__(self) -> int:
         return int(self.ids.size)
+
+    @property
+    def scored_mask(self) -> np.ndarray:
+        return np.ones(len(self), dtype=bool) if self.scored is None else np.asarray(self.scored, dtype=bool)
+
+    def with_scored(self, scored_ids: set[int] | None) -> TruthArrays:
+        """The same objects with ``scored`` set from the ids that count (None: all)."""
+        if scored_ids is None:
+            return self
+        return dataclasses.replace(self, scored=np.array([int(i) in scored_ids for i in self.ids], dtype=bool))
 
 
 def truth_from_msg(msg: Any) -> TruthArrays:

@@ -110,6 +110,12 @@ def load_dive(name: str, cache_dir: Path, *, overrides: list[str] | None = None,
     return Dive(stem, title_of(stem), sc, path, key, generated, made)
 
 
+def scenario_seed(name: str, overrides: list[str] | None = None) -> int:
+    """The random seed of a scenario (built-in name or TOML path) after overrides."""
+    scenario_mod, _ = _sim()
+    return int(getattr(scenario_mod.load_scenario(name, overrides or None), "seed", 0))
+
+
 def run_duration_s(name: str, overrides: list[str] | None = None) -> float:
     """Simulated seconds of a scenario (built-in name or TOML path), without simulating it."""
     scenario_mod, _ = _sim()

@@ -373,6 +373,7 @@ def rpe_translation(ref: Trajectory, est: Trajectory, *, delta_m: float = 1.0, m
 # --- map precision / recall -----------------------------------------------------------------
 
 CORRECT, DUPLICATE, MISPLACED, FALSE_POSITIVE = "correct", "duplicate", "misplaced", "false_positive"
+EXCLUDED = "excluded"   # on a distractor the score ignores (an algae marking): neither right nor wrong
 
 
 @dataclass(frozen=True)
@@ -382,8 +383,10 @@ class MapMatch:
     pairs: (estimated index, truth index) matched pairs.
     labels: per estimated landmark, one of correct (matched), duplicate (unmatched, within the
       radius of an object matched to another landmark), misplaced (unmatched, an object lies within
-      ``misplaced_radius_m`` but farther than the radius), false_positive (nothing near).
+      ``misplaced_radius_m`` but farther than the radius), false_positive (nothing near), excluded
+      (its nearest object within the radius is a distractor the score ignores: not counted at all).
     nearest: per estimated landmark, index of the nearest truth object (-1 when there is none).
+    n_estimated and n_truth leave out the excluded landmarks and the unscored objects.
     """
 
     radius_m: float
@@ -423,6 +426,11 @@ class MapMatch:
         return self.labels.count(MISPLACED)
 
     @property
+    def excluded(self) -> int:
+        """Landmarks on unscored distractor objects (left out of precision)."""
+        return self.labels.count(EXCLUDED)
+
+    @property
     def false_positives(self) -> int:
         """Unmatched estimated landmarks of any kind (duplicates and misplaced included)."""
         return self.n_estimated - self.tp
@@ -434,14 +442,14 @@ class MapMatch:
     def as_dict(self) -> dict:
         return {"radius_m": self.radius_m, "estimated": self.n_estimated, "truth": self.n_truth, "tp": self.tp,
                 "precision": self.precision, "recall": self.recall, "f1": self.f1, "duplicates": self.duplicates,
-                "misplaced": self.misplaced, "false_positives": self.false_positives,
+                "misplaced": self.misplaced, "false_positives": self.false_positives, "excluded": self.excluded,
                 "rmse_m": None if math.isnan(self.rmse_m) else self.rmse_m,
                 "pairs": [list(p) for p in self.pairs]}
 
 
 def match_map(estimated: np.ndarray, truth: np.ndarray, *, radius_m: float = 1.0,
               alignment: Alignment | None = None, misplaced_radius_m: float = 3.0,
-              planar: bool = False) -> MapMatch:
+              planar: bool = False, scored: np.ndarray | None = None) -> MapMatch:
     """Hungarian one-to-one matching of estimated landmarks to ground-truth objects within a radius.
 
     estimated: (M, 3) landmark positions in the estimator's world frame; ``alignment`` (the
@@ -450,15 +458,22 @@ def match_map(estimated: np.ndarray, truth: np.ndarray, *, radius_m: float = 1.0
     The assignment maximises the number of pairs closer than ``radius_m`` and, among those, minimises
     the summed distance, so the matched count never decreases as the radius grows.
     planar: distances in the horizontal plane (x, y) only.
+    scored: (K,) bool, False for distractor objects the score ignores (the paper's Run 5 algae): they
+      take part in the matching, and a landmark matched to one, or an unmatched one whose nearest
+      object within the radius is one, is labelled excluded and counted neither as estimated nor as
+      false; unscored objects do not count towards the recall. None = every object scored.
     """
     est = np.asarray(estimated, dtype=float).reshape(-1, 3)
     gt = np.asarray(truth, dtype=float).reshape(-1, 3)
     if alignment is not None:
         est = alignment.apply(est)
     M, K = est.shape[0], gt.shape[0]
+    keep = np.ones(K, dtype=bool) if scored is None else np.asarray(scored, dtype=bool).reshape(-1)
+    if keep.size != K:
+        raise ValueError(f"scored has {keep.size} flags for {K} objects")
     if M == 0 or K == 0:
         labels = [FALSE_POSITIVE] * M
-        return MapMatch(radius_m, M, K, [], np.zeros(0), labels, np.full(M, -1), np.full(M, np.inf), est)
+        return MapMatch(radius_m, M, int(keep.sum()), [], np.zeros(0), labels, np.full(M, -1), np.full(M, np.inf), est)
     a, b = (est[:, :2], gt[:, :2]) if planar else (est, gt)
     D = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
     feasible = D <= radius_m
@@ -468,6 +483,8 @@ def match_map(estimated: np.ndarray, truth: np.ndarray, *, radius_m: float = 1.0
     rows, cols = linear_sum_assignment(C)
     pairs = [(int(r), int(c)) for r, c in zip(rows, cols) if feasible[r, c]]
     pairs.sort()
+    on_excluded = {r for r, c in pairs if not keep[c]}
+    pairs = [(r, c) for r, c in pairs if keep[c]]
     matched_est = {r for r, _ in pairs}
     matched_gt = {c for _, c in pairs}
     nearest = np.argmin(D, axis=1)
@@ -476,6 +493,8 @@ def match_map(estimated: np.ndarray, truth: np.ndarray, *, radius_m: float = 1.0
     for i in range(M):
         if i in matched_est:
             labels.append(CORRECT)
+        elif i in on_excluded or (nd[i] <= radius_m and not keep[nearest[i]]):
+            labels.append(EXCLUDED)
         elif nd[i] <= radius_m and nearest[i] in matched_gt:
             labels.append(DUPLICATE)
         elif nd[i] <= misplaced_radius_m:
@@ -483,15 +502,15 @@ def match_map(estimated: np.ndarray, truth: np.ndarray, *, radius_m: float = 1.0
         else:
             labels.append(FALSE_POSITIVE)
     dist = np.array([D[r, c] for r, c in pairs], dtype=float)
-    return MapMatch(radius_m, M, K, pairs, dist, labels, nearest, nd, est)
+    return MapMatch(radius_m, M - labels.count(EXCLUDED), int(keep.sum()), pairs, dist, labels, nearest, nd, est)
 
 
 def pr_curve(estimated: np.ndarray, truth: np.ndarray, radii_m: Sequence[float], *,
-             alignment: Alignment | None = None, planar: bool = False) -> list[dict]:
+             alignment: Alignment | None = None, planar: bool = False, scored: np.ndarray | None = None) -> list[dict]:
     """Precision, recall and F1 at each radius (ascending), as plain dicts."""
     out = []
     for r in sorted(float(x) for x in radii_m):
-        m = match_map(estimated, truth, radius_m=r, alignment=alignment, planar=planar)
+        m = match_map(estimated, truth, radius_m=r, alignment=alignment, planar=planar, scored=scored)
         out.append({"radius_m": r, "precision": m.precision, "recall": m.recall, "f1": m.f1, "tp": m.tp})
     return out
 

@@ -322,18 +322,25 @@ def run_frontend(recording: Path, config: OasisConfig, out_path: Path, backend_i
 
 
 def run_backend(frontend: Path, config: OasisConfig, taps: list[Callable], *,
-                progress_factory: Callable[[float], Any] | None = None) -> StageStats:
-    """Stage 2: the back end over a front-end MCAP; ``taps`` see every message and output."""
+                progress_factory: Callable[[float], Any] | None = None,
+                inspect: Callable[[list[Any]], None] | None = None) -> StageStats:
+    """Stage 2: the back end over a front-end MCAP; ``taps`` see every message and output.
+
+    ``inspect`` is called with the back-end components once the stage has run (the evaluation's
+    association audit reads the mapper's landmark table there)."""
     components = [make_component(n, config) for n in BACKEND]
     with RecordingReader(frontend) as reader:
         t_start, t_end = reader.time_range_ns()
         progress = progress_factory((t_end - t_start) * 1e-9) if progress_factory else None
         try:
-            return run_stage(components, reader.decoded(), taps=taps, start_ns=t_start, end_ns=t_end,
-                             progress=progress)
+            stats = run_stage(components, reader.decoded(), taps=taps, start_ns=t_start, end_ns=t_end,
+                              progress=progress)
         finally:
             if progress is not None:
                 progress.close()
+    if inspect is not None:
+        inspect(components)
+    return stats
 
 
 def backend_inputs(config: OasisConfig) -> set[str]:

@@ -13,6 +13,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from onboard.harness.eval import ablation, paper, seeds
+
 
 def _num(v: Any, fmt: str = "{:.2f}") -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
@@ -39,7 +41,8 @@ def table_map(results: dict) -> str:
         cells = []
         for key, _ in methods:
             s = r["methods"].get(key)
-            cells.append("–" if s is None else f"{_num(s['map']['precision'])} / {_num(s['map']['recall'])}")
+            cells.append("–" if s is None else f"{seeds.cell(s, 'precision', s['map']['precision'])} / "
+                                               f"{seeds.cell(s, 'recall', s['map']['recall'])}")
         lines.append(f"| {r['title']} | {r['objects']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -57,7 +60,7 @@ def table_ape(results: dict) -> str:
             s = r["methods"].get(key)
             v = None if s is None else s["ape_rmse_m"]
             vals[key] = v
-            cells.append(_num(v))
+            cells.append(seeds.cell(s, "ape_rmse_m", v))
         odo = vals.get("odometry")
         others = [(v, k) for k, v in vals.items() if k not in ("odometry", "oracle") and v is not None]
         change = "–"
@@ -77,10 +80,58 @@ def table_rpe(results: dict) -> str:
     lines = [f"**RPE**, translation drift per metre travelled (m/m, segments of {delta:g} m along the ground truth)",
              "", head, sep]
     for _run, r in _run_rows(results):
-        cells = [_num(None if r["methods"].get(k) is None else r["methods"][k]["rpe_per_m"], "{:.3f}")
-                 for k, _ in methods]
+        cells = [seeds.cell(r["methods"].get(k), "rpe_per_m", None if r["methods"].get(k) is None
+                            else r["methods"][k]["rpe_per_m"], "{:.3f}") for k, _ in methods]
         lines.append(f"| {r['title']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def table_sent(results: dict) -> str:
+    """Issue 11: the odometry, the map's estimate and what is sent to the autopilot, and the correction's events."""
+    lines = ["**What the autopilot gets**: APE (m) / RPE (m/m) of the odometry, the map's estimate (nav/map_estimate) "
+             "and the sent stream (nav/corrected: the applied correction on the odometry), declared resets (per 10 "
+             "minutes) and the consistency gate's enters / leaves / flip-flops (a leave then an enter within "
+             f"{results['settings'].get('gate_flip_flop_s', 60):g} s)", "",
+             "| Run | method | odometry | map estimate | sent | resets (/10 min) | gate in / out / flip-flops |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+
+    def cell(e: dict | None) -> str:
+        e = e or {}
+        return f"{_num(e.get('ape_rmse_m'))} / {_num(e.get('rpe_per_m'), '{:.3f}')}"
+
+    for _, r in _run_rows(results):
+        for key, label in _methods(results):
+            m = r["methods"].get(key)
+            if m is None or not m.get("streams"):
+                continue
+            st, c = m["streams"], m.get("correction") or {}
+            lines.append(f"| {r['title']} | {label} | {cell(st.get('odometry'))} | {cell(st.get('map'))} | "
+                         f"{cell(st.get('sent'))} | {c.get('resets', 0)} ({_num(c.get('resets_per_10min'), '{:.1f}')}) | "
+                         f"{c.get('gate_enters', 0)} / {c.get('gate_leaves', 0)} / {c.get('flip_flops', 0)} |")
+    return "\n".join(lines)
+
+
+def table_association(results: dict) -> str:
+    """Association errors per method from the simulator's truth labels (onboard/harness/eval/audit.py)."""
+    lines = ["**Association errors** (from the simulator's truth labels; confirmed landmarks of the final map): "
+             "wrong-object merges = landmarks holding >= 2 observations of another true object (observations of "
+             "other objects / all labelled ones), duplicates = landmarks beyond the first of a true object (objects "
+             "split), phantoms = landmarks on no object, on distractors = landmarks on objects the score excludes", "",
+             "| Run | method | landmarks | wrong-object merges | merged observations | duplicates (objects split) | "
+             "phantoms | on distractors |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for _, r in _run_rows(results):
+        for key, label in _methods(results):
+            m = r["methods"].get(key)
+            a = (m or {}).get("association")
+            if not a:
+                continue
+            lines.append(f"| {r['title']} | {label} | {a['landmarks']} | "
+                         f"{seeds.cell(m, 'merged_landmarks', a['merged_landmarks'], '{:.0f}')} | "
+                         f"{a['merged_observations']} / {a['observations']} | "
+                         f"{seeds.cell(m, 'duplicate_landmarks', a['duplicate_landmarks'], '{:.0f}')} "
+                         f"({a['split_objects']}) | {a['phantom_landmarks']} | {a['distractor_landmarks']} |")
+    return "\n".join(lines) if len(lines) > 4 else ""
 
 
 def table_map_details(results: dict) -> str:
@@ -165,15 +216,22 @@ def render_markdown(results: dict, figures: dict[str, list[str]] | None = None, 
     """The whole report; ``figures`` maps a run id to relative PNG paths."""
     parts = [f"{heading} OASIS evaluation results", ""]
     s = results["settings"]
+    seed_text = ", ".join(f"{r['title']} {'/'.join(str(x) for x in r['seeds'])}" for r in results["runs"].values()
+                          if r.get("seeds")) or f"seed {results.get('seed', 'scenario default')}"
+    if any(r.get("seeds") for r in results["runs"].values()):
+        seed_text = f"seeds {seed_text} (cells: mean (min-max) over the seeds)"
     parts.append(f"Regenerate with `{command}`. Runs: {', '.join(r['title'] for r in results['runs'].values())}; "
-                 f"{'quick subset' if results.get('quick') else 'full runs'}; seed {results.get('seed', 'scenario default')}; "
+                 f"{'quick subset' if results.get('quick') else 'full runs'}; {seed_text}; "
                  f"lockstep replay (no frame dropped); OASIS {results.get('oasis_version', '?')}.")
     parts.append(f"Matching radius {s['match_radius_m']:g} m, alignment {s['align']}, association {s['sync']} "
                  f"(max {s['max_time_diff_s']:g} s), tentative landmarks {'included' if s['include_tentative'] else 'excluded'}.")
     for note in results.get("notes", []):
         parts.append(f"- {note}")
-    parts += ["", table_map(results), "", table_ape(results), "", table_rpe(results), "",
-              table_map_details(results), "", table_frontend(results), "", table_runtime(results), ""]
+    parts += ["", table_map(results), "", table_ape(results), "", paper.table_ape_vs_paper(results), "",
+              table_rpe(results), "", table_sent(results), "",
+              table_map_details(results), "", table_association(results), "", ablation.explain(results), "",
+              table_frontend(results), "",
+              table_runtime(results), ""]
     for key, name, yes, no in (("targets", "Targets", "reached", "missed"), ("gates", "CI gates", "PASS", "FAIL")):
         items = results.get(key)
         if items:

@@ -8,6 +8,7 @@ truncated Run 3 whose gates fail the command when +Semantics stops beating odome
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -22,12 +23,12 @@ from onboard import __version__
 from onboard import config as cfgmod
 from onboard.bus.recording import RecordingReader
 from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
-from onboard.harness.eval import dataset, pipeline, report, results_doc
-from onboard.harness.eval.collect import Collector, TruthArrays
-from onboard.harness.eval.methods import Method, select
+from onboard.harness.eval import audit, dataset, jobs, pipeline, report, results_doc, seeds
+from onboard.harness.eval.collect import SCORED_STREAMS, Collector, TruthArrays
+from onboard.harness.eval.methods import BY_KEY, Method, select
 from onboard.harness.eval.metrics import Trajectory
 from onboard.harness.eval.progress import Progress
-from onboard.harness.eval.score import MethodScore, score_method
+from onboard.harness.eval.score import MethodScore, correction_events, score_method, trajectory_errors
 
 PROJECT_ROOT = Path(__file__).resolve().parents[3]
 
@@ -35,13 +36,14 @@ PROJECT_ROOT = Path(__file__).resolve().parents[3]
 # Run 3 cut to its first QUICK_DURATION_S seconds: the start dwell, the whole first lap (it ends at
 # 100 s, every one of the 12 objects seen once) and the revisit of the first four objects on the
 # second lap, where the loop closures happen that must beat the odometry. It is made as cheap as it
-# can be without changing what the pipeline computes: the camera at 1 Hz (one frame per 0.3 m at
-# 0.3 m/s, each object still in about five frames of a pass) and the sonar at the camera's rate with
-# its pings 13 ms after the frames (the fusion uses only the ping nearest a frame; nothing else
+# can be without changing what the pipeline computes: the camera at the 2 Hz perception rate of the
+# full runs (with the paper's M1200d, whose 12 deg vertical fan holds an object for only 1-2 frames
+# of a pass at 1 Hz, a third of the objects never got the 3 ranged observations a landmark needs)
+# and the sonar at the camera's rate (the fusion uses only the ping nearest a frame; nothing else
 # reads the sonar), and only the two methods the gates compare. Perception is ~85 % of the cost.
 QUICK_RUNS = ("run3",)
 QUICK_DURATION_S = 130.0
-QUICK_SCENARIO_OVERRIDES = ("camera.offline_rate_hz=1", "sonar.rate_hz=1")
+QUICK_SCENARIO_OVERRIDES = ("camera.offline_rate_hz=2", "sonar.rate_hz=2")
 QUICK_METHODS = ("odometry", "semantic-pa")
 # Gates (each must hold for the command to pass):
 # 1. +Semantics (PA) APE < Odometry APE: the whole point of the SLAM back end.
@@ -76,6 +78,10 @@ class EvalOptions:
     progress: bool = True
     command: str = "oasis eval"
     docs_dir: Path = PROJECT_ROOT / "docs"
+    seeds: int = 1                      # seeds per run (consecutive from --seed or the scenario's own)
+    jobs: int | None = None             # worker processes (None = the cores this process may use; 1 = in process)
+    executor: str = "process"           # process, dask or ray (onboard/harness/eval/jobs.py)
+    address: str | None = None          # the dask scheduler / ray cluster address (None = a local one)
 
 
 @dataclass
@@ -164,54 +170,126 @@ def _progress_factory(label: str, enabled: bool) -> Callable[[float], Progress]:
     return lambda recorded_s: Progress(1000, label, recorded_s=recorded_s, enabled=enabled)
 
 
-def evaluate_dive(dive: dataset.Dive, methods: list[Method], opts: EvalOptions, log: Callable[[str], None]) -> RunEvaluation:
+@dataclass
+class DiveTruth:
+    """What a dive's scoring needs besides the back end: its configuration and ground truth."""
+
+    config: OasisConfig
+    truth: Trajectory
+    objects: TruthArrays | None     # with ``scored`` from the scenario's excluded_from_score flags
+    laps: list[tuple[int, int]]
+    camera_frames: int
+
+
+def scored_object_ids(scenario: Any) -> set[int] | None:
+    """Ids (= positions in the scenario's object list) of the objects the map score counts; None = all."""
+    objs = getattr(scenario, "objects", None)
+    if not objs:
+        return None
+    return {i for i, o in enumerate(objs) if not getattr(o, "excluded_from_score", False)}
+
+
+def dive_truth(dive: dataset.Dive, opts: EvalOptions) -> DiveTruth:
     cfg = base_config(dive, opts)
-    settings = cfg.eval
     truth, objects, frames = _truth(dive.recording)
     if len(truth) < 2:
         raise RuntimeError(f"{dive.title}: the recording has no ground-truth pose (sim/truth_pose)")
-    laps = _laps(dive, truth)
+    if objects is not None:
+        objects = objects.with_scored(scored_object_ids(dive.scenario))
+    return DiveTruth(cfg, truth, objects, _laps(dive, truth), frames)
+
+
+def frontend_for(dive: dataset.Dive, mcfg: OasisConfig, opts: EvalOptions,
+                 log: Callable[[str], None]) -> tuple[Path, pipeline.StageStats]:
+    """The front-end MCAP of a dive for a method's configuration: from the cache, or run and cached."""
+    emb = mcfg.perception.embedding
+    path = frontend_cache_path(opts.cache, dive, mcfg)
+    meta = path.with_suffix(".json")
+    if path.is_file() and meta.is_file():
+        stats = pipeline.StageStats.from_dict(json.loads(meta.read_text()))
+        stats.cached = True
+        log(f"[eval] {dive.title}: front end ({emb}) from cache {path.name} "
+            f"(measured {stats.wall_s:.0f} s when made)")
+    else:
+        keep = pipeline.backend_inputs(mcfg) | {"nav/odometry"}
+        stats = pipeline.run_frontend(dive.recording, mcfg, path, keep, end_ns=None,
+                                      progress_factory=_progress_factory(f"{dive.title} front end ({emb})",
+                                                                         opts.progress))
+        meta.write_text(json.dumps(stats.as_dict(), indent=1))
+        _warn_failures(log, f"{dive.title} front end", stats)
+    return path, stats
+
+
+def evaluate_dive(dive: dataset.Dive, methods: list[Method], opts: EvalOptions, log: Callable[[str], None]) -> RunEvaluation:
+    dt = dive_truth(dive, opts)
     frontends: dict[str, tuple[Path, pipeline.StageStats]] = {}
     scores: dict[str, MethodScore] = {}
     for method in methods:
-        mcfg = method.config(cfg)
+        mcfg = method.config(dt.config)
         emb = mcfg.perception.embedding
         if emb not in frontends:
-            path = frontend_cache_path(opts.cache, dive, mcfg)
-            meta = path.with_suffix(".json")
-            if path.is_file() and meta.is_file():
-                stats = pipeline.StageStats.from_dict(json.loads(meta.read_text()))
-                stats.cached = True
-                log(f"[eval] {dive.title}: front end ({emb}) from cache {path.name} "
-                    f"(measured {stats.wall_s:.0f} s when made)")
-            else:
-                keep = pipeline.backend_inputs(mcfg) | {"nav/odometry"}
-                stats = pipeline.run_frontend(dive.recording, mcfg, path, keep, end_ns=None,
-                                              progress_factory=_progress_factory(f"{dive.title} front end ({emb})",
-                                                                                 opts.progress))
-                meta.write_text(json.dumps(stats.as_dict(), indent=1))
-                _warn_failures(log, f"{dive.title} front end", stats)
-            frontends[emb] = (path, stats)
-        path, _ = frontends[emb]
-        col = Collector()
-        stats = pipeline.run_backend(path, mcfg, [col.tap],
-                                     progress_factory=_progress_factory(f"{dive.title} {method.label}", opts.progress))
-        _warn_failures(log, f"{dive.title} {method.label}", stats)
-        est = col.trajectory(method.trajectory_stream)
-        sc = score_method(method.key, method.label, truth, est, col.landmarks(), objects, settings)
-        sc.wall_s = stats.wall_s
-        sc.cpu_s = stats.cpu_s
-        sc.component_s = stats.component_s
-        sc.failures = stats.failures
-        sc.status = stats.status
-        if stats.failures:
-            sc.notes.append("component failures: " + ", ".join(f"{k} {v}x ({stats.last_errors.get(k, '')})"
-                                                                 for k, v in stats.failures.items()))
-        scores[method.key] = sc
-        log(f"[eval] {dive.title} {method.label:<20} APE {_f(sc.ape.rmse if sc.ape else None)} m  "
-            f"P/R {sc.match.precision:.2f}/{sc.match.recall:.2f}  landmarks {sc.match.n_estimated} "
-            f"(objects {sc.match.n_truth}, duplicates {sc.match.duplicates})  {stats.wall_s:.1f} s")
-    return RunEvaluation(dive, cfg, truth, objects, laps, frames, {k: v[1] for k, v in frontends.items()}, scores)
+            frontends[emb] = frontend_for(dive, mcfg, opts, log)
+        scores[method.key] = score_backend(dive, method, dt, frontends[emb][0], opts, log)
+    return RunEvaluation(dive, dt.config, dt.truth, dt.objects, dt.laps, dt.camera_frames,
+                         {k: v[1] for k, v in frontends.items()}, scores)
+
+
+def score_backend(dive: dataset.Dive, method: Method, dt: DiveTruth, path: Path, opts: EvalOptions,
+                  log: Callable[[str], None]) -> MethodScore:
+    """Run one method's back end on a front-end MCAP and score it (APE/RPE, map, association audit)."""
+    cfg, truth, objects, settings = dt.config, dt.truth, dt.objects, dt.config.eval
+    mcfg = method.config(cfg)
+    col = Collector()
+    audits: list[audit.AssociationAudit | None] = []
+    scored_ids = scored_object_ids(dive.scenario)
+    stats = pipeline.run_backend(path, mcfg, [col.tap],
+                                 progress_factory=_progress_factory(f"{dive.title} {method.label}", opts.progress),
+                                 inspect=lambda comps: audits.append(
+                                     audit.audit_components(comps, scored_ids, settings.include_tentative)))
+    _warn_failures(log, f"{dive.title} {method.label}", stats)
+    est = col.trajectory(method.trajectory_stream)
+    sc = score_method(method.key, method.label, truth, est, col.landmarks(), objects, settings)
+    sc.association = audits[0].as_dict() if audits and audits[0] is not None else {}
+    sc.streams = {k: trajectory_errors(truth, col.trajectory(s), settings) for k, s in SCORED_STREAMS.items()}
+    dive_s = (truth.stamps_ns[-1] - truth.stamps_ns[0]) * 1e-9
+    sc.correction = correction_events(col.correction_statuses, dive_s, settings.gate_flip_flop_s)
+    sc.wall_s = stats.wall_s
+    sc.cpu_s = stats.cpu_s
+    sc.component_s = stats.component_s
+    sc.failures = stats.failures
+    sc.status = stats.status
+    if stats.failures:
+        sc.notes.append("component failures: " + ", ".join(f"{k} {v}x ({stats.last_errors.get(k, '')})"
+                                                             for k, v in stats.failures.items()))
+    log(f"[eval] {dive.title} {method.label:<20} APE {_f(sc.ape.rmse if sc.ape else None)} m  "
+        f"P/R {sc.match.precision:.2f}/{sc.match.recall:.2f}  landmarks {sc.match.n_estimated} "
+        f"(objects {sc.match.n_truth}, duplicates {sc.match.duplicates})  {stats.wall_s:.1f} s")
+    log(f"[eval] {dive.title} {method.label:<20} {sent_summary(sc.as_dict())}")
+    if sc.association:
+        log(f"[eval] {dive.title} {method.label:<20} {association_summary(sc.association)}")
+    return sc
+
+
+def association_summary(a: dict) -> str:
+    """One line of the association audit (onboard/harness/eval/audit.py)."""
+    return (f"association: {a['merged_landmarks']} wrong-object merges ({a['merged_observations']} of "
+            f"{a['observations']} observations), {a['duplicate_landmarks']} duplicates ({a['split_objects']} objects "
+            f"split), {a['phantom_landmarks']} phantoms, {a['distractor_landmarks']} on distractors")
+
+
+def sent_summary(m: dict) -> str:
+    """One line: APE and RPE of the odometry, the map's estimate and the sent stream; resets and gate switches."""
+    st, c = m.get("streams") or {}, m.get("correction") or {}
+
+    def pair(key: str) -> str:
+        e = st.get(key) or {}
+        rpe = e.get("rpe_per_m")
+        return f"{key} APE {_f(e.get('ape_rmse_m')).strip()} m RPE {'–' if rpe is None else f'{rpe:.3f}'}"
+
+    rate = c.get("resets_per_10min")
+    return (", ".join(pair(k) for k in ("odometry", "map", "sent"))
+            + f"; resets {c.get('resets', 0)} ({'–' if rate is None else f'{rate:.1f}'}/10 min), gate in/out "
+              f"{c.get('gate_enters', 0)}/{c.get('gate_leaves', 0)}, flip-flops {c.get('flip_flops', 0)}")
 
 
 def _f(v: float | None) -> str:
@@ -245,7 +323,38 @@ def quick_gates(results: dict) -> list[dict]:
         gates.append({"ok": rec >= QUICK_RECALL_FLOOR,
                       "text": f"{r['title']}: +Semantics (PA) map recall {rec:.2f} >= {QUICK_RECALL_FLOOR} "
                               f"({QUICK_RECALL_REASON})"})
+        rpe = [g for g in sent_targets(r["title"], sem) if "sent RPE" in g["text"]]
+        gates += rpe or [{"ok": False, "text": f"{r['title']}: the sent stream's RPE could not be computed"}]
     return gates
+
+
+SENT_RPE_FACTOR = 1.5        # issue 11: RPE of the sent stream at most 1.5x the odometry's
+SENT_APE_MARGIN = 0.10       # its APE within 10 % of the map estimate's
+RESETS_PER_10MIN_MAX = 1.0
+
+
+def sent_targets(title: str, m: dict) -> list[dict]:
+    """Issue 11's targets for the stream sent to the autopilot, on one method's scores."""
+    st, c = m.get("streams") or {}, m.get("correction") or {}
+    odo, mp, sent = st.get("odometry") or {}, st.get("map") or {}, st.get("sent") or {}
+    out = []
+    r_s, r_o = sent.get("rpe_per_m"), odo.get("rpe_per_m")
+    if r_s is not None and r_o:
+        out.append({"ok": r_s <= SENT_RPE_FACTOR * r_o,
+                    "text": f"{title}: sent RPE {r_s:.3f} <= {SENT_RPE_FACTOR:g} x odometry RPE {r_o:.3f} m/m"})
+    a_s, a_m = sent.get("ape_rmse_m"), mp.get("ape_rmse_m")
+    if a_s is not None and a_m:
+        out.append({"ok": a_s <= (1 + SENT_APE_MARGIN) * a_m,
+                    "text": f"{title}: sent APE {a_s:.2f} m within {100 * SENT_APE_MARGIN:.0f} % of the map estimate's "
+                            f"{a_m:.2f} m ({100 * (a_s - a_m) / a_m:+.0f} %)"})
+    rate = c.get("resets_per_10min")
+    if rate is not None:
+        out.append({"ok": rate <= RESETS_PER_10MIN_MAX,
+                    "text": f"{title}: {c.get('resets', 0)} declared resets = {rate:.1f} per 10 min <= {RESETS_PER_10MIN_MAX:g}"})
+        out.append({"ok": c.get("flip_flops", 0) == 0,
+                    "text": f"{title}: {c.get('flip_flops', 0)} gate flip-flops (gate in/out {c.get('gate_enters', 0)}/"
+                            f"{c.get('gate_leaves', 0)})"})
+    return out
 
 
 def run_cost(r: dict) -> dict:
@@ -276,24 +385,33 @@ def cost_estimate(results: dict, all_runs: dict[str, float]) -> dict | None:
 
 
 def targets(results: dict) -> list[dict]:
-    """The project's stated targets (issue 7), checked where the runs were evaluated; reported, not gated."""
+    """The project's stated targets (issue 14), checked on every evaluated run (means over seeds); reported, not
+    gated: +Semantics (PA) map precision and recall >= 0.95; APE at least 40 % below odometry on the DVL runs; on the
+    absolute-fix run (Run 5) APE below the fix-only trajectory by more than the paper's margin (0.58 -> 0.56 m)."""
     out = []
-    for run in ("run3", "run4"):
-        r = results["runs"].get(run)
-        sem = r and r["methods"].get("semantic-pa")
+    paper_margin = 1.0 - 0.56 / 0.58
+    for run, r in results["runs"].items():
+        sem, odo = r["methods"].get("semantic-pa"), r["methods"].get("odometry")
         if not sem:
             continue
         p, rec = sem["map"]["precision"], sem["map"]["recall"]
         out.append({"ok": p >= 0.95 and rec >= 0.95,
                     "text": f"{r['title']}: +Semantics (PA) precision {p:.2f} and recall {rec:.2f} >= 0.95 "
-                            "(paper PA: 0.73-0.86 / 0.92-1.0)"})
-    r = results["runs"].get("run4")
-    if r and r["methods"].get("semantic-pa") and r["methods"].get("odometry"):
-        a_s, a_o = r["methods"]["semantic-pa"]["ape_rmse_m"], r["methods"]["odometry"]["ape_rmse_m"]
-        if a_s is not None and a_o:
+                            "(paper PA: 0.41-0.86 / 0.60-1.0)"})
+        if run in ("run3", "run4"):     # issue 11: what is sent to the autopilot
+            out += sent_targets(r["title"], sem)
+        a_s, a_o = sem["ape_rmse_m"], (odo or {}).get("ape_rmse_m")
+        if a_s is None or not a_o:
+            continue
+        change = (a_s - a_o) / a_o
+        if run == "run5":
+            out.append({"ok": -change > paper_margin,
+                        "text": f"{r['title']}: +Semantics (PA) APE {a_s:.2f} m below the fix-only {a_o:.2f} m by more "
+                                f"than the paper's {100 * paper_margin:.1f} % ({100 * change:+.1f} %; paper 0.58 -> 0.56 m)"})
+        else:
             out.append({"ok": a_s <= 0.6 * a_o,
-                        "text": f"Run 4: +Semantics (PA) APE {a_s:.2f} m at least 40 % below Odometry {a_o:.2f} m "
-                                f"({100 * (a_s - a_o) / a_o:+.0f} %; paper: 0.58 -> 0.56 m)"})
+                        "text": f"{r['title']}: +Semantics (PA) APE {a_s:.2f} m at least 40 % below Odometry {a_o:.2f} m "
+                                f"({100 * change:+.0f} %)"})
     return out
 
 
@@ -315,6 +433,69 @@ def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
         out.append(plots.plot_map(fig_dir / f"{name}_map_{key}.png", objs, names, s, ev.truth,
                                   f"{ev.dive.title}: map, {s.label}"))
     out.append(plots.plot_pr_vs_radius(fig_dir / f"{name}_pr_radius.png", list(ev.scores.values()), ev.dive.title))
+    return out
+
+
+def dive_plan(opts: EvalOptions, overrides: list[str]) -> list[tuple[str, list[str]]]:
+    """(run name, scenario overrides) of every dive to evaluate: each run with each of its seeds."""
+    plan = []
+    for raw in opts.runs:
+        name = dataset.run_name(raw)
+        own = dataset.scenario_seed(name, overrides) if opts.seeds > 1 and opts.seed is None else 0
+        for seed in jobs.seed_values(opts.seeds, opts.seed, own):
+            plan.append((name, list(overrides) + ([f"seed={seed}"] if seed is not None else [])))
+    return plan
+
+
+def _worker_log() -> Logger:
+    return Logger()
+
+
+def simulate_job(item: tuple[str, list[str], EvalOptions]) -> str:
+    """Worker: make sure a dive's recording is in the cache; returns its path."""
+    name, overrides, opts = item
+    return str(dataset.load_dive(name, opts.cache, overrides=overrides, log=_worker_log(), progress=False).recording)
+
+
+def frontend_job(item: tuple[str, list[str], str, EvalOptions]) -> tuple[str, pipeline.StageStats]:
+    """Worker: the front end of a dive for a method's embedding (cached)."""
+    name, overrides, method_key, opts = item
+    dive = dataset.load_dive(name, opts.cache, overrides=overrides, log=_worker_log(), progress=False)
+    mcfg = BY_KEY[method_key].config(base_config(dive, opts))
+    path, stats = frontend_for(dive, mcfg, opts, _worker_log())
+    return str(path), stats
+
+
+def backend_job(item: tuple[str, list[str], str, str, EvalOptions]) -> MethodScore:
+    """Worker: one method's back end on a dive's cached front end, scored."""
+    name, overrides, method_key, frontend, opts = item
+    dive = dataset.load_dive(name, opts.cache, overrides=overrides, log=_worker_log(), progress=False)
+    return score_backend(dive, BY_KEY[method_key], dive_truth(dive, opts), Path(frontend), opts, _worker_log())
+
+
+def evaluate_parallel(plan: list[tuple[str, list[str]]], methods: list[Method], opts: EvalOptions,
+                      n_jobs: int) -> list[RunEvaluation]:
+    """Every dive x method of ``plan`` as jobs on ``opts.executor``: the simulations, then the front ends
+    (one per dive and embedding), then the back ends; the same functions as the serial path, so the
+    same results."""
+    wopts = dataclasses.replace(opts, progress=False)
+    firsts = {}
+    for m in methods:
+        firsts.setdefault(m.embedding, m.key)
+    with jobs.executor(opts.executor, n_jobs, opts.address) as pmap:
+        pmap(simulate_job, [(n, ov, wopts) for n, ov in plan])
+        fe_items = [(n, ov, key, wopts) for n, ov in plan for key in firsts.values()]
+        fes = pmap(frontend_job, fe_items)
+        fe_of = {(i // len(firsts), BY_KEY[item[2]].embedding): fe for i, (item, fe) in enumerate(zip(fe_items, fes))}
+        be_items = [(n, ov, m.key, fe_of[(i, m.embedding)][0], wopts) for i, (n, ov) in enumerate(plan) for m in methods]
+        scores = pmap(backend_job, be_items)
+    out = []
+    for i, (name, ov) in enumerate(plan):
+        dive = dataset.load_dive(name, opts.cache, overrides=ov, log=None, progress=False)
+        dt = dive_truth(dive, opts)
+        frontends = {emb: fe_of[(i, emb)][1] for emb in firsts}
+        per = {m.key: scores[i * len(methods) + k] for k, m in enumerate(methods)}
+        out.append(RunEvaluation(dive, dt.config, dt.truth, dt.objects, dt.laps, dt.camera_frames, frontends, per))
     return out
 
 
@@ -340,10 +521,11 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
             log(f"[eval]   - {p}")
         return 2, {"error": "missing components", "problems": problems}
     overrides = list(opts.scenario_overrides)
-    if opts.seed is not None:
-        overrides.append(f"seed={opts.seed}")
     if opts.duration_s:
         overrides.append(f"duration_s={opts.duration_s}")
+    plan = dive_plan(opts, overrides)
+    if opts.seed is not None:
+        overrides.append(f"seed={opts.seed}")
     opts.out.mkdir(parents=True, exist_ok=True)
     fig_dir = opts.out / "figures"
     evaluations: list[RunEvaluation] = []
@@ -354,13 +536,27 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
                      "runs": {}}
     figures: dict[str, list[str]] = {}
     t0 = time.perf_counter()
-    for name in opts.runs:
-        name = dataset.run_name(name)
-        dive = dataset.load_dive(name, opts.cache, overrides=overrides, log=log, progress=opts.progress)
-        ev = evaluate_dive(dive, methods, opts, log)
+    n_jobs = opts.jobs or jobs.default_jobs()
+    results["execution"] = {"executor": opts.executor if n_jobs > 1 or opts.executor != "process" else "serial",
+                            "jobs": n_jobs, "seeds": opts.seeds}
+    if n_jobs <= 1 and opts.executor == "process":
+        all_evs = []
+        for name, dive_overrides in plan:
+            dive = dataset.load_dive(name, opts.cache, overrides=dive_overrides, log=log, progress=opts.progress)
+            all_evs.append(evaluate_dive(dive, methods, opts, log))
+    else:
+        log(f"[eval] {len(plan)} dives x {len(methods)} methods on {n_jobs} {opts.executor} workers")
+        all_evs = evaluate_parallel(plan, methods, opts, n_jobs)
+    by_run: dict[str, list[RunEvaluation]] = {}
+    for ev in all_evs:
+        by_run.setdefault(ev.dive.name, []).append(ev)
+    for _name, evs in by_run.items():
+        ev = evs[0]
         evaluations.append(ev)
         results["settings"] = asdict(ev.config.eval)
-        results["runs"][dive.name] = ev.summary(ev.config.eval)
+        summaries = [e.summary(e.config.eval) for e in evs]
+        results["runs"][ev.dive.name] = seeds.combine(summaries) if len(summaries) > 1 else summaries[0]
+        dive = ev.dive
         if opts.figures:
             try:
                 from onboard.harness.eval import plots  # matplotlib: optional extra (plots)
@@ -419,6 +615,8 @@ def _command_line(opts: EvalOptions) -> str:
             parts.append(f"--duration {opts.duration_s:g}")
     if opts.seed is not None:
         parts.append(f"--seed {opts.seed}")
+    if opts.seeds > 1:
+        parts.append(f"--seeds {opts.seeds}")
     quick_defaults = list(QUICK_SCENARIO_OVERRIDES) if opts.quick else []
     parts += [f"--scenario-set {o}" for o in opts.scenario_overrides if o not in quick_defaults]
     parts += [f"--set {o}" for o in opts.config_overrides]

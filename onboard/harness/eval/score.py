@@ -92,9 +92,10 @@ def score_method(method: str, label: str, truth: Trajectory, estimate: Trajector
     if objects is None:
         notes.append("no ground-truth objects (sim/truth_objects) in the recording")
     alignment = ape.alignment if ape is not None else Alignment.identity()
+    scored = objects.scored_mask if objects is not None else None
     match = match_map(lms.positions, gt, radius_m=settings.match_radius_m, alignment=alignment,
-                      misplaced_radius_m=settings.misplaced_radius_m, planar=settings.planar)
-    curve = pr_curve(lms.positions, gt, settings.radii_m, alignment=alignment, planar=settings.planar)
+                      misplaced_radius_m=settings.misplaced_radius_m, planar=settings.planar, scored=scored)
+    curve = pr_curve(lms.positions, gt, settings.radii_m, alignment=alignment, planar=settings.planar, scored=scored)
     return MethodScore(method, label, estimate, ape, rpe, lms, match, curve, notes=notes)
 
 

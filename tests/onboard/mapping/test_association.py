@@ -239,3 +239,16 @@ def test_joint_marginal_is_requested_once_per_frame_with_capped_candidates():
     Associator(_cfg("semantic"), max_candidates=2).associate(meas, sc.pose(), sc.candidates(), joint)
     assert len(calls) == 1
     assert len(calls[0]) <= 2 * len(meas)
+
+
+@pytest.mark.parametrize("cosine, outcome", [(0.9, "matched"), (0.7, "uncertain"), (0.3, "new")])
+def test_a_near_measurement_that_looks_different_is_new_only_when_clearly_another_object(cosine, outcome):
+    """+Semantics: failing the cosine gate next to a landmark the measurement resembles must not split the object."""
+    pose = FramePose(np.eye(3), np.zeros(3), np.eye(6) * 1e-8)
+    e_lm = np.array([[1.0, 0.0, 0.0]])
+    e_meas = np.array([[cosine, np.sqrt(1 - cosine ** 2), 0.0]])
+    cand = Candidate(0, np.array([3.0, 0.0, 0.0]), np.eye(3) * 0.01, e_lm, in_graph=False)
+    meas = Measurement(np.array([3.05, 0.0, 0.0]), np.eye(3) * 0.01, e_meas, "pa")
+    res = Associator(_cfg("semantic", cosine_min=0.8, uncertain_cosine_min=0.6)).associate([meas], pose, [cand])
+    got = "matched" if res.matches else "uncertain" if res.uncertain else "new" if res.new else "?"
+    assert got == outcome

@@ -182,3 +182,15 @@ def test_lap_boundaries_of_two_loops():
     assert len(laps) == 2
     assert laps[0][0] == 0 and abs(laps[0][1] - 400) <= 10
     assert laps[1][1] == 799
+
+
+def test_distractors_excluded_from_the_score_count_neither_way():
+    truth = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    scored = np.array([True, True, False])          # the third is an algae marking
+    est = np.array([[0.1, 0.0, 0.0], [10.2, 0.0, 0.0], [9.8, 0.3, 0.0], [20.0, 0.0, 0.0]])
+    m = M.match_map(est, truth, radius_m=1.0, scored=scored)
+    assert m.labels[1] == M.EXCLUDED and m.labels[2] == M.EXCLUDED and m.excluded == 2
+    assert (m.n_estimated, m.n_truth, m.tp) == (2, 2, 1)
+    assert m.precision == 0.5 and m.recall == 0.5       # the landmark at 20 m is a false positive, object 1 missed
+    plain = M.match_map(est, truth, radius_m=1.0)
+    assert (plain.n_estimated, plain.n_truth, plain.tp) == (4, 3, 2)

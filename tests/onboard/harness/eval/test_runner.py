@@ -20,7 +20,7 @@ def fake_pipeline(monkeypatch):
 
 def _opts(tmp_path, **kw):
     base = dict(out=tmp_path / "out", cache=tmp_path / "cache", runs=["3"], progress=False,
-                methods=["odometry", "semantic-pa", "oracle"])
+                methods=["odometry", "semantic-pa", "oracle"], jobs=1)
     base.update(kw)
     return runner.EvalOptions(**base)
 
@@ -114,3 +114,19 @@ def test_a_run_whose_cached_parts_have_no_cpu_measurement_has_an_unknown_cost():
            "methods": {"semantic-pa": {"wall_s": 8.0, "cpu_s": 6.0}}}
     assert runner.run_cost(run)["cpu_s"] is None
     assert runner.cost_estimate({"runs": {"run3": run}}, {"run3": 100.0}) is None
+
+
+def test_worker_processes_give_the_serial_results_and_seeds_give_mean_and_spread(fake_pipeline, tmp_path):
+    serial_code, serial = runner.evaluate(_opts(tmp_path / "a", seeds=2, figures=False), log=lambda s: None)
+    par_code, par = runner.evaluate(_opts(tmp_path / "b", seeds=2, jobs=2, figures=False), log=lambda s: None)
+    assert serial_code == par_code == 0
+    assert par["execution"] == {"executor": "process", "jobs": 2, "seeds": 2}
+    a, b = serial["runs"]["run3"], par["runs"]["run3"]
+    assert a["seeds"] == b["seeds"] == [1, 2]    # the fake scenario's seed 1, then 2
+    for k in ("odometry", "semantic-pa", "oracle"):
+        assert a["methods"][k]["over_seeds"] == b["methods"][k]["over_seeds"]
+        assert a["methods"][k]["map"] == b["methods"][k]["map"]
+    spread = a["methods"]["odometry"]["over_seeds"]["ape_rmse_m"]
+    assert spread["n"] == 2 and spread["min"] <= a["methods"]["odometry"]["ape_rmse_m"] <= spread["max"]
+    md = (tmp_path / "a" / "out" / "results.md").read_text()
+    assert "seeds Run 3 1/2" in md and f"({spread['min']:.2f}-{spread['max']:.2f})" in md
