@@ -30,6 +30,7 @@ import logging
 import os
 import secrets
 import tempfile
+import threading
 import time
 import zipfile
 from dataclasses import dataclass
@@ -275,7 +276,15 @@ class CheckpointStore:
         self.failures = 0
         self.last_error = ""
         self.last_save_s = 0.0         # time.perf_counter() duration of the last save
+        self.skipped = 0               # background saves skipped because the previous one was still writing
         self._last_mono: float | None = None
+        self._writer: threading.Thread | None = None
+        if self.enabled:               # temp files of writes a kill -9 interrupted
+            for stale in self.directory.glob(f".{self.path.name}.*.tmp"):
+                try:
+                    stale.unlink()
+                except OSError:
+                    pass
 
     @classmethod
     def for_component(cls, config: Any, name: str) -> CheckpointStore:
@@ -292,15 +301,34 @@ class CheckpointStore:
         """Whether ``interval_s`` passed since the last save (monotonic clock)."""
         return self.enabled and (self._last_mono is None or time.monotonic() - self._last_mono >= self.interval_s)
 
-    def save(self, state: dict, stamp_ns: int) -> bool:
-        """Write ``state`` (stamped with its run-clock time ``stamp_ns``) atomically. Never raises."""
+    def save(self, state: dict, stamp_ns: int, *, background: bool = False) -> bool:
+        """Write ``state`` (stamped with its run-clock time ``stamp_ns``) atomically. Never raises.
+
+        ``background``: encode and write on a thread (the caller's loop does not wait for the npz encoding
+        and the fsync); ``state`` must then hold no array the caller mutates in place afterwards. A save
+        while the previous background write is still running is skipped (counted in ``skipped``)."""
         if not self.enabled:
             return False
         self._last_mono = time.monotonic()
-        t0 = time.perf_counter()
         tree = {"format": FORMAT, "component": self.name, "dive_id": self.dive_id, "stamp_ns": int(stamp_ns),
                 "written_unix_s": time.time(), "boot_id": boot_id(), "written_monotonic_ns": time.monotonic_ns(),
                 "state": state}
+        if background:
+            if self._writer is not None and self._writer.is_alive():
+                self.skipped += 1
+                return False
+            self._writer = threading.Thread(target=self._write, args=(tree,), name=f"oasis-ckpt-{self.name}", daemon=True)
+            self._writer.start()
+            return True
+        return self._write(tree)
+
+    def flush(self, timeout_s: float = 10.0) -> None:
+        """Wait for a background write to finish."""
+        if self._writer is not None:
+            self._writer.join(timeout_s)
+
+    def _write(self, tree: dict) -> bool:
+        t0 = time.perf_counter()
         try:
             atomic_write_bytes(self.path, encode_tree(tree))
         except (OSError, TypeError, ValueError) as exc:

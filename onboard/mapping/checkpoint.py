@@ -39,44 +39,73 @@ def _noise_cov(noise: Any) -> np.ndarray:
     return np.asarray(base.covariance(), dtype=float)
 
 
+class _Records:
+    """Factor and keyframe records already converted (the graph and the keyframes only grow), so a checkpoint
+    converts only what is new since the previous one; rebuilt from scratch when iSAM2 was replaced."""
+
+    def __init__(self, isam: Any) -> None:
+        self.isam = isam
+        self.n_factors = 0
+        self.n_keyframes = 0
+        self.kinds: dict[str, list] = {"prior": [], "between": [], "lm": [], "pp": []}
+        self.kf: dict[str, list] = {k: [] for k in ("stamp", "pose", "cov", "linear", "angular", "twist_cov", "known")}
+
+
+def _convert(f: Any, kinds: dict[str, list]) -> None:
+    if isinstance(f, gtsam.PriorFactorPose3):
+        kinds["prior"].append((f.keys()[0], f.prior().matrix(), _noise_cov(f.noiseModel())))
+    elif isinstance(f, gtsam.BetweenFactorPose3):
+        kinds["between"].append((f.keys()[0], f.keys()[1], f.measured().matrix(), _noise_cov(f.noiseModel())))
+    elif isinstance(f, gtsam.PriorFactorPoint3):     # a landmark of a prior map
+        kinds["pp"].append((f.keys()[0], np.asarray(f.prior()), _noise_cov(f.noiseModel())))
+    elif isinstance(f, gtsam.BearingRangeFactor3D):
+        m = f.measured()
+        kinds["lm"].append((f.keys()[0], f.keys()[1], np.asarray(m.bearing().point3()) * float(m.range()),
+                            _noise_cov(f.noiseModel())))
+
+
 def mapper_state(mapper: Any) -> dict | None:
-    """The resumable state of a mapper with at least one keyframe (None before)."""
+    """The resumable state of a mapper with at least one keyframe (None before). Incremental: factors and
+    keyframes converted by an earlier call are reused (see :class:`_Records`)."""
     if not mapper.keyframes:
         return None
     kfs = mapper.keyframes
+    rec = getattr(mapper, "_checkpoint_records", None)
+    if rec is None or rec.isam is not mapper.isam or rec.n_keyframes > len(kfs):
+        rec = mapper._checkpoint_records = _Records(mapper.isam)
+    for k in kfs[rec.n_keyframes:]:
+        o = k.odom
+        for name, value in (("stamp", k.stamp_ns), ("pose", o.pose.matrix()), ("cov", o.cov), ("linear", o.linear),
+                            ("angular", o.angular), ("twist_cov", o.twist_cov), ("known", bool(o.cov_known))):
+            rec.kf[name].append(value)
+    rec.n_keyframes = len(kfs)
     state: dict = {
-        "kf_stamp": np.array([k.stamp_ns for k in kfs], dtype=np.int64),
-        "kf_pose": np.array([k.odom.pose.matrix() for k in kfs]),
-        "kf_cov": np.array([k.odom.cov for k in kfs]),
-        "kf_linear": np.array([k.odom.linear for k in kfs]),
-        "kf_angular": np.array([k.odom.angular for k in kfs]),
-        "kf_twist_cov": np.array([k.odom.twist_cov for k in kfs]),
-        "kf_cov_known": np.array([bool(k.odom.cov_known) for k in kfs]),
+        "kf_stamp": np.array(rec.kf["stamp"], dtype=np.int64),
+        "kf_pose": np.array(rec.kf["pose"]),
+        "kf_cov": np.array(rec.kf["cov"]),
+        "kf_linear": np.array(rec.kf["linear"]),
+        "kf_angular": np.array(rec.kf["angular"]),
+        "kf_twist_cov": np.array(rec.kf["twist_cov"]),
+        "kf_cov_known": np.array(rec.kf["known"]),
         "counters": {k: int(v) for k, v in mapper.counters.items()},
         "correcting": bool(mapper._correcting),
         "table": _table_state(mapper.table),
     }
     if mapper.uses_graph and mapper.isam is not None:
-        prior, between, lm, point_prior = [], [], [], []
-        graphs = [mapper.isam.getFactorsUnsafe(), mapper._lm_graph]
-        for g in graphs:
-            for i in range(g.size()):
-                f = g.at(i)
-                if f is None:
-                    continue
-                if isinstance(f, gtsam.PriorFactorPose3):
-                    prior.append((f.keys()[0], f.prior().matrix(), _noise_cov(f.noiseModel())))
-                elif isinstance(f, gtsam.BetweenFactorPose3):
-                    between.append((f.keys()[0], f.keys()[1], f.measured().matrix(), _noise_cov(f.noiseModel())))
-                elif isinstance(f, gtsam.PriorFactorPoint3):     # a landmark of a prior map
-                    point_prior.append((f.keys()[0], np.asarray(f.prior()), _noise_cov(f.noiseModel())))
-                elif isinstance(f, gtsam.BearingRangeFactor3D):
-                    m = f.measured()
-                    point = np.asarray(m.bearing().point3()) * float(m.range())
-                    lm.append((f.keys()[0], f.keys()[1], point, _noise_cov(f.noiseModel())))
+        factors = mapper.isam.getFactorsUnsafe()
+        for i in range(rec.n_factors, factors.size()):
+            f = factors.at(i)
+            if f is not None:
+                _convert(f, rec.kinds)
+        rec.n_factors = factors.size()
+        staged: dict[str, list] = {"prior": [], "between": [], "lm": [], "pp": []}
+        for i in range(mapper._lm_graph.size()):     # landmark factors waiting for the next keyframe
+            _convert(mapper._lm_graph.at(i), staged)
+        prior, between = rec.kinds["prior"], rec.kinds["between"]
+        lm, point_prior = rec.kinds["lm"] + staged["lm"], rec.kinds["pp"] + staged["pp"]
         est = mapper.isam.calculateEstimate()
         est.insert(mapper._lm_values) if mapper._lm_values.size() else None
-        x_keys = [X(k.index) for k in kfs if est.exists(X(k.index))]
+        x_keys = [X(k.index) for k in kfs]
         l_keys = [int(k) for k in est.keys() if gtsam.Symbol(k).chr() == _L]
         state["graph"] = {
             "prior_key": np.array([p[0] for p in prior], dtype=np.uint64),
@@ -92,11 +121,24 @@ def mapper_state(mapper: Any) -> dict | None:
             "pp_point": np.array([q[1] for q in point_prior]).reshape(-1, 3),
             "pp_cov": np.array([q[2] for q in point_prior]).reshape(-1, 3, 3),
             "x_keys": np.array(x_keys, dtype=np.uint64),
-            "x_pose": np.array([est.atPose3(k).matrix() for k in x_keys]).reshape(-1, 4, 4),
+            "x_pose": _poses(est, x_keys),
             "l_keys": np.array(l_keys, dtype=np.uint64),
             "l_point": np.array([np.asarray(est.atPoint3(k)) for k in l_keys]).reshape(-1, 3),
         }
     return state
+
+
+def _poses(values: Any, keys: list[int]) -> np.ndarray:
+    """(N, 4, 4) world_T_body of ``keys`` (``gtsam.utilities.extractPose3``: one row per Pose3 in key order,
+    R row-major then t)."""
+    rows = np.asarray(gtsam.utilities.extractPose3(values), dtype=float).reshape(-1, 12)
+    pose_keys = [int(k) for k in values.keys() if gtsam.Symbol(k).chr() == _X]
+    index = {k: i for i, k in enumerate(pose_keys)}
+    rows = rows[[index[int(k)] for k in keys]]
+    out = np.tile(np.eye(4), (len(keys), 1, 1))
+    out[:, :3, :3] = rows[:, :9].reshape(-1, 3, 3)
+    out[:, :3, 3] = rows[:, 9:12]
+    return out
 
 
 def _table_state(table: Any) -> dict:
@@ -105,7 +147,8 @@ def _table_state(table: Any) -> dict:
         out.append({
             "id": lm.id, "tentative": lm.tentative, "position": np.asarray(lm.position), "cov": np.asarray(lm.cov),
             "first_ns": int(lm.first_ns), "last_ns": int(lm.last_ns), "last_keyframe": int(lm.last_keyframe),
-            "count": int(lm.count), "embedding_kind": lm.embedding_kind, "emb_sum": lm._emb_sum,
+            "count": int(lm.count), "embedding_kind": lm.embedding_kind,
+            "emb_sum": None if lm._emb_sum is None else np.array(lm._emb_sum),   # (summed into in place)
             "class_counts": [[int(k), int(v)] for k, v in lm.class_counts.items()],
             "truth_counts": [[int(k), int(v)] for k, v in lm.truth_counts.items()],
             "pending": [[int(p.keyframe), np.asarray(p.point), np.asarray(p.cov)] for p in lm.pending],

@@ -197,10 +197,10 @@ class Mapper:
 
     # --- persistence (onboard/mapping/checkpoint.py) --------------------------------------------
 
-    def save_checkpoint(self, now_ns: int) -> bool:
+    def save_checkpoint(self, now_ns: int, *, background: bool = False) -> bool:
         """Write the map and trajectory now (atomic; from :meth:`tick` every ``run.checkpoint_interval_s``)."""
         state = mapper_state(self)
-        return state is not None and self._store.save(state, now_ns)
+        return state is not None and self._store.save(state, now_ns, background=background)
 
     def _resume(self) -> str:
         found = self._store.load_for_resume()
@@ -260,7 +260,7 @@ class Mapper:
         """nav/map_estimate at ``corrected_rate_hz`` and map/landmarks when it changed."""
         self._last_tick_ns = max(self._last_tick_ns, now_ns)
         if self._store.due():
-            self.save_checkpoint(now_ns)
+            self.save_checkpoint(now_ns, background=True)   # the npz encoding and fsync off the mapper's loop
         out: list[Output] = []
         period = int(1e9 / self.mcfg.corrected_rate_hz)
         latest = self.odom.latest

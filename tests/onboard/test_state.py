@@ -61,3 +61,13 @@ def test_a_dive_continues_after_a_short_stop_and_a_new_one_starts_after_a_long_o
     assert not later.continued and later.id != dive.id and epoch is None and "120 s ago" in later.note
     forced, _ = resolve_dive(tmp_path, 1e6, force_new=True)
     assert not forced.continued and forced.id != dive.id
+
+
+def test_a_background_save_lands_and_a_stale_temp_file_is_cleaned(tmp_path) -> None:
+    store = CheckpointStore(tmp_path, "mapper", "d", max_age_s=60.0)
+    (tmp_path / f".{store.path.name}.abc.tmp").write_bytes(b"left by a kill -9")
+    store = CheckpointStore(tmp_path, "mapper", "d", max_age_s=60.0)
+    assert not list(tmp_path.glob(".*.tmp"))
+    assert store.save({"k": np.arange(3)}, 5, background=True)
+    store.flush()
+    assert np.array_equal(store.load_for_resume().state["k"], [0, 1, 2]) and store.saved == 1
