@@ -227,7 +227,14 @@ class PerceptionConfig:
     model: str = opt("models/build/dino_vits14_tokens_int8.onnx", "ONNX patch-token model (relative to the project root or absolute)")
     input_width: int = opt(448, "network input width (multiple of the patch size)", "px", min=56, max=2048)
     input_height: int = opt(336, "network input height (multiple of the patch size)", "px", min=56, max=2048)
-    threads: int = opt(2, "onnxruntime intra-op threads", min=1, max=64)
+    threads: int = opt(2, "onnxruntime intra-op threads (they never busy-wait: idle threads sleep and leave the cores to "
+                       "the rest of the stack)", min=1, max=64)
+    providers: list[str] = opt(["cpu"], "onnxruntime execution providers to try, in order; cpu is always the last fallback. "
+                               "A provider this onnxruntime build lacks is skipped with a logged, counted notice. cuda / "
+                               "tensorrt: a Jetson with NVIDIA's onnxruntime-gpu build (use the fp32 model: TensorRT takes "
+                               "plain ONNX whole); openvino: Intel x86 with onnxruntime-openvino; dnnl: oneDNN x86 builds; "
+                               "xnnpack / acl: arm64 builds that include them (the stock arm64 wheel has only cpu)",
+                               choices=("tensorrt", "cuda", "openvino", "dnnl", "xnnpack", "acl", "cpu"))
     affinity_tau: float = opt(0.4, "MaskCut affinity threshold on patch cosine similarity (0.4 for DINOv2 final tokens, "
                               "whose cosines within a frame are high; MaskCut's 0.15 is for DINO v1 keys)", min=-1.0, max=1.0)
     max_objects: int = opt(3, "objects discovered per frame (MaskCut iterations N)", min=1, max=20)
@@ -420,20 +427,13 @@ class MapperConfig:
     odometry_floor_fraction: float = opt(0.005, "lower bound on the between-keyframe translation 1-sigma per metre travelled", min=0.0)
     odometry_floor_sigma_deg: float = opt(0.05, "lower bound on the between-keyframe rotation 1-sigma", "deg", min=1e-5)
     map_min_interval_s: float = opt(0.5, "map/landmarks is published on change, at most this often", "s", min=0.0)
-    min_landmarks_for_correction: int = opt(3, "nav/corrected (and so the position sent to the autopilot) stays the EKF odometry "
-                                               "until the map holds this many (promoted) landmarks: fewer points do not fix the "
+    min_landmarks_for_correction: int = opt(3, "the map's correction (nav/map_correction) is marked valid, and so can reach "
+                                               "the position sent to the autopilot, only once the map holds this many "
+                                               "(promoted) landmarks: fewer points do not fix the "
                                                "pose (one leaves the heading about it free, two a rotation about their line), and "
                                                "on the live demo the corrections of 1-2 landmark maps made the position worse than "
                                                "odometry; 0 = correct from the first landmark factor",
                                           min=0, max=1000)
-    correction_gate_confidence: float = opt(0.99999, "a corrected position farther from the odometry than this chi-square(3) "
-                                                     "quantile of the odometry's own position covariance (plus the floor "
-                                                     "below) is implausible, the map inconsistent: nav/corrected falls back to "
-                                                     "the odometry (counted, health DEGRADED) so the autopilot never gets it; "
-                                                     "1 = off", min=0.5, max=1.0)
-    correction_gate_floor_m: float = opt(0.5, "isotropic 1-sigma added to the odometry covariance in that test (the EKF's "
-                                              "covariance is small at the start of a dive and over-confident on long ones)",
-                                         "m", min=0.0, max=100.0)
     loop_closure_gap_s: float = opt(30.0, "re-observing a landmark unseen this long counts as a loop closure (extra iSAM2 iterations)",
                                     "s", min=0.0)
     loop_closure_iterations: int = opt(1, "extra iSAM2 update() iterations after a loop closure", min=0, max=20)
@@ -443,6 +443,41 @@ class MapperConfig:
                                               "dive's start may lie from where the map's frame puts it)", "m", min=0.01, max=1000.0)
     prior_map_start_yaw_sigma_deg: float = opt(15.0, "with a prior map: heading 1-sigma of the first keyframe's prior", "deg",
                                                min=0.01, max=180.0)
+
+
+@dataclass
+class CorrectionConfig:
+    max_translation_rate_mps: float = opt(0.05, "the applied map->odom correction moves toward the map's estimate by at most this "
+                                          "much per second at the vehicle's position (what the autopilot sees on top of the "
+                                          "odometry's own motion)", "m/s", min=0.001, max=5.0)
+    translation_per_metre: float = opt(0.01, "and by at most this much per metre the vehicle travels (plus hold_translation_rate_mps): "
+                                       "a correction spread over the motion adds at most this to the drift per metre (RPE)",
+                                       "m/m", min=0.0, max=1.0)
+    hold_translation_rate_mps: float = opt(0.005, "the rate at which the correction still converges while the vehicle holds "
+                                           "station (what a position hold sees as a slow drift toward the map's position)",
+                                           "m/s", min=0.0, max=5.0)
+    max_yaw_rate_deg_s: float = opt(0.5, "its heading moves by at most this much per second", "deg/s", min=0.001, max=90.0)
+    yaw_per_metre_deg: float = opt(0.3, "and by at most this much per metre travelled (plus hold_yaw_rate_deg_s): a heading "
+                                   "change bends the path, 1 deg per metre is 1.7 cm of drift per metre", "deg/m", min=0.0, max=90.0)
+    hold_yaw_rate_deg_s: float = opt(0.02, "heading convergence while holding station", "deg/s", min=0.0, max=90.0)
+    reset_gap_m: float = opt(3.0, "a gap between the applied and the estimated correction larger than this (at the vehicle's "
+                             "position) is closed at once as a declared reset (MAVLink reset_counter += 1) instead of at the "
+                             "bounded rate", "m", min=0.1, max=1000.0)
+    reset_gap_deg: float = opt(20.0, "the same for the heading gap", "deg", min=1.0, max=180.0)
+    reset_min_interval_s: float = opt(300.0, "at most one declared reset this often; a larger gap before then keeps closing at "
+                                      "the bounded rate", "s", min=0.0, max=86400.0)
+    gate_enter_confidence: float = opt(0.999, "the map becomes trusted again (the applied correction follows it) when its pose "
+                                       "lies within this chi-square(3) quantile of the odometry's and the map's position "
+                                       "covariance (plus gate_floor_m)", min=0.5, max=1.0)
+    gate_leave_confidence: float = opt(0.99999, "the map stops being trusted (the applied correction is held, not dropped) when "
+                                       "its pose lies beyond this quantile: above gate_enter_confidence (hysteresis); 1 = never",
+                                       min=0.5, max=1.0)
+    gate_floor_m: float = opt(0.5, "isotropic 1-sigma added to the covariances in the gate's test (the EKF's covariance is small "
+                              "at the start of a dive and over-confident on long ones)", "m", min=0.0, max=100.0)
+    gate_min_dwell_s: float = opt(30.0, "after the gate left the map (holding), it trusts the map again only after this long, "
+                                  "and only on an estimate within the enter quantile", "s", min=0.0, max=3600.0)
+    estimate_max_age_s: float = opt(30.0, "hold the applied correction when the map's newest estimate is older than this "
+                                    "(mapper stopped or restarting)", "s", min=1.0, max=3600.0)
 
 
 @dataclass
@@ -458,9 +493,6 @@ class OutputConfig:
     origin_lat_deg: float = opt(0.0, "origin latitude for SET_GPS_GLOBAL_ORIGIN", "deg", min=-90, max=90)
     origin_lon_deg: float = opt(0.0, "origin longitude for SET_GPS_GLOBAL_ORIGIN", "deg", min=-180, max=180)
     origin_alt_m: float = opt(0.0, "origin altitude (AMSL) for SET_GPS_GLOBAL_ORIGIN", "m", min=-1000, max=10000)
-    reset_jump_m: float = opt(0.25, "a corrected position this far from the velocity-predicted one is a discontinuous correction "
-                              "(reset_counter += 1)", "m", min=0.01)
-    reset_jump_deg: float = opt(5.0, "a heading change this much beyond the gyro-predicted one is a discontinuous correction", "deg", min=0.1)
     vis_verr_min_mps: float = opt(0.1, "the vehicle's EK3_VIS_VERR_MIN (VISION_POSITION_DELTA confidence is mapped through it)", "m/s", min=0.0)
     vis_verr_max_mps: float = opt(0.9, "the vehicle's EK3_VIS_VERR_MAX", "m/s", min=0.01)
 
@@ -478,6 +510,8 @@ class EvalConfig:
     align: str = opt("se3", "trajectory alignment before APE: Umeyama SE(3) without scale, first-pose origin, or none",
                      choices=("se3", "origin", "none"))
     rpe_delta_m: float = opt(1.0, "RPE segment length, along the ground-truth path", "m", min=0.01)
+    gate_flip_flop_s: float = opt(60.0, "the correction's consistency gate leaving the map and trusting it again within this "
+                                  "long counts as a flip-flop (scored by oasis eval and oasis bench demo)", "s", min=0.0)
     truth_label_min_iou: float = opt(0.3, "simulated runs: a discovered mask takes the class of the true mask it overlaps "
                                      "at least this much (the closed-set oracle's labels)", min=0.0, max=1.0)
 
@@ -487,7 +521,7 @@ class RunConfig:
     drivers: list[str] = opt(["oculus", "dvl", "camera", "ardusub"],
                              "drivers `oasis run` starts (names of `oasis driver NAME`); [] against `oasis replay`, "
                              "which publishes the sensor streams instead")
-    components: list[str] = opt(["perception", "fusion", "ekf", "mapper", "autopilot_output"],
+    components: list[str] = opt(["perception", "fusion", "ekf", "mapper", "correction", "autopilot_output"],
                                 "processing components `oasis run` starts (names in onboard/service/registry.py)")
     colocate: list[str] = opt(["ardusub+autopilot_output"],
                               "units that share one process, '+'-joined; every other unit gets a process of its own. "
@@ -599,6 +633,7 @@ class OasisConfig:
     ekf: EkfConfig = section(EkfConfig, "odometry EKF")
     association: AssociationConfig = section(AssociationConfig, "data association gates")
     mapper: MapperConfig = section(MapperConfig, "iSAM2 mapper")
+    correction: CorrectionConfig = section(CorrectionConfig, "the applied map->odom correction: what reaches the autopilot")
     output: OutputConfig = section(OutputConfig, "corrected position to ArduSub")
     eval: EvalConfig = section(EvalConfig, "evaluation against ground truth (oasis eval, oasis demo)")
     run: RunConfig = section(RunConfig, "the onboard stack of `oasis run`: units, processes, supervision")
@@ -615,7 +650,8 @@ class OasisConfig:
 def describe_type(tp: Any, meta: dict) -> str:
     """The expected form of a schema field, as error messages and ``oasis config show`` state it."""
     if meta.get("choices"):
-        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+        listed = ", ".join(repr(c) for c in meta["choices"])
+        return f"a list of {listed}" if typing.get_origin(tp) is list else "one of " + listed
     base = {str: "a string", int: "an integer", float: "a number", bool: "true or false"}.get(tp)
     if base is None and typing.get_origin(tp) is list:
         inner = typing.get_args(tp)[0]
@@ -665,12 +701,13 @@ def coerce_value(key: str, value: Any, tp: Any, meta: dict, *, error: type[Value
         if not isinstance(value, list):
             raise bad()
         inner = typing.get_args(tp)[0]
-        out = [coerce_value(f"{key}[{i}]", v, inner, {}, error=error, noun=noun) for i, v in enumerate(value)]
+        inner_meta = {"choices": meta.get("choices")}  # a list field's choices apply to each element
+        out = [coerce_value(f"{key}[{i}]", v, inner, inner_meta, error=error, noun=noun) for i, v in enumerate(value)]
         if meta.get("length") is not None and len(out) != meta["length"]:
             raise bad()
     else:  # pragma: no cover - schema error
         raise TypeError(f"unsupported {noun} type {tp} at {key}")
-    if meta.get("choices") and out not in meta["choices"]:
+    if meta.get("choices") and not isinstance(out, list) and out not in meta["choices"]:
         raise bad()
     if isinstance(out, (int, float)) and not isinstance(out, bool):
         if meta.get("min") is not None and out < meta["min"]:

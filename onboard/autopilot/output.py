@@ -1,7 +1,8 @@
 """The landmark-corrected position to ArduSub as MAVLink external navigation (docs/protocols.md 3).
 
-Component ``autopilot_output``: inputs ``nav/corrected`` (nav_msgs/Odometry, body in world NED)
-and ``dvl/velocity``; output ``autopilot/output`` (NavOutputStatus, 1 Hz from :meth:`tick`).
+Component ``autopilot_output``: inputs ``nav/corrected`` (nav_msgs/Odometry, body in world NED: the odometry with
+the applied map correction, :mod:`onboard.mapping.correction`), ``nav/correction_status`` (its declared resets) and
+``dvl/velocity``; output ``autopilot/output`` (NavOutputStatus, 1 Hz from :meth:`tick`).
 
 What it sends, through a *sender* (below):
 
@@ -9,7 +10,7 @@ What it sends, through a *sender* (below):
   frame (the EKF's north-aligned local NED, as ``VISO_TYPE = 1`` expects: no alignment is done by
   ArduPilot), roll/pitch/yaw (ZYX), ``usec`` = the measurement time (mapped to the autopilot clock
   when the link has a clock offset, else the run clock: ArduPilot jitter-corrects any monotonic
-  clock), ``reset_counter`` incremented on every discontinuous correction, and the 21-float
+  clock), ``reset_counter`` incremented on every declared reset of the correction, and the 21-float
   upper-triangle covariance (row-major, x y z roll pitch yaw) shaped for ArduPilot's rule
   ``posErr = cbrt(c[0]^2 + c[6]^2 + c[11]^2)``, ``angErr = cbrt(c[15]^2 + c[18]^2 + c[20]^2)``:
   the diagonal carries ``c = sqrt(sigma^3 / 3)`` so that ArduPilot recovers the intended
@@ -36,10 +37,12 @@ What it sends, through a *sender* (below):
 Guards: nothing non-finite is ever sent (checked after float32 conversion); a fix older than
 ``max_age_s`` is never sent; when unhealthy nothing is sent until it recovers.
 
-Discontinuities: a corrected position farther than ``output.reset_jump_m`` from the one
-predicted from the previous sent fix and its body velocity (or a heading off by more than
-``output.reset_jump_deg`` from the rate-predicted one), and the first fix after a hold, bump
-``reset_counter`` (mod 256) so EKF3 treats it as a reset rather than a measurement to fuse.
+Discontinuities: nav/corrected is continuous by construction (the applied correction moves at a bounded rate);
+the only steps are the correction's *declared resets* (``nav/correction_status.reset_count`` rising, rate-limited
+by ``correction.reset_min_interval_s``). Each bumps ``reset_counter`` (mod 256) on the first fix stamped at or after
+the reset (``reset_stamp``; at the next fix when the status arrives late), so EKF3 resets its position to it
+instead of fusing a step through its innovation gate; a restarted correction worker (its count going down) bumps it
+once too. Nothing else changes ``reset_counter``.
 
 ArduSub parameters for this output (docs/protocols.md 3.2, 3.9): ``VISO_TYPE = 1`` (MAVLink; reboot),
 ``EK3_SRC1_POSXY = 6`` (ExternalNav), ``EK3_SRC1_VELXY = 6`` with ODOMETRY or VISION_POSITION_DELTA
@@ -180,7 +183,7 @@ class AutopilotOutput:
     """MAVLink position output (a runtime Component); see the module docstring."""
 
     name = "autopilot_output"
-    inputs = ("nav/corrected", "dvl/velocity")
+    inputs = ("nav/corrected", "dvl/velocity", "nav/correction_status")
 
     def __init__(self, config: OasisConfig, sender: Any, clock: Clock | None = None) -> None:
         self.config = config
@@ -208,6 +211,8 @@ class AutopilotOutput:
         self._origin_asked_ns = 0
         self._origin_seen = threading.Event()
         self._body_R_dvl = RigidTransform.from_config(config.frames.body_T_dvl).R
+        self._declared_resets: int | None = None     # reset_count of the newest nav/correction_status
+        self._reset_due_ns: int | None = None        # bump reset_counter on the first fix stamped at or after this
         self.tick_hz = max(self.cfg.rate_hz, 1.0)
         self._session: int | None = None             # the sender's link session (reconnect / reboot detection)
         self._origin_listening = False
@@ -255,7 +260,20 @@ class AutopilotOutput:
             self._on_corrected(msg)
         elif stream == "dvl/velocity":
             self._on_dvl(msg)
+        elif stream == "nav/correction_status":
+            self._on_correction_status(msg)
         return []
+
+    def _on_correction_status(self, msg: Any) -> None:
+        """A declared reset of the correction (its count rising, or falling after a restart) is due for the fixes
+        stamped from its ``reset_stamp`` on."""
+        count = int(msg.reset_count)
+        seen, self._declared_resets = self._declared_resets, count
+        if seen is None or count == seen:
+            return
+        due = msgs.ns_from_time(msg.reset_stamp) if count > seen else 0
+        self._reset_due_ns = due if self._reset_due_ns is None else min(self._reset_due_ns, due)
+        self.counters["declared_resets"] += 1
 
     def tick(self, now_ns: int) -> list[Output]:
         now = self._now(now_ns)
@@ -351,26 +369,12 @@ class AutopilotOutput:
         self._set_health(True, "")
         self._send_position(sample, sigma)
 
-    def _is_jump(self, s: dict) -> bool:
-        last = self._last_sent
-        if last is None:
-            return False
-        dt = (s["stamp"] - last["stamp"]) * 1e-9
-        if dt * 1e9 > _HOLD_GAP_NS:
-            return True
-        predicted = last["pos"] + last["R"] @ last["vel"] * dt
-        if np.linalg.norm(s["pos"] - predicted) > self.cfg.reset_jump_m:
-            return True
-        dyaw = rpy_from_rot(last["R"].T @ s["R"])[2]
-        expect = last["rate"][2] * dt
-        err = math.remainder(dyaw - expect, 2 * math.pi)
-        return abs(err) > math.radians(self.cfg.reset_jump_deg)
-
     def _send_position(self, s: dict, sigma: float) -> None:
         roll, pitch, yaw = rpy_from_rot(s["R"])
         sigma_yaw = math.sqrt(max(s["cov"][5, 5], 0.0))
         cov21 = pose_covariance_for_ardupilot(max(sigma, 1e-4), max(sigma_yaw, 1e-4))
-        if self._is_jump(s):
+        if self._reset_due_ns is not None and s["stamp"] >= self._reset_due_ns:
+            self._reset_due_ns = None
             self.reset_counter = (self.reset_counter + 1) % 256
             self.counters["resets"] += 1
         usec = self._usec(s["stamp"])

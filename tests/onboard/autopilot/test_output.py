@@ -106,22 +106,38 @@ def test_vision_position_estimate_fields_frames_and_covariance(link):
     assert out.sent_count == 1 and out.state == "sending"
 
 
-def test_rate_limit_and_reset_counter_on_jumps(link):
+def _status(stamp_ns: int, reset_count: int, reset_stamp_ns: int):
+    return msgs.NavCorrectionStatus(header=msgs.header(stamp_ns), state="correcting", reset_count=reset_count,
+                                    reset_stamp=msgs.time_from_ns(reset_stamp_ns), gate_enter_count=1, gate_leave_count=0,
+                                    gate_statistic=1.0, gap_m=0.0, gap_yaw=0.0, applied_translation=msgs.vector3((0, 0, 0)),
+                                    applied_yaw=0.0)
+
+
+def test_rate_limit_and_reset_counter_only_on_declared_resets(link):
+    """A step in nav/corrected is not a reset by itself (the correction declares them); a declared reset bumps
+    reset_counter on the first fix stamped at or after it, whether its status arrives before or after that fix."""
     rx, tx = link
     clock = ManualClock(T0)
     out = AutopilotOutput(_config(message="vision_position_estimate", set_origin=False, rate_hz=5.0), tx, clock)
     v = 0.5
+    out.handle("nav/correction_status", _status(T0, 4, T0 - NS))  # a resumed count: a baseline, not a reset
     for i in range(20):                                           # 2 s at 10 Hz, moving north at 0.5 m/s (yaw 0)
         t = T0 + i * 100_000_000
         clock.set(t)
         out.handle("nav/corrected", _corrected(t, xyz=(v * i * 0.1, 0.0, 3.0), yaw=0.0, v=(v, 0, 0)))
     clock.set(T0 + 2 * NS)
-    out.handle("nav/corrected", _corrected(T0 + 2 * NS, xyz=(v * 2.0 + 1.0, 0.0, 3.0), yaw=0.0, v=(v, 0, 0)))  # a 1 m jump
+    out.handle("nav/corrected", _corrected(T0 + 2 * NS, xyz=(v * 2.0 + 1.0, 0.0, 3.0), yaw=0.0, v=(v, 0, 0)))  # a 1 m step
     clock.set(T0 + 2_200_000_000)
+    out.handle("nav/correction_status", _status(T0 + 2_200_000_000, 5, T0 + 2_200_000_000))   # declared first
     out.handle("nav/corrected", _corrected(T0 + 2_200_000_000, xyz=(v * 2.2 + 1.0, 0.0, 3.0), yaw=0.0, v=(v, 0, 0)))
+    clock.set(T0 + 2_400_000_000)
+    out.handle("nav/corrected", _corrected(T0 + 2_400_000_000, xyz=(v * 2.4 + 3.0, 0.0, 3.0), yaw=0.0, v=(v, 0, 0)))
+    out.handle("nav/correction_status", _status(T0 + 2_400_000_000, 6, T0 + 2_400_000_000))   # declared late
+    clock.set(T0 + 2_600_000_000)
+    out.handle("nav/corrected", _corrected(T0 + 2_600_000_000, xyz=(v * 2.6 + 3.0, 0.0, 3.0), yaw=0.0, v=(v, 0, 0)))
     got = [m for m in _drain(rx) if m.get_type() == "VISION_POSITION_ESTIMATE"]
-    assert len(got) == 12                                         # 5 Hz of a 10 Hz input, plus the two after
-    assert [m.reset_counter for m in got] == [0] * 10 + [1, 1]
+    assert len(got) == 14                                         # 5 Hz of a 10 Hz input, plus the four after
+    assert [m.reset_counter for m in got] == [0] * 11 + [1, 1, 2]
     assert all(b.usec > a.usec for a, b in zip(got, got[1:]))
 
 
@@ -183,7 +199,8 @@ def test_stale_and_uncertain_fixes_are_held_with_statustext_and_recovery(link):
     got = _drain(rx)
     vpe = [m for m in got if m.get_type() == "VISION_POSITION_ESTIMATE"]
     assert [m.usec for m in vpe] == [T0 // 1000, (T0 + 4 * NS) // 1000]
-    assert vpe[1].reset_counter == 1                                   # the first fix after a hold is a reset
+    assert vpe[1].reset_counter == 0    # a resumed fix is no reset: only the correction declares them (EKF3
+                                        # resets its position itself when external navigation returns after a timeout)
     texts = [(m.severity, m.text) for m in got if m.get_type() == "STATUSTEXT"]
     assert texts[0][0] == mavutil.mavlink.MAV_SEVERITY_WARNING and "stale" in texts[0][1]
     assert texts[-1][0] == mavutil.mavlink.MAV_SEVERITY_NOTICE and "resumed" in texts[-1][1]
