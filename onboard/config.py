@@ -303,6 +303,10 @@ class FusionConfig:
     max_pending_frames: int = opt(8, "object frames held while waiting for a later ping; oldest resolved first", min=1, max=1000)
     check_vertical_aperture: bool = opt(True, "search returns only where the camera ray lies inside the sonar's vertical aperture")
     default_vertical_aperture_deg: float = opt(20.0, "vertical aperture used when a ping does not state one", "deg", min=0.1, max=180.0)
+    extent_samples: int = opt(24, "when an object's centroid ray misses the sonar's fan (the M1200d's 12 deg vertical "
+                              "aperture misses half of what the camera sees), up to this many pixels of its mask, nearest "
+                              "the centroid first, are tried for a return; the range found is put on the centroid ray with "
+                              "the offset as extra uncertainty (0 = centroid only)", min=0, max=1000)
 
 
 @dataclass
@@ -320,10 +324,6 @@ class EkfConfig:
                                              "unobservable with the DVL alone, so position uncertainty grows with distance "
                                              "as it really does; estimated when absolute fixes arrive", "deg", min=0.0)
     heading_bias_correlation_s: float = opt(200.0, "correlation time of that heading error (first-order Gauss-Markov): how long "
-    extent_samples: int = opt(24, "when an object's centroid ray misses the sonar's fan (the M1200d's 12 deg vertical "
-                              "aperture misses half of what the camera sees), up to this many pixels of its mask, nearest "
-                              "the centroid first, are tried for a return; the range found is put on the centroid ray with "
-                              "the offset as extra uncertainty (0 = centroid only)", min=0, max=1000)
                                                   "the compass stays off by the same amount; 0 = a constant error", "s",
                                             min=0.0, max=1e6)
     dvl_max_fom_mps: float = opt(0.05, "DVL solutions with a figure of merit above this are rejected", "m/s", min=0.0)
@@ -376,6 +376,12 @@ class AssociationConfig:
                             "landmark keeps it): 0.6 passes all same-object pairs and ~85 % of the others (the cause of wrong "
                             "associations), 0.8 passes 98 % of same-object and 27 % of other-object pairs",
                             min=-1.0, max=1.0)
+    uncertain_cosine_min: float = opt(0.6, "a measurement that fails the cosine test (cosine_min) but passes the "
+                                      "Mahalanobis gate of a landmark it is at least this similar to is discarded as "
+                                      "uncertain, not made a new landmark: appearance changes with view and light, and "
+                                      "such re-observations split one object into several landmarks (the duplicates of "
+                                      "+Semantics); below it, it is another object next to the landmark. 0.6 = where all "
+                                      "same-object pairs pass (the measurement quoted at cosine_min)", min=-1.0, max=1.0)
     chi2_dof: int = opt(3, "degrees of freedom of the Mahalanobis gate (3 = the 3-D innovation; the paper states 6)", choices=(3, 6))
     chi2_confidence: float = opt(0.95, "gate confidence (chi-square quantile)", min=0.5, max=0.99999)
     geometric_radius_m: float = opt(1.0, "nearest-neighbour radius of the geometric baseline", "m", min=0.01)
@@ -393,12 +399,6 @@ class AssociationConfig:
     group_cosine_min: float = opt(0.93, "landmarks whose embeddings have at least this cosine share a semantic group (map colour; "
                                   "connected components, so a low value chains everything into one group). Measured on the "
                                   "simulated Runs 3/4 (PA): different objects median 0.78, p90 0.88; at 0.93 the two round "
-    uncertain_cosine_min: float = opt(0.6, "a measurement that fails the cosine test (cosine_min) but passes the "
-                                      "Mahalanobis gate of a landmark it is at least this similar to is discarded as "
-                                      "uncertain, not made a new landmark: appearance changes with view and light, and "
-                                      "such re-observations split one object into several landmarks (the duplicates of "
-                                      "+Semantics); below it, it is another object next to the landmark. 0.6 = where all "
-                                      "same-object pairs pass (the measurement quoted at cosine_min)", min=-1.0, max=1.0)
                                   "cages, the tires and the seaweed patches each form a group, at 0.85 all merge",
                                   min=-1.0, max=1.0)
 
