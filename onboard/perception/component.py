@@ -1,9 +1,13 @@
 """The perception component: ``camera/image`` (JPEG) -> ``perception/objects``.
 
 Runs live under :class:`onboard.runtime.BusNode` and offline under
-:class:`onboard.runtime.LockstepPipeline`. Frames closer in stamp than ``1 / perception.rate_hz`` to
-the last processed one are skipped (counted, not errors), so offline replay reproduces the live
-decimation; undecodable images are counted and skipped. Each processed frame yields one
+:class:`onboard.runtime.LockstepPipeline`. At most ``perception.rate_hz`` frames a second are
+processed (the others are skipped, counted, not errors), decided on the frames' stamps so that
+offline replay reproduces the live decimation: a frame passes once its stamp reaches the next due
+time less a quarter period (capture-time jitter: a camera serving exactly the perception's rate is
+not halved by frames a few milliseconds early), and the due time then advances by one period, to no
+less than three quarters of a period after that frame (no burst after a stall), so the long-run rate
+is the configured one. Undecodable images are counted and skipped. Each processed frame yields one
 ``ObjectObservations`` (possibly with no objects) stamped with the image's capture time, masks at
 the image resolution as run lengths (:mod:`onboard.bus.masks`), pixels of the distorted image.
 """
@@ -59,8 +63,9 @@ class PerceptionComponent:
     def __init__(self, config: Any, discoverer: ObjectDiscoverer | None = None) -> None:
         self.cfg = getattr(config, "perception", config)
         self.discoverer = discoverer or ObjectDiscoverer(self.cfg)
-        self.min_interval_ns = int(1e9 / self.cfg.rate_hz)
+        self.period_ns = int(1e9 / self.cfg.rate_hz)
         self.last_stamp_ns: int | None = None
+        self.next_due_ns: int | None = None
         self.frames = 0
         self.objects = 0
         self.skipped_rate = 0
@@ -75,7 +80,8 @@ class PerceptionComponent:
         if stream != IMAGE_STREAM:
             return []
         stamp = msgs.stamp_ns(msg)
-        if self.last_stamp_ns is not None and 0 <= stamp - self.last_stamp_ns < self.min_interval_ns:
+        if (self.last_stamp_ns is not None and self.next_due_ns is not None and stamp >= self.last_stamp_ns
+                and stamp < self.next_due_ns - self.period_ns // 4):
             self.skipped_rate += 1
             return []
         image = decode_image(msg)
@@ -84,6 +90,8 @@ class PerceptionComponent:
             log.warning("camera/image at %d ns: undecodable image (%d bytes, format %r), skipped",
                         stamp, len(msg.data), msg.format)
             return []
+        due = self.next_due_ns if self.next_due_ns is not None and stamp >= (self.last_stamp_ns or 0) else stamp
+        self.next_due_ns = max(due + self.period_ns, stamp + 3 * self.period_ns // 4)
         self.last_stamp_ns = stamp
         t0 = time.perf_counter()
         found = self.discoverer.discover(image)

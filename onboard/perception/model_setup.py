@@ -11,8 +11,18 @@
    backwards from the wanted tensors: ``tokens`` (``/backbone/layernorm/Add_1_output_0``), ``keys``
    (last block), ``token_norms`` and, in the ``saliency`` variant, the decoder's saliency pooled to the
    patch grid. Input: RGB 0..255 ``[1, 3, H, W]`` with dynamic H and W; normalisation is in the graph.
-4. Quantizes each to int8 (``onnxruntime.quantization.quantize_dynamic``, MatMul weights, per channel)
-   and measures int8-vs-fp32 agreement on a fixed synthetic image.
+4. The int8 variants (the CPU's): fuses each block's attention into one onnxruntime
+   ``com.microsoft.MultiHeadAttention`` node (:func:`onboard.perception.onnx_graph.fuse_attention`;
+   checked against the unfused graph on a fixed image, else set-up fails), then quantizes the MatMul
+   weights to int8 (``onnxruntime.quantization.quantize_dynamic``, per channel; activations quantized
+   at run time) and measures int8-vs-fp32 agreement on a fixed synthetic image. The fp32 variants stay
+   plain ONNX (opset 14), which accelerator execution providers (TensorRT, OpenVINO) take whole.
+
+   Why dynamic and not static (calibrated QDQ) int8: measured on this 2-core x86 machine (448x336,
+   tokens variant, 10 real frames): static QDQ per-channel (MinMax calibration on 12 TRANSDEC frames)
+   was *slower* (326 vs 295 CPU-ms a frame) and less faithful (token cosine to fp32 mean 0.9986, min
+   0.944, vs 0.9993 / 0.975): the int8 GEMMs already run at ~125 GMAC/s and the run-time activation
+   quantisation costs ~1 ms, while DINOv2's outlier channels suffer under one static scale.
 5. Writes ``models/build/dino_vits14_manifest.json`` with hashes, sizes, interface and agreement.
 
 When the manifest matches the recipe and every file is present with its recorded size, the call
@@ -58,10 +68,12 @@ SALIENCY_UPSAMPLE = 8
 
 PATCH_SIZE = 14
 EMBED_DIM = 384
-RECIPE = 1  # bump when the derivation changes: existing builds are then rebuilt
+RECIPE = 2  # bump when the derivation changes: existing builds are then rebuilt
+NUM_HEADS = 6  # ViT-S/14: 6 heads of 64
+FUSED_MIN_COSINE = 0.9999  # fused vs unfused fp32 tokens, per token, at set-up (float rounding only)
 MANIFEST_FILE = "dino_vits14_manifest.json"
 VARIANTS: dict[str, tuple[str, bool, str]] = {
-    # name: (file, with saliency, precision)
+    # name: (file, with saliency, precision); int8 = fused attention + dynamic int8 MatMuls (CPU)
     "tokens_fp32": ("dino_vits14_tokens_fp32.onnx", False, "fp32"),
     "tokens_int8": ("dino_vits14_tokens_int8.onnx", False, "int8"),
     "saliency_fp32": ("dino_vits14_saliency_fp32.onnx", True, "fp32"),
@@ -268,16 +280,45 @@ def derive_model(source: Any, *, with_saliency: bool) -> Any:
 
 def quantize_int8(fp32_path: Path, int8_path: Path) -> None:
     """Dynamic int8 quantization of the MatMul weights (activations quantized at run time)."""
+    from onnx import TensorProto
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     root = logging.getLogger()
     level = root.level
     root.setLevel(max(level, logging.ERROR))  # the quantizer logs per-tensor INFO and advice on the root logger
     try:
+        # DefaultTensorType: shape inference cannot type the outputs of contrib ops (MultiHeadAttention)
         quantize_dynamic(str(fp32_path), str(int8_path), weight_type=QuantType.QInt8, per_channel=True,
-                         op_types_to_quantize=["MatMul"])
+                         op_types_to_quantize=["MatMul"], extra_options={"DefaultTensorType": TensorProto.FLOAT})
     finally:
         root.setLevel(level)
+
+
+def fuse_attention_model(fp32_path: Path, fused_path: Path) -> dict[str, Any]:
+    """``fp32_path`` with every block's attention fused into one MultiHeadAttention node, written to
+    ``fused_path``; checked against the unfused model on the reference image (raises
+    :class:`ModelSetupError` when a token differs beyond float rounding)."""
+    import numpy as np
+    import onnx
+
+    from onboard.perception import onnx_graph as og
+
+    model = onnx.load(str(fp32_path))
+    try:
+        fused = og.fuse_attention(model, NUM_HEADS)
+    except ValueError as exc:
+        raise ModelSetupError(f"{fp32_path.name}: {exc}") from None
+    if fused != 12:
+        raise ModelSetupError(f"{fp32_path.name}: fused {fused} attention blocks, expected the 12 of ViT-S/14")
+    onnx.checker.check_model(model)
+    onnx.save(model, str(fused_path))
+    x = _image_tensor(*AGREEMENT_SIZE)
+    a, b = _run(fp32_path, x)["tokens"][0], _run(fused_path, x)["tokens"][0]
+    cos = (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    if not float(cos.min()) >= FUSED_MIN_COSINE:
+        raise ModelSetupError(f"{fp32_path.name}: fused attention changes the tokens (cosine min {cos.min():.6f} "
+                              f"< {FUSED_MIN_COSINE}): the graph is not the expected ViT")
+    return {"attention_blocks_fused": fused, "tokens_cosine_min_vs_unfused": round(float(cos.min()), 6)}
 
 
 def reference_image(width: int, height: int, seed: int = 0) -> Any:
@@ -388,16 +429,22 @@ def _build(build_dir: Path, wheel: str | os.PathLike | None, say: Callable[[str]
             _check_interface(path)
             staged[name] = path
         del source
+        fusion: dict[str, Any] = {}
         for name, (file, _with_sal, precision) in VARIANTS.items():
             if precision == "int8":
                 path = tmp / file
-                quantize_int8(staged[name.replace("int8", "fp32")], path)
+                fused = tmp / f"fused_{file}"
+                fusion[name] = fuse_attention_model(staged[name.replace("int8", "fp32")], fused)
+                quantize_int8(fused, path)
+                fused.unlink()
                 _check_interface(path)
                 staged[name] = path
         agree = agreement(staged["saliency_fp32"], staged["saliency_int8"])
         for name, (file, with_sal, precision) in VARIANTS.items():
             path = staged[name]
             models[name] = {"file": file, "precision": precision, "saliency": with_sal,
+                            "attention": ("com.microsoft.MultiHeadAttention (fused)" if name in fusion
+                                          else "onnx MatMul/Softmax"), **fusion.get(name, {}),
                             "outputs": ["tokens", "keys", "token_norms"] + (["saliency"] if with_sal else []),
                             "sha256": sha256_file(path), "bytes": path.stat().st_size}
             os.replace(path, build_dir / file)

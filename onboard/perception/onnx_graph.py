@@ -95,3 +95,130 @@ def set_metadata(model: onnx.ModelProto, values: dict[str, str]) -> None:
 
 def metadata(model: onnx.ModelProto) -> dict[str, str]:
     return {p.key: p.value for p in model.metadata_props}
+
+
+# --- attention fusion (set-up time, CPU int8 variants) ----------------------------------------
+
+MHA_DOMAIN = "com.microsoft"
+
+
+def constant_value(graph: onnx.GraphProto, name: str) -> np.ndarray | None:
+    """The value of a tensor that is an initializer or the output of a ``Constant`` node, else None."""
+    for init in graph.initializer:
+        if init.name == name:
+            return numpy_helper.to_array(init)
+    for node in graph.node:
+        if node.op_type == "Constant" and node.output and node.output[0] == name:
+            for attr in node.attribute:
+                if attr.name == "value":
+                    return numpy_helper.to_array(attr.t)
+    return None
+
+
+def _perm(node: onnx.NodeProto) -> list[int]:
+    return next((list(helper.get_attribute_value(a)) for a in node.attribute if a.name == "perm"), [])
+
+
+def _heads_of_reshape(graph: onnx.GraphProto, prod: dict[str, onnx.NodeProto], reshape: onnx.NodeProto) -> int | None:
+    """The heads dimension of a ``[B, S, heads, head_dim]`` Reshape whose shape is a Concat (as
+    PyTorch exports it) or a constant; None when it cannot be read."""
+    shape = constant_value(graph, reshape.input[1])
+    if shape is not None:
+        return int(shape[2]) if shape.size == 4 else None
+    concat = prod.get(reshape.input[1])
+    if concat is None or concat.op_type != "Concat" or len(concat.input) != 4:
+        return None
+    heads = constant_value(graph, concat.input[2])
+    return int(heads.reshape(-1)[0]) if heads is not None else None
+
+
+def fuse_attention(model: onnx.ModelProto, num_heads: int) -> int:
+    """Replace each scaled-dot-product attention of a PyTorch ViT export by one onnxruntime
+    ``com.microsoft.MultiHeadAttention`` node (in place); returns how many were fused.
+
+    The pattern (per block)::
+
+        q, k, v: [B, S, heads*head_dim]  (projections + bias, kept: e.g. ``keys`` reads k)
+        Reshape [B,S,heads,hd] -> Transpose -> Mul(c_q) ; same for k with perm (0,2,3,1) and Mul(c_k)
+        MatMul -> Softmax(-1) -> MatMul(., Transpose(Reshape(v))) -> Transpose(0,2,1,3) -> Reshape [B,S,D]
+
+    becomes ``MultiHeadAttention(q, k, v, num_heads, scale=c_q*c_k)`` writing the final Reshape's output.
+    The fused node computes the same function (softmax(q k^T * scale) v per head) in one kernel
+    without materialising the transposed copies. Every matched piece is checked; a graph that does
+    not match raises ``ValueError`` rather than being fused wrongly. Dead nodes are pruned.
+    """
+    g = model.graph
+    prod = producers(g)
+    consumers: dict[str, list[onnx.NodeProto]] = {}
+    for n in g.node:
+        for i in n.input:
+            consumers.setdefault(i, []).append(n)
+
+    def need(name: str, op: str) -> onnx.NodeProto:
+        node = prod.get(name)
+        if node is None or node.op_type != op:
+            raise ValueError(f"attention fusion: {name!r} is not produced by {op}")
+        return node
+
+    def scaled_head_split(name: str, perm: list[int]) -> tuple[str, float]:
+        mul = need(name, "Mul")
+        const = [constant_value(g, i) for i in mul.input]
+        if sum(c is not None for c in const) != 1:
+            raise ValueError(f"attention fusion: {mul.name} is not a multiplication by a constant")
+        ci = 0 if const[0] is not None else 1
+        scale = float(np.asarray(const[ci]).reshape(-1)[0])
+        tr = need(mul.input[1 - ci], "Transpose")
+        if _perm(tr) != perm:
+            raise ValueError(f"attention fusion: {tr.name} has perm {_perm(tr)}, expected {perm}")
+        rs = need(tr.input[0], "Reshape")
+        if _heads_of_reshape(g, prod, rs) != num_heads:
+            raise ValueError(f"attention fusion: {rs.name} does not split into {num_heads} heads")
+        return rs.input[0], scale
+
+    fused: list[tuple[onnx.NodeProto, onnx.NodeProto]] = []
+    for sm in [n for n in g.node if n.op_type == "Softmax"]:
+        axis = next((helper.get_attribute_value(a) for a in sm.attribute if a.name == "axis"), -1)
+        if axis not in (-1, 3):
+            raise ValueError(f"attention fusion: {sm.name} is a softmax over axis {axis}")
+        qk = need(sm.input[0], "MatMul")
+        q, scale_q = scaled_head_split(qk.input[0], [0, 2, 1, 3])
+        k, scale_k = scaled_head_split(qk.input[1], [0, 2, 3, 1])
+        after = consumers.get(sm.output[0], [])
+        if len(after) != 1 or after[0].op_type != "MatMul" or after[0].input[0] != sm.output[0]:
+            raise ValueError(f"attention fusion: the output of {sm.name} does not feed one MatMul")
+        av = after[0]
+        tv = need(av.input[1], "Transpose")
+        if _perm(tv) != [0, 2, 1, 3]:
+            raise ValueError(f"attention fusion: {tv.name} has perm {_perm(tv)}")
+        rv = need(tv.input[0], "Reshape")
+        if _heads_of_reshape(g, prod, rv) != num_heads:
+            raise ValueError(f"attention fusion: {rv.name} does not split into {num_heads} heads")
+        merge = [n for n in consumers.get(av.output[0], []) if n.op_type == "Transpose"]
+        if len(merge) != 1 or _perm(merge[0]) != [0, 2, 1, 3]:
+            raise ValueError(f"attention fusion: the output of {av.name} is not transposed back to [B, S, heads, hd]")
+        out = [n for n in consumers.get(merge[0].output[0], []) if n.op_type == "Reshape"]
+        if len(out) != 1:
+            raise ValueError(f"attention fusion: the heads after {merge[0].name} are not merged by one Reshape")
+        mha = helper.make_node("MultiHeadAttention", [q, k, rv.input[0]], [out[0].output[0]], domain=MHA_DOMAIN,
+                               num_heads=num_heads, scale=scale_q * scale_k, name=f"{out[0].name}/oasis_mha")
+        fused.append((out[0], mha))
+    if not fused:
+        return 0
+    for old, new in fused:
+        nodes = list(g.node)
+        g.node.remove(old)
+        g.node.insert(nodes.index(old), new)
+    prune(g)
+    if not any(o.domain == MHA_DOMAIN for o in model.opset_import):
+        model.opset_import.append(helper.make_opsetid(MHA_DOMAIN, 1))
+    return len(fused)
+
+
+def prune(graph: onnx.GraphProto) -> None:
+    """Drop the nodes and initializers no graph output depends on (in place)."""
+    nodes, used = backward_closure(graph, [o.name for o in graph.output])
+    inits = [i for i in graph.initializer if i.name in used]
+    del graph.node[:]
+    graph.node.extend(nodes)
+    del graph.initializer[:]
+    graph.initializer.extend(inits)

@@ -47,6 +47,8 @@ def test_file_values_override_defaults(tmp_path: Path) -> None:
     ("[camera]\ndistortion = [0.1, 0.2]", "'camera.distortion': got [0.1, 0.2], expected a list of 5 numbers"),
     ("[zenoh]\nmode = \"mesh\"", "'zenoh.mode': got 'mesh', expected one of 'peer', 'client', 'router'"),
     ("[sonar]\ngain_rows = 1", "'sonar.gain_rows': got 1, expected true or false"),
+    ("[perception]\nproviders = [\"cuda\", \"gpu\"]", "'perception.providers[1]': got 'gpu', expected one of 'tensorrt'"),
+    ("[perception]\nproviders = \"cuda\"", "'perception.providers': got 'cuda', expected a list of 'tensorrt'"),
     ("[dvl]\nport = 1.5", "'dvl.port': got 1.5, expected an integer"),
     ("[frames.body_T_camera]\nroll_deg = 400.0", "'frames.body_T_camera.roll_deg': got 400.0"),
     ("[sonar]\nrnage_m = 5", "unknown config key 'sonar.rnage_m'"),

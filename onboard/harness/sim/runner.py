@@ -16,6 +16,11 @@ turns true, so a caller can stop (``oasis sim`` does, with a message). With ``lo
 dive repeats without end: the vehicle glides back to its start pose during the final dwell and
 flies the laps again, every stream continuous (:class:`onboard.harness.sim.trajectory.Trajectory`).
 
+Pre-rendered dive: with ``prerendered=<recording>`` (the scenario's offline recording, see
+:mod:`onboard.harness.sim.prerendered`) the camera and the Oculus serve the frames and pings rendered
+beforehand instead of rendering them here, so the computer runs the onboard stack, not the renderer;
+the navigation sensors (cheap) stay live.
+
 Randomness is seeded per sensor from the scenario seed (IMU, attitude, pressure, DVL by sensor
 name; each Oculus ping by its ping number; camera noise by frame number), so a live run is
 reproducible up to the sample times the wall clock picks.
@@ -23,19 +28,23 @@ reproducible up to the sample times the wall clock picks.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from onboard.bus import types as msgs
 from onboard.harness.sim import messages as sm
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.emulators.a50 import A50Emulator
 from onboard.harness.sim.emulators.base import Emulator, SimClock
 from onboard.harness.sim.emulators.mjpeg import MjpegCamera
 from onboard.harness.sim.emulators.oculus import OculusEmulator
+from onboard.harness.sim.prerendered import PrerenderedFeed
 from onboard.harness.sim.scenario import Scenario
 
 log = logging.getLogger("oasis.sim")
@@ -60,8 +69,11 @@ class SimulationRunner:
 
     def __init__(self, scenario: Scenario, ports: Ports | None = None, *, rate: float = 1.0,
                  enable: tuple[str, ...] = EMULATORS, bus: Any = None, status_period_s: float = 1.0,
-                 loop: bool = False) -> None:
+                 loop: bool = False, prerendered: str | Path | None = None) -> None:
         self.scenario = scenario
+        if prerendered is not None and loop:
+            raise ValueError("a pre-rendered dive covers one pass: it cannot loop")
+        self.feed = PrerenderedFeed(prerendered) if prerendered is not None else None
         self.ports = ports or Ports()
         self.loop = loop
         self.sim = Simulation(scenario, loop=loop)
@@ -75,7 +87,7 @@ class SimulationRunner:
         if "oculus" in enable:
             self.emulators["oculus"] = OculusEmulator(self.sim, self.clock, host=p.host, tcp_port=p.oculus_tcp,
                                                       status_addr=(p.oculus_status_host, p.oculus_status_port),
-                                                      status_period_s=status_period_s)
+                                                      status_period_s=status_period_s, prerendered=self.feed)
         if "dvl" in enable and scenario.dvl.enabled:
             self.emulators["dvl"] = A50Emulator(self.sim, self.clock, host=p.host, port=p.dvl_tcp)
         if "mavlink" in enable:
@@ -84,7 +96,9 @@ class SimulationRunner:
             self.emulators["mavlink"] = ArduSubEmulator(self.sim, self.clock, endpoint=p.mavlink)
         if "camera" in enable:
             self.emulators["camera"] = MjpegCamera(self.sim, self.clock, host=p.host, port=p.camera_http,
-                                                   on_frame=self._publish_masks if bus is not None else None)
+                                                   on_frame=self._publish_masks if bus is not None else None,
+                                                   prerendered=self.feed,
+                                                   on_recorded_masks=self._publish_recorded_masks if bus is not None else None)
         self._stop = threading.Event()
         self._truth_thread: threading.Thread | None = None
         self._pubs: dict[str, Any] = {}
@@ -107,6 +121,8 @@ class SimulationRunner:
         return self.emulators["camera"]  # type: ignore[return-value]
 
     def start(self) -> SimulationRunner:
+        if self.feed is not None:
+            self.feed.start(self.clock)
         for emu in self.emulators.values():
             emu.start()
         if self.bus is not None:
@@ -124,6 +140,8 @@ class SimulationRunner:
             self._truth_thread = None
         for emu in self.emulators.values():
             emu.stop()
+        if self.feed is not None:
+            self.feed.stop()
         for pub in self._pubs.values():
             try:
                 pub.close()
@@ -196,6 +214,12 @@ class SimulationRunner:
                     self._pubs["sim/truth_objects"].put(sm.truth_objects(stamp, self.sim.objects))
             except Exception as exc:  # noqa: BLE001 - never let the truth thread die
                 log.warning("truth publish failed: %s", exc)
+
+    def _publish_recorded_masks(self, masks: Any) -> None:
+        pub = self._pubs.get("sim/truth_masks")
+        if pub is None:
+            return
+        pub.put(dataclasses.replace(masks, header=msgs.header(self.bus.clock.now_ns(), masks.header.frame_id)))
 
     def _publish_masks(self, t_s: float, frame: Any) -> None:
         pub = self._pubs.get("sim/truth_masks")

@@ -50,3 +50,54 @@ def test_from_config_and_missing_model(model_dir, tmp_path):
     assert bb.input_size == (448, 336)
     with pytest.raises(FileNotFoundError, match="oasis models setup"):
         DinoBackbone(tmp_path / "missing.onnx")
+
+
+def test_select_providers_keeps_the_order_and_always_ends_on_cpu():
+    from onboard.perception.backbone import select_providers
+
+    avail = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    assert select_providers(["tensorrt", "cuda"], avail) == (
+        ["CUDAExecutionProvider", "CPUExecutionProvider"],
+        ["execution provider tensorrt (TensorrtExecutionProvider) is not in this onnxruntime build "
+         "(available: CUDAExecutionProvider, CPUExecutionProvider): skipped"])
+    assert select_providers(["cpu", "cuda"], avail)[0] == ["CPUExecutionProvider"]  # nothing after cpu is used
+    assert select_providers(["CUDAExecutionProvider", "cuda"], avail) == (avail, [])
+    with pytest.raises(ValueError, match="unknown execution provider 'gpu'"):
+        select_providers(["gpu"], avail)
+
+
+def test_an_unavailable_provider_falls_back_to_cpu_with_a_counted_notice(model_file, caplog):
+    import onnxruntime as ort
+
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        pytest.skip("this onnxruntime build has CUDA: the fallback cannot be shown")
+    with caplog.at_level("WARNING", logger="oasis.perception.backbone"):
+        bb = DinoBackbone(model_file("tokens_int8"), input_size=(112, 84), threads=1, providers=["cuda", "cpu"])
+    assert bb.provider == "CPUExecutionProvider"
+    assert len(bb.provider_notices) == 1 and "CUDAExecutionProvider" in bb.provider_notices[0]
+    assert sum("CUDAExecutionProvider" in r.getMessage() for r in caplog.records) == 1
+    assert bb.encode(np.zeros((84, 112, 3), np.uint8)).tokens.shape == (48, 384)  # and it runs
+
+
+def test_fixed_size_sessions_give_the_dynamic_sessions_tokens(model_file, monkeypatch):
+    """Each input size runs on a session with that size fixed (its position-embedding interpolation
+    folded into constants); past MAX_FIXED_SESSIONS sizes one dynamic session serves the rest."""
+    from onboard.perception import backbone as bmod
+
+    monkeypatch.setattr(bmod, "MAX_FIXED_SESSIONS", 2)
+    bb = DinoBackbone(model_file("tokens_int8"), input_size=(112, 84), threads=1)
+    img = np.random.default_rng(3).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    fixed = bb.encode(img)
+    other = bb.encode(img, (56, 42))
+    third = bb.encode(img, (84, 56))  # beyond the limit: the dynamic session
+    assert set(bb._sessions) == {(112, 84), (56, 42), None}
+    dims = {k: s.get_inputs()[0].shape[2:] for k, s in bb._sessions.items()}
+    assert dims[(112, 84)] == [84, 112] and dims[(56, 42)] == [42, 56] and all(isinstance(d, str) for d in dims[None])
+    assert other.grid == (3, 4) and third.grid == (4, 6) and fixed.forward_cpu_s > 0
+    again = bb.encode(img, (112, 84))
+    np.testing.assert_array_equal(again.tokens, fixed.tokens)
+    bb._sessions.clear()  # everything on the dynamic session now: same tokens as the fixed-size one
+    monkeypatch.setattr(bmod, "MAX_FIXED_SESSIONS", 0)
+    dyn = bb.encode(img)
+    cos = (dyn.tokens * fixed.tokens).sum(1) / np.linalg.norm(dyn.tokens, axis=1) / np.linalg.norm(fixed.tokens, axis=1)
+    assert cos.min() > 0.999

@@ -83,7 +83,8 @@ def test_lockstep_pipeline_publishes_one_observation_per_processed_frame(default
     pipe.taps.append(lambda s, t, m: seen.append((s, t)) if s == "perception/objects" else None)
     stamps = [2_000_000_000 + k * 100_000_000 for k in range(6)]  # 10 Hz camera, 2 Hz perception
     pipe.run([("camera/image", t, jpeg_msg(frame.image, t)) for t in stamps])
-    assert [t for _, t in seen] == [stamps[0], stamps[5]]
+    # 0.4 s after the first frame is within a quarter period of the next due time (jitter tolerance)
+    assert [t for _, t in seen] == [stamps[0], stamps[4]]
 
 
 def test_crop_embedding_option(model_dir, frame):
@@ -93,3 +94,30 @@ def test_crop_embedding_option(model_dir, frame):
     (_, obs), = comp.handle("camera/image", jpeg_msg(frame.image, 5))
     assert obs.objects and all(o.embedding_kind == "crop" and o.embedding_rows == 1 and len(o.embedding) == 384
                                for o in obs.objects)
+
+
+class _NoObjects:
+    """A discoverer that finds nothing (the rate decision does not depend on what is found)."""
+
+    def discover(self, image):
+        return []
+
+
+@pytest.mark.parametrize(("camera_hz", "jitter_ms", "want_hz"), [(2.0, 40.0, 2.0), (5.0, 20.0, 2.0), (10.0, 5.0, 2.0)])
+def test_rate_limit_keeps_a_jittery_camera_at_the_rate_and_decimates_faster_ones(frame, camera_hz, jitter_ms, want_hz):
+    """A camera serving the perception's own rate loses no frame to capture jitter; a faster one is
+    decimated to that rate in the long run."""
+    cfg = OasisConfig()
+    cfg.perception.rate_hz = 2.0
+    comp = PerceptionComponent(cfg, discoverer=_NoObjects())
+    rng = np.random.default_rng(0)
+    msg = jpeg_msg(frame.image, 0)
+    n, seconds = 0, 30.0
+    for k in range(int(seconds * camera_hz)):
+        stamp = int(1e9 * (10.0 + k / camera_hz + rng.uniform(-jitter_ms, jitter_ms) * 1e-3))
+        msg.header = msgs.header(stamp, "camera")
+        n += len(comp.handle("camera/image", msg))
+    assert n == comp.frames
+    if camera_hz == want_hz:
+        assert comp.skipped_rate == 0
+    assert abs(n / seconds - want_hz) <= 0.1 * want_hz

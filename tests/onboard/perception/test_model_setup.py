@@ -108,3 +108,13 @@ def test_interface_has_dynamic_non_square_input(model_file, variant, size):
     if variant.startswith("saliency"):
         sal = outs["saliency"]
         assert sal.shape == (1, 1, h // 14, w // 14) and 0.0 <= sal.min() and sal.max() <= 1.0
+
+
+@pytest.mark.parametrize("variant", ["tokens_int8", "saliency_int8"])
+def test_int8_variants_run_fused_attention_and_fp32_stays_plain_onnx(model_dir, model_file, variant):
+    entry = ms.read_manifest(model_dir)["models"][variant]
+    assert entry["attention_blocks_fused"] == 12 and entry["tokens_cosine_min_vs_unfused"] >= ms.FUSED_MIN_COSINE
+    ops = [n.op_type for n in onnx.load(str(model_file(variant)), load_external_data=False).graph.node]
+    assert ops.count("MultiHeadAttention") == 12 and "Softmax" not in ops
+    plain = [n.op_type for n in onnx.load(str(model_file(variant.replace("int8", "fp32")))).graph.node]
+    assert "MultiHeadAttention" not in plain and plain.count("Softmax") == 12  # portable to TensorRT / OpenVINO

@@ -4,6 +4,10 @@
 ``Content-Type: image/jpeg``, ``Content-Length`` and ``X-Timestamp`` (sim seconds); it opens with
 ``cv2.VideoCapture(url)`` (FFmpeg backend). ``/snapshot.jpg`` returns the newest frame. Frames are
 rendered at the scenario's camera rate (sim time) only while someone is watching.
+
+With ``prerendered`` (:class:`onboard.harness.sim.prerendered.PrerenderedFeed`) nothing is rendered
+here: each frame of the dive's recording is served when the simulated clock reaches its time (at the
+recording's rate), and ``on_recorded_masks`` gets the ground-truth masks recorded with it.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Any
 from onboard.harness.sim.camera import encode_jpeg
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.emulators.base import Emulator, SimClock
+from onboard.harness.sim.prerendered import CAMERA_STREAM, PrerenderedFeed
 
 BOUNDARY = "oasisframe"
 
@@ -83,15 +88,18 @@ class MjpegCamera(Emulator):
     name = "camera"
 
     def __init__(self, sim: Simulation, clock: SimClock, *, host: str = "127.0.0.1", port: int = 8080,
-                 rate_hz: float | None = None, on_frame: Any = None) -> None:
+                 rate_hz: float | None = None, on_frame: Any = None, prerendered: PrerenderedFeed | None = None,
+                 on_recorded_masks: Any = None) -> None:
         super().__init__()
         self.sim = sim
         self.clock = clock
         self.host = host
         self.requested_port = port
         self.port = port
-        self.rate_hz = rate_hz or sim.scenario.camera.rate_hz
+        self.prerendered = prerendered
+        self.rate_hz = rate_hz or (prerendered.camera_rate_hz if prerendered else sim.scenario.camera.rate_hz)
         self.on_frame = on_frame  # callback(t_s, frame) for ground truth publishing
+        self.on_recorded_masks = on_recorded_masks  # callback(truth masks message) with pre-rendered frames
         self._cond = threading.Condition()
         self._latest: tuple[bytes, int, float] | None = None
         self._seq = 0
@@ -108,7 +116,7 @@ class MjpegCamera(Emulator):
         self.port = srv.server_address[1]
         self._latest = None
         self._spawn(srv.serve_forever, 0.2, name="http")
-        self._spawn(self._render_loop, name="render")
+        self._spawn(self._replay_loop if self.prerendered is not None else self._render_loop, name="render")
 
     def _close(self) -> None:
         with self._cond:
@@ -175,3 +183,31 @@ class MjpegCamera(Emulator):
                 self._cond.notify_all()
             if self.on_frame is not None:
                 self.on_frame(t, frame)
+
+    def _replay_loop(self) -> None:
+        """Serve the pre-rendered frames, each when the simulated clock reaches its time."""
+        feed = self.prerendered
+        assert feed is not None
+        while not self._stop.is_set():
+            upcoming = feed.next_time(CAMERA_STREAM)
+            if upcoming is None:
+                if feed.drained(CAMERA_STREAM) and self._sleep(0.2):  # the dive's frames are all served
+                    return
+                continue
+            delay = self.clock.wall_delay(upcoming)
+            if delay > 0:
+                if self._sleep(min(delay, 0.2)):
+                    return
+                continue
+            item = feed.take(CAMERA_STREAM, self.clock.now_s())
+            if item is None:
+                continue
+            t, image = item
+            masks = feed.masks_for(t)
+            self.frames_rendered += 1  # frames offered (rendered beforehand)
+            with self._cond:
+                self._seq += 1
+                self._latest = (bytes(image.data), self._seq, t)
+                self._cond.notify_all()
+            if self.on_recorded_masks is not None and masks is not None:
+                self.on_recorded_masks(masks)

@@ -25,6 +25,7 @@ from drivers.oculus.protocol import PING_RATE_STANDBY as STANDBY
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.emulators import oculus_wire as ow
 from onboard.harness.sim.emulators.base import Emulator, SimClock
+from onboard.harness.sim.prerendered import SONAR_STREAM, PrerenderedFeed, ping_image, ping_matches
 from onboard.harness.sim.sonar import (
     MODES,
     PART_NUMBERS,
@@ -43,6 +44,8 @@ class OculusCounters:
     bad_bytes: int = 0
     unknown_messages: int = 0
     clients_accepted: int = 0
+    pings_prerendered: int = 0  # sent from the pre-rendered dive (no rendering on this computer)
+    pings_rendered_live: int = 0  # rendered here: no pre-rendered dive, past its end, or other settings asked
 
 
 class OculusEmulator(Emulator):
@@ -50,9 +53,10 @@ class OculusEmulator(Emulator):
 
     def __init__(self, sim: Simulation, clock: SimClock, *, host: str = "127.0.0.1", tcp_port: int = 52100,
                  status_addr: tuple[str, int] = ("127.0.0.1", 52102), status_period_s: float = 1.0,
-                 dummy_period_s: float = 1.0) -> None:
+                 dummy_period_s: float = 1.0, prerendered: PrerenderedFeed | None = None) -> None:
         super().__init__()
         self.sim = sim
+        self.prerendered = prerendered  # pings of the dive rendered beforehand (onboard.harness.sim.prerendered)
         self.clock = clock
         self.host = host
         self.requested_port = tcp_port
@@ -223,12 +227,21 @@ class OculusEmulator(Emulator):
                        range_resolution_m=device_range_resolution(rng_m, fire.master_mode), beams=fire.beams,
                        gain_percent=gain, gamma=max(1, fire.gamma))
 
-    def encode_ping(self, fire: ow.FireRequest, t_s: float) -> bytes:
-        """Render and encode one ping at sim time ``t_s`` for a fire request."""
+    def encode_ping(self, fire: ow.FireRequest, t_s: float, image: np.ndarray | None = None,
+                    range_resolution_m: float | None = None) -> bytes:
+        """Render and encode one ping at sim time ``t_s`` for a fire request (``image``: a quantised
+        [ranges, beams] fan image rendered beforehand for that instant, at ``range_resolution_m``)."""
         st = self.settings_for(fire)
-        # one generator per ping, seeded like the offline writer's: same seed, same ping number, same speckle
-        inten = self.sim.render_ping(t_s, st, np.random.default_rng([self._seed, 911, self._ping_id]))
-        img = self.sim.sonar.quantise(inten, st, fire.bits)
+        if range_resolution_m is not None:
+            st = replace(st, range_resolution_m=float(range_resolution_m))
+        if image is None:
+            # one generator per ping, seeded like the offline writer's: same seed, same ping number, same speckle
+            inten = self.sim.render_ping(t_s, st, np.random.default_rng([self._seed, 911, self._ping_id]))
+            img = self.sim.sonar.quantise(inten, st, fire.bits)
+            self.counters.pings_rendered_live += 1
+        else:
+            img = image
+            self.counters.pings_prerendered += 1
         gains = self.sim.sonar.row_gains(st) if fire.gain_rows else None
         h_deg, _v, freq, _bw, _max = st.mode
         sos = fire.speed_of_sound if fire.speed_of_sound > 0 else speed_of_sound(
@@ -247,6 +260,21 @@ class OculusEmulator(Emulator):
         echo_range = fire.range_value
         return ow.simple_ping_result(fire, info, bearing_table_cdeg(st.beams, h_deg), img, gains, self.device_id,
                                      echo_gain, echo_range)
+
+    def _ping_bytes(self, fire: ow.FireRequest, t_s: float) -> bytes | None:
+        """The next ping for ``fire``: the pre-rendered one of the newest recorded instant at or before
+        ``t_s`` (None while none is due), or rendered here when there is no pre-rendered dive, it is
+        over, or the driver asked for other settings than it was rendered with."""
+        feed = self.prerendered
+        if feed is None:
+            return self.encode_ping(fire, t_s)
+        item = feed.take(SONAR_STREAM, t_s)
+        if item is None:
+            return self.encode_ping(fire, t_s) if feed.drained(SONAR_STREAM) else None
+        t_rec, ping = item
+        if not ping_matches(ping, self.settings_for(fire), fire.bits):
+            return self.encode_ping(fire, t_s)
+        return self.encode_ping(fire, t_rec, image=ping_image(ping), range_resolution_m=float(ping.range_resolution_m))
 
     def _send_all(self, data: bytes) -> int:
         with self._lock:
@@ -286,7 +314,11 @@ class OculusEmulator(Emulator):
                     return
                 continue
             t_s = self.clock.now_s()
-            data = self.encode_ping(fire, t_s)
+            data = self._ping_bytes(fire, t_s)
+            if data is None:  # the pre-rendered ping of this instant is not due yet
+                upcoming = self.prerendered.next_time(SONAR_STREAM, 0.05) if self.prerendered else None
+                next_ping_sim = upcoming if upcoming is not None and upcoming > t_s else t_s + 0.01
+                continue
             if self._send_all(data):
                 self.counters.pings_sent += 1
             period = 1.0 / PING_RATE_HZ[fire.ping_rate]
