@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import fnmatch
 import logging
+import struct
 import threading
 import time
 from collections import OrderedDict
@@ -47,6 +48,7 @@ HELP = "ROS 2 bridge: every bus stream on rmw_zenoh keys with liveliness tokens 
 COMPONENT = "driver_ros2"
 NODE_ID = 0
 TF_TOPIC, TF_TYPE = "tf", "tf2_msgs/msg/TFMessage"
+RENAMED_CHILD = frozenset({"nav_msgs/msg/Odometry"})  # types with a child_frame_id to rename too
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -89,6 +91,21 @@ class FrameNames:
             if new != child:
                 changes["child_frame_id"] = new
         return replace(msg, **changes) if changes else msg
+
+
+_HEADER = struct.Struct("<iII")  # stamp sec, nanosec, frame_id length (with its NUL), after the 4-byte encapsulation
+
+
+def header_of(payload: bytes) -> tuple[int, str] | None:
+    """(stamp ns, frame_id) of a little-endian CDR payload that starts with a std_msgs/Header, read
+    without decoding the rest (every OASIS stream type starts with one); None when it does not parse."""
+    if len(payload) < 4 + _HEADER.size or payload[1] != 0x01:
+        return None
+    sec, nsec, n = _HEADER.unpack_from(payload, 4)
+    start = 4 + _HEADER.size
+    if n == 0 or start + n > len(payload) or payload[start + n - 1] != 0:
+        return None
+    return sec * 1_000_000_000 + nsec, payload[start:start + n - 1].decode("utf-8", "replace")
 
 
 def _transform(stamp_ns: int, parent: str, child: str, rot: np.ndarray, trans: np.ndarray) -> Any:
@@ -179,6 +196,10 @@ class Ros2Bridge:
             if any(fnmatch.fnmatch(name, pat) for pat in self.cfg.exclude):
                 return
             raw = sample.payload.to_bytes()
+            head = header_of(raw)
+            if head is not None and head[1] not in ("world", "body") and spec.msgtype not in RENAMED_CHILD:
+                self.publish(name, spec.msgtype, raw, head[0])  # no frame to rename: the bytes as they came
+                return
             msg = msgs.decode(raw, spec.msgtype)
             renamed = self.frames.apply(name, msg)
             payload = raw if renamed is msg else msgs.encode(renamed, spec.msgtype)

@@ -139,3 +139,12 @@ def test_ros2_node_sees_oasis_streams_tokens_and_the_correction():
         ros.close()
         bridge_bus.close()
         vehicle.close()
+
+
+def test_the_header_is_read_from_cdr_without_decoding():
+    from onboard.service.ros2_bridge import header_of
+
+    raw = m.encode(m.FluidPressure(header=m.header(1_700_000_000_250_000_000, "sonar"), fluid_pressure=1e5, variance=0.0),
+                   "sensor_msgs/msg/FluidPressure")
+    assert header_of(raw) == (1_700_000_000_250_000_000, "sonar")
+    assert header_of(raw[:10]) is None and header_of(b"\x00\x00\x00\x00" + raw[4:]) is None  # short; big-endian
