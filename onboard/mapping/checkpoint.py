@@ -27,6 +27,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
 
+from onboard.mapping.association import Measurement
 from onboard.mapping.landmarks import Landmark, PendingObservation
 from onboard.mapping.odometry import OdometrySample
 
@@ -177,8 +178,7 @@ def _restore_table(table: Any, state: dict) -> None:
 
 def restore_mapper(mapper: Any, state: dict) -> bool:
     """Rebuild a fresh mapper from a saved state; False (nothing changed) when it cannot be used."""
-    from onboard.mapping.mapper import Keyframe, _DOWN
-    from onboard.mapping.association import Measurement
+    from onboard.mapping.mapper import _DOWN, Keyframe   # here: the mapper imports this module
 
     stamps = np.asarray(state["kf_stamp"], dtype=np.int64)
     if stamps.size == 0:
@@ -249,3 +249,4 @@ def restore_mapper(mapper: Any, state: dict) -> bool:
         mapper._last_estimate, mapper._last_marginal = last.odom.pose, last.odom.cov
     mapper._map_dirty = True
     return True
+

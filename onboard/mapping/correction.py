@@ -47,6 +47,7 @@ from onboard.bus import types as msgs
 from onboard.config import CorrectionConfig, OasisConfig
 from onboard.frames import quat_from_rot, rot_from_quat, rot_z
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
+from onboard.state import CheckpointStore
 
 log = logging.getLogger("oasis.correction")
 
@@ -348,6 +349,35 @@ class CorrectionComponent:
         self._last_status_ns: int | None = None
         self._last_stamp_ns: int | None = None
         self._published_state: tuple | None = None
+        self._store = CheckpointStore.for_component(config, self.name)   # survives a restart: onboard/state.py
+        self.resume_note = self._resume()
+
+    def checkpoint_state(self) -> dict:
+        """:meth:`AppliedCorrection.state_dict` plus the reset rate limit's clock (no second reset right after a
+        restart) and the gate's counts."""
+        f = self.filter
+        return {**f.state_dict(), "reset_stamp_ns": int(f.reset_stamp_ns),
+                "last_reset_ns": -1 if f._last_reset_ns is None else int(f._last_reset_ns),
+                "gate_enter_count": int(f.gate.enter_count), "gate_leave_count": int(f.gate.leave_count)}
+
+    def _resume(self) -> str:
+        """Continue this dive's applied correction and declared resets (onboard/state.py) when a young enough
+        checkpoint exists: the sent position then does not fall back onto the odometry after a restart."""
+        found = self._store.load_for_resume()
+        if found.state is not None:
+            st, f = found.state, self.filter
+            f.load_state(st)
+            f.reset_stamp_ns = int(st.get("reset_stamp_ns", 0))
+            last = int(st.get("last_reset_ns", -1))
+            f._last_reset_ns = None if last < 0 else last
+            f.gate.enter_count = int(st.get("gate_enter_count", 0))
+            f.gate.leave_count = int(st.get("gate_leave_count", 0))
+            log.warning("correction %s: applied (%.2f, %.2f) m %.1f deg, %d declared resets", found.reason,
+                        *self.filter.applied.t[:2], math.degrees(self.filter.applied.yaw), self.filter.reset_count)
+            return found.reason
+        if self._store.enabled:
+            log.info("correction: %s", found.reason)
+        return found.reason
 
     def handle(self, stream: str, msg: Any) -> list[Output]:
         if stream == "nav/map_correction":
@@ -399,6 +429,8 @@ class CorrectionComponent:
             twist=src.twist)      # body FRD: unchanged by a world-frame correction
 
     def tick(self, now_ns: int) -> list[Output]:
+        if self._store.due():
+            self._store.save(self.checkpoint_state(), now_ns)
         if self._last_status_ns is None or now_ns - self._last_status_ns >= _STATUS_PERIOD_NS:
             return [("nav/correction_status", self.status_msg(max(now_ns, self._last_stamp_ns or 0)))]
         return []
