@@ -274,6 +274,16 @@ class PerceptionConfig:
     crop_margin: float = opt(0.15, "crop embedding: margin added around the bounding box on each side, fraction of its size",
                              min=0.0, max=2.0)
     umap_random_state: int = opt(42, "UMAP embedding random_state (fixed for repeatable embeddings)", min=0)
+    affinity_tau_quantile: float = opt(0.0, "per-frame adaptive MaskCut threshold: tau = max(affinity_tau, this quantile "
+                                       "of the frame's pairwise patch cosines) (0 = off, fixed affinity_tau)", min=0.0, max=0.999)
+    refine_masks: bool = opt(False, "refine each kept mask at pixel level with a colour graph cut (GrabCut) in a window "
+                             "around it (onboard/perception/refine.py): patch masks are 20 px squares at 448x336")
+    refine_iterations: int = opt(3, "GrabCut iterations of the mask refinement", min=1, max=10)
+    duplicate_cover: float = opt(0.5, "with refine_masks: a refined mask whose pixels lie more than this fraction in "
+                                 "earlier objects' masks is a part of one of them and is dropped", min=0.0, max=1.0)
+    min_colour_contrast: float = opt(0.0, "masks whose mean CIE a*b* colour differs from the ring one patch wide around "
+                                     "them by less than this are dropped (water, floor: no colour of their own; 0 = off)",
+                                     "CIE a*b*", min=0.0, max=100.0)
 
 
 @dataclass

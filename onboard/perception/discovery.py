@@ -30,7 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from onboard.perception import artefacts, embeddings
+from onboard.perception import artefacts, embeddings, refine
 from onboard.perception.backbone import DinoBackbone, PatchFeatures
 from onboard.perception.maskcut import MaskCutParams, PatchCut, maskcut
 from onboard.perception.threads import single_threaded_blas
@@ -120,7 +120,7 @@ class ObjectDiscoverer:
         self.cfg = cfg
         self.backbone = backbone or DinoBackbone.from_config(cfg)
         self.params = MaskCutParams(tau=cfg.affinity_tau, max_objects=cfg.max_objects,
-                                    max_cuts=max(cfg.max_cuts, cfg.max_objects))
+                                    max_cuts=max(cfg.max_cuts, cfg.max_objects), tau_quantile=cfg.affinity_tau_quantile)
         self.use_saliency = bool(cfg.saliency_prior and self.backbone.has_saliency)
         if cfg.saliency_prior and not self.backbone.has_saliency:
             log.info("model %s has no saliency output: saliency prior off", self.backbone.path.name)
@@ -145,7 +145,7 @@ class ObjectDiscoverer:
         t1 = time.perf_counter()
         timing.forward_s = t1 - t0
         with single_threaded_blas():
-            kept, cuts, tokens = self._cut(feats, image_bgr.shape[1], image_bgr.shape[0], timing)
+            kept, cuts, tokens = self._cut(feats, image_bgr, timing)
             t2 = time.perf_counter()
             timing.ncut_s = t2 - t1
             objects = [self._object(image_bgr, tokens, pc, mask) for pc, mask in zip(cuts, kept)]
@@ -170,19 +170,23 @@ class ObjectDiscoverer:
             cut_feats = cut_feats - cut_feats.mean(axis=0, keepdims=True)
         return cut_feats, tokens, int(bad.sum())
 
-    def _cut(self, feats: PatchFeatures, width: int, height: int,
+    def _cut(self, feats: PatchFeatures, image_bgr: np.ndarray,
              timing: DiscoveryTiming) -> tuple[list[np.ndarray], list[PatchCut], np.ndarray]:
         cut_feats, tokens, timing.artefacts = self.features_for_cut(feats)
         cfg = self.cfg
+        height, width = image_bgr.shape[:2]
         area = float(width * height)
         kept_masks: list[np.ndarray] = []
         rejected = timing.rejected
         n_cuts = 0
         # the ring is one patch wide in image pixels
-        ring = int(np.ceil(self.backbone.patch * max(width / feats.input_size[0], height / feats.input_size[1])))
+        patch_px = self.backbone.patch * max(width / feats.input_size[0], height / feats.input_size[1])
+        ring = int(np.ceil(patch_px))
+
+        lab: np.ndarray | None = None  # CIE Lab of the image, computed on first use
 
         def accept(pc: PatchCut) -> bool:
-            nonlocal n_cuts
+            nonlocal n_cuts, lab
             n_cuts += 1
             mask = upsample_mask(pc.mask, (width, height))
             n = np.count_nonzero(mask)
@@ -201,6 +205,19 @@ class ObjectDiscoverer:
                 reason = "not_salient"
             elif any(mask_iou(mask, m) > cfg.duplicate_iou for m in kept_masks):
                 reason = "duplicate"
+            if reason:
+                rejected[reason] = rejected.get(reason, 0) + 1
+                return False
+            if cfg.refine_masks:
+                mask = refine.refine_mask(image_bgr, mask, patch_px, iterations=cfg.refine_iterations)
+                if kept_masks and np.count_nonzero(mask & np.logical_or.reduce(kept_masks)) > (
+                        cfg.duplicate_cover * np.count_nonzero(mask)):
+                    reason = "duplicate"  # the refined pixels are mostly an earlier object's (a part of it)
+            if reason is None and cfg.min_colour_contrast > 0:
+                if lab is None:
+                    lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
+                if refine.colour_contrast(lab, mask, patch_px) < cfg.min_colour_contrast:
+                    reason = "low_contrast"
             if reason:
                 rejected[reason] = rejected.get(reason, 0) + 1
                 return False

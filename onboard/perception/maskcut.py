@@ -23,6 +23,7 @@ on any grid shape (the original assumes a square grid).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -42,6 +43,7 @@ class MaskCutParams:
     min_nodes: int = 8  # stop when fewer patches remain in the graph
     corner_limit: int = 3  # this many corners in the chosen side reverses it
     saliency_margin: float = 0.1  # mean-saliency advantage the other side needs to override the rule
+    tau_quantile: float = 0.0  # > 0: per frame, tau = max(tau, this quantile of the frame's pairwise cosines)
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,12 @@ def maskcut(features: np.ndarray, grid: tuple[int, int], params: MaskCutParams =
     rows, cols = grid
     feats = l2_normalise(np.asarray(features, dtype=np.float32).reshape(rows * cols, -1))
     similarity = feats @ feats.T  # once per frame; each cut takes the active sub-matrix
+    if params.tau_quantile > 0:
+        # adaptive threshold: a frame whose patches are all alike (open water, a tiled floor) would
+        # otherwise be a nearly complete graph; the quantile keeps the same share of strong edges
+        sample = similarity[::7, ::5].reshape(-1)
+        tau = max(params.tau, float(np.quantile(sample, params.tau_quantile)))
+        params = dataclasses.replace(params, tau=tau)
     act = np.ones((rows, cols), dtype=bool) if active is None else active.copy()
     found: list[PatchCut] = []
     for cut in range(params.max_cuts):

@@ -28,6 +28,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated variants of the manifest ({', '.join(VARIANT_NAMES)}) or .onnx paths")
     p.add_argument("--input", metavar="WxH", help="network input size (default: perception.input_width x input_height)")
     p.add_argument("--json", action="store_true", help="also print the numbers as JSON")
+    # --dataset: discovery quality on a labelled real image set (onboard/harness/bench/perception_real.py)
+    p.add_argument("--dataset", action="append", metavar="DIR",
+                   help="score discovery and re-identification on a labelled real image set (COCO or SUIM folder; "
+                        "repeatable) instead of timing models")
+    p.add_argument("--every", type=int, default=1, metavar="K", help="--dataset: every K-th image (default 1 = all)")
+    p.add_argument("--offset", type=int, default=0, help="--dataset: first image index (with --every 2: 1 = odd frames)")
+    p.add_argument("--limit", type=int, default=None, help="--dataset: at most this many images")
+    p.add_argument("--min-gap", type=int, default=10, metavar="N",
+                   help="--dataset: also score re-identification over pairs at least N frames apart (default 10)")
+    p.add_argument("--cache", metavar="DIR", help="--dataset: cache whole-frame backbone outputs in DIR (e.g. "
+                                                  "out/perception-cache); the timing is then not meaningful")
+    p.add_argument("--write-docs", action="store_true",
+                   help="--dataset: write the table to docs/RESULTS.md (section perception-real)")
 
 
 def _frames(n: int) -> list[bytes]:
@@ -74,6 +87,10 @@ def run(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in args.input.lower().split("x"))
         pc.input_width, pc.input_height = w, h
     model_setup.setup_models(say=print)
+    if args.dataset:
+        from onboard.harness.bench.perception_real import run_dataset  # lazy, as the imports above
+
+        return run_dataset(args, cfg)
     manifest = model_setup.read_manifest() or {}
     variants = []
     for name in (s.strip() for s in args.models.split(",") if s.strip()):

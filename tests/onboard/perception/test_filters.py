@@ -59,7 +59,7 @@ def _cut_with(monkeypatch, cuts: list[PatchCut], **perception) -> tuple[list[np.
                           norms=None, saliency=None, grid=(rows, cols), input_size=(cols * 14, rows * 14),
                           image_size=(cols * 14, rows * 14), forward_s=0.0)
     timing = discovery.DiscoveryTiming()
-    kept, _, _ = det._cut(feats, cols * 14, rows * 14, timing)
+    kept, _, _ = det._cut(feats, np.zeros((rows * 14, cols * 14, 3), np.uint8), timing)
     return kept, timing.rejected
 
 
