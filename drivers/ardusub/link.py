@@ -54,6 +54,7 @@ _NOT_AUTOPILOT_TYPES = {ml.MAV_TYPE_GCS, ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_
 _VERSION_RETRY_S = 5.0
 _MAX_PENDING_TIMESYNC = 16
 _MAX_DRAIN = 2000
+VERSION_WAIT_S = 10.0   # how long a new session waits for AUTOPILOT_VERSION before the output picks a message anyway
 
 
 @dataclass(frozen=True, order=True)
@@ -145,7 +146,8 @@ class ArduSubLink:
         self._intervals_due = True
         self._last_reboot_count = 0
         self._lost_since_ns: int | None = None
-        self.session = 0                   # see :attr:`session`
+        self.session = 0                   # see :meth:`_new_session`
+        self._session_started_ns = clock.now_ns()
         self._clock_confirmed = False      # an autopilot clock stamp arrived since the session began
         self._statustext_id = 0
         for msg_id, hz in self._default_intervals():
@@ -191,6 +193,7 @@ class ArduSubLink:
         reboot): its clock must be confirmed again before anything stamped is sent (:meth:`output_blocker`)."""
         self.session += 1
         self._clock_confirmed = False
+        self._session_started_ns = self.clock.now_ns()
         log.info("ardusub link session %d: %s", self.session, why)
 
     def output_blocker(self, need_version: bool = False) -> str | None:
@@ -205,9 +208,10 @@ class ArduSubLink:
             return "no autopilot heartbeat"
         if not self._clock_confirmed or self.timesync.offset_ns is None:
             return "waiting for the autopilot clock"
-        if need_version and self.firmware is None:
+        if need_version and self.firmware is None and \
+                self.clock.now_ns() - self._session_started_ns < int(VERSION_WAIT_S * 1e9):
             return "waiting for the autopilot firmware version"
-        return None
+        return None   # (an autopilot that never tells its version gets VISION_POSITION_ESTIMATE after VERSION_WAIT_S)
 
     def statustext(self, severity: int, text: str) -> bool:
         """STATUSTEXT ``text``: one message when it fits 50 characters, else MAVLink 2 chunks (one ``id``,

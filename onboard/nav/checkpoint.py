@@ -27,7 +27,8 @@ def ekf_state(ekf: Any) -> dict | None:
             "omega": np.array(f.omega, dtype=float), "omega_lp": np.array(f.omega_lp, dtype=float),
             "last_dt": float(f._last_dt), "t_ns": int(ekf.t_ns),
             "initialised_at_ns": int(ekf.initialised_at_ns or ekf.t_ns), "latest_ns": int(ekf._latest_ns),
-            "stats": ekf.stats.as_dict(), "steps": int(ekf._steps),
+            "stats": ekf.stats.as_dict(), "steps": int(ekf._steps), "dvl_state": str(ekf._dvl_state),
+            "last_used": {k: -1 if v is None else int(v) for k, v in ekf._last_used.items()},
             "last_good_p": None if ekf._last_good is None else np.array(ekf._last_good[0], dtype=float),
             "last_good_sigma": None if ekf._last_good is None else float(ekf._last_good[1])}
 
@@ -55,6 +56,10 @@ def restore_ekf(ekf: Any, state: dict) -> bool:
     for name, value in dict(state.get("stats", {})).items():
         if hasattr(ekf.stats, name):
             setattr(ekf.stats, name, type(getattr(ekf.stats, name))(value))
+    ekf._dvl_state = str(state.get("dvl_state", ekf._dvl_state))
+    for name, value in dict(state.get("last_used", {})).items():
+        if name in ekf._last_used:
+            ekf._last_used[name] = None if int(value) < 0 else int(value)
     if state.get("last_good_p") is not None:
         ekf._last_good = (np.asarray(state["last_good_p"], dtype=float), float(state["last_good_sigma"]))
     return True

@@ -120,3 +120,32 @@ def test_reboot_resends_the_origin_keeps_reset_counter_and_waits_for_the_new_clo
         tp.detach()
         link.stop()
         runner.stop()
+
+
+def test_a_new_session_waits_for_the_clock_and_briefly_for_the_version() -> None:
+    """output_blocker: nothing stamped before an autopilot clock stamp of this session; the message choice waits
+    for AUTOPILOT_VERSION at most VERSION_WAIT_S (an autopilot that never tells gets VISION_POSITION_ESTIMATE)."""
+    from drivers.ardusub.link import VERSION_WAIT_S
+    from onboard.clock import ManualClock
+
+    t0 = 1_700_000_000 * 10**9
+    clock = ManualClock(t0)
+    link = ArduSubLink(fast_config("udpin:127.0.0.1:1"), clock, connection=object())
+    ap = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = ap.heartbeat_encode(ml.MAV_TYPE_SUBMARINE, ml.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4)
+    hb.pack(ap)
+    link.ingest(hb, t0)
+    assert link.output_blocker(False) == "waiting for the autopilot clock"
+    st = ap.system_time_encode(0, 40_000)
+    st.pack(ap)
+    link.ingest(st, t0 + 1_000_000)
+    assert link.output_blocker(False) is None
+    assert link.output_blocker(True) == "waiting for the autopilot firmware version"
+    clock.set(t0 + int((VERSION_WAIT_S + 1) * 1e9))
+    assert link.output_blocker(True) is None
+    # a reboot (the boot clock back to 1 s) starts a new session: the clock must be seen again first
+    session = link.session
+    st = ap.system_time_encode(0, 1_000)
+    st.pack(ap)
+    link.ingest(st, clock.now_ns())
+    assert link.session == session + 1 and link.counters.autopilot_reboots == 1 and link.firmware is None
