@@ -26,6 +26,7 @@ BENCHMARKS: dict[str, str] = {
     "record": "onboard.harness.bench.record",
     "fuzz": "onboard.harness.bench.fuzz",
     "demo": "onboard.harness.bench.demo",
+    "checkpoint": "onboard.harness.bench.checkpoint",
 }
 
 
