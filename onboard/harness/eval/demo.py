@@ -35,13 +35,14 @@ from onboard import config as cfgmod
 from onboard.bus import Bus
 from onboard.config import (
     OasisConfig,
+    PerceptionConfig,
     ZenohConfig,
     apply_overrides,
     asdict,
     from_dict,
     to_toml,
 )
-from onboard.harness.eval import report
+from onboard.harness.eval import dataset, report
 from onboard.harness.eval.collect import SCORED_STREAMS, Collector, LandmarkArrays
 from onboard.harness.eval.dataset import lap_indices
 from onboard.harness.eval.metrics import Trajectory, umeyama_se3
@@ -76,6 +77,8 @@ class DemoOptions:
     figures: bool = True
     verbose: int = 0
     record: Path | None = None          # record the whole bus to this MCAP (replay it with oasis replay --lockstep)
+    prerendered: bool = True            # stream the dive rendered beforehand (see prerendered_dive) instead of rendering live
+    cache: Path = Path("out/cache")     # where the pre-rendered dive is kept (the evaluation's recordings cache)
 
 
 def _free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -110,7 +113,7 @@ def demo_config(scenario: Any, ports: DemoPorts, opts: DemoOptions) -> OasisConf
         f'camera.source="http://127.0.0.1:{ports.camera_http}/stream.mjpg"',
         f'autopilot.endpoint="udpin:127.0.0.1:{ports.mavlink_udp}"',
     ]
-    overrides += [f"perception.rate_hz={DEMO_CAMERA_HZ:g}", f"sonar.ping_rate={DEMO_PING_RATE}"]  # see DEMO_CAMERA_HZ
+    overrides += demo_rate_overrides(scenario, opts)
     user = list(opts.config_overrides)
     data = apply_overrides(asdict(cfg), overrides + user)
     # The demo runs simulator, renderer and the whole stack on one (often 2-core) computer, so perception
@@ -247,7 +250,9 @@ def demo_scenario_overrides(opts: DemoOptions) -> list[str]:
     (``DEMO_CAMERA_HZ``) unless the user sets ``camera.rate_hz``: perception keeps only the newest frame,
     so rendering more only takes CPU from it on a small computer. Then ``--duration``."""
     overrides = list(opts.scenario_overrides)
-    if not any(o.split("=", 1)[0].strip() == "camera.rate_hz" for o in overrides):
+    if opts.prerendered:
+        overrides[:0] = prerendered_scenario_overrides(overrides)
+    elif not any(o.split("=", 1)[0].strip() == "camera.rate_hz" for o in overrides):
         overrides.insert(0, f"camera.rate_hz={DEMO_CAMERA_HZ:g}")
     if opts.duration_s:
         overrides.append(f"duration_s={opts.duration_s}")
@@ -303,6 +308,11 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
     stack_log_path = opts.out / "stack.log"
     cmd = stack_command(cfg_path, opts)
     log(f"[demo] {scenario.name}: {scenario.description}")
+    try:
+        recording = prerendered_dive(opts, overrides, log)
+    except Exception as exc:  # noqa: BLE001 - the simulator failed to render: say so, start nothing
+        log(f"[demo] FAILED: rendering the dive: {exc.__class__.__name__}: {exc}")
+        return 2
     log(f"[demo] starting the onboard stack: {' '.join(cmd[2:])} (log: {stack_log_path})")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("NOTIFY_SOCKET", None)
@@ -339,7 +349,7 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
                           oculus_status_port=ports.oculus_status, dvl_tcp=ports.dvl_tcp, camera_http=ports.camera_http,
                           mavlink=f"udpout:127.0.0.1:{ports.mavlink_udp}")
         baseline = {name: (int(h.processed), int(h.dropped), int(h.failed)) for name, h in col.health.items()}
-        runner = SimulationRunner(scenario, sim_ports, rate=opts.rate, bus=bus)
+        runner = SimulationRunner(scenario, sim_ports, rate=opts.rate, bus=bus, prerendered=recording)
         runner.start()
         log(f"[demo] dive started: {end_s:.0f} s simulated at x{opts.rate:g} (Ctrl-C ends it early)")
         status = LiveStatus(col, runner, end_s)
@@ -360,7 +370,9 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
         if proc.poll() is not None:
             log(f"[demo] WARNING the onboard stack exited early ({proc.returncode}); see {stack_log_path}")
         wall = time.monotonic() - t_wall0
-        return _finish(opts, scenario, cfg, col, ap, wall, log, baseline)
+        offered = offered_line(runner, col, baseline)
+        log("[demo] " + offered)
+        return _finish(opts, scenario, cfg, col, ap, wall, log, baseline, offered)
     except DemoFailed as exc:
         log(f"[demo] FAILED: {exc}")
         return 2
@@ -387,6 +399,65 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
         stack_log.close()
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+
+
+def demo_rate_overrides(scenario: Any, opts: DemoOptions) -> list[str]:
+    """Perception and sonar rates of the demo. Pre-rendered (the default): the vehicle's own, i.e.
+    ``perception.rate_hz`` as configured (2 Hz by default) and the Oculus ping rate code nearest the
+    scenario's ping rate (the rate the pings were rendered at). Rendering live: ``DEMO_CAMERA_HZ`` and
+    ``DEMO_PING_RATE``, which leave the renderers room on a 2-core computer."""
+    if not opts.prerendered:
+        return [f"perception.rate_hz={DEMO_CAMERA_HZ:g}", f"sonar.ping_rate={DEMO_PING_RATE}"]
+    code = min(PING_RATE_HZ, key=lambda c: abs(PING_RATE_HZ[c] - float(scenario.sonar.rate_hz)))
+    return [f"sonar.ping_rate={code}"]
+
+
+def prerendered_scenario_overrides(user: list[str]) -> list[str]:
+    """The recording carries frames at the perception's default rate (``camera.offline_rate_hz``; the
+    built-in runs already say 2 Hz, so the evaluation's cached recordings serve the demo too), unless the
+    user sets that key: every frame offered is then one the perception is meant to process."""
+    if any(o.split("=", 1)[0].strip() == "camera.offline_rate_hz" for o in user):
+        return []
+    return [f"camera.offline_rate_hz={PerceptionConfig().rate_hz:g}"]
+
+
+def prerendered_dive(opts: DemoOptions, scenario_overrides: list[str], log: Any) -> Path | None:
+    """The dive's offline recording (camera frames, sonar pings, ground truth) that the emulators stream,
+    rendered on the first run and cached like the evaluation's recordings (``opts.cache``, keyed by the
+    scenario and the simulator's code), so the computer runs the onboard stack and not the renderer.
+    None with ``prerendered`` off (the emulators render live)."""
+    if not opts.prerendered:
+        log("[demo] rendering live in the emulators (--live-render): the renderer shares the CPU with the stack")
+        return None
+    scenario_mod, _offline = dataset._sim()
+    sc = scenario_mod.load_scenario(opts.scenario, scenario_overrides or None)
+    stem = Path(opts.scenario).stem if opts.scenario.endswith(".toml") else opts.scenario
+    cached = opts.cache / f"{stem}-{dataset.scenario_key(sc)}.mcap"
+    if cached.is_file():
+        log(f"[demo] streaming the pre-rendered dive {cached} (camera frames and sonar pings rendered beforehand)")
+    else:
+        log(f"[demo] first run of this dive: rendering it once into {cached} (camera frames and sonar pings; later "
+            f"runs reuse it while the scenario and the simulator are unchanged). This takes a while ...")
+    dive = dataset.load_dive(opts.scenario, opts.cache, overrides=scenario_overrides, progress=True,
+                             log=lambda line: log(line.replace("[eval]", "[demo]")))
+    if dive.generated_s:
+        log(f"[demo] rendered in {dive.generated_s:.0f} s")
+    return dive.recording
+
+
+def offered_line(runner: Any, col: Collector, baseline: dict[str, tuple[int, int, int]]) -> str:
+    """Frames the camera offered vs frames the perception processed, and the pings' origin."""
+    cam = runner.emulators.get("camera")
+    offered = int(getattr(cam, "frames_rendered", 0)) if cam is not None else 0
+    h = col.health.get("perception")
+    perceived = max(0, int(h.processed) - baseline.get("perception", (0, 0, 0))[0]) if h is not None else 0
+    share = f" ({100.0 * perceived / offered:.0f} %)" if offered else ""
+    line = f"Camera frames offered {offered}, perceived {perceived}{share}"
+    oc = runner.emulators.get("oculus")
+    if oc is not None:
+        line += (f"; sonar pings pre-rendered {oc.counters.pings_prerendered}, "
+                 f"rendered live {oc.counters.pings_rendered_live}")
+    return line + "."
 
 
 # what the navigation-integrity scores read besides nav/odometry and nav/corrected (issue 11)
@@ -493,7 +564,7 @@ def _health_summary(col: Collector, baseline: dict[str, tuple[int, int, int]]) -
 
 
 def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, ap: AutopilotLog, wall_s: float,
-            log: Any, baseline: dict[str, tuple[int, int, int]]) -> int:
+            log: Any, baseline: dict[str, tuple[int, int, int]], offered: str = "") -> int:
     truth = col.trajectory("sim/truth_pose")
     objects = col.truth()
     settings = cfg.eval
@@ -537,6 +608,8 @@ def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, 
                      f"arrival is {autopilot['ape_rmse_m']:.3f} m (max {autopilot['max_m']:.2f} m).")
     else:
         lines.append("ArduSub (emulated) received no position estimates.")
+    if offered:
+        lines.append(offered)
     for name, h in results["health"].items():
         if h["state"] != "OK" or h["failed"] or h["dropped"]:
             lines.append(f"- {name}: {h['state']} ({h['status']}); processed {h['processed']}, dropped {h['dropped']}, "

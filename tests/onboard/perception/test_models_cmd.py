@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from onboard.cli.main import main
 
 
@@ -24,3 +26,15 @@ def test_bench_perception_prints_median_and_p95(model_dir, capsys):
     assert code == 0
     out = capsys.readouterr().out
     assert "input 448x336" in out and "total med/p95 ms" in out and "tokens_int8" in out
+    assert "tokens_int8@cpu" in out and "cpu forward" in out and "cpu total" in out  # provider and CPU per stage
+
+
+def test_bench_perception_skips_a_provider_the_build_lacks(model_dir, capsys):
+    import onnxruntime as ort
+
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        pytest.skip("this onnxruntime build has CUDA")
+    code = main(["bench", "perception", "--frames", "1", "--warmup", "0", "--models", "tokens_int8",
+                 "--providers", "cuda"])
+    out = capsys.readouterr().out
+    assert code == 1 and "skipped tokens_int8 on cuda" in out and "not in this onnxruntime build" in out
