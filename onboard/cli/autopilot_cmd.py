@@ -22,6 +22,9 @@ from pathlib import Path
 
 from onboard.cli.common import add_action
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = ("ArduSub parameters the output needs (check, apply, write a QGroundControl .params file); "
         "MAVLink 2 signing key (generate, provision)")
 EXIT_OK, EXIT_DIFFERS, EXIT_CONFIG, EXIT_UNREACHABLE = 0, 1, 2, 3

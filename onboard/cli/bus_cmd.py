@@ -11,6 +11,9 @@ import numpy as np
 
 from onboard.cli.common import add_action
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "list the stream registry, or echo a stream's decoded messages live"
 
 

@@ -7,6 +7,9 @@ import sys
 
 from onboard.cli.common import add_action
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "show the effective configuration, or check a config file"
 
 

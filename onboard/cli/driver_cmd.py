@@ -16,6 +16,9 @@ import threading
 from onboard.cli.common import add_action
 from onboard.service.registry import DRIVERS
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "run a hardware driver (oculus, dvl, camera, ardusub) and publish its streams"
 
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "evaluate the pipeline on the simulated dives (Runs 1-5): map precision/recall and APE per method, with figures"
 
 

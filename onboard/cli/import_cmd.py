@@ -8,6 +8,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "convert a ROS 1/ROS 2 bag (camera, IMU, pressure, odometry, Oculus/marine_acoustic sonar, DVL) to an OASIS recording"
 
 

@@ -8,6 +8,9 @@ from pathlib import Path
 
 from onboard.cli.common import add_action
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "save the current dive's landmark map, or load one to start the next dive from (returning to a site)"
 
 

@@ -6,6 +6,9 @@ import argparse
 import signal
 import sys
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "topside dashboard of the vehicle over Zenoh; --foxglove serves a Foxglove view, --record writes MCAP"
 
 

@@ -15,6 +15,9 @@ import sys
 import threading
 import time
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "record every bus stream of the vehicle to an MCAP file (Foxglove / ROS 2 readable)"
 
 

@@ -18,6 +18,9 @@ import threading
 import time
 from pathlib import Path
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "replay an MCAP recording on the bus (original timing, --rate, --start, --lockstep)"
 
 

@@ -14,6 +14,9 @@ import signal
 import sys
 import threading
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "run the onboard stack (drivers and components from [run]), supervised, with systemd notifications"
 
 

@@ -10,6 +10,9 @@ from pathlib import Path
 
 from onboard.cli.common import add_action
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "create the certificates for the bus's mutual TLS and access control (oasis security init)"
 DEFAULT_DIR = "/var/lib/oasis/pki"
 

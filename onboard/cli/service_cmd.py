@@ -11,6 +11,9 @@ from pathlib import Path
 
 from onboard.cli.common import add_action
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "install the systemd service (unit + default config) or summarise the onboard stack's health"
 
 

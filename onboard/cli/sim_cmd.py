@@ -16,6 +16,9 @@ import sys
 import threading
 import time
 
+# Commands import their implementation inside the functions: `oasis --help` imports every command module,
+# so a top-level import here would slow every oasis command (start-up time).
+
 HELP = "simulated dive: live device emulators (Oculus, A50 DVL, ArduSub, camera) or an offline MCAP recording"
 
 

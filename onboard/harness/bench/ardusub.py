@@ -18,6 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "ArduSub link: tlog ingest rate, time-sync offset and stamp error over UDP (median, p95)"
 
 

@@ -17,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "DVL parser speed (PD0 real capture, A50 JSON, PD6): median and p95 microseconds per message"
 DEFAULT_DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import time
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "odometry EKF: microseconds per IMU step (median, p95) and drift vs truth on a synthetic dive"
 
 

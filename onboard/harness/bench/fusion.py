@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import time
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "opti-acoustic fusion: microseconds per object and per frame (median, p95) on 256 x 1500 pings"
 
 

@@ -15,6 +15,9 @@ import argparse
 import dataclasses
 import time
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "iSAM2 mapper: per-keyframe update time (median, p95) as the graph grows"
 
 

@@ -13,6 +13,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "Oculus framing/decoding speed on the real capture: median and p95 microseconds per ping"
 DEFAULT_DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 

@@ -17,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "record/replay: recorder MB/s, replay msg/s, lockstep msg/s and per-message cost (median, p95)"
 
 

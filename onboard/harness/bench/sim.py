@@ -21,6 +21,9 @@ from typing import Any
 
 import numpy as np
 
+# The benchmarked code is imported inside run(): `oasis bench --help` imports every benchmark module
+# (start-up time).
+
 HELP = "simulator: camera frame / sonar ping CPU times, whole-scenario offline generation, camera/sonar overlap"
 
 
