@@ -59,8 +59,8 @@ PAGE = """<!DOCTYPE html>
   <h2>Map and trajectory <span class="muted">(north up; grey odometry, blue corrected, dots landmarks)</span></h2>
   <svg id="map" viewBox="0 0 400 380" preserveAspectRatio="xMidYMid meet">
    <g id="grid"></g>
-   <polyline id="traj-odometry" fill="none" stroke="#6b7780" stroke-width="1.5" vector-effect="non-scaling-stroke"></polyline>
-   <polyline id="traj-corrected" fill="none" stroke="#4aa8ff" stroke-width="2" vector-effect="non-scaling-stroke"></polyline>
+   <path id="traj-odometry" fill="none" stroke="#6b7780" stroke-width="1.5" vector-effect="non-scaling-stroke"></path>
+   <path id="traj-corrected" fill="none" stroke="#4aa8ff" stroke-width="2" vector-effect="non-scaling-stroke"></path>
    <g id="landmarks"></g>
    <g id="vehicle-marker"></g>
   </svg>
@@ -79,6 +79,7 @@ PAGE = """<!DOCTYPE html>
 <script>
 "use strict";
 const trajectories = { odometry: [], corrected: [] };
+const JUMP_M = 3.0;  // metres between consecutive poses drawn as a break
 const COLORS = ["#ff9f43", "#54a0ff", "#5f27cd", "#1dd1a1", "#feca57", "#ff6b6b", "#48dbfb", "#c8d6e5"];
 let lastCameraSeq = -1, latestObjects = null;
 const $ = (id) => document.getElementById(id);
@@ -133,7 +134,14 @@ function drawMap(s) {
   const cx = (minE + maxE) / 2, cy = (minN + maxN) / 2;
   const X = (e) => W / 2 + (e - cx) * k, Y = (n) => H / 2 - (n - cy) * k;
   for (const key of ["odometry", "corrected"]) {
-    $("traj-" + key).setAttribute("points", trajectories[key].map((p) => X(p[1]).toFixed(1) + "," + Y(p[0]).toFixed(1)).join(" "));
+    // a jump (a declared reset, a replay starting over) breaks the line instead of drawing across the map
+    let d = "", prev = null;
+    for (const p of trajectories[key]) {
+      const jump = prev === null || Math.hypot(p[0] - prev[0], p[1] - prev[1]) > JUMP_M;
+      d += (jump ? "M" : "L") + X(p[1]).toFixed(1) + "," + Y(p[0]).toFixed(1);
+      prev = p;
+    }
+    $("traj-" + key).setAttribute("d", d);
   }
   const ns = "http://www.w3.org/2000/svg";
   $("landmarks").replaceChildren(...s.landmarks.map((l) => {
@@ -147,7 +155,8 @@ function drawMap(s) {
     c.appendChild(title); return c;
   }));
   const grid = [];
-  const step = Math.pow(10, Math.floor(Math.log10(span / 2)));
+  const raw = span / 5, mag = Math.pow(10, Math.floor(Math.log10(raw)));
+  const step = [1, 2, 5, 10].map((f) => f * mag).find((v) => v >= raw) || 10 * mag;  // a 1-2-5 scale bar near 1/5 of the map
   const bar = document.createElementNS(ns, "g");
   const line = document.createElementNS(ns, "line");
   line.setAttribute("x1", 10); line.setAttribute("x2", 10 + step * k); line.setAttribute("y1", H - 10); line.setAttribute("y2", H - 10);

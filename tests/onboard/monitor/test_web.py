@@ -25,7 +25,7 @@ from onboard.monitor.web import (
     register_service,
 )
 from onboard.service.registry import plan
-from tests.onboard.monitor.fake_vehicle import COMPONENTS, LANDMARKS, ReplayVehicle
+from tests.onboard.monitor.fake_vehicle import COMPONENTS, LANDMARKS, ReplayVehicle, make_dive
 
 CHROMIUM = os.environ.get("OASIS_CHROMIUM", "/usr/bin/chromium")
 SCREENSHOT = Path(__file__).resolve().parents[3] / "docs" / "web" / "overview.png"
@@ -153,6 +153,9 @@ def test_the_page_in_headless_chromium_shows_live_data_from_a_replay(dive, tmp_p
     from onboard.runtime import BusNode
 
     port = free_tcp_port()
+    update_docs = bool(os.environ.get("OASIS_UPDATE_SCREENSHOT"))
+    if update_docs:  # the README's picture: a longer dive, so the map shows a stretch of track
+        dive = make_dive(tmp_path / "long.mcap", seconds=60.0)
     vehicle = ReplayVehicle(dive, port).start()
     cfg = _config()
     bus = Bus.open(cfg, zenoh_cfg=ZenohConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"],
@@ -168,7 +171,7 @@ def test_the_page_in_headless_chromium_shows_live_data_from_a_replay(dive, tmp_p
             page.wait_for_function(
                 """() => document.querySelectorAll('#health tr').length >= 8
                      && document.querySelector('#output-state').textContent === 'sending'
-                     && document.querySelector('#traj-corrected').getAttribute('points')?.split(' ').length > 5
+                     && (document.querySelector('#traj-corrected').getAttribute('d') || '').split('L').length > 5
                      && document.querySelectorAll('#landmarks circle').length >= 2
                      && document.querySelector('#cam').naturalWidth > 0
                      && Number(document.body.dataset.updates) >= 3""", timeout=60_000)
@@ -181,10 +184,12 @@ def test_the_page_in_headless_chromium_shows_live_data_from_a_replay(dive, tmp_p
                 const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
                 let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i]) n++; return n; }""")
             assert painted > 100
+            if update_docs:
+                page.wait_for_function("() => Number(document.body.dataset.updates) >= 70", timeout=120_000)
             shot = tmp_path / "overview.png"
             page.screenshot(path=str(shot), full_page=True)
             assert shot.stat().st_size > 10_000
-            if os.environ.get("OASIS_UPDATE_SCREENSHOT"):
+            if update_docs:
                 SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(shot, SCREENSHOT)
             browser.close()
