@@ -176,3 +176,22 @@ def test_a_broken_config_in_the_bind_is_kept_and_refused_with_ex_config(tmp_path
     assert r.returncode == 78
     assert "web.port" in r.stderr and "not valid" in r.stderr
     assert (data / "config" / "oasis.toml").read_text() == "[web]\nport = 'eighty'\n"
+
+
+@pytest.mark.slow
+def test_the_image_builds_where_a_container_engine_runs(tmp_path):
+    """Only with OASIS_DOCKER_BUILD=1 and a reachable engine: the build installs gtsam/onnxruntime and derives
+    the models (minutes), too long for every CI run."""
+    import shutil
+
+    if not os.environ.get("OASIS_DOCKER_BUILD"):
+        pytest.skip("set OASIS_DOCKER_BUILD=1 to build the image")
+    if shutil.which("docker") is None or subprocess.run(["docker", "info"], capture_output=True).returncode != 0:
+        pytest.skip("no container engine reachable (docker info fails)")
+    tag = "oasis-blueos-test:ci"
+    r = subprocess.run(["docker", "build", "-t", tag, str(ROOT)], capture_output=True, text=True, timeout=3600)
+    assert r.returncode == 0, r.stderr[-4000:]
+    inspect = subprocess.run(["docker", "image", "inspect", tag, "--format", "{{json .Config.Labels}}"],
+                             capture_output=True, text=True, check=True)
+    built = json.loads(inspect.stdout)
+    assert json.loads(built["permissions"]) == json.loads(labels()["permissions"])
