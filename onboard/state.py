@@ -39,6 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from onboard.clock import run_epoch_offset_ns, set_run_epoch_offset_ns
+
 log = logging.getLogger("oasis.state")
 
 DIVE_ENV = "OASIS_DIVE_ID"
@@ -215,8 +217,6 @@ def establish_run(config: Any, *, force_new: bool = False) -> Dive:
     a continued dive on the same boot is reused, both are exported to the environment and
     ``dive.json`` is written. Without ``run.persist`` a new dive id is made and nothing is written.
     """
-    from onboard.clock import run_epoch_offset_ns, set_run_epoch_offset_ns
-
     existing = current_dive_id()
     if existing is not None:
         run_epoch_offset_ns()

@@ -47,6 +47,7 @@ from onboard.bus import types as msgs
 from onboard.frames import RigidTransform, quat_from_rot
 from onboard.monitor.overlay import PALETTE_BGR, draw_overlay, label, mask_outlines
 from onboard.monitor.sonar_fan import encode_jpeg, fan_image
+from onboard.monitor.state import health_stale_after
 
 log = logging.getLogger("oasis.monitor.foxglove")
 
@@ -329,8 +330,6 @@ class FoxgloveBridge:
 
     def diagnostics_message(self, stamp_ns: int, now: float | None = None) -> Any:
         """The DiagnosticArray of every unit's latest health (STALE when it went silent)."""
-        from onboard.monitor.state import health_stale_after
-
         now = time.monotonic() if now is None else now
         ts = msgs.typestore().types
         status_cls, kv = ts["diagnostic_msgs/msg/DiagnosticStatus"], ts["diagnostic_msgs/msg/KeyValue"]

@@ -41,7 +41,7 @@ from onboard.bus import types as msgs
 from onboard.bus.streams import KEY_ROOT, stream_of_key
 from onboard.config import OasisConfig
 from onboard.frames import quat_from_rot, rot_from_quat
-from onboard.runtime import HealthPublisher
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HealthPublisher
 
 log = logging.getLogger("oasis.ros2")
 HELP = "ROS 2 bridge: every bus stream on rmw_zenoh keys with liveliness tokens and attachments, + /tf"
@@ -235,8 +235,6 @@ class Ros2Bridge:
         self.publish(TF_TOPIC, TF_TYPE, msgs.encode(tf, TF_TYPE), stamp)
 
     def status(self) -> tuple[int, str]:
-        from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK
-
         state = HEALTH_DEGRADED if self.failed and not self.forwarded else HEALTH_OK
         return state, (f"{len(self._pubs)} ROS 2 topics under /{self.namespace}, {self.forwarded} samples, "
                        f"{self.failed} failed" + (f" ({self.last_error})" if self.last_error else ""))

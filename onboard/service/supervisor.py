@@ -35,6 +35,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from onboard.bus import Bus
 from onboard.clock import EPOCH_ENV, run_epoch_offset_ns
 from onboard.config import OasisConfig, ZenohConfig
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED, HealthTracker
@@ -402,8 +403,6 @@ class Supervisor:
 
     # --- main loop -------------------------------------------------------------------------------
     def run(self, stop: threading.Event, poll_s: float = 0.1) -> int:
-        from onboard.bus import Bus
-
         self._started = self.clock()
         self.dive = establish_run(self.config)
         self._dive_file = DiveFile(state_dir(self.config)) if self.config.run.persist else None

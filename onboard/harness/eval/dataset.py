@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from onboard.harness.eval.metrics import lap_boundaries
 from onboard.harness.eval.pipeline import MissingComponent, module_digest
 from onboard.harness.eval.progress import Progress
 
@@ -157,7 +158,6 @@ def lap_indices(sc: Any, truth: Any) -> list[tuple[int, int]]:
     from the simulator's path model when it has one, else found geometrically."""
     import numpy as np
 
-    from onboard.harness.eval.metrics import lap_boundaries
 
     laps = lap_times_s(sc)
     if laps and len(truth) > 1:

@@ -41,7 +41,7 @@ def _registered() -> dict[str, tuple[str, str]]:
         "correction": ("onboard.mapping.correction", "CorrectionComponent"),
     }
     try:
-        from onboard.service.registry import COMPONENTS as registry
+        from onboard.service.registry import COMPONENTS as registry  # the table still works without the service layer
     except ImportError:
         return table
     for name in FRONTEND + BACKEND:
