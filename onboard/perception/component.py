@@ -111,4 +111,12 @@ class PerceptionComponent:
         ms = 1e3 * float(np.median(self._latency))
         state = HEALTH_DEGRADED if self.bad_images > self.frames else HEALTH_OK
         return state, (f"{self.frames} frames, {self.objects} objects, {ms:.0f} ms median, "
-                       f"{self.skipped_rate} skipped by rate, {self.bad_images} undecodable")
+                       f"{self.skipped_rate} skipped by rate, {self.bad_images} undecodable{self._provider_note()}")
+
+    def _provider_note(self) -> str:
+        """Where the model runs, and how many requested execution providers were not available."""
+        backbone = getattr(self.discoverer, "backbone", None)
+        if backbone is None or not hasattr(backbone, "provider"):
+            return ""
+        fallbacks = len(getattr(backbone, "provider_notices", ()))
+        return f", on {backbone.provider}" + (f" ({fallbacks} requested providers unavailable)" if fallbacks else "")

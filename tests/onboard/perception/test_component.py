@@ -73,7 +73,7 @@ def test_rate_limit_and_bad_images_are_counted_not_raised(default_discoverer, fr
     assert len(comp.handle("camera/image", jpeg_msg(frame.image, t0 + 520_000_000))) == 1
     assert comp.skipped_rate == 1 and comp.frames == 2
     state, text = comp.health_status()
-    assert state == HEALTH_OK and "2 frames" in text
+    assert state == HEALTH_OK and "2 frames" in text and "on CPUExecutionProvider" in text
 
 
 def test_lockstep_pipeline_publishes_one_observation_per_processed_frame(default_discoverer, frame):
