@@ -448,11 +448,13 @@ def run(args: argparse.Namespace) -> int:
         for key, count in r.unhandled.most_common(5):
             print(f"UNHANDLED {r.name}: {count} x {key}\n    input (first 48 bytes, hex): {r.examples[key]}")
     total = sum(sum(r.unhandled.values()) for r in results)
-    print(f"\n{sum(r.inputs for r in results)} inputs in {time.perf_counter() - t0:.0f} s; unhandled: {total}")
+    load = "load average %.1f / %.1f / %.1f on %d CPUs" % (*os.getloadavg(), os.cpu_count() or 0)
+    print(f"\n{sum(r.inputs for r in results)} inputs in {time.perf_counter() - t0:.0f} s; unhandled: {total}; {load}")
     if args.results:
         from onboard.harness.eval.results_doc import write_section
 
         write_section(Path("docs/RESULTS.md"), "fuzz",
-                      f"`oasis bench fuzz --inputs {args.inputs} --seed {args.seed}` (one process, single thread):\n\n"
+                      f"`oasis bench fuzz --inputs {args.inputs} --seed {args.seed}` (one process, single thread; "
+                      f"{load} at the end):\n\n"
                       + text + f"\n\nUnhandled exceptions in total: {total}.\n")
     return 0
