@@ -130,7 +130,7 @@ def test_tlog_yields_the_three_streams_at_plausible_rates(tlog_streams) -> None:
     assert rates["autopilot/imu"] == pytest.approx(2.0, rel=0.1)
     assert 2.0 <= rates["autopilot/pressure"] <= 3.0
     assert tp.imu_source == "RAW_IMU"           # SCALED_IMU2 is all zeros: no second IMU on this vehicle
-    assert tp.rejected["SCALED_IMU2"] == 528
+    assert tp.absent["SCALED_IMU2"] == 528 and tp.rejected["SCALED_IMU2"] == 0   # absent, not a failure
     assert link.counters.bad_data == 4
 
 
