@@ -19,6 +19,7 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+from drivers.ardusub import signing
 from drivers.ardusub import telemetry as tm
 from drivers.ardusub.link import CONNECTED, LOST, ArduSubLink, acquire, release
 from drivers.ardusub.timesync import MonotonicStamps
@@ -135,8 +136,10 @@ class TelemetryPublisher:
             h.state = HEALTH_STARTING
         fw = f"ArduSub {link.firmware}" if link.firmware else "firmware ?"
         unc = f" +-{sync.uncertainty_ns / 1e6:.1f} ms" if sync.uncertainty_ns is not None else ""
+        signed = signing.counters(link._conn) if link._conn is not None else {}  # {} when signing is off
         h.status = (f"{link.state}, {fw}, imu {self.imu_source or '-'}, clock {sync.source}{unc}, "
-                    f"bad {c.bad_data} unknown {c.unknown}")
+                    f"bad {c.bad_data} unknown {c.unknown}"
+                    + (f", signing {signed['good']} good {signed['rejected']} rejected" if signed else ""))
         h.dropped = self.imu_ignored
         h.failed = c.bad_data + c.unknown + c.parse_failures + c.callback_failures + sum(self.rejected.values())
         h.last_error = c.last_error

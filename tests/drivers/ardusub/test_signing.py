@@ -5,15 +5,19 @@ channel 0 accepting unsigned input anyway; provisioning with ``oasis autopilot s
 from __future__ import annotations
 
 import os
+import re
 import stat
+import time
 
 import pytest
 
 from drivers.ardusub import signing
+from drivers.ardusub.driver import TelemetryPublisher
 from drivers.ardusub.link import ArduSubLink
 from onboard.bus.session import free_tcp_port
 from onboard.cli.main import main
 from onboard.clock import WallClock
+from onboard.config import OasisConfig
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.emulators.ardusub import ArduSubEmulator
 from onboard.harness.sim.emulators.base import SimClock
@@ -79,6 +83,8 @@ def test_unsigned_or_wrongly_signed_autopilot_input_is_rejected_and_counted(sim,
         assert p.link.counters.by_type.get("HEARTBEAT", 0) == 0 and p.link.counters.by_type.get("ATTITUDE", 0) == 0
         if ardusub_key is not None:
             assert p.link_counters()["bad"] >= 20
+        status = TelemetryPublisher(OasisConfig(), p.link, lambda *_: None).health_message(time.time_ns()).status
+        assert re.search(r"signing 0 good [1-9]\d* rejected", status), status  # the pilot's view: health/driver_ardusub
 
 
 def test_accept_unsigned_keeps_signing_what_is_sent(sim, tmp_path):
