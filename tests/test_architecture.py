@@ -53,6 +53,13 @@ def test_every_package_and_module_is_in_a_layer() -> None:
             assert f"{root}.{name}" in placed, f"{root}.{name} is in no layer of [tool.importlinter] (pyproject.toml)"
 
 
+def test_docs_architecture_names_every_layer_package() -> None:
+    """docs/architecture.md describes the same layers as the contract."""
+    text = (PROJECT_ROOT / "docs" / "architecture.md").read_text()
+    missing = [m for m in layer_modules() if f"`{m}`" not in text]
+    assert not missing, f"docs/architecture.md does not name {missing}"
+
+
 def make_tree(root: Path, modules: list[str], extra: dict[str, str]) -> None:
     """Empty packages for ``modules`` under ``root``, plus module files with the given source."""
     for name in modules + ["onboard.harness.sim"]:
