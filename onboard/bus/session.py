@@ -44,8 +44,12 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
 # Every message kind the Zenoh ACL knows (security-ecosystem.md 2).
 _ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                  "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
-# ``**`` never matches a verbatim ``@`` chunk, so the admin keys (streams.ADMIN_KEYS) are named too.
-_VEHICLE_KEYS = [f"{KEY_ROOT}/**", f"{KEY_ROOT}/*/@lockstep/**"]
+# Vehicle certificates may use any key: OASIS streams, the ROS 2 bridge's rmw_zenoh keys
+# (``<domain>/...``) and, because ``**`` never matches a verbatim ``@`` chunk, the admin keys
+# (streams.ADMIN_KEYS) and rmw_zenoh's liveliness tokens are named too. Topside certificates may
+# subscribe to the same keys and publish nothing.
+_VEHICLE_KEYS = ["**", f"{KEY_ROOT}/*/@lockstep/**", "@ros2_lv/**"]
+_TOPSIDE_KEYS = ["**", "@ros2_lv/**"]
 
 
 def _check_tls_endpoints(cfg: ZenohConfig) -> None:
@@ -76,9 +80,9 @@ def access_control(cfg: ZenohConfig) -> dict:
              "permission": "allow", "key_exprs": _VEHICLE_KEYS},
             {"id": "topside_subscribe", "messages": ["declare_subscriber", "declare_liveliness_subscriber",
                                                      "liveliness_query"],
-             "flows": ["ingress"], "permission": "allow", "key_exprs": [f"{KEY_ROOT}/**"]},
+             "flows": ["ingress"], "permission": "allow", "key_exprs": _TOPSIDE_KEYS},
             {"id": "topside_receive", "messages": ["put", "delete", "liveliness_token", "reply"],
-             "flows": ["egress"], "permission": "allow", "key_exprs": [f"{KEY_ROOT}/**"]},
+             "flows": ["egress"], "permission": "allow", "key_exprs": _TOPSIDE_KEYS},
         ],
         "subjects": [{"id": "vehicle", "cert_common_names": list(cfg.vehicle_names)},
                      {"id": "topside", "cert_common_names": list(cfg.topside_names)}],

@@ -157,7 +157,28 @@ def test_topside_receives_but_cannot_publish(vehicle_cfg, pki):
         with lock:
             assert -666.0 not in at_output, "a topside publish reached the vehicle"
         assert "mapper" in health_seen and "forged" not in health_seen
+        # keys outside oasis/** (the ROS 2 bridge's rmw_zenoh keys) follow the same rule
+        ros_at_output: list[bytes] = []
+        output.session.declare_subscriber("0/chatter/**", lambda smp: ros_at_output.append(bytes(smp.payload.to_bytes())))
+        assert wait_for(lambda: (mapper.session.put("0/chatter/x", b"vehicle"), topside.session.put("0/chatter/x", b"forged"),
+                                 ros_at_output.count(b"vehicle") >= 5)[-1])
+        assert b"forged" not in ros_at_output
     finally:
         for b in reversed(buses):
             b.close()
 
+
+
+def test_security_init_cli_writes_the_set_and_prints_the_topside_lines(tmp_path, capsys):
+    from onboard.cli.main import main
+
+    assert main(["security", "init", "--dir", str(tmp_path / "pki"), "--address", "10.1.2.3"]) == 0
+    out = capsys.readouterr().out
+    assert "tls = true" in out and "topside.key" in out and 'connect = ["tls/192.168.2.2:7448"]' in out
+    from cryptography import x509
+
+    cert = x509.load_pem_x509_certificate((tmp_path / "pki" / "vehicle.pem").read_bytes())
+    ips = {str(ip) for ip in cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+           .get_values_for_type(x509.IPAddress)}
+    assert {"10.1.2.3", "127.0.0.1", "192.168.2.2"} <= ips
+    assert main(["security", "init", "--dir", str(tmp_path / "pki")]) == 1  # never replaced silently
