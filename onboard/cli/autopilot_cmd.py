@@ -16,6 +16,8 @@ endpoint, use another router endpoint, e.g. ``--endpoint tcp:127.0.0.1:5777``.
 from __future__ import annotations
 
 import argparse
+import os
+import pwd
 import sys
 import time
 from pathlib import Path
@@ -48,6 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="send the key to ArduSub (SETUP_SIGNING) and wait for a HEARTBEAT signed with it")
     sign.add_argument("--key-file", help="the key file (default autopilot.signing_key_file)")
     sign.add_argument("--force", action="store_true", help="with --generate: replace an existing key file")
+    sign.add_argument("--owner", default="oasis", help="with --generate as root: give the key file to this user, the "
+                      "service's (default oasis, if it exists)")
     sign.add_argument("--endpoint", help="pymavlink connection string (default autopilot.endpoint)")
     sign.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the autopilot")
 
@@ -127,6 +131,18 @@ def run(args: argparse.Namespace) -> int:
         conn.close()
 
 
+def _give_to(path: Path, user: str) -> str:
+    """chown ``path`` to ``user`` when running as root and the user exists (the service reads the key); its name or ""."""
+    if os.geteuid() != 0 or not user:
+        return ""
+    try:
+        pw = pwd.getpwnam(user)
+    except KeyError:
+        return ""
+    os.chown(path, pw.pw_uid, pw.pw_gid)
+    return user
+
+
 def _signing(cfg, args: argparse.Namespace) -> int:
     """``oasis autopilot signing``: the key file, and SETUP_SIGNING with a check that ArduSub signs with it."""
     from drivers.ardusub import signing
@@ -142,7 +158,9 @@ def _signing(cfg, args: argparse.Namespace) -> int:
         except FileExistsError as exc:
             print(f"oasis autopilot signing: {exc}", file=sys.stderr)
             return EXIT_CONFIG
-        print(f"wrote {key_file} (32 bytes, mode 0600). Next: oasis autopilot signing --provision, then set "
+        owner = _give_to(Path(key_file), args.owner)
+        print(f"wrote {key_file} (32 bytes, mode 0600{', owner ' + owner if owner else ''}). "
+              "Next: oasis autopilot signing --provision, then set "
               f"autopilot.signing_key_file = \"{key_file}\"")
         return EXIT_OK
     try:
