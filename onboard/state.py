@@ -320,6 +320,7 @@ class CheckpointStore:
             self._writer = threading.Thread(target=self._write, args=(tree,), name=f"oasis-ckpt-{self.name}", daemon=True)
             self._writer.start()
             return True
+        self.flush()          # a background write still running must not land after (and over) this one
         return self._write(tree)
 
     def flush(self, timeout_s: float = 10.0) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import socket
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -93,7 +92,7 @@ def test_reboot_resends_the_origin_keeps_reset_counter_and_waits_for_the_new_clo
         failed_before = link.counters.send_failures
 
         emu.reboot(down_s=2.5)                                         # power cycle: link down, clock back to 0
-        rebooted_at = time.monotonic()
+        rebooted_sim_s = emu.clock.now_s()
         assert wait_until(lambda: link.counters.autopilot_reboots >= 1, 20.0)
         n_after = emu.count("ODOMETRY")
         assert wait_until(lambda: emu.count("ODOMETRY") >= n_after + 5, 20.0)
@@ -107,9 +106,10 @@ def test_reboot_resends_the_origin_keeps_reset_counter_and_waits_for_the_new_clo
         assert not emu.received("VISION_POSITION_ESTIMATE")           # the message choice never fell back
         assert {r.fields["reset_counter"] for r in vision} == {r0}
         # every ODOMETRY that arrived after the reboot is stamped on the new boot's clock (it restarted at 0.5 s;
-        # the old one was past 30 s)
-        after = [r for r in emu.received("ODOMETRY") if r.sim_time_s >= emu.clock.now_s() - (time.monotonic() - rebooted_at)]
-        assert after and all(r.fields["time_usec"] < 25_000_000 for r in after), [r.fields["time_usec"] for r in after[:5]]
+        # the old one ran 29.5 s ahead of it): within 2 s of the new clock at its arrival
+        after = [r for r in emu.received("ODOMETRY") if r.sim_time_s >= rebooted_sim_s]
+        off_ms = [r.fields["time_usec"] / 1000 - emu.boot_ms(r.sim_time_s) for r in after]
+        assert after and all(abs(o) < 2000 for o in off_ms), off_ms[:5]
         assert out.state == "sending" and out.last_reason == ""
         # the all-zero third IMU is counted as absent, not as a failure
         assert tp.absent["SCALED_IMU3"] > 0 and tp.rejected["SCALED_IMU3"] == 0
