@@ -121,13 +121,15 @@ def chain(items: Iterable[Item], faults: Iterable[Fault]) -> Iterator[Item]:
 
 
 class ForcedAssociation:
-    """Wraps a mapper's associator: the first frame at or after ``at_ns`` with a graph landmark other than the
-    measured object's gets its first measurement matched to that landmark, whatever the gates say (a wrong
-    association forced into the graph). ``forced`` is the (stamp, landmark id) it forced, or None."""
+    """Wraps a mapper's associator: from the first frame at or after ``at_ns`` with a graph landmark other than the
+    measured object's, ``frames`` frames get their first measurement matched to that landmark, whatever the gates
+    say (a wrong association forced into the graph; ``frames`` > 1: a look-alike confused persistently).
+    ``forced`` is the (stamp, landmark id) of the first, or None; ``count`` how many were forced."""
 
-    def __init__(self, mapper: Any, at_ns: int) -> None:
-        self.mapper, self.at_ns = mapper, at_ns
+    def __init__(self, mapper: Any, at_ns: int, frames: int = 1) -> None:
+        self.mapper, self.at_ns, self.frames = mapper, at_ns, frames
         self.forced: tuple[int, int] | None = None
+        self.count = 0
         self._inner = mapper.associator.associate
         self._stamp = 0
         inner_process = mapper._process_frame
@@ -141,21 +143,23 @@ class ForcedAssociation:
 
     def _associate(self, meas, pose, cands, joint):
         result = self._inner(meas, pose, cands, joint)
-        if self.forced is not None or self._stamp < self.at_ns or not meas:
+        if self.count >= self.frames or self._stamp < self.at_ns or not meas:
             return result
         table = self.mapper.table.landmarks
         wrong = [c.id for c in cands if c.in_graph and table[c.id].truth_id != meas[0].truth_id]
+        if self.forced is not None:
+            wrong = [i for i in wrong if i == self.forced[1]]
         if not wrong:
             return result
-
-
         target = wrong[0]
         result.matches = [m for m in result.matches if m.measurement != 0 and m.landmark != target]
         result.new = [i for i in result.new if i != 0]
         result.ambiguous = [i for i in result.ambiguous if i != 0]
         result.uncertain = [i for i in result.uncertain if i != 0]
         result.matches.append(Match(0, target, 0.0, 0.0))
-        self.forced = (self._stamp, target)
+        if self.forced is None:
+            self.forced = (self._stamp, target)
+        self.count += 1
         return result
 
 

@@ -21,8 +21,8 @@ translation ``t`` (world NED, m) and a rotation ``yaw`` about world down (rad): 
   capped at ``max_translation_rate_mps * dt`` (the heading likewise, ``*_yaw_*``). Spread over the vehicle's own
   motion, a correction adds at most ``translation_per_metre`` to the drift per metre travelled. While the map is not trusted the applied
   correction is held (not dropped back to the odometry): a gate switch is continuous. A gap larger than
-  ``reset_gap_m`` / ``reset_gap_deg`` is closed at once as a *declared reset*, at most one per
-  ``reset_min_interval_s``; ``reset_count`` counts them and the MAVLink output bumps its ``reset_counter`` on each
+  ``reset_gap_m`` / ``reset_gap_deg`` for ``reset_confirm_s`` on end (a map that jumped for a few keyframes is not
+  followed by a step) is closed at once as a *declared reset*, at most one per ``reset_min_interval_s``; ``reset_count`` counts them and the MAVLink output bumps its ``reset_counter`` on each
   (and on nothing else).
 
 Covariance of what is sent (ROS order x, y, z, rx, ry, rz, world axes): the sent position differs from the map's
@@ -202,6 +202,7 @@ class AppliedCorrection:
         self.reset_count = 0
         self.reset_stamp_ns = 0
         self._last_reset_ns: int | None = None
+        self._big_gap_since_ns: int | None = None     # since when the gap has been beyond the reset thresholds
         self._last_step_ns: int | None = None
         self.gap_m = 0.0
         self.gap_yaw = 0.0
@@ -252,6 +253,8 @@ class AppliedCorrection:
             log.warning("no map estimate for %.0f s: holding the applied correction", self.cfg.estimate_max_age_s)
         reset = False
         target = self.trusted_estimate.correction if self.gate.trusted and self.trusted_estimate is not None else None
+        if target is None:
+            self._big_gap_since_ns = None
         p_app = self.applied.position(p_odom)
         if target is not None:
             self.ever_corrected = True
@@ -259,8 +262,13 @@ class AppliedCorrection:
             gap = p_tgt - p_app
             gap_yaw = wrap(target.yaw - self.applied.yaw)
             big = np.linalg.norm(gap) > self.cfg.reset_gap_m or abs(gap_yaw) > math.radians(self.cfg.reset_gap_deg)
+            if not big:
+                self._big_gap_since_ns = None
+            elif self._big_gap_since_ns is None:
+                self._big_gap_since_ns = stamp_ns
+            confirmed = big and stamp_ns - self._big_gap_since_ns >= int(self.cfg.reset_confirm_s * 1e9)
             allowed = self._last_reset_ns is None or stamp_ns - self._last_reset_ns >= int(self.cfg.reset_min_interval_s * 1e9)
-            if big and allowed:
+            if confirmed and allowed:
                 self.applied = target
                 self.reset_count += 1
                 self.reset_stamp_ns = stamp_ns

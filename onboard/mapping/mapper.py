@@ -66,6 +66,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
+from scipy.stats import chi2
 
 from onboard.bus import types as msgs
 from onboard.config import OasisConfig
@@ -160,9 +161,6 @@ class Mapper:
         self._attitude_noise = gtsam.noiseModel.Isotropic.Sigma(2, math.radians(self.mcfg.roll_pitch_prior_sigma_deg))
         self._nref = gtsam.Unit3(_DOWN)
         self.isam: gtsam.ISAM2 | None = None
-        ap = self.mcfg.absolute_prior
-        self._absolute = ap == "on" or (ap == "auto" and config.ekf.mode == "absolute")
-        self._last_absolute_ns = -(2 ** 62)
         if self.uses_graph:
             p = gtsam.ISAM2Params()
             p.setRelinearizeThreshold(self.mcfg.relinearize_threshold)
@@ -197,6 +195,11 @@ class Mapper:
         self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
         self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
         self._correction_dirty = False   # a keyframe update since the last nav/map_correction
+        conf = self.mcfg.landmark_factor_reject_confidence
+        self._reject_d2 = float(chi2.ppf(conf, 3)) if conf < 1.0 else math.inf
+        self._lm_watch: list[tuple[int, np.ndarray, int, int]] = []   # staged (index in _lm_graph, S^-1, keyframe, landmark)
+        self._lm_factor_count: Counter = Counter()                    # landmark factors in the graph, per landmark
+        self._remove_indices: list[int] = []                          # rejected factors, removed with the next update
 
     # --- persistence (onboard/mapping/checkpoint.py) --------------------------------------------
 
@@ -392,15 +395,6 @@ class Mapper:
             self._staged = True
         else:
             guess = s.pose
-            if k > 0 and self._absolute and s.cov_known and (
-                    s.stamp_ns - self._last_absolute_ns >= int(self.mcfg.keyframe_interval_s * 1e9)):
-                # absolute odometry (ekf.mode = absolute: fixes and compass, the paper's Run 5): the EKF pose is a
-                # measurement of where the keyframe is, not only of how far it moved; at most one per
-                # keyframe_interval_s, about one position fix each, so consecutive priors are nearly independent
-                self._graph.add(gtsam.PriorFactorPose3(X(k), s.pose, gtsam.noiseModel.Gaussian.Covariance(
-                    with_floor(s.cov, _FIRST_POSE_FLOOR))))
-                self._last_absolute_ns = s.stamp_ns
-                self.counters["absolute_priors"] += 1
         self.keyframes.append(kf)
         self._kf_stamps.append(kf.stamp_ns)
         return kf, FramePose(guess.rotation().matrix(), np.asarray(guess.translation()), cov)
@@ -425,14 +419,17 @@ class Mapper:
             graph.push_back(self._lm_graph)
             values.insert(self._lm_values)
             n_before = self.isam.getFactorsUnsafe().size()
+            remove, self._remove_indices = self._remove_indices, []
             try:
-                self.isam.update(graph, values)
+                result = self.isam.update(graph, values, remove)
                 for _ in range(self._extra_iterations):
                     self.isam.update()
+                self._screen_landmark_factors(graph, result, self._graph.size())
             except RuntimeError as exc:   # an ill-posed landmark batch must not take the mapper down
                 self._recover(n_before, exc)
             self._graph, self._values = gtsam.NonlinearFactorGraph(), gtsam.Values()
             self._lm_graph, self._lm_values, self._lm_promoted = gtsam.NonlinearFactorGraph(), gtsam.Values(), []
+            self._lm_watch = []
             self._staged = False
             self._extra_iterations = 0
         est = self.isam.calculateEstimatePose3(X(k))
@@ -443,6 +440,26 @@ class Mapper:
             lm.position = np.asarray(self.isam.calculateEstimatePoint3(L(lm.id)))
         self._map_dirty = True
         self._correction_dirty = True
+
+    def _screen_landmark_factors(self, graph: gtsam.NonlinearFactorGraph, result: gtsam.ISAM2Result, offset: int) -> None:
+        """Landmark factors of this update that the updated estimate still does not explain (residual beyond the
+        ``mapper.landmark_factor_reject_confidence`` chi-square(3) quantile of their own measurement covariance) are
+        removed with the next update: a wrong association or a wrong sonar range that got past the gates must not bend
+        the graph (the robust kernel only bounds each factor's pull; a look-alike confused frame after frame adds
+        up). A landmark keeps at least two factors. Counted in ``landmark_factors_rejected``."""
+        indices = result.getNewFactorsIndices()
+        for i, S_inv, k, j in self._lm_watch:
+            self._lm_factor_count[j] += 1
+            if math.isinf(self._reject_d2) or self._lm_factor_count[j] <= 2 or offset + i >= len(indices):
+                continue
+            v = gtsam.Values()
+            v.insert(X(k), self.isam.calculateEstimatePose3(X(k)))
+            v.insert(L(j), self.isam.calculateEstimatePoint3(L(j)))
+            e = np.asarray(graph.at(offset + i).unwhitenedError(v), dtype=float)
+            if float(e @ S_inv @ e) > self._reject_d2:
+                self._remove_indices.append(int(indices[offset + i]))
+                self._lm_factor_count[j] -= 1
+                self.counters["landmark_factors_rejected"] += 1
 
     def _recover(self, n_before: int, exc: Exception) -> None:
         """Rebuild iSAM2 without the landmark part of a failed update (a failed update leaves its factors and values
@@ -580,6 +597,7 @@ class Mapper:
 
     def _add_observation_factor(self, kf_index: int, lm_id: int, m: Measurement) -> None:
         r = float(np.linalg.norm(m.point))
+        self._lm_watch.append((self._lm_graph.size(), np.linalg.inv(bearing_range_noise(m.point, m.cov)), kf_index, lm_id))
         self._lm_graph.add(gtsam.BearingRangeFactor3D(X(kf_index), L(lm_id), gtsam.Unit3(m.point), r, self._landmark_noise(m)))
         self._staged = True
         self.counters["landmark_factors"] += 1

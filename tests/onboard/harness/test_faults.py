@@ -10,7 +10,7 @@ one fault injected between the dive and the pipeline. In each, what is sent (nav
 - never further from the truth than the odometry by more than :data:`MARGIN_M` at any time.
 
 The dive: 1.6 laps of a 16 m x 10 m circuit at 0.5 m/s with 8 objects (150 s), camera 1 Hz, odometry 10 Hz, the
-mapper on its default semantic association. About 10-15 s per case on a loaded 2-core machine.
+mapper on its default semantic association. About 10-15 s per case on a loaded 2-core machine (seven back-end runs).
 """
 
 from __future__ import annotations
@@ -43,6 +43,11 @@ def dive():
                               n_objects=8))
 
 
+@pytest.fixture(scope="module")
+def clean_run(dive):
+    return F.run_back_end(dive.messages(), _config())
+
+
 def _t(dive, fraction: float) -> int:
     return dive.odometry[0][0] + int(fraction * dive.stats["duration_s"] * NS)
 
@@ -62,8 +67,8 @@ def _check(dive, run: F.ClosedLoopRun, label: str) -> F.SentStreamReport:
     return rep
 
 
-def test_a_clean_dive_sends_a_continuous_consistent_corrected_position(dive):
-    run = F.run_back_end(dive.messages(), _config())
+def test_a_clean_dive_sends_a_continuous_consistent_corrected_position(dive, clean_run):
+    run = clean_run
     rep = _check(dive, run, "clean")
     assert rep.rmse_m < 0.9 * rep.rmse_odometry_m, rep.text()            # and the map does help
     assert run.correction.filter.gate.enter_count == 1 and run.correction.filter.gate.leave_count == 0
@@ -83,6 +88,18 @@ def test_a_wrong_association_forced_into_the_graph(dive):
     run = F.run_back_end(dive.messages(), _config(), mapper_hook=hook)
     assert forced[0].forced is not None                                  # the fault did happen
     _check(dive, run, "wrong association")
+
+
+def test_a_look_alike_confused_for_twenty_frames(dive):
+    """The divergence class of the live demo: one object's measurements matched to another landmark frame after frame.
+    The mapper drops the factors its estimate cannot explain (mapper.landmark_factor_reject_confidence) and the
+    correction neither follows the map's excursion (the gate leaves) nor steps to it (reset_confirm_s)."""
+    forced = []
+    run = F.run_back_end(dive.messages(), _config(),
+                         mapper_hook=lambda m: forced.append(F.ForcedAssociation(m, _t(dive, 0.5), frames=20)))
+    assert forced[0].count == 20 and run.mapper.counters["landmark_factors_rejected"] > 0
+    rep = _check(dive, run, "look-alike x20")
+    assert rep.declared_resets == 0
 
 
 def test_an_object_that_moves_one_metre_mid_dive(dive):
@@ -107,9 +124,9 @@ def test_a_sonar_dropout_of_30_s_then_the_camera_dark_for_60_s(dive):
     _check(dive, run, "sonar 30 s + camera 60 s dark")
 
 
-def test_the_checks_catch_a_step_and_an_overconfident_covariance(dive):
+def test_the_checks_catch_a_step_and_an_overconfident_covariance(dive, clean_run):
     """The checks themselves can fail: a 0.5 m step in the sent stream and a covariance 100x too small."""
-    run = F.run_back_end(dive.messages(), _config())
+    run = clean_run
     odo = {s: m for s, m in run.outputs["nav/odometry"]}
     sent = run.outputs["nav/corrected"]
     k = len(sent) // 2

@@ -33,7 +33,7 @@ def _cfg(**kw) -> CorrectionConfig:
     """A stationary vehicle in most tests: the hold rates are the rates (the per-metre share is tested on its own)."""
     base = {"max_translation_rate_mps": 0.1, "max_yaw_rate_deg_s": 1.0, "reset_gap_m": 3.0, "reset_gap_deg": 20.0,
             "reset_min_interval_s": 100.0, "gate_floor_m": 0.5, "gate_min_dwell_s": 30.0, "translation_per_metre": 0.0,
-            "yaw_per_metre_deg": 0.0}
+            "yaw_per_metre_deg": 0.0, "reset_confirm_s": 0.0}
     base.update(kw)
     base.setdefault("hold_translation_rate_mps", base["max_translation_rate_mps"])
     base.setdefault("hold_yaw_rate_deg_s", base["max_yaw_rate_deg_s"])
@@ -123,6 +123,22 @@ def test_a_large_gap_is_a_declared_reset_at_most_once_per_interval():
     f.step(t_late - STEP, p, np.eye(3), _odom_cov())
     s3 = f.step(t_late, p, np.eye(3), _odom_cov())
     assert s3.reset and f.reset_count == 2 and np.allclose(s3.position, 0.0)
+
+
+def test_a_reset_needs_the_gap_to_last():
+    """reset_confirm_s: a map that jumps 5 m for 10 s and comes back is closed toward at the bounded rate, never
+    stepped to; one that stays 5 m away for 20 s is a reset."""
+    f = AppliedCorrection(_cfg(reset_confirm_s=20.0, gate_floor_m=5.0, max_translation_rate_mps=0.01))
+    p = np.zeros(3)
+    f.on_estimate(_estimate(0, t=(5.0, 0.0, 0.0)))
+    for i in range(100):                                    # 10 s away
+        assert not f.step(i * STEP, p, np.eye(3), _odom_cov()).reset
+    f.on_estimate(_estimate(100 * STEP, t=(0.0, 0.0, 0.0)))  # back
+    for i in range(100, 400):
+        assert not f.step(i * STEP, p, np.eye(3), _odom_cov()).reset
+    f.on_estimate(_estimate(400 * STEP, t=(5.0, 0.0, 0.0)))  # away for good
+    resets = [i for i in range(400, 700) if f.step(i * STEP, p, np.eye(3), _odom_cov()).reset]
+    assert resets == [600] and f.reset_count == 1
 
 
 def test_the_gate_has_hysteresis_and_a_dwell_before_trusting_again():
