@@ -386,12 +386,15 @@ class AssociationConfig:
                             "landmark keeps it): 0.6 passes all same-object pairs and ~85 % of the others (the cause of wrong "
                             "associations), 0.8 passes 98 % of same-object and 27 % of other-object pairs",
                             min=-1.0, max=1.0)
-    uncertain_cosine_min: float = opt(0.6, "a measurement that fails the cosine test (cosine_min) but passes the "
+    uncertain_cosine_min: float = opt(0.8, "a measurement that fails the cosine test (cosine_min) but passes the "
                                       "Mahalanobis gate of a landmark it is at least this similar to is discarded as "
-                                      "uncertain, not made a new landmark: appearance changes with view and light, and "
-                                      "such re-observations split one object into several landmarks (the duplicates of "
-                                      "+Semantics); below it, it is another object next to the landmark. 0.6 = where all "
-                                      "same-object pairs pass (the measurement quoted at cosine_min)", min=-1.0, max=1.0)
+                                      "uncertain, not made a new landmark (appearance changes with view and light, and "
+                                      "such re-observations can split one object into several landmarks); below it, it "
+                                      "is another object next to the landmark. Off at cosine_min or above (the default): "
+                                      "measured on the quick subset of Run 3 with the M1200d (backend-only, same front "
+                                      "end), 0.6 lowered +Semantics recall from 0.50 to 0.25 and precision from 0.75 to "
+                                      "0.60 (measurements of neighbouring objects discarded) and removed no duplicate",
+                                      min=-1.0, max=1.0)
     chi2_dof: int = opt(3, "degrees of freedom of the Mahalanobis gate (3 = the 3-D innovation; the paper states 6)", choices=(3, 6))
     chi2_confidence: float = opt(0.95, "gate confidence (chi-square quantile)", min=0.5, max=0.99999)
     geometric_radius_m: float = opt(1.0, "nearest-neighbour radius of the geometric baseline", "m", min=0.01)
@@ -428,6 +431,14 @@ class MapperConfig:
                                        "centroid are not one fixed point of an extended object (0 = trust the fusion covariance)",
                                        "m", min=0.0, max=5.0)
     depth_prior_sigma_m: float = opt(0.05, "unary depth factor 1-sigma at each keyframe", "m", min=1e-4)
+    absolute_prior: str = opt("auto", "with absolute odometry (position fixes and a compass: ekf.mode = absolute, the "
+                              "paper's Run 5) the EKF pose also enters as a prior on the keyframe, with its own "
+                              "covariance, at most once per keyframe_interval_s; without it the graph keeps only the "
+                              "relative motion of a fix-driven trajectory and forgets where the fixes put it: on the "
+                              "simulated Run 5 the first keyframe's prior is the EKF's pre-fix position (1-sigma 1000 m), "
+                              "every iSAM2 update was indeterminate and dropped its landmarks (1 landmark in 120 s; with "
+                              "the priors 3-5 and no failed update). auto = on in absolute mode",
+                              choices=("auto", "on", "off"))
     roll_pitch_prior_sigma_deg: float = opt(2.0, "unary roll/pitch factor 1-sigma at each keyframe", "deg", min=0.01)
     corrected_rate_hz: float = opt(10.0, "corrected pose publish rate", "Hz", min=1.0, max=100)
     keyframe_min_interval_s: float = opt(0.2, "an object frame starts its own keyframe only this long after the last one; "

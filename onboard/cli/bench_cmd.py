@@ -25,6 +25,7 @@ BENCHMARKS: dict[str, str] = {
     "mavlink": "onboard.harness.bench.ardusub",
     "record": "onboard.harness.bench.record",
     "fuzz": "onboard.harness.bench.fuzz",
+    "backpressure": "onboard.harness.bench.backpressure",
     "demo": "onboard.harness.bench.demo",
     "checkpoint": "onboard.harness.bench.checkpoint",
 }

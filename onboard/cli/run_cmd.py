@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
 
     stop = _install_stop_handlers()
-    if getattr(args, "new_dive", False):
+    if getattr(args, "new_dive", False) or args.replay:   # a replay is not the continuation of a dive
         os.environ["OASIS_NEW_DIVE"] = "1"   # read by onboard.state.establish_run (supervisor or this process)
     if args.only or args.in_process:
         from onboard.state import establish_run

@@ -161,6 +161,9 @@ class Mapper:
         self._attitude_noise = gtsam.noiseModel.Isotropic.Sigma(2, math.radians(self.mcfg.roll_pitch_prior_sigma_deg))
         self._nref = gtsam.Unit3(_DOWN)
         self.isam: gtsam.ISAM2 | None = None
+        ap = self.mcfg.absolute_prior
+        self._absolute = ap == "on" or (ap == "auto" and config.ekf.mode == "absolute")
+        self._last_absolute_ns = -(2 ** 62)
         if self.uses_graph:
             p = gtsam.ISAM2Params()
             p.setRelinearizeThreshold(self.mcfg.relinearize_threshold)
@@ -395,6 +398,15 @@ class Mapper:
             self._staged = True
         else:
             guess = s.pose
+            if k > 0 and self._absolute and s.cov_known and (
+                    s.stamp_ns - self._last_absolute_ns >= int(self.mcfg.keyframe_interval_s * 1e9)):
+                # absolute odometry (ekf.mode = absolute: fixes and compass, the paper's Run 5): the EKF pose is a
+                # measurement of where the keyframe is, not only of how far it moved; at most one per
+                # keyframe_interval_s, about one position fix each, so consecutive priors are nearly independent
+                self._graph.add(gtsam.PriorFactorPose3(X(k), s.pose, gtsam.noiseModel.Gaussian.Covariance(
+                    with_floor(s.cov, _FIRST_POSE_FLOOR))))
+                self._last_absolute_ns = s.stamp_ns
+                self.counters["absolute_priors"] += 1
         self.keyframes.append(kf)
         self._kf_stamps.append(kf.stamp_ns)
         return kf, FramePose(guess.rotation().matrix(), np.asarray(guess.translation()), cov)

@@ -112,6 +112,7 @@ def demo_config(scenario: Any, ports: DemoPorts, opts: DemoOptions) -> OasisConf
         'dvl.address="127.0.0.1"', f"dvl.port={ports.dvl_tcp}",
         f'camera.source="http://127.0.0.1:{ports.camera_http}/stream.mjpg"',
         f'autopilot.endpoint="udpin:127.0.0.1:{ports.mavlink_udp}"',
+        f'run.state_dir="{(opts.out / "state").resolve()}"',   # the dive's checkpoints beside its results
     ]
     overrides += demo_rate_overrides(scenario, opts)
     user = list(opts.config_overrides)
@@ -314,7 +315,10 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
         log(f"[demo] FAILED: rendering the dive: {exc.__class__.__name__}: {exc}")
         return 2
     log(f"[demo] starting the onboard stack: {' '.join(cmd[2:])} (log: {stack_log_path})")
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # every demo run is a dive of its own: never continue the previous run's state (onboard/state.py)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", OASIS_NEW_DIVE="1")
+    for key in ("OASIS_DIVE_ID", "OASIS_EPOCH_OFFSET_NS"):
+        env.pop(key, None)
     env.pop("NOTIFY_SOCKET", None)
     old_term = signal.signal(signal.SIGTERM, _raise_on_sigterm) if threading.current_thread() is threading.main_thread() else None
     stack_log = open(stack_log_path, "w", encoding="utf-8")

@@ -385,3 +385,15 @@ def test_a_failing_update_is_recovered_without_its_landmark_batch():
     assert all(m.isam.valueExists(X(k.index)) for k in m.keyframes)
     est = m.isam.calculateEstimatePose3(X(len(m.keyframes) - 1))
     assert est.equals(pose, 1e-2)
+
+
+def test_absolute_odometry_enters_as_keyframe_priors_only_in_absolute_mode():
+    """Run 5's case: with ekf.mode = absolute the EKF pose is a prior on the keyframes (about one per second)."""
+    for mode, expect in (("absolute", True), ("dvl", False)):
+        cfg = _config("geometric")
+        cfg = dataclasses.replace(cfg, ekf=dataclasses.replace(cfg.ekf, mode=mode))
+        m = Mapper(cfg)
+        odo = _moving_odometry(80, 0.25)         # 4 s at 20 Hz
+        _run(m, odo)
+        assert (m.counters["absolute_priors"] >= 2) is expect
+        assert m.counters["absolute_priors"] <= 4

@@ -10,6 +10,7 @@ matter; with the default 6 mm/s DVL the EKF alone is at ~5 cm APE and the landma
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,9 +42,9 @@ class TruthMasksAsObjects:
 
 @pytest.mark.slow
 def test_simulated_two_lap_dive_through_ekf_fusion_and_mapper(tmp_path):
-    sc = scenario_mod.load_scenario("run1", ["camera.rate_hz=2", "sonar.rate_hz=5", "trajectory.speed_mps=0.5",
+    sc = scenario_mod.load_scenario(str(Path(__file__).with_name("pool_dive.toml")), ["camera.rate_hz=2", "sonar.rate_hz=5", "trajectory.speed_mps=0.5",
                                              "dvl.sigma_mps=0.04", "dvl.dropout_rate_per_min=3"])
-    path = tmp_path / "run1.mcap"
+    path = tmp_path / "pool_dive.mcap"
     offline.write_recording(sc, path)
     cfg = sc.oasis_config()
     cfg.association = dataclasses.replace(cfg.association, method="oracle")
