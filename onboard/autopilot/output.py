@@ -473,6 +473,13 @@ class AutopilotOutput:
             if self._store.enabled:
                 log.info("autopilot_output: %s", resume.reason)
             return resume.reason
+        self.reset_counter = int(state.get("reset_counter", 0)) % 256
+        declared = int(state.get("declared_resets", -1))
+        self._declared_resets = None if declared < 0 else declared
+        due = int(state.get("reset_due_ns", -1))
+        self._reset_due_ns = None if due < 0 else due
+        log.info("autopilot_output: %s: reset_counter %d", resume.reason, self.reset_counter)
+        return resume.reason
 
     # --- velocity delta -------------------------------------------------------------------------
 
