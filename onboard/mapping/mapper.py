@@ -160,10 +160,10 @@ class Mapper:
         self._depth_noise = gtsam.noiseModel.Diagonal.Precisions(np.array([0.0, 0.0, self.mcfg.depth_prior_sigma_m ** -2]))
         self._attitude_noise = gtsam.noiseModel.Isotropic.Sigma(2, math.radians(self.mcfg.roll_pitch_prior_sigma_deg))
         self._nref = gtsam.Unit3(_DOWN)
-        self.isam: gtsam.ISAM2 | None = None
         ap = self.mcfg.absolute_prior
         self._absolute = ap == "on" or (ap == "auto" and config.ekf.mode == "absolute")
         self._last_absolute_ns = -(2 ** 62)
+        self.isam: gtsam.ISAM2 | None = None
         if self.uses_graph:
             p = gtsam.ISAM2Params()
             p.setRelinearizeThreshold(self.mcfg.relinearize_threshold)
@@ -195,7 +195,6 @@ class Mapper:
         self._store = CheckpointStore.for_component(config, self.name)   # onboard/mapping/checkpoint.py
         self._first_pose_floor = _FIRST_POSE_FLOOR
         self.resume_note = self._resume()
-        self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
         self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
         self._correction_dirty = False   # a keyframe update since the last nav/map_correction
         conf = self.mcfg.landmark_factor_reject_confidence
@@ -393,11 +392,6 @@ class Mapper:
             self._values.insert(X(k), guess)
             t = s.pose.translation()
             self._graph.add(gtsam.PoseTranslationPrior3D(X(k), gtsam.Point3(t[0], t[1], t[2]), self._depth_noise))
-            b_down = gtsam.Unit3(s.pose.rotation().matrix().T @ _DOWN)
-            self._graph.add(gtsam.AttitudeFactorPose3(X(k), self._nref, self._attitude_noise, b_down))
-            self._staged = True
-        else:
-            guess = s.pose
             if k > 0 and self._absolute and s.cov_known and (
                     s.stamp_ns - self._last_absolute_ns >= int(self.mcfg.keyframe_interval_s * 1e9)):
                 # absolute odometry (ekf.mode = absolute: fixes and compass, the paper's Run 5): the EKF pose is a
@@ -407,6 +401,11 @@ class Mapper:
                     with_floor(s.cov, _FIRST_POSE_FLOOR))))
                 self._last_absolute_ns = s.stamp_ns
                 self.counters["absolute_priors"] += 1
+            b_down = gtsam.Unit3(s.pose.rotation().matrix().T @ _DOWN)
+            self._graph.add(gtsam.AttitudeFactorPose3(X(k), self._nref, self._attitude_noise, b_down))
+            self._staged = True
+        else:
+            guess = s.pose
         self.keyframes.append(kf)
         self._kf_stamps.append(kf.stamp_ns)
         return kf, FramePose(guess.rotation().matrix(), np.asarray(guess.translation()), cov)
