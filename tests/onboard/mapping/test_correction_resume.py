@@ -31,6 +31,7 @@ def test_the_sent_position_does_not_fall_back_onto_the_odometry_after_a_restart(
     monkeypatch.setenv("OASIS_DIVE_ID", "dive-c")
     cfg = OasisConfig()
     cfg.run.state_dir = str(tmp_path)
+    cfg.correction.reset_confirm_s = 0.0                  # (the reset's confirmation is tested on its own)
     first = CorrectionComponent(cfg)
     assert "no checkpoint" in first.resume_note
     mc = msgs.MapCorrection(header=msgs.header(NS, "world"), valid=True, landmarks=4, keyframe=9,
