@@ -22,8 +22,11 @@ def test_short_live_dive_reaches_the_autopilot_and_is_scored(tmp_path, capsys):
     out = tmp_path / "demo"
     code = main(["demo", "run3", "--duration", "15", "--in-process", "--out", str(out), "--no-figures",
                  "--cache", str(tmp_path / "cache")])
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.err
     assert code == 0, err[-3000:]
+    # the dive was rendered beforehand and streamed: the summary counts the frames offered and perceived
+    assert "rendering it once" in err and "Camera frames offered" in captured.out
     res = json.loads((out / "results.json").read_text())
     # every live stream arrived and the position reached the emulated ArduSub
     assert res["counts"].get("nav/odometry", 0) > 50 and res["counts"].get("nav/corrected", 0) > 10, res["counts"]
