@@ -64,6 +64,8 @@ def test_a_restarted_ekf_resumes_from_its_checkpoint_and_never_jumps_to_the_orig
     common = sorted(got)
     err = np.array([np.linalg.norm(got[t][:2] - at(t)[:2]) for t in common])
     moved = np.linalg.norm(at(common[0])[:2] - ref[min(ref)][:2])
+    print(f"EKF restart: first output {err[0]:.3f} m, max {err.max():.3f} m, last {err[-1]:.3f} m off the "
+          f"uninterrupted run ({moved:.1f} m from the origin)")
     # the first output after the restart is where the uninterrupted run is (a 6 s coast), never near the origin
     assert moved > 3.0 and err[0] < 0.5, (err[0], moved)
     assert float(np.max(err)) < 1.0 and float(err[-1]) < 1.0, (float(np.max(err)), float(err[-1]))
