@@ -1,7 +1,7 @@
 """``oasis eval --quick`` on the real pipeline: the CI gate (semantics beats odometry, precision floor).
 
 The gates and why the floors sit where they do are in onboard/harness/eval/runner.py (QUICK_*). From scratch
-this simulates and perceives the first 130 s of Run 3 at 1 Hz (about 230 CPU-seconds, ~3 minutes on
+this simulates and perceives the first 130 s of Run 3 at 2 Hz (about 140 CPU-seconds, ~2 minutes on
 2 idle cores); the recording and the front end are cached in <project>/out/cache, so a rerun with
 unchanged simulator, perception and navigation code takes well under a minute (back ends only).
 """
