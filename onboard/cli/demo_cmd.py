@@ -26,6 +26,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", dest="figures", action="store_false", help="numbers only")
     p.add_argument("--record", type=Path, default=None, metavar="FILE.mcap",
                    help="record the whole bus of the dive to an MCAP (replay it with oasis replay --lockstep)")
+    p.add_argument("--live-render", dest="prerendered", action="store_false",
+                   help="render camera frames and sonar pings live in the emulators, on this computer's CPU beside "
+                        "the stack (default: render the dive once, cache it in --cache, and stream it)")
+    p.add_argument("--cache", type=Path, default=Path("out/cache"), metavar="DIR",
+                   help="where the pre-rendered dive is cached (the evaluation's recordings; default out/cache)")
     p.add_argument("--startup-timeout", type=float, default=120.0, metavar="S",
                    help="how long the onboard stack may take to come up")
 
@@ -36,5 +41,6 @@ def run(args: argparse.Namespace) -> int:
     opts = DemoOptions(scenario=args.scenario, scenario_overrides=args.scenario_overrides, duration_s=args.duration,
                        rate=args.rate, out=args.out, in_process=args.in_process, config_file=args.config,
                        config_overrides=args.overrides, startup_timeout_s=args.startup_timeout,
-                       figures=args.figures, verbose=args.verbose, record=args.record)
+                       figures=args.figures, verbose=args.verbose, record=args.record,
+                       prerendered=args.prerendered, cache=args.cache)
     return run_demo(opts)
