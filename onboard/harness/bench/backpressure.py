@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         r = measure(block=block, stall_s=args.stall, frame_bytes=args.frame_kb * 1000)
         rows.append(f"| {label} | {r['received']:.0f} / {r['sent']:.0f} | {r['median_s'] * 1e3:.1f} | "
                     f"{r['p99_s'] * 1e3:.1f} | {r['max_s'] * 1e3:.1f} | {r['max_put_s'] * 1e3:.1f} |")
-    load = "load average %.1f / %.1f / %.1f on %d CPUs" % (*os.getloadavg(), os.cpu_count() or 0)
+    load = "load average {:.1f} / {:.1f} / {:.1f} on {} CPUs".format(*os.getloadavg(), os.cpu_count() or 0)
     text = "\n".join([
         f"`oasis bench backpressure --stall {args.stall:g} --frame-kb {args.frame_kb}` ({load}): a topside subscriber "
         f"stops reading for {args.stall:g} s while {args.frame_kb} kB frames go out at 30 Hz; nav/corrected at 15 Hz "

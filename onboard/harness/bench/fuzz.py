@@ -448,7 +448,7 @@ def run(args: argparse.Namespace) -> int:
         for key, count in r.unhandled.most_common(5):
             print(f"UNHANDLED {r.name}: {count} x {key}\n    input (first 48 bytes, hex): {r.examples[key]}")
     total = sum(sum(r.unhandled.values()) for r in results)
-    load = "load average %.1f / %.1f / %.1f on %d CPUs" % (*os.getloadavg(), os.cpu_count() or 0)
+    load = "load average {:.1f} / {:.1f} / {:.1f} on {} CPUs".format(*os.getloadavg(), os.cpu_count() or 0)
     print(f"\n{sum(r.inputs for r in results)} inputs in {time.perf_counter() - t0:.0f} s; unhandled: {total}; {load}")
     if args.results:
         from onboard.harness.eval.results_doc import write_section
