@@ -62,6 +62,7 @@ import math
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -466,7 +467,8 @@ class Mapper:
             v = gtsam.Values()
             v.insert(X(k), self.isam.calculateEstimatePose3(X(k)))
             v.insert(L(j), self.isam.calculateEstimatePoint3(L(j)))
-            e = np.asarray(graph.at(offset + i).unwhitenedError(v), dtype=float)
+            factor: Any = graph.at(offset + i)  # a BearingRangeFactor; the stubs type at() as NonlinearFactor
+            e = np.asarray(factor.unwhitenedError(v), dtype=float)
             if float(e @ S_inv @ e) > self._reject_d2:
                 self._remove_indices.append(int(indices[offset + i]))
                 self._lm_factor_count[j] -= 1
