@@ -275,14 +275,23 @@ class PerceptionConfig:
                              min=0.0, max=2.0)
     umap_random_state: int = opt(42, "UMAP embedding random_state (fixed for repeatable embeddings)", min=0)
     affinity_tau_quantile: float = opt(0.0, "per-frame adaptive MaskCut threshold: tau = max(affinity_tau, this quantile "
-                                       "of the frame's pairwise patch cosines) (0 = off, fixed affinity_tau)", min=0.0, max=0.999)
-    refine_masks: bool = opt(False, "refine each kept mask at pixel level with a colour graph cut (GrabCut) in a window "
-                             "around it (onboard/perception/refine.py): patch masks are 20 px squares at 448x336")
+                                       "of the frame's pairwise patch cosines) (0 = off, fixed affinity_tau). 0.5 doubles "
+                                       "the recall on robosub_transdec (box IoU 0.3: 0.24 -> 0.42 with refine_masks and "
+                                       "min_colour_contrast 6) but halves the share on a labelled box (71 % -> 52 %) and "
+                                       "on the simulator's Run 3 the share on a true object (100 % -> 55 %): off by default",
+                                       min=0.0, max=0.999)
+    refine_masks: bool = opt(True, "refine each kept mask at pixel level with a colour graph cut (GrabCut) in a window "
+                             "around it (onboard/perception/refine.py): patch masks are 20 px squares at 448x336. "
+                             "Measured (oasis bench perception --dataset, robosub_transdec odd frames): recall at box IoU "
+                             "0.5 0.17 -> 0.20, on a labelled box 71 % -> 71 %, ~10 ms CPU per frame; simulator Run 3 "
+                             "unchanged (100 % of 11 masks on a true object)")
     refine_iterations: int = opt(3, "GrabCut iterations of the mask refinement", min=1, max=10)
     duplicate_cover: float = opt(0.5, "with refine_masks: a refined mask whose pixels lie more than this fraction in "
                                  "earlier objects' masks is a part of one of them and is dropped", min=0.0, max=1.0)
     min_colour_contrast: float = opt(0.0, "masks whose mean CIE a*b* colour differs from the ring one patch wide around "
-                                     "them by less than this are dropped (water, floor: no colour of their own; 0 = off)",
+                                     "them by less than this are dropped (water, floor: no colour of their own; 0 = off). "
+                                     "6 rejects patches of water on real pool frames but also most simulator objects "
+                                     "(Run 3: 7 -> 3 of 21 found): off by default",
                                      "CIE a*b*", min=0.0, max=100.0)
 
 

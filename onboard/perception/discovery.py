@@ -14,6 +14,14 @@ image as given (distorted, as captured; x right, y down). Steps:
    with more than ``border_fraction`` of its area within one patch of it (``drop_border_masks``);
    IoU with an accepted mask above ``duplicate_iou``; mean saliency below ``min_saliency``.
    Rejected components are still removed from the graph before the next cut.
+   ``affinity_tau_quantile`` > 0 raises tau per frame to that quantile of the frame's patch cosines
+   (:func:`onboard.perception.maskcut.maskcut`), so a frame of look-alike patches (open water, a
+   tiled floor) still has a sparse graph and its eigenvalue test means the same in every frame.
+4b. With ``refine_masks``: each kept mask is refined at pixel level by a colour graph cut in a window
+   around it (:mod:`onboard.perception.refine`, MaskCut's CRF step); a refined mask lying more than
+   ``duplicate_cover`` in earlier objects is a part of one of them and is dropped. With
+   ``min_colour_contrast`` > 0, a mask whose mean a*b* colour is that close to its surroundings' is
+   dropped (a patch of water or floor has no colour of its own).
 5. Embedding of each kept object (``perception.embedding``: pa, umap or crop).
 
 Score in [0, 1]: the cut's eigenvalue (how separated the component is from the rest of the graph,

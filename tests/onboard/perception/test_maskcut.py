@@ -121,3 +121,20 @@ def test_stops_when_the_graph_is_exhausted():
         assert not (used & c.mask).any()  # components never overlap
         used |= c.mask
     assert 16 - used.sum() < 8  # it stopped because fewer than min_nodes patches were left
+
+
+def test_adaptive_tau_separates_an_object_from_look_alike_background():
+    """All cosines above the fixed tau (a nearly complete graph: eigenvalue ~0); the per-frame quantile
+    threshold keeps only the strong edges, and the object (a block of another feature) comes out."""
+    rng = np.random.default_rng(3)
+    rows = cols = 12
+    base, other = np.zeros(16), np.zeros(16)
+    base[0], other[0], other[1] = 1.0, 0.6, 0.8  # cosine 0.6 between object and background
+    feats = np.tile(base, (rows * cols, 1)) + rng.normal(0, 0.05, (rows * cols, 16))
+    obj = np.zeros((rows, cols), bool)
+    obj[4:7, 5:8] = True
+    feats[obj.reshape(-1)] = other + rng.normal(0, 0.05, (int(obj.sum()), 16))
+    fixed = mc.maskcut(feats, (rows, cols), mc.MaskCutParams(tau=0.4, max_objects=1, max_cuts=1))
+    adaptive = mc.maskcut(feats, (rows, cols), mc.MaskCutParams(tau=0.4, max_objects=1, max_cuts=1, tau_quantile=0.5))
+    assert fixed and fixed[0].eigenvalue < 0.2
+    assert adaptive and np.array_equal(adaptive[0].mask, obj) and adaptive[0].eigenvalue > 0.9

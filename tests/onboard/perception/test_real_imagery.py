@@ -1,0 +1,71 @@
+"""Discovery on a few real underwater frames stays in its measured range (real-imagery regressions fail).
+
+Scored as ``oasis bench perception --dataset`` does (onboard/harness/bench/perception_real.py).
+
+The frames are picked by a fixed rule, not by hand: robosub_transdec images 91, 93, ..., 133 (the span
+of the set's longest track, a red buoy re-seen over 44 frames, with other props around it: for
+re-identification, also over pairs at least 8 frames apart) and every 61st image of the set (8 other pools and
+lighting), plus the 4 SUIM photos. They go through the bench's own path (JPEG -> PerceptionComponent
+-> scoring) with the default configuration.
+Expected ranges: measured values with a margin for int8/onnxruntime differences between machines
+(the bench over the whole set is the yardstick: ``oasis bench perception --dataset ...``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from onboard.config import OasisConfig
+from onboard.harness.bench.perception_real import run_frames, score_frames
+from onboard.harness.realdata import load_image_set
+
+
+# measured 2026-12-19 (default config, int8 model, 448x336): recall 0.16 / 0.11, 0.47 objects per image,
+# 43 % on a labelled box, re-ID AUC 0.83 (3 same-track / 12 other pairs); SUIM mean mask IoU 0.27
+RECALL_03_MIN = 0.08
+RECALL_05_MIN = 0.04
+ON_BOX_MIN = 0.25
+OBJECTS_PER_IMAGE = (0.2, 1.5)  # far fewer: discovery broke; far more: the filters let background through
+REID_AUC_MIN = 0.6  # few pairs: only a collapse of the embeddings is caught here (the bench has 200+)
+SUIM_MASK_IOU_MIN = 0.15
+
+
+def _set_or_skip(path: Path):
+    if not path.is_dir():
+        pytest.skip(f"real image set {path} not present (expected in ../shared/data beside the project)")
+    return load_image_set(path)
+
+
+@pytest.fixture(scope="module")
+def robosub_score(model_dir, shared_data):
+    s = _set_or_skip(shared_data / "robosub_transdec")
+    picked = s.images[91:135:2] + s.images[::61]
+    results = run_frames(replace(s, images=picked), OasisConfig(), progress=False)
+    return score_frames(results, min_gap=8)
+
+
+def test_pool_frames_objects_found_and_on_labelled_boxes(robosub_score):
+    s = robosub_score
+    print(f"\nrobosub {s.images} frames: recall@0.3 {s.recall[0.3]:.2f} @0.5 {s.recall[0.5]:.2f}, "
+          f"{s.objects_per_image:.2f} objects/image, {100 * s.on_box:.0f} % on a labelled box, "
+          f"re-ID AUC {s.reid_auc} {s.reid_pairs}, >= 8 frames {s.reid_auc_gap} {s.reid_pairs_gap}")
+    assert s.recall[0.3] >= RECALL_03_MIN
+    assert s.recall[0.5] >= RECALL_05_MIN
+    assert s.on_box >= ON_BOX_MIN
+    assert OBJECTS_PER_IMAGE[0] <= s.objects_per_image <= OBJECTS_PER_IMAGE[1]
+
+
+def test_pool_frames_reidentification(robosub_score):
+    s = robosub_score
+    assert s.reid_pairs[0] >= 2 and s.reid_auc is not None
+    assert s.reid_auc >= REID_AUC_MIN
+
+
+def test_suim_photos_mask_iou(model_dir, shared_data):
+    s = _set_or_skip(shared_data / "suim_sample")
+    score = score_frames(run_frames(s, OasisConfig(), progress=False))
+    print(f"\nSUIM: mask IoU mean {score.mask_iou_mean:.2f}, {100 * score.mask_found[0.3]:.0f} % >= 0.3")
+    assert score.mask_iou_mean >= SUIM_MASK_IOU_MIN
