@@ -491,6 +491,10 @@ class CorrectionConfig:
     hold_translation_rate_mps: float = opt(0.005, "the rate at which the correction still converges while the vehicle holds "
                                            "station (what a position hold sees as a slow drift toward the map's position)",
                                            "m/s", min=0.0, max=5.0)
+    odometry_growth_factor: float = opt(0.0, "and by this many times the growth of the odometry's own 1-sigma (position, heading) "
+                                        "over the step, so a fast-drifting odometry (a poor DVL) is followed faster. Off by "
+                                        "default: with the EKF's covariance growth, 1 raised the sent RPE on the quick Run 3 "
+                                        "from 1.3x to 1.6x the odometry's, 3 to 2x", min=0.0, max=100.0)
     max_yaw_rate_deg_s: float = opt(0.5, "its heading moves by at most this much per second", "deg/s", min=0.001, max=90.0)
     yaw_per_metre_deg: float = opt(0.3, "and by at most this much per metre travelled (plus hold_yaw_rate_deg_s): a heading "
                                    "change bends the path, 1 deg per metre is 1.7 cm of drift per metre", "deg/m", min=0.0, max=90.0)

@@ -208,6 +208,7 @@ class AppliedCorrection:
         self.gap_yaw = 0.0
         self.counters: Counter = Counter()
         self._last_odom_position: np.ndarray | None = None
+        self._last_odom_sigma: tuple[float, float] | None = None   # odometry position / heading 1-sigma (m, rad)
 
     # --- estimates ------------------------------------------------------------------------------
 
@@ -246,6 +247,11 @@ class AppliedCorrection:
             np.linalg.norm(np.asarray(p_odom, dtype=float) - self._last_odom_position))
         self._last_step_ns = stamp_ns
         self._last_odom_position = np.array(p_odom, dtype=float)
+        C = np.asarray(cov_odom_ros, dtype=float).reshape(6, 6)
+        sigma = (math.sqrt(max(float(np.trace(C[:3, :3])), 0.0)), math.sqrt(max(float(C[5, 5]), 0.0)))
+        growth = (0.0, 0.0) if self._last_odom_sigma is None or dt == 0.0 else (
+            max(sigma[0] - self._last_odom_sigma[0], 0.0), max(sigma[1] - self._last_odom_sigma[1], 0.0))
+        self._last_odom_sigma = sigma
         est = self.estimate
         if self.gate.trusted and est is not None and stamp_ns - est.stamp_ns > int(self.cfg.estimate_max_age_s * 1e9):
             self.gate.distrust(stamp_ns)
@@ -277,26 +283,33 @@ class AppliedCorrection:
                 log.warning("declared reset %d: applied correction off by %.2f m / %.1f deg, closed at once",
                             self.reset_count, float(np.linalg.norm(gap)), math.degrees(gap_yaw))
             elif dt > 0.0:
-                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, dt, travelled)
+                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, self.step_limits(dt, travelled, *growth))
             p_app = self.applied.position(p_odom)
             self.gap_m = float(np.linalg.norm(p_tgt - p_app))
             self.gap_yaw = wrap(target.yaw - self.applied.yaw)
         R_sent = self.applied.rotation(R_odom)
         return SentPose(stamp_ns, p_app, R_sent, self._covariance(p_odom, R_odom, p_app, cov_odom_ros), self.state, reset)
 
-    def step_limits(self, dt: float, travelled_m: float) -> tuple[float, float]:
+    def step_limits(self, dt: float, travelled_m: float, sigma_growth_m: float = 0.0,
+                    yaw_sigma_growth: float = 0.0) -> tuple[float, float]:
         """Largest position (m) and heading (rad) change of the applied correction over one step of ``dt`` seconds in
-        which the odometry moved ``travelled_m``: the hold rate plus the per-metre share, capped by the maximum rate."""
+        which the odometry moved ``travelled_m`` and its position 1-sigma grew by ``sigma_growth_m`` (heading by
+        ``yaw_sigma_growth`` rad): the hold rate, plus the per-metre share, plus ``odometry_growth_factor`` times the
+        odometry's own uncertainty growth (the correction may follow the drift as fast as the odometry can drift),
+        capped by the maximum rate."""
         c = self.cfg
-        pos = min(c.max_translation_rate_mps * dt, c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m)
-        yaw = min(c.max_yaw_rate_deg_s * dt, c.hold_yaw_rate_deg_s * dt + c.yaw_per_metre_deg * travelled_m)
-        return pos, math.radians(yaw)
+        k = c.odometry_growth_factor
+        pos = min(c.max_translation_rate_mps * dt,
+                  c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m + k * sigma_growth_m)
+        yaw = min(math.radians(c.max_yaw_rate_deg_s) * dt, math.radians(c.hold_yaw_rate_deg_s) * dt
+                  + math.radians(c.yaw_per_metre_deg) * travelled_m + k * yaw_sigma_growth)
+        return pos, yaw
 
-    def _toward(self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float, dt: float,
-                travelled_m: float) -> PlanarCorrection:
-        """The applied correction moved toward the target by at most :meth:`step_limits` at the vehicle's position,
-        the translation re-solved so the position step is exactly the clipped one."""
-        lim_p, lim_yaw = self.step_limits(dt, travelled_m)
+    def _toward(self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float,
+                limits: tuple[float, float]) -> PlanarCorrection:
+        """The applied correction moved toward the target by at most ``limits`` (:meth:`step_limits`) at the
+        vehicle's position, the translation re-solved so the position step is exactly the clipped one."""
+        lim_p, lim_yaw = limits
         n = float(np.linalg.norm(gap))
         step = gap if n <= lim_p else gap * (lim_p / n)
         dyaw = float(np.clip(gap_yaw, -lim_yaw, lim_yaw))

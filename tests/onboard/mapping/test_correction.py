@@ -82,6 +82,8 @@ def test_while_moving_the_correction_is_spread_over_the_distance_travelled():
     f = AppliedCorrection(_cfg(max_translation_rate_mps=0.05, hold_translation_rate_mps=0.005, translation_per_metre=0.01))
     assert f.step_limits(0.1, 0.05)[0] == pytest.approx(0.0005 + 0.0005)
     assert f.step_limits(0.1, 2.0)[0] == pytest.approx(0.005)           # the cap
+    g = AppliedCorrection(_cfg(max_translation_rate_mps=0.05, hold_translation_rate_mps=0.005, odometry_growth_factor=3.0))
+    assert g.step_limits(0.1, 0.0, 0.001)[0] == pytest.approx(0.0005 + 3 * 0.001)   # following the odometry's drift
     f.on_estimate(_estimate(0, t=(0.0, 1.0, 0.0), odom_sigma=1.0))
     sent = [f.step(i * STEP, np.array([0.05 * i, 0.0, 3.0]), np.eye(3), _odom_cov(1.0)) for i in range(101)]
     offsets = np.array([s.position[1] for s in sent])
