@@ -247,7 +247,12 @@ class PerceptionConfig:
                                  "lies within one patch of the border (0 = any contact drops it)", min=0.0, max=1.0)
     duplicate_iou: float = opt(0.5, "a mask overlapping an earlier one above this IoU is a duplicate", min=0.0, max=1.0)
     embedding: str = opt("pa", "per-object embedding: pa = mean of the mask's patch tokens (1x384), umap = 3x384 "
-                         "(needs the umap extra), crop = PA of the object's crop re-encoded alone (one forward per object)",
+                         "(needs the umap extra), crop = PA of the object's crop re-encoded alone (one forward per object). "
+                         "pa is the default by evidence: track re-identification ROC AUC on real pool frames "
+                         "(oasis bench perception --dataset robosub_transdec, every 4th odd frame, objects found with "
+                         "affinity_tau_quantile 0.5, pairs >= 10 frames apart) PA 0.84, crop 0.76, UMAP 0.37 (every 8th "
+                         "frame; chance 0.5), with crop +110 ms and UMAP +1.1 s CPU "
+                         "per frame; crop does better on the simulator's objects",
                          choices=("pa", "umap", "crop"))
     rate_hz: float = opt(2.0, "frames processed per second at most (newest frame wins)", "Hz", min=0.05, max=60)
     features: str = opt("tokens", "patch features the MaskCut affinity is built on: final tokens or last-block keys",
