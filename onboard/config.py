@@ -441,8 +441,15 @@ class MapperConfig:
                                     "lower than 1 with the same APE on `oasis bench mapper`)", min=1)
     partial_relinearization_check: bool = opt(True, "iSAM2 checks the relinearization threshold only in the cliques an update "
                                               "touches (lowers the p95 keyframe update on `oasis bench mapper`, same APE)")
-    object_extent_sigma_m: float = opt(0.0, "isotropic 1-sigma added to every object measurement: the sonar return and the mask "
-                                       "centroid are not one fixed point of an extended object (0 = trust the fusion covariance)",
+    object_extent_sigma_m: float = opt(0.4, "isotropic 1-sigma added to every object measurement: the sonar return and the mask "
+                                       "centroid are not one fixed point of an extended object (the paper's objects are "
+                                       "0.3-2 m across, and a narrow sonar fan ranges whichever part it crosses; 0 = trust "
+                                       "the fusion covariance). Measured on the quick subset of Run 3 with the M1200d "
+                                       "(backend-only on two front ends of the same dive, made by two perception versions; "
+                                       "+Semantics precision / recall): 0 -> 0.58 / 0.58 and 0.54 / 0.58 (objects split "
+                                       "into duplicates and misplaced landmarks); 0.2 -> 0.80 / 0.67 and 0.70 / 0.58; 0.3 -> "
+                                       "0.90 / 0.75 and 0.70 / 0.58; 0.4 -> 0.90 / 0.75 on both; APE 0.24-0.30 m throughout "
+                                       "(odometry 0.37 m)",
                                        "m", min=0.0, max=5.0)
     depth_prior_sigma_m: float = opt(0.05, "unary depth factor 1-sigma at each keyframe", "m", min=1e-4)
     absolute_prior: str = opt("auto", "with absolute odometry (position fixes and a compass: ekf.mode = absolute, the "
