@@ -7,13 +7,17 @@ classified as
 * *visible*: at least ``min_area_px`` pixels of it in the image,
 * *fully visible*: visible and not cut by the image border,
 * *in the aperture*: its centre inside the sonar's nominal horizontal and vertical aperture and
-  within its range.
+  within its range,
+* *partly in the aperture*: some point of the elliptic cylinder inscribed in its bounding box
+  inside the aperture and range (the fusion ranges another part of the mask when the centroid ray
+  misses a narrow fan, so such an object can still get a range).
 
 Two shares are reported: ``pair_share`` = fraction of (frame, visible object) pairs in the
 aperture (the per-frame view), and ``pass_share`` = fraction of (frame, fully visible object)
 pairs whose *pass* (the run of consecutive frames in which that object stays fully visible,
 gaps of up to ``gap_frames`` bridged) holds at least one frame with the object in the aperture:
-the object gets ranged at some point of the pass.
+the object gets ranged at some point of the pass. ``part_pass_share`` is the same with the object
+partly in the aperture.
 
 ``rendered=True`` uses the renderer's ground-truth masks; the default projects each object's
 bounding box analytically (no occlusion, much faster), for sweeps over mounts and paths.
@@ -42,6 +46,7 @@ class Sighting:
     in_aperture: bool
     elevation_deg: float  # of the object centre in the sonar frame, + = below the boresight
     row_px: float  # image row of the object centre
+    part_in_aperture: bool = False  # some point of the object's inscribed cylinder in the aperture
 
 
 @dataclass
@@ -93,6 +98,13 @@ class CoverageReport:
         return _share(covered, sum(len(p) for p in ps))
 
     @property
+    def part_pass_share(self) -> float:
+        """(frame, fully visible object) pairs whose pass has some part of the object in the aperture at some frame."""
+        ps = self.passes()
+        covered = sum(len(p) for p in ps if any(s.part_in_aperture or s.in_aperture for s in p))
+        return _share(covered, sum(len(p) for p in ps))
+
+    @property
     def passes_covered(self) -> float:
         """Fraction of passes with at least one frame in the aperture."""
         ps = self.passes()
@@ -101,12 +113,14 @@ class CoverageReport:
     def as_dict(self) -> dict:
         return {"scenario": self.scenario, "frames": self.frames, "visible_pairs": self.visible,
                 "pair_share": self.pair_share, "full_pair_share": self.full_pair_share,
-                "pass_share": self.pass_share, "passes": len(self.passes()), "passes_covered": self.passes_covered}
+                "pass_share": self.pass_share, "part_pass_share": self.part_pass_share, "passes": len(self.passes()),
+                "passes_covered": self.passes_covered}
 
     def summary(self) -> str:
         return (f"{self.scenario}: {self.frames} frames, {self.visible} visible pairs: in aperture "
                 f"{self.pair_share:.0%} of visible, {self.full_pair_share:.0%} of fully visible; "
-                f"ranged during the pass: {self.pass_share:.0%} of fully visible pairs, "
+                f"ranged during the pass: {self.pass_share:.0%} of fully visible pairs "
+                f"({self.part_pass_share:.0%} with a part of the object in the aperture), "
                 f"{self.passes_covered:.0%} of {len(self.passes())} passes")
 
 
@@ -129,6 +143,7 @@ def coverage(sim: Simulation, rate_hz: float = 2.0, *, rendered: bool = False, m
     report = CoverageReport(sc.name, len(times), gap_frames=gap_frames)
     objects = sim.objects
     boxes = [_object_corners(o) for o in objects]
+    parts = [_object_part_points(o) for o in objects]
     for k, t in enumerate(times):
         t = float(t)
         p, R = sim.traj.at(t)
@@ -163,9 +178,14 @@ def coverage(sim: Simulation, rate_hz: float = 2.0, *, rendered: bool = False, m
             bearing = math.atan2(d[1], d[0])
             elev = math.atan2(d[2], math.hypot(d[0], d[1]))
             inside = abs(bearing) <= h_ap and abs(elev) <= v_ap and float(np.linalg.norm(d)) <= max_range
+            dp = (parts[i] - o_s) @ R_ws  # sonar frame
+            b_p = np.arctan2(dp[:, 1], dp[:, 0])
+            e_p = np.arctan2(dp[:, 2], np.hypot(dp[:, 0], dp[:, 1]))
+            part = bool(((np.abs(b_p) <= h_ap) & (np.abs(e_p) <= v_ap)
+                         & (np.linalg.norm(dp, axis=1) <= max_range)).any())
             c_cam = R_wc.T @ (np.asarray(obj.position) - cam)
             row = float(model.project(c_cam[None, :])[0, 1])
-            report.sightings.append(Sighting(k, i, area, bool(full), bool(inside), math.degrees(elev), row))
+            report.sightings.append(Sighting(k, i, area, bool(full), bool(inside), math.degrees(elev), row, part))
     return report
 
 
@@ -174,6 +194,17 @@ def _object_corners(obj) -> np.ndarray:
     size = np.asarray(obj.size, dtype=float)
     size[2] = max(size[2], 0.02)
     return np.asarray(obj.position)[None, :] + (_CUBE * size[None, :]) @ rot_z(obj.yaw_rad).T
+
+
+def _object_part_points(obj) -> np.ndarray:
+    """World points (N, 3) of the elliptic cylinder inscribed in an object's bounding box (5 heights x the
+    axis and 8 points on each of 2 rings): conservative for boxy objects, close to round ones."""
+    size = np.asarray(obj.size, dtype=float)
+    size[2] = max(size[2], 0.02)
+    ring = [(0.0, 0.0)] + [(f * math.cos(a), f * math.sin(a)) for f in (0.25, 0.5)
+                           for a in np.linspace(0, 2 * math.pi, 8, endpoint=False)]
+    local = np.array([[x, y, z] for x, y in ring for z in np.linspace(-0.5, 0.5, 5)])
+    return np.asarray(obj.position)[None, :] + (local * size[None, :]) @ rot_z(obj.yaw_rad).T
 
 
 def main(argv: list[str] | None = None) -> int:

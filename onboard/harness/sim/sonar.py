@@ -27,6 +27,7 @@ from functools import cache
 import cv2
 import numpy as np
 
+from drivers.oculus.protocol import PART_NUMBERS as DEVICE_PART_NUMBERS
 from onboard.harness.sim.geometry import Primitive, hit_distances, outward_normal, rotate
 from onboard.harness.sim.world import FLOOR, WALL, World
 
@@ -37,7 +38,9 @@ MODES: dict[tuple[str, int], tuple[float, float, float, float, float]] = {
     ("M1200d", 1): (130.0, 20.0, 1.2e6, 0.6, 40.0),
     ("M1200d", 2): (60.0, 12.0, 2.1e6, 0.4, 10.0),
 }
-PART_NUMBERS = {"M750d": 1032, "M1200d": 1042}
+#: the status datagram's part number of each simulated model, from the one table (docs/protocols.md 1.9)
+PART_NUMBERS: dict[str, int] = {name: part for part, name in DEVICE_PART_NUMBERS.items()
+                                if name in {model for model, _mode in MODES}}
 MAX_RANGE_BINS = 700
 
 

@@ -23,6 +23,11 @@ def test_pass_bookkeeping_on_hand_made_sightings():
     assert rep.pair_share == pytest.approx(3 / 9)
     assert rep.pass_share == pytest.approx(6 / 8)  # the pass of object 0 and object 1's last one are ranged
     assert rep.passes_covered == pytest.approx(2 / 3)
+    assert rep.part_pass_share == pytest.approx(6 / 8)  # a centre in the aperture counts as a part in it
+    # object 1's first pass: a part of it (not its centre) in the aperture at frame 11 covers that pass too
+    rep.sightings[6].part_in_aperture = True
+    assert (rep.sightings[6].obj, rep.sightings[6].frame) == (1, 11)
+    assert rep.part_pass_share == pytest.approx(8 / 8) and rep.pass_share == pytest.approx(6 / 8)
 
 
 @pytest.fixture(scope="module")
@@ -31,10 +36,28 @@ def run3_overlap(run3_sim):
 
 
 def test_run3_rig_ranges_what_the_camera_sees(run3_overlap):
+    """Table I's indoor rig: the M1200d at 2.1 MHz, 60 x 12 deg, tilted 16 deg down (run1.toml [sonar]).
+
+    A 12 deg fan 1.4 m above the floor meets it only between ~3.5 m (lower edge, 22 deg down) and ~7.9 m
+    (upper edge, 10 deg down) ahead, while the camera (80 x 64 deg) sees an object on the floor whole from
+    further away down to below the vehicle's nose, and 10 deg further to each side than the sonar's +-30 deg.
+    So the object's centre is inside the fan in only about half the frames that show it whole: of Run 3's fully
+    visible (frame, object) pairs 61 % have the centre within +-6 deg of the boresight and 87 % within +-30 deg
+    of bearing, together 49 % (the same sightings gave 70 % through the earlier 20 deg fan, the old threshold).
+    No single tilt does much better (10-22 deg: 0.29-0.56 on Run 3; 16 deg is the best for Runs 1-3 together).
+    """
     rep = run3_overlap
     assert rep.visible > 500
-    assert rep.full_pair_share >= 0.7  # the colleague's first rig: ~0.5
-    assert rep.pass_share >= 0.9  # nearly every object the camera sees whole gets a sonar range during its pass
+    # the old 20 deg fan's 0.7 scaled by the aperture, 0.7 x 12 / 20 (elevations spread evenly over the band);
+    # measured 0.49, above it because the sightings crowd near the boresight
+    assert rep.full_pair_share >= 0.42
+    # by the centre alone 14 % of the pairs belong to passes that never put the centre in the fan: objects
+    # first seen whole already nearer than the fan's floor footprint (after a corner, 2-3.5 m away, 7-24 deg
+    # below the boresight) and objects across the pool at 31-37 deg bearing. 0.83-0.86 at any tilt of 10-22 deg.
+    assert rep.pass_share >= 0.8
+    # what mapping needs: the fusion ranges another part of the mask when the centroid ray misses the fan
+    # (onboard/nav/fusion.py), so some part of nearly every object seen whole is in the fan during its pass
+    assert rep.part_pass_share >= 0.9  # 0.96 measured; the earlier wide 130 x 20 deg fan: 0.97 by the centre alone
 
 
 def test_analytic_overlap_agrees_with_rendered_masks(small_sim):
@@ -48,7 +71,14 @@ def test_analytic_overlap_agrees_with_rendered_masks(small_sim):
     assert abs(rendered.pair_share - analytic.pair_share) < 0.12
 
 
-def test_run2_uses_the_wide_aperture():
-    sc = load_scenario("run2")
-    assert (sc.sonar.model, sc.sonar.frequency_mode) == ("M750d", 1)
-    assert coverage(Simulation(sc), 1.0).pass_share >= 0.85
+def test_run5_wide_aperture_ranges_the_scored_objects():
+    """Table I's outdoor run uses the M750d's wide 130 x 20 deg mode: every scored object seen whole has its
+    centre in the fan during its pass (the algae markings on the tank wall, above the fan, are distractors
+    the paper left out of its map score, and are left out here too)."""
+    sim = Simulation(load_scenario("run5"))
+    assert (sim.scenario.sonar.model, sim.scenario.sonar.frequency_mode) == ("M750d", 1)
+    rep = coverage(sim, 1.0)
+    scored = CoverageReport(rep.scenario, rep.frames, [s for s in rep.sightings if sim.objects[s.obj].scored],
+                            rep.gap_frames)
+    assert scored.visible >= 50
+    assert scored.pass_share >= 0.9  # 1.0 measured

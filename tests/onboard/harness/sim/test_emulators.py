@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import struct
@@ -11,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from drivers.oculus.protocol import MODEL_GEOMETRY, PART_NUMBERS
 from onboard.harness.sim.emulators import oculus_wire as ow
 from onboard.harness.sim.runner import Ports, SimulationRunner
 from onboard.harness.sim.scenario import load_scenario
@@ -114,7 +116,11 @@ def test_oculus_status_fire_v1_v2_and_standby(runner):
     assert len(data) == 142
     magic, src, *_ = HDR.unpack_from(data, 0)
     device_id, device_type, part = struct.unpack_from("<IHH", data, 16)
-    assert magic == 0x4F53 and device_type == 1 and part == 1032 and socket.inet_ntoa(data[52:56]) == "127.0.0.1"
+    # the emulator plays the scenario's sonar (Run 3: the M1200d of Table I); the status names that model by
+    # the part number of the one table the driver decodes it with (docs/protocols.md 1.9)
+    model = runner.sim.scenario.sonar.model
+    assert magic == 0x4F53 and device_type == 1 and socket.inet_ntoa(data[52:56]) == "127.0.0.1"
+    assert PART_NUMBERS.get(part) == model, (part, model)
     s = socket.create_connection(("127.0.0.1", runner.oculus.port), timeout=5)
     buf = bytearray()
     # before any fire message: keep-alive dummies only
@@ -135,7 +141,9 @@ def test_oculus_status_fire_v1_v2_and_standby(runner):
         if p["version"] == 0:
             break
     assert (p["version"], p["bps"], p["n_b"], p["master_mode"], p["gain"]) == (0, 1, 256, 2, 40.0)
-    assert p["bearings"][0] == -3500 and p["bearings"][-1] == 3500  # M750d HF: 70 deg
+    # the bearing table spans the model's high-frequency aperture (M750d 70 deg, M1200d 60 deg)
+    half_cdeg = round(math.degrees(MODEL_GEOMETRY[(model, 2)].horizontal_aperture_rad) / 2 * 100)
+    assert p["bearings"][0] == -half_cdeg and p["bearings"][-1] == half_cdeg
     # garbage is skipped, standby stops the pings
     s.sendall(b"\x00garbage\x01")
     body = struct.pack("<BBBBBdddd", 1, 5, 0xFF, 127, 0x09, 4.0, 50.0, 0.0, 0.0)

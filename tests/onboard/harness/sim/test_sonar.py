@@ -42,6 +42,24 @@ def _in_aperture_events(sim: Simulation, classes: set[str]):
                 yield float(t), obj, rng, bearing
 
 
+def _nearest_surface_in_beam(sim: Simulation, t: float, obj, bearings: np.ndarray, settings) -> float | None:
+    """Range (m) of the nearest surface of ``obj`` that rays inside the fan reach on the given beams (sonar-frame
+    bearings, rad, each widened by half the azimuth beam width; elevations across the vertical -3 dB aperture), or
+    None when none reaches it. This is where the object's echo starts on those beams: the fan insonifies the object
+    over all of its elevations, not only along the ray towards its centre (for an elongated object lying on the
+    floor, seen end-on through the M1200d's 12 deg fan tilted 16 deg down, the lower rays reach its near end a
+    quarter of a metre before the centre ray enters its body)."""
+    h_beam = math.radians(settings.mode[3]) / 2
+    b = np.concatenate([bearings + k * h_beam for k in (-1.0, -0.5, 0.0, 0.5, 1.0)])
+    half_v = math.radians(settings.mode[1]) / 2
+    e, b = np.meshgrid(np.linspace(-half_v, half_v, 121), b, indexing="ij")
+    o, R_ws = sim.sonar_pose(t)
+    d = R_ws @ np.stack([np.cos(e) * np.cos(b), np.cos(e) * np.sin(b), np.sin(e)]).reshape(3, -1)
+    t_hit, _n, hit_obj, _refl = sim.world.cast(o, d)
+    on_obj = hit_obj == obj.id
+    return float(t_hit[on_obj].min()) if on_obj.any() else None
+
+
 @pytest.mark.parametrize("speckle", [0.0, 1.0])
 def test_return_peaks_at_true_range(run3_sim, speckle):
     sim = run3_sim
@@ -59,14 +77,13 @@ def test_return_peaks_at_true_range(run3_sim, speckle):
         r_axis = (np.arange(col.size) + 0.5) * settings.range_resolution_m
         col[r_axis < 0.5] = 0
         r_peak = float(r_axis[int(np.argmax(col))])
-        # the true range of the echo: the object's first surface on the ray towards its centre
-        o, _R = sim.sonar_pose(t)
-        d = (np.asarray(obj.position) - o) / rng
-        t_hit, _n, hit_obj, _refl = sim.world.cast(o, d.reshape(3, 1))
-        r_true = float(t_hit[0]) if hit_obj[0] == obj.id else rng - 0.5 * obj.size[0]
+        # the true range of the echo: the nearest surface of the object that the fan reaches on these beams
+        r_near = _nearest_surface_in_beam(sim, t, obj, bearings[max(0, beam - 1):beam + 2], settings)
+        r_true = r_near if r_near is not None else rng - 0.5 * obj.size[0]
         errors.append(r_peak - r_true)
         # on the object: between its near surface and its far side (speckle can favour the far rim)
         assert r_true - 0.2 <= r_peak <= r_true + max(obj.size) + 0.1, (t, obj.class_name, r_true, rng, r_peak)
+    print(f"speckle {speckle}: peak - nearest surface in the fan (m):", np.round(errors, 3))
     if speckle == 0:
         assert np.median(np.abs(errors)) < 0.12  # without speckle: at the near surface
 
