@@ -2,7 +2,7 @@
 
 Scored as ``oasis bench perception --dataset`` does (onboard/harness/bench/perception_real.py).
 
-The frames are picked by a fixed rule, not by hand: robosub_transdec images 91, 93, ..., 133 (the span
+The frames are picked by a fixed rule, not by hand: robosub_transdec images 91-134 (the span
 of the set's longest track, a red buoy re-seen over 44 frames, with other props around it: for
 re-identification, also over pairs at least 8 frames apart) and every 61st image of the set (8 other pools and
 lighting), plus the 4 SUIM photos. They go through the bench's own path (JPEG -> PerceptionComponent
@@ -23,13 +23,14 @@ from onboard.harness.bench.perception_real import run_frames, score_frames
 from onboard.harness.realdata import load_image_set
 
 
-# measured 2026-12-19 (default config, int8 model, 448x336): recall 0.16 / 0.11, 0.47 objects per image,
-# 43 % on a labelled box, re-ID AUC 0.83 (3 same-track / 12 other pairs); SUIM mean mask IoU 0.27
-RECALL_03_MIN = 0.08
-RECALL_05_MIN = 0.04
-ON_BOX_MIN = 0.25
+# measured 2026-12-19 (default config, int8 model, 448x336, 52 frames): recall 0.13 / 0.05, 0.54 objects per
+# image, 29 % on a labelled box, re-ID AUC 0.77 (10 same-track / 18 other pairs; 0.72 at >= 8 frames);
+# SUIM mean mask IoU 0.26
+RECALL_03_MIN = 0.06
+RECALL_05_MIN = 0.02
+ON_BOX_MIN = 0.15
 OBJECTS_PER_IMAGE = (0.2, 1.5)  # far fewer: discovery broke; far more: the filters let background through
-REID_AUC_MIN = 0.6  # few pairs: only a collapse of the embeddings is caught here (the bench has 200+)
+REID_AUC_MIN = 0.6  # few pairs: only a collapse of the embeddings is caught here (the bench has 300+)
 SUIM_MASK_IOU_MIN = 0.15
 
 
@@ -42,7 +43,7 @@ def _set_or_skip(path: Path):
 @pytest.fixture(scope="module")
 def robosub_score(model_dir, shared_data):
     s = _set_or_skip(shared_data / "robosub_transdec")
-    picked = s.images[91:135:2] + s.images[::61]
+    picked = s.images[91:135] + s.images[::61]
     results = run_frames(replace(s, images=picked), OasisConfig(), progress=False)
     return score_frames(results, min_gap=8)
 
@@ -60,7 +61,7 @@ def test_pool_frames_objects_found_and_on_labelled_boxes(robosub_score):
 
 def test_pool_frames_reidentification(robosub_score):
     s = robosub_score
-    assert s.reid_pairs[0] >= 2 and s.reid_auc is not None
+    assert s.reid_pairs[0] >= 5 and s.reid_auc is not None
     assert s.reid_auc >= REID_AUC_MIN
 
 
