@@ -285,13 +285,12 @@ class PerceptionConfig:
                                        "min_colour_contrast 6) but halves the share on a labelled box (71 % -> 52 %) and "
                                        "on the simulator's Run 3 the share on a true object (100 % -> 55 %): off by default",
                                        min=0.0, max=0.999)
-    refine_masks: bool = opt(False, "refine each kept mask at pixel level with a colour graph cut (GrabCut) in a window "
+    refine_masks: bool = opt(True, "refine each kept mask at pixel level with a colour graph cut (GrabCut) in a window "
                              "around it (onboard/perception/refine.py): patch masks are 20 px squares at 448x336. "
                              "Measured (oasis bench perception --dataset robosub_transdec, all 487 frames): recall at box "
                              "IoU 0.5 0.17 -> 0.20, at 0.3 0.23 -> 0.24, on a labelled box 68 % -> 69 %, ~10 ms CPU per "
-                             "frame; the simulator's Run 3 keeps 93 % of its masks on a true object, but oasis eval --quick "
-                             "then missed its map precision/recall gates (0.70 / 0.58; 0.90 / 0.75 without): off by default "
-                             "until the mapper is checked with the tighter masks")
+                             "frame; oasis eval --quick (same recording): front end 94 % -> 93 % on a true object, map "
+                             "0.90 / 0.75 either way, +Semantics APE 0.30 -> 0.26 m")
     refine_iterations: int = opt(3, "GrabCut iterations of the mask refinement", min=1, max=10)
     duplicate_cover: float = opt(0.5, "with refine_masks: a refined mask whose pixels lie more than this fraction in "
                                  "earlier objects' masks is a part of one of them and is dropped", min=0.0, max=1.0)

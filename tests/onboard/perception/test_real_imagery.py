@@ -23,12 +23,12 @@ from onboard.harness.bench.perception_real import run_frames, score_frames
 from onboard.harness.realdata import load_image_set
 
 
-# measured 2026-12-19 (default config, int8 model, 448x336, 52 frames): recall 0.13 / 0.05, 0.54 objects per
-# image, 29 % on a labelled box, re-ID AUC 0.77 (10 same-track / 18 other pairs; 0.72 at >= 8 frames);
-# SUIM mean mask IoU 0.26
-RECALL_03_MIN = 0.06
-RECALL_05_MIN = 0.02
-ON_BOX_MIN = 0.15
+# measured 2026-12-19 (default config, int8 model, 448x336, 52 frames): recall 0.17 / 0.10, 0.54 objects per
+# image, 36 % on a labelled box, re-ID AUC 0.84 (21 same-track / 24 other pairs; 0.81 at >= 8 frames);
+# SUIM mean mask IoU 0.27
+RECALL_03_MIN = 0.08
+RECALL_05_MIN = 0.04
+ON_BOX_MIN = 0.2
 OBJECTS_PER_IMAGE = (0.2, 1.5)  # far fewer: discovery broke; far more: the filters let background through
 REID_AUC_MIN = 0.6  # few pairs: only a collapse of the embeddings is caught here (the bench has 300+)
 SUIM_MASK_IOU_MIN = 0.15
