@@ -37,7 +37,8 @@ def _wait(pred: Callable[[], bool], timeout: float = 15.0) -> bool:
 @pytest.fixture(scope="module")
 def emulator() -> Iterator[SimulationRunner]:
     ports = Ports(oculus_tcp=free_tcp_port(), oculus_status_port=free_udp_port(), dvl_tcp=0, camera_http=0)
-    runner = SimulationRunner(load_scenario("run3"), ports, enable=("oculus",), status_period_s=0.2)
+    # the driver is tested against an M750d (130/70 deg apertures); Run 3 itself carries the paper's M1200d
+    runner = SimulationRunner(load_scenario("run3", ["sonar.model=M750d"]), ports, enable=("oculus",), status_period_s=0.2)
     runner.start()
     try:
         yield runner
