@@ -16,13 +16,11 @@ endpoint, use another router endpoint, e.g. ``--endpoint tcp:127.0.0.1:5777``.
 from __future__ import annotations
 
 import argparse
-import os
-import pwd
 import sys
 import time
 from pathlib import Path
 
-from onboard.cli.common import add_action
+from onboard.cli.common import add_action, give_to_user
 
 # Commands import their implementation inside the functions: `oasis --help` imports every command module,
 # so a top-level import here would slow every oasis command (start-up time).
@@ -131,17 +129,6 @@ def run(args: argparse.Namespace) -> int:
         conn.close()
 
 
-def _give_to(path: Path, user: str) -> str:
-    """chown ``path`` to ``user`` when running as root and the user exists (the service reads the key); its name or ""."""
-    if os.geteuid() != 0 or not user:
-        return ""
-    try:
-        pw = pwd.getpwnam(user)
-    except KeyError:
-        return ""
-    os.chown(path, pw.pw_uid, pw.pw_gid)
-    return user
-
 
 def _signing(cfg, args: argparse.Namespace) -> int:
     """``oasis autopilot signing``: the key file, and SETUP_SIGNING with a check that ArduSub signs with it."""
@@ -158,7 +145,7 @@ def _signing(cfg, args: argparse.Namespace) -> int:
         except FileExistsError as exc:
             print(f"oasis autopilot signing: {exc}", file=sys.stderr)
             return EXIT_CONFIG
-        owner = _give_to(Path(key_file), args.owner)
+        owner = give_to_user([Path(key_file)], args.owner)
         print(f"wrote {key_file} (32 bytes, mode 0600{', owner ' + owner if owner else ''}). "
               "Next: oasis autopilot signing --provision, then set "
               f"autopilot.signing_key_file = \"{key_file}\"")

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
+import pwd
+from collections.abc import Iterable
+from pathlib import Path
 
 
 def common_options(nested: bool = False) -> argparse.ArgumentParser:
@@ -21,3 +25,17 @@ def common_options(nested: bool = False) -> argparse.ArgumentParser:
 def add_action(sub: argparse._SubParsersAction, name: str, help: str) -> argparse.ArgumentParser:
     """Add a sub-action parser (``oasis bus echo``) that also takes the common options."""
     return sub.add_parser(name, help=help, description=help, parents=[common_options(nested=True)])
+
+
+def give_to_user(paths: Iterable[Path], user: str) -> str:
+    """chown ``paths`` to ``user`` when running as root and the user exists (the service reads them);
+    the user's name, or "" when nothing was changed."""
+    if os.geteuid() != 0 or not user:
+        return ""
+    try:
+        pw = pwd.getpwnam(user)
+    except KeyError:
+        return ""
+    for p in paths:
+        os.chown(p, pw.pw_uid, pw.pw_gid)
+    return user

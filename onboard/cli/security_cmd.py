@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import os
-import pwd
 import sys
-from pathlib import Path
 
-from onboard.cli.common import add_action
+from onboard.cli.common import add_action, give_to_user
 
 # Commands import their implementation inside the functions: `oasis --help` imports every command module,
 # so a top-level import here would slow every oasis command (start-up time).
@@ -30,18 +27,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       "(default oasis, if it exists)")
 
 
-def _give_to(directory: Path, user: str) -> str:
-    """chown the directory and its files to ``user`` when running as root and the user exists; its name or ""."""
-    if os.geteuid() != 0 or not user:
-        return ""
-    try:
-        pw = pwd.getpwnam(user)
-    except KeyError:
-        return ""
-    for p in (directory, *directory.iterdir()):
-        os.chown(p, pw.pw_uid, pw.pw_gid)
-    return user
-
 
 def run(args: argparse.Namespace) -> int:
     from onboard.bus.pki import TOPSIDE_NAME, VEHICLE_NAME, create_pki
@@ -55,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"oasis security init: {exc} (run as root or the oasis user, or pick --dir)", file=sys.stderr)
         return 1
     d = files.directory
-    owner = _give_to(d, args.owner)
+    owner = give_to_user([d, *d.iterdir()], args.owner)
     print(f"wrote {d}/ca.pem ca.key vehicle.pem vehicle.key topside.pem topside.key (keys mode 0600"
           + (f", owner {owner})" if owner else ")"))
     print(f"vehicle CN {VEHICLE_NAME}, topside CN {TOPSIDE_NAME}. Keep ca.key off the vehicle if you can: it")
