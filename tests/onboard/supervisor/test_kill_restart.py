@@ -156,7 +156,9 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
                   f"{nees:.1f} in its own covariance), {np.linalg.norm(truth[:2]):.1f} m from the origin")
             assert stamp > last_stamp                                            # one time line, going on
             assert np.linalg.norm(truth[:2]) > 3.0                                # far from the dive origin ...
-            assert np.linalg.norm(pos[:2]) > 3.0, pos                             # ... and so is the estimate
+            # ... and so is the estimate: a restart at the origin would put it near 0; its own drift (compared
+            # with the covariance below) may leave it somewhat nearer than the truth
+            assert np.linalg.norm(pos[:2]) > 0.5 * np.linalg.norm(truth[:2]), (pos, truth)
             # what the restart added is inside the estimate's own covariance (chi2(2) 99.9 %): however long the
             # restart took on a loaded machine, the EKF coasted the gap and its covariance grew with it
             assert nees < 13.8, (pos, truth, err_before, cov)
