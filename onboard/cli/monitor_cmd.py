@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import signal
 import sys
 
@@ -59,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"oasis monitor: {exc}", file=sys.stderr)
         return 2
     app.start()
+    rc = 0
     try:
         if args.headless:
             import time
@@ -67,9 +70,16 @@ def run(args: argparse.Namespace) -> int:
             while end is None or time.monotonic() < end:
                 app.poll()
                 time.sleep(0.5)
-            return 0
-        return app.run(duration_s=args.duration, once=args.once, color=False if args.no_color else None)
+        else:
+            rc = app.run(duration_s=args.duration, once=args.once, color=False if args.no_color else None)
     except KeyboardInterrupt:
-        return 0
+        rc = 0
     finally:
         app.close()
+    # Everything the monitor owns is closed above. Zenoh's native threads may still be winding down, and the
+    # interpreter's finalisation racing them aborted the process (SIGABRT after a clean close, about one
+    # SIGTERM in 30 in tests/onboard/monitor/test_monitor_live.py), so the process ends here instead.
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
