@@ -30,26 +30,10 @@ from onboard.bus.session import free_tcp_port
 from onboard.clock import WallClock
 from onboard.config import OasisConfig, ZenohConfig
 from onboard.harness.synthetic.nav import simulate
+from tests.onboard.supervisor.test_supervisor import alive, wait_for
 
 pytestmark = pytest.mark.slow
 NS = 1_000_000_000
-
-
-def wait_for(cond, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-
-
-def alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
-    except OSError:
-        return False
 
 
 def ekf_workers(supervisor_pid: int, unit: bytes = b"ekf") -> list[int]:
