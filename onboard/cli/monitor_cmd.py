@@ -47,19 +47,15 @@ def run(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
     from onboard.monitor.app import MonitorApp
 
-    stop = {"flag": False}
-
-    def on_signal(*_: object) -> None:
-        stop["flag"] = True
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, on_signal)
     try:
         app = MonitorApp(cfg, connect=args.connect, mode=args.mode, foxglove=args.foxglove,
                          foxglove_host=args.foxglove_host, foxglove_port=args.foxglove_port, record=args.record)
     except Exception as exc:  # e.g. the Foxglove port is taken
         print(f"oasis monitor: {exc}", file=sys.stderr)
         return 2
+    # SIGTERM (systemd, a test) only raises a flag that the loops below check: raising KeyboardInterrupt from the
+    # handler could land inside a native zenoh call and abort the process instead of closing it cleanly.
+    signal.signal(signal.SIGTERM, lambda *_: app.request_stop())
     app.start()
     rc = 0
     try:
@@ -67,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             import time
 
             end = None if args.duration is None else time.monotonic() + args.duration
-            while end is None or time.monotonic() < end:
+            while (end is None or time.monotonic() < end) and not app.stop_requested:
                 app.poll()
                 time.sleep(0.5)
         else:

@@ -77,6 +77,7 @@ class MonitorApp:
         self._latest_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
+        self.stop_requested = False  # set by request_stop(), e.g. from a signal handler
         self.decode_dropped = 0
         self.render_failures = 0
         self.bridge: Any = None
@@ -214,7 +215,7 @@ class MonitorApp:
             return 0 if self.streams.total else 3
         scr = screen or Screen(color=color)
         with scr, _logs_into(self.state, scr.tty):
-            while end is None or time.monotonic() < end:
+            while (end is None or time.monotonic() < end) and not self.stop_requested:
                 try:
                     self.poll()
                     cols, rows = scr.size()
@@ -225,6 +226,11 @@ class MonitorApp:
                     scr.draw([f"oasis monitor: frame failed ({exc.__class__.__name__}: {exc}); retrying"])
                 time.sleep(period)
         return 0
+
+    def request_stop(self) -> None:
+        """Make run() return after its current frame. Safe in a signal handler: it only sets a flag (no lock,
+        no exception raised into whatever native zenoh call the main thread happens to be in)."""
+        self.stop_requested = True
 
     def close(self) -> None:
         self._stop.set()
