@@ -102,6 +102,10 @@ class HealthTracker:
 
     def done(self, latency_s: float) -> None:
         self.processed += 1
+        self.latency(latency_s)
+
+    def latency(self, latency_s: float) -> None:
+        """One latency sample (s) for the median in the report, without counting an item."""
         self._latencies.append(latency_s)
 
     def error(self, message: str) -> None:
@@ -307,14 +311,19 @@ class HealthPublisher:
                 health.set_state(HEALTH_DEGRADED, "no bottom lock")
 
     ``status`` (optional) is called before each report and returns ``(state, text)``, like a
-    component's ``health_status()``. On :meth:`stop` a final ``STOPPED`` report is sent.
+    component's ``health_status()``. ``tracker`` (optional) is one the loop already counts into
+    (the drivers' :class:`HealthTracker`, drivers/loop.py); ``inputs`` are then its own. On
+    :meth:`stop` a final ``STOPPED`` report is sent.
     """
 
     def __init__(self, bus: Any, name: str, inputs: tuple[str, ...] = (), *, hz: float = 1.0,
-                 stall_after_s: float = 5.0, status: Callable[[], tuple[int, str]] | None = None) -> None:
+                 stall_after_s: float = 5.0, status: Callable[[], tuple[int, str]] | None = None,
+                 tracker: HealthTracker | None = None) -> None:
         self.bus = bus
-        self.tracker = HealthTracker(name, tuple(inputs))
-        self.tracker.state, self.tracker.status = HEALTH_OK, "running"
+        if tracker is None:
+            tracker = HealthTracker(name, tuple(inputs))
+            tracker.state, tracker.status = HEALTH_OK, "running"
+        self.tracker = tracker
         self.period_s = 1.0 / hz
         self.stall_after_s = stall_after_s
         self._status = status

@@ -1,13 +1,14 @@
 """The DVL driver: ``dvl.kind`` a50 over TCP, or Teledyne pd0/pd6 over serial; publishes ``dvl/velocity``.
 
-    driver = DvlDriver(config, publish=lambda stream, msg: ..., clock=bus.clock)
+    driver = DvlDriver(config, publish, clock)   # publish(stream, msg): dvl/velocity, dvl/dead_reckoning
     driver.run(stop_event)       # blocks until stop_event; device faults are counted, never raised
     driver.command("reset_dead_reckoning")   # A50 only: sends and waits for the matching response
 
 Links: the A50 is a TCP server on ``dvl.address:dvl.port`` (newline JSON, docs/protocols.md 2.1);
 Teledyne units are read with pyserial's ``serial_for_url(dvl.serial_port, dvl.baudrate)``, so
 ``/dev/ttyUSB0``, ``socket://host:port`` (e.g. an A50's PD6 port 1037) and ``loop://`` work.
-A link is dropped and re-opened (exponential backoff 0.5 s .. ``dvl.reconnect_max_s``) when the
+A link is dropped and re-opened by :mod:`drivers.loop` (exponential backoff with jitter, 0.5 s ..
+``dvl.reconnect_max_s``) when the
 device closes it, on an I/O error, or after ``dvl.data_timeout_s`` without a byte.
 
 Every solution is published on ``dvl/velocity`` in the body frame (``frames.body_T_dvl``
@@ -32,7 +33,6 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,38 +40,31 @@ import numpy as np
 
 from drivers.dvl import a50, pd0, pd6
 from drivers.dvl.velocity import Solution, dead_reckoning_msg, dvl_velocity_msg
+from drivers.loop import DriverLoop, LoopCounters, Publish, bus_publish, serve
+from onboard.clock import Clock
+from onboard.config import OasisConfig
 from onboard.frames import RigidTransform
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HealthTracker
 
 log = logging.getLogger("oasis.driver.dvl")
 
 HELP = "DVL: Water Linked A50 (TCP JSON) or Teledyne PD0/PD6 (serial); publishes dvl/velocity"
 COMPONENT = "driver_dvl"
-BACKOFF_START_S = 0.5
-LOG_EVERY_S = 5.0
 RECV_BYTES = 65536
 DR_MAX_AGE_NS = 2_000_000_000  # a dead-reckoning stamp further back than this is not believed
 
-Publish = Callable[[str, Any], None]
-
 
 @dataclass
-class DvlCounters:
-    """Link and decode counts (monotonic), exposed for health and tests."""
+class DvlCounters(LoopCounters):
+    """Link counts (drivers.loop) plus the DVL's own (monotonic), exposed for health and tests."""
 
-    connects: int = 0
-    connect_failures: int = 0
-    disconnects: int = 0
-    data_timeouts: int = 0
-    bytes_received: int = 0
     velocities: int = 0  # published, valid or not
     lock_lost: int = 0  # published with valid = false
     dead_reckoning: int = 0
     responses: int = 0
-    decode_failures: int = 0  # ensembles/lines that failed after framing
+    decode_failures: int = 0  # ensembles/lines that failed after framing (also in ``errors``)
     skipped: int = 0  # decoded but not publishable (water track, earth frame, no bottom track)
-    publish_failures: int = 0
     high_temperature: int = 0
-    last_error: str = ""
 
 
 # --- links ------------------------------------------------------------------------------------
@@ -105,7 +98,7 @@ class _TcpLink:
 
 class _SerialLink:
     def __init__(self, url: str, baudrate: int, poll_s: float) -> None:
-        import serial
+        import serial  # pyserial: only Teledyne units on a serial or socket:// URL need it
 
         self._serial_exc = serial.SerialException
         self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=poll_s)
@@ -184,7 +177,7 @@ class _A50Handler(_Handler):
             if isinstance(m, a50.VelocityReport):
                 if m.high_temperature:
                     c.high_temperature += 1
-                    self.d.note("A50 reports high temperature: thermal shutdown is imminent")
+                    self.d.loop.note("A50 reports high temperature: thermal shutdown is imminent")
                 if m.water_track:
                     c.skipped += 1
                     if not self._warned_water:
@@ -206,7 +199,7 @@ class _A50Handler(_Handler):
                 c.responses += 1
                 self.d.tracker.resolve(m)
                 if not m.success:
-                    self.d.note(f"A50 command {m.response_to} failed: {m.error_message}")
+                    self.d.loop.note(f"A50 command {m.response_to} failed: {m.error_message}")
                 else:
                     log.info("A50 %s ok: %s", m.response_to, m.result)
         return out
@@ -235,7 +228,7 @@ class _Pd0Handler(_Handler):
                 ens = pd0.parse_ensemble(raw)
             except pd0.Pd0Error as exc:
                 c.decode_failures += 1
-                self.d.note(f"PD0 ensemble rejected: {exc}")
+                self.d.loop.skip(f"PD0 ensemble rejected: {exc}")
                 continue
             sol = pd0.bottom_track_solution(ens)
             if sol is None or sol.reason in ("earth coordinates are not converted", "unknown beam angle"):
@@ -288,37 +281,41 @@ _HANDLERS: dict[str, type[_Handler]] = {"a50": _A50Handler, "pd0": _Pd0Handler, 
 
 
 class DvlDriver:
-    """One DVL: the link and its reconnect rules, the protocol handler, publishing."""
+    """One DVL: the link and its reconnect rules (drivers.loop), the protocol handler, publishing."""
 
-    def __init__(self, config: Any, publish: Publish, clock: Any, *, connect_timeout_s: float = 3.0,
+    component = COMPONENT
+
+    def __init__(self, config: OasisConfig, publish: Publish, clock: Clock, *, connect_timeout_s: float = 3.0,
                  poll_s: float = 0.1, startup_commands: list[tuple[str, dict | None]] | None = None) -> None:
-        self.cfg = config.dvl
-        if self.cfg.kind not in _HANDLERS:
-            raise ValueError(f"dvl.kind {self.cfg.kind!r} has no driver (expected one of {sorted(_HANDLERS)})")
+        self.cfg = cfg = config.dvl
+        if cfg.kind not in _HANDLERS:
+            raise ValueError(f"dvl.kind {cfg.kind!r} has no driver (expected one of {sorted(_HANDLERS)})")
         self.body_R_dvl = RigidTransform.from_config(config.frames.body_T_dvl).R
-        self.publish = publish
         self.clock = clock
         self.connect_timeout_s = connect_timeout_s
         self.poll_s = poll_s
         self.counters = DvlCounters()
+        inputs = ("dvl/velocity", "dvl/dead_reckoning") if cfg.kind == "a50" else ("dvl/velocity",)
+        self.health = HealthTracker(COMPONENT, inputs)
+        self.loop = DriverLoop("dvl", self, self._published(publish), clock, reconnect_max_s=cfg.reconnect_max_s,
+                               data_timeout_s=cfg.data_timeout_s, counters=self.counters, health=self.health,
+                               logger=log)
         self.tracker = a50.CommandTracker()
-        self.handler = _HANDLERS[self.cfg.kind](self)
+        self.handler = _HANDLERS[cfg.kind](self)
         self.startup_commands = list(startup_commands or [])
-        self.connected = False
         self.last_velocity_mono: float | None = None
         self.last_valid_mono: float | None = None
         self._link: _TcpLink | _SerialLink | None = None
         self._write_lock = threading.Lock()
-        self._last_log = 0.0
 
     @property
-    def link_name(self) -> str:
+    def connected(self) -> bool:
+        return self.loop.connected
+
+    @property
+    def target(self) -> str:
         return f"{self.cfg.address}:{self.cfg.port}" if self.cfg.kind == "a50" else self.cfg.serial_port
 
-    def _open(self) -> _TcpLink | _SerialLink:
-        if self.cfg.kind == "a50":
-            return _TcpLink(self.cfg.address, self.cfg.port, self.connect_timeout_s, self.poll_s)
-        return _SerialLink(self.cfg.serial_port, self.cfg.baudrate, self.poll_s)
 
     # commands (A50) ------------------------------------------------------------------------
     def send_command(self, name: str, parameters: dict | None = None) -> a50.PendingCommand:
@@ -334,7 +331,7 @@ class DvlDriver:
             with self._write_lock:
                 link.write(data)
         except (OSError, ConnectionError) as exc:
-            self.note(f"sending {name} failed: {exc}")
+            self.loop.note(f"sending {name} failed: {exc}")
             self.tracker.discard(pending, a50.Response(name, False, f"not sent: {exc}"))
         return pending
 
@@ -345,76 +342,35 @@ class DvlDriver:
     # main loop -----------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
         """Run until ``stop`` is set. Device faults are counted and logged, never raised."""
-        backoff = BACKOFF_START_S
-        while not stop.is_set():
-            try:
-                link = self._open()
-            except Exception as exc:  # OSError, serial.SerialException, bad URL ...
-                self.counters.connect_failures += 1
-                self.note(f"cannot open DVL link {self.link_name}: {exc}; retry in {backoff:.1f} s")
-                stop.wait(backoff)
-                backoff = min(backoff * 2, self.cfg.reconnect_max_s)
-                continue
-            self.counters.connects += 1
-            log.info("DVL link %s open (%s)", link.name, self.cfg.kind)
-            got = False
-            try:
-                got = self._session(link, stop)
-            finally:
-                self.connected = False
-                self._link = None
-                link.close()
-                self.tracker.fail_all()
-            if stop.is_set():
-                break
-            self.counters.disconnects += 1
-            if got:
-                backoff = BACKOFF_START_S
-            stop.wait(backoff)
-            backoff = min(backoff * 2, self.cfg.reconnect_max_s)
+        self.loop.run(stop)
 
-    def _session(self, link: _TcpLink | _SerialLink, stop: threading.Event) -> bool:
+    # the Device of drivers.loop ------------------------------------------------------------
+    def connect(self, stop: threading.Event) -> _TcpLink | _SerialLink:
+        if self.cfg.kind == "a50":
+            return _TcpLink(self.cfg.address, self.cfg.port, self.connect_timeout_s, self.poll_s)
+        return _SerialLink(self.cfg.serial_port, self.cfg.baudrate, self.poll_s)
+
+    def on_connect(self, link: _TcpLink | _SerialLink) -> None:
         self.handler.reset()
         self._link = link
-        self.connected = True
         for name, params in self.startup_commands:
             self.send_command(name, params)
-        got = False
-        last = time.monotonic()
-        while not stop.is_set():
-            try:
-                data = link.read()
-            except (OSError, ConnectionError) as exc:
-                self.note(f"DVL link {link.name}: {exc}")
-                return got
-            now = time.monotonic()
-            if data:
-                got = True
-                last = now
-                self.counters.bytes_received += len(data)
-                self._handle(data, self.clock.now_ns())
-            elif now - last > self.cfg.data_timeout_s:
-                self.counters.data_timeouts += 1
-                self.note(f"no bytes from the DVL for {now - last:.1f} s")
-                return got
-            self.tracker.expire(30.0)
-        return got
 
-    def _handle(self, data: bytes, rx_ns: int) -> None:
-        try:
-            outputs = self.handler.feed(data, rx_ns)
-        except Exception as exc:  # a parser bug must not take the driver down
-            self.counters.decode_failures += 1
-            self.note(f"DVL decode error: {exc.__class__.__name__}: {exc}")
-            log.debug("DVL decode error", exc_info=True)
-            return
-        for stream_name, msg in outputs:
-            try:
-                self.publish(stream_name, msg)
-            except Exception as exc:
-                self.counters.publish_failures += 1
-                self.note(f"publish {stream_name} failed: {exc.__class__.__name__}: {exc}")
-                continue
+    def on_disconnect(self) -> None:
+        self._link = None
+        self.tracker.fail_all()
+
+    def check(self, now: float) -> str | None:
+        self.tracker.expire(30.0)
+        return None
+
+    def feed(self, data: bytes, rx_ns: int) -> list[tuple[str, Any]]:
+        return self.handler.feed(data, rx_ns)
+
+    def _published(self, publish: Publish) -> Publish:
+        """``publish`` that also keeps the velocity counts and ages health needs."""
+        def publish_and_count(stream_name: str, msg: Any) -> None:
+            publish(stream_name, msg)
             now = time.monotonic()
             if stream_name == "dvl/velocity":
                 self.counters.velocities += 1
@@ -425,31 +381,23 @@ class DvlDriver:
                     self.counters.lock_lost += 1
             else:
                 self.counters.dead_reckoning += 1
-
-    def note(self, message: str) -> None:
-        self.counters.last_error = message
-        now = time.monotonic()
-        if now - self._last_log >= LOG_EVERY_S:
-            self._last_log = now
-            log.warning(message)
+        return publish_and_count
 
     # health --------------------------------------------------------------------------------
     def health_status(self) -> tuple[int, str]:
-        from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING
-
         now = time.monotonic()
         if not self.connected:
             if self.counters.connects == 0:
-                return HEALTH_STARTING, f"opening {self.link_name}"
+                return HEALTH_STARTING, f"opening {self.target}"
             return HEALTH_DEGRADED, f"link lost, reconnecting ({self.counters.disconnects} drops)"
         if self.last_velocity_mono is None or now - self.last_velocity_mono > 2.0:
-            return HEALTH_DEGRADED, f"connected to {self.link_name}, no velocity for 2 s"
+            return HEALTH_DEGRADED, f"connected to {self.target}, no velocity for 2 s"
         if self.last_valid_mono is None or now - self.last_valid_mono > 2.0:
             return HEALTH_DEGRADED, "no bottom lock"
         return HEALTH_OK, f"bottom lock ({self.counters.velocities} solutions)"
 
     def failed_count(self) -> int:
-        return self.counters.decode_failures + self.handler.failed_count()
+        return self.counters.errors + self.handler.failed_count()
 
 
 # --- `oasis driver dvl` -----------------------------------------------------------------------
@@ -473,31 +421,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_driver(config: Any, bus: Any, stop: threading.Event, args: argparse.Namespace | None = None) -> int:
     """Run on ``bus`` until ``stop``; publishes dvl/velocity (+ dvl/dead_reckoning) and health at 1 Hz."""
-    from onboard.runtime import HealthTracker
-
     if config.dvl.kind == "none":
         log.error("dvl.kind is 'none': nothing to run")
         return 2
-    pubs = {"dvl/velocity": bus.publisher("dvl/velocity"), "dvl/dead_reckoning": bus.publisher("dvl/dead_reckoning")}
-    health_pub = bus.publisher("health/{component}", component=COMPONENT)
-    inputs = ("dvl/velocity", "dvl/dead_reckoning") if config.dvl.kind == "a50" else ("dvl/velocity",)
-    health = HealthTracker(COMPONENT, inputs)
-
-    def publish(stream_name: str, msg: Any) -> None:
-        pubs[stream_name].put(msg)
-        health.arrived(stream_name, time.monotonic())
-        health.processed += 1
-
-    driver = DvlDriver(config, publish, bus.clock, startup_commands=list(getattr(args, "send", []) or []))
-    worker = threading.Thread(target=driver.run, args=(stop,), name="dvl-driver", daemon=True)
-    worker.start()
-    while not stop.wait(1.0):
-        health.state, health.status = driver.health_status()
-        health.failed = driver.failed_count()
-        health.last_error = driver.counters.last_error
-        try:
-            health_pub.put(health.message(bus.clock.now_ns(), time.monotonic()))
-        except Exception as exc:
-            log.warning("health publish failed: %s", exc)
-    worker.join(5.0)
-    return 0
+    driver = DvlDriver(config, bus_publish(bus, ("dvl/velocity", "dvl/dead_reckoning")), bus.clock,
+                       startup_commands=list(getattr(args, "send", []) or []))
+    return serve(driver, bus, stop)

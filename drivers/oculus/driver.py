@@ -1,6 +1,6 @@
 """The Oculus driver: discover, connect, configure, frame, decode, publish ``sonar/ping``.
 
-    driver = OculusDriver(config.sonar, publish=bus.publisher("sonar/ping").put, clock=bus.clock)
+    driver = OculusDriver(config, publish, clock)   # publish(stream, msg): "sonar/ping"
     driver.run(stop_event)          # blocks until stop_event is set; never raises on device faults
 
 Sequence (docs/protocols.md 1.1): a :class:`StatusListener` reads the UDP status broadcast
@@ -9,8 +9,8 @@ address of the first valid status datagram. The driver connects TCP ``sonar.tcp_
 the simple-fire message built from ``[sonar]`` (v2 by default), then reads the stream through
 :class:`~drivers.oculus.protocol.OculusFramer` and publishes every simple ping result.
 
-Reconnect rules: the link is dropped and re-dialled (exponential backoff 0.5 s ..
-``sonar.reconnect_max_s``) when the sonar closes it, on a socket error, after
+Reconnect rules (the loop of :mod:`drivers.loop`): the link is dropped and re-dialled (exponential
+backoff with jitter, 0.5 s .. ``sonar.reconnect_max_s``) when the sonar closes it, on a socket error, after
 ``sonar.data_timeout_s`` without TCP bytes, or after ``sonar.status_timeout_s`` without a
 status datagram (that rule applies once a status has been seen from the sonar, so a sonar on
 a configured address whose broadcasts do not reach us is judged by its data alone). The fire
@@ -32,42 +32,36 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from drivers.loop import DriverLoop, LoopCounters, Publish, bus_publish, serve
 from drivers.oculus import protocol as proto
-from onboard.config import SonarConfig
+from onboard.clock import Clock
+from onboard.config import OasisConfig
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HealthTracker
 
 log = logging.getLogger("oasis.driver.oculus")
 
 HELP = "Oculus M750d/M1200d multibeam sonar: UDP discovery, TCP 52100, publishes sonar/ping"
 COMPONENT = "driver_oculus"
 RECV_BYTES = 256 * 1024
-BACKOFF_START_S = 0.5
 LOG_EVERY_S = 5.0
 
 
 @dataclass
-class OculusCounters:
-    """Link and decode counts (monotonic), exposed for health and tests."""
+class OculusCounters(LoopCounters):
+    """Link counts (drivers.loop) plus the sonar's own (monotonic), exposed for health and tests."""
 
     pings: int = 0
     dummies: int = 0
     other_messages: int = 0
-    decode_failures: int = 0
-    publish_failures: int = 0
-    bytes_received: int = 0
+    decode_failures: int = 0  # pings that failed after framing (also in ``errors``)
     status_received: int = 0
     status_invalid: int = 0
     status_ignored: int = 0  # valid status datagrams from another sonar
-    connects: int = 0
-    connect_failures: int = 0
-    disconnects: int = 0  # sessions that ended without a stop request
-    data_timeouts: int = 0
     status_timeouts: int = 0
     fire_sent: int = 0
-    last_error: str = ""
 
 
 class StatusListener:
@@ -174,28 +168,56 @@ class StatusListener:
             log.warning(message)
 
 
-class OculusDriver:
-    """One sonar: discovery, the TCP session and its reconnect rules, decode and publish."""
+class _TcpLink:
+    """The TCP session with the sonar: chunks of its stream, None on a poll timeout."""
 
-    def __init__(self, cfg: SonarConfig, publish: Callable[[Any], None], clock: Any, *,
+    def __init__(self, host: str, port: int, connect_timeout_s: float, poll_s: float) -> None:
+        self.sock = socket.create_connection((host, port), timeout=connect_timeout_s)
+        self.sock.settimeout(poll_s)
+        self.name = f"{host}:{port}"
+
+    def read(self) -> bytes | None:
+        try:
+            chunk = self.sock.recv(RECV_BYTES)
+        except TimeoutError:
+            return None
+        if not chunk:
+            raise ConnectionError("the sonar closed the connection")
+        return chunk
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+
+class OculusDriver:
+    """One sonar: discovery, the TCP session and its reconnect rules (drivers.loop), decode and publish."""
+
+    component = COMPONENT
+
+    def __init__(self, config: OasisConfig, publish: Publish, clock: Clock, *,
                  status_bind: str = "", connect_timeout_s: float = 3.0, poll_s: float = 0.1,
                  max_payload: int = proto.DEFAULT_MAX_PAYLOAD) -> None:
-        self.cfg = cfg
-        self.publish = publish
+        self.cfg = cfg = config.sonar
         self.clock = clock
         self.status_bind = status_bind
         self.connect_timeout_s = connect_timeout_s
         self.poll_s = poll_s
         self.counters = OculusCounters()
+        self.health = HealthTracker(COMPONENT, ("sonar/ping",))
+        self.loop = DriverLoop("oculus", self, publish, clock, reconnect_max_s=cfg.reconnect_max_s,
+                               data_timeout_s=cfg.data_timeout_s, counters=self.counters, health=self.health,
+                               logger=log)
         self.framer = proto.OculusFramer(max_payload)
         self.listener = StatusListener(cfg.status_port, status_bind, cfg.address, self.counters)
-        self.connected = False
         self.address = cfg.address
         self.last_ping_mono: float | None = None
-        self.last_data_mono: float | None = None
         self._fire = proto.FireConfig.from_config(cfg)
         self._resend = threading.Event()
-        self._last_log = 0.0
+        self._link: _TcpLink | None = None
+        self._t_connect = 0.0
         self._warned_model = False
         self._check_range()
 
@@ -204,10 +226,18 @@ class OculusDriver:
     def fire(self) -> proto.FireConfig:
         return self._fire
 
-    def update_config(self, cfg: SonarConfig) -> None:
-        """New acoustic settings: the fire message is sent again on the live link."""
-        self.cfg = cfg
-        self._fire = proto.FireConfig.from_config(cfg)
+    @property
+    def connected(self) -> bool:
+        return self.loop.connected
+
+    @property
+    def target(self) -> str:
+        return f"{self.address or '(discovering)'}:{self.cfg.tcp_port}"
+
+    def update_config(self, config: OasisConfig) -> None:
+        """New acoustic settings (``config.sonar``): the fire message is sent again on the live link."""
+        self.cfg = config.sonar
+        self._fire = proto.FireConfig.from_config(self.cfg)
         self._check_range()
         self._resend.set()
 
@@ -236,44 +266,21 @@ class OculusDriver:
         try:
             self.listener.start()
         except OSError as exc:
-            self._note(f"cannot listen for status on UDP {self.cfg.status_port}: {exc}")
+            self.loop.note(f"cannot listen for status on UDP {self.cfg.status_port}: {exc}")
             if not self.cfg.address:
                 log.error("no sonar.address configured and no status listener: cannot find the sonar")
                 return
-        backoff = BACKOFF_START_S
         try:
-            while not stop.is_set():
-                host = self._target(stop)
-                if host is None:
-                    break
-                try:
-                    sock = socket.create_connection((host, self.cfg.tcp_port), timeout=self.connect_timeout_s)
-                except OSError as exc:
-                    self.counters.connect_failures += 1
-                    self._note(f"connect to {host}:{self.cfg.tcp_port} failed: {exc}; retry in {backoff:.1f} s")
-                    stop.wait(backoff)
-                    backoff = min(backoff * 2, self.cfg.reconnect_max_s)
-                    continue
-                self.counters.connects += 1
-                log.info("connected to Oculus at %s:%d", host, self.cfg.tcp_port)
-                try:
-                    got_data = self._session(sock, stop)
-                finally:
-                    self.connected = False
-                    try:
-                        sock.close()
-                    except OSError:
-                        pass
-                if stop.is_set():
-                    break
-                self.counters.disconnects += 1
-                if got_data:
-                    backoff = BACKOFF_START_S
-                log.info("reconnecting to the sonar in %.1f s", backoff)
-                stop.wait(backoff)
-                backoff = min(backoff * 2, self.cfg.reconnect_max_s)
+            self.loop.run(stop)
         finally:
             self.listener.stop()
+
+    # the Device of drivers.loop ------------------------------------------------------------
+    def connect(self, stop: threading.Event) -> _TcpLink:
+        host = self._target(stop)
+        if host is None:
+            raise ConnectionError("stopped while discovering the sonar")
+        return _TcpLink(host, self.cfg.tcp_port, self.connect_timeout_s, self.poll_s)
 
     def _target(self, stop: threading.Event) -> str | None:
         if self.cfg.address:
@@ -281,104 +288,67 @@ class OculusDriver:
         if not self.listener.found.is_set():
             log.info("waiting for an Oculus status broadcast on UDP port %d", self.cfg.status_port)
         while not stop.is_set():
+            self.loop.beat()
             if self.listener.found.wait(0.1):
                 self.address = self.listener.source_address
                 return self.address
         return None
 
-    def _send_fire(self, sock: socket.socket) -> None:
+    def on_connect(self, link: _TcpLink) -> None:
+        self.framer.reset()
+        self._t_connect = time.monotonic()
+        self._resend.clear()
+        self._send_fire(link)
+        self._link = link
+
+    def on_disconnect(self) -> None:
+        self._link = None
+
+    def _send_fire(self, link: _TcpLink) -> None:
         status = self.listener.latest
         dst = status.header.src_device_id if status is not None else 0
-        sock.sendall(proto.encode_fire(self._fire, dst))
+        link.sock.sendall(proto.encode_fire(self._fire, dst))
         self.counters.fire_sent += 1
 
-    def _session(self, sock: socket.socket, stop: threading.Event) -> bool:
-        """One TCP session; returns whether any data arrived. Ends on close, error or timeout."""
-        self.framer.reset()
-        got_data = False
-        t_connect = time.monotonic()
-        last_data = t_connect
-        try:
+    def check(self, now: float) -> str | None:
+        """Re-send the fire message after a config update; drop the link when the status broadcast stopped."""
+        if self._resend.is_set() and self._link is not None:
             self._resend.clear()
-            self._send_fire(sock)
-            sock.settimeout(self.poll_s)
-        except OSError as exc:
-            self._note(f"sending the fire message failed: {exc}")
-            return False
-        self.connected = True
-        while not stop.is_set():
-            if self._resend.is_set():
-                self._resend.clear()
-                try:
-                    self._send_fire(sock)
-                except OSError as exc:
-                    self._note(f"re-sending the fire message failed: {exc}")
-                    return got_data
             try:
-                chunk: bytes | None = sock.recv(RECV_BYTES)
-            except TimeoutError:
-                chunk = None
+                self._send_fire(self._link)
             except OSError as exc:
-                self._note(f"sonar link error: {exc}")
-                return got_data
-            now = time.monotonic()
-            if chunk == b"":
-                self._note("the sonar closed the connection")
-                return got_data
-            if chunk:
-                got_data = True
-                last_data = self.last_data_mono = now
-                self.counters.bytes_received += len(chunk)
-                for frame in self.framer.feed(chunk, self.clock.now_ns()):
-                    self._handle(frame)
-            if now - last_data > self.cfg.data_timeout_s:
-                self.counters.data_timeouts += 1
-                self._note(f"no TCP data for {now - last_data:.1f} s")
-                return got_data
-            last_status = self.listener.last_status_mono
-            if last_status is not None and now - max(last_status, t_connect) > self.cfg.status_timeout_s:
-                self.counters.status_timeouts += 1
-                self._note(f"no status broadcast for {now - last_status:.1f} s")
-                if not self.cfg.address:
-                    self.listener.forget()  # rediscover: the sonar may come back elsewhere
-                return got_data
-        return got_data
+                return f"re-sending the fire message failed: {exc}"
+        last_status = self.listener.last_status_mono
+        if last_status is not None and now - max(last_status, self._t_connect) > self.cfg.status_timeout_s:
+            self.counters.status_timeouts += 1
+            if not self.cfg.address:
+                self.listener.forget()  # rediscover: the sonar may come back elsewhere
+            return f"no status broadcast for {now - last_status:.1f} s"
+        return None
 
-    def _handle(self, frame: proto.Frame) -> None:
-        msg_id = frame.header.msg_id
-        if msg_id == proto.MessageId.SIMPLE_PING_RESULT:
-            try:
-                ping = proto.decode_simple_ping(frame.data)
-                msg = proto.to_sonar_ping(ping, frame.t_ns, self.model)
-            except Exception as exc:  # malformed ping: count, log, skip
-                self.counters.decode_failures += 1
-                self._note(f"ping decode failed: {exc.__class__.__name__}: {exc}")
-                return
-            try:
-                self.publish(msg)
-            except Exception as exc:
-                self.counters.publish_failures += 1
-                self._note(f"publish failed: {exc.__class__.__name__}: {exc}")
-                return
-            self.counters.pings += 1
-            self.last_ping_mono = time.monotonic()
-        elif msg_id == proto.MessageId.DUMMY:
-            self.counters.dummies += 1
-        else:
-            self.counters.other_messages += 1
-
-    def _note(self, message: str) -> None:
-        self.counters.last_error = message
-        now = time.monotonic()
-        if now - self._last_log >= LOG_EVERY_S:
-            self._last_log = now
-            log.warning(message)
+    def feed(self, chunk: bytes, rx_ns: int) -> list[tuple[str, Any]]:
+        out: list[tuple[str, Any]] = []
+        for frame in self.framer.feed(chunk, rx_ns):
+            msg_id = frame.header.msg_id
+            if msg_id == proto.MessageId.SIMPLE_PING_RESULT:
+                try:
+                    ping = proto.decode_simple_ping(frame.data)
+                    out.append(("sonar/ping", proto.to_sonar_ping(ping, frame.t_ns, self.model)))
+                except Exception as exc:  # malformed ping: count, log, skip
+                    self.counters.decode_failures += 1
+                    self.loop.skip(f"ping decode failed: {exc.__class__.__name__}: {exc}")
+                    continue
+                self.counters.pings += 1
+                self.last_ping_mono = time.monotonic()
+            elif msg_id == proto.MessageId.DUMMY:
+                self.counters.dummies += 1
+            else:
+                self.counters.other_messages += 1
+        return out
 
     # health --------------------------------------------------------------------------------
     def health_status(self) -> tuple[int, str]:
         """(state, one line) per onboard.runtime: OK pinging, DEGRADED standby/lost, STARTING."""
-        from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING
-
         now = time.monotonic()
         if not self.connected:
             if self.counters.connects == 0:
@@ -393,7 +363,7 @@ class OculusDriver:
 
     def failed_count(self) -> int:
         f = self.framer.counters
-        return (self.counters.decode_failures + self.counters.status_invalid + f.bad_headers + f.oversize
+        return (self.counters.errors + self.counters.status_invalid + f.bad_headers + f.oversize
                 + f.invalid)
 
 
@@ -407,29 +377,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_driver(config: Any, bus: Any, stop: threading.Event, args: argparse.Namespace | None = None) -> int:
     """Run the driver on ``bus`` until ``stop``; publishes ``sonar/ping`` and health at 1 Hz."""
-    from onboard.runtime import HealthTracker
-
-    pub = bus.publisher("sonar/ping")
-    health_pub = bus.publisher("health/{component}", component=COMPONENT)
-    health = HealthTracker(COMPONENT, ("sonar/ping",))
-
-    def publish(msg: Any) -> None:
-        pub.put(msg)
-        health.arrived("sonar/ping", time.monotonic())
-        health.processed += 1
-
-    driver = OculusDriver(config.sonar, publish, bus.clock, status_bind=getattr(args, "status_bind", "") or "")
-    worker = threading.Thread(target=driver.run, args=(stop,), name="oculus-driver", daemon=True)
-    worker.start()
-    while not stop.wait(1.0):
-        if not worker.is_alive():
-            return 1
-        health.state, health.status = driver.health_status()
-        health.failed = driver.failed_count()
-        health.last_error = driver.counters.last_error
-        try:
-            health_pub.put(health.message(bus.clock.now_ns(), time.monotonic()))
-        except Exception as exc:  # the bus going away must not kill the driver
-            log.warning("health publish failed: %s", exc)
-    worker.join(5.0)
-    return 0
+    driver = OculusDriver(config, bus_publish(bus, ("sonar/ping",)), bus.clock,
+                          status_bind=getattr(args, "status_bind", "") or "")
+    return serve(driver, bus, stop)

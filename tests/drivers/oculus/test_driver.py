@@ -37,6 +37,14 @@ def capture(shared_data: Path) -> list[bytes]:
     return wire.capture_messages(shared_data)
 
 
+
+def _pings(got: list[Any]) -> Any:
+    """publish(stream, msg) of the driver: every message is a sonar/ping, collected in ``got``."""
+    def publish(stream: str, msg: Any) -> None:
+        assert stream == "sonar/ping"
+        got.append(msg)
+    return publish
+
 def _config(standin: OculusStandIn, **sonar: Any) -> oconfig.OasisConfig:
     values = {"address": "", "status_port": standin.status_port, "tcp_port": standin.tcp_port,
               "model": "M1200d", "frequency_mode": 2, "range_m": 2.0, "data_timeout_s": 0.5,
@@ -103,7 +111,7 @@ def test_driver_publishes_real_pings_on_zenoh_and_survives_a_forced_disconnect(
 def test_fire_message_reaches_the_sonar_and_garbage_is_counted(capture: list[bytes]) -> None:
     got: list[Any] = []
     with OculusStandIn(capture, free_udp_port()) as dev:
-        drv = OculusDriver(_config(dev, fire_version=1, bits=16, gain_rows=True, beams=512).sonar, got.append,
+        drv = OculusDriver(_config(dev, fire_version=1, bits=16, gain_rows=True, beams=512), _pings(got),
                            WallClock(), status_bind="127.0.0.1")
         with _running(drv):
             assert _wait(lambda: len(got) >= 2)
@@ -118,7 +126,7 @@ def test_fire_message_reaches_the_sonar_and_garbage_is_counted(capture: list[byt
 def test_no_tcp_data_for_the_timeout_reconnects(capture: list[bytes]) -> None:
     got: list[Any] = []
     with OculusStandIn(capture, free_udp_port()) as dev:
-        drv = OculusDriver(_config(dev).sonar, got.append, WallClock(), status_bind="127.0.0.1")
+        drv = OculusDriver(_config(dev), _pings(got), WallClock(), status_bind="127.0.0.1")
         with _running(drv):
             assert _wait(lambda: len(got) >= 1)
             dev.send_data.clear()  # link stays open, the sonar goes silent
@@ -133,7 +141,7 @@ def test_no_tcp_data_for_the_timeout_reconnects(capture: list[bytes]) -> None:
 def test_no_status_for_the_timeout_reconnects_after_rediscovery(capture: list[bytes]) -> None:
     got: list[Any] = []
     with OculusStandIn(capture, free_udp_port()) as dev:
-        drv = OculusDriver(_config(dev).sonar, got.append, WallClock(), status_bind="127.0.0.1")
+        drv = OculusDriver(_config(dev), _pings(got), WallClock(), status_bind="127.0.0.1")
         with _running(drv):
             assert _wait(lambda: len(got) >= 1)
             dev.send_status.clear()
@@ -150,7 +158,7 @@ def test_standby_dummies_keep_the_link_alive(capture: list[bytes]) -> None:
     got: list[Any] = []
     with OculusStandIn(capture, free_udp_port()) as dev:
         dev.standby = True
-        drv = OculusDriver(_config(dev, ping_rate=5).sonar, got.append, WallClock(), status_bind="127.0.0.1")
+        drv = OculusDriver(_config(dev, ping_rate=5), _pings(got), WallClock(), status_bind="127.0.0.1")
         with _running(drv):
             assert _wait(lambda: drv.counters.dummies >= 10, 5.0)
             time.sleep(1.0)  # twice the data timeout: dummies count as data
@@ -163,8 +171,8 @@ def test_standby_dummies_keep_the_link_alive(capture: list[bytes]) -> None:
 
 def test_configured_address_and_a_refused_connection_back_off(capture: list[bytes]) -> None:
     with OculusStandIn(capture, free_udp_port()) as dev:
-        cfg = _config(dev, address="127.0.0.1", tcp_port=1).sonar  # nothing listens on port 1
-    drv = OculusDriver(cfg, lambda m: None, WallClock(), status_bind="127.0.0.1")
+        cfg = _config(dev, address="127.0.0.1", tcp_port=1)  # nothing listens on port 1
+    drv = OculusDriver(cfg, _pings([]), WallClock(), status_bind="127.0.0.1")
     with _running(drv):
         assert _wait(lambda: drv.counters.connect_failures >= 2, 5.0)
     assert drv.counters.connects == 0 and "failed" in drv.counters.last_error
@@ -174,9 +182,9 @@ def test_config_update_resends_the_fire_message(capture: list[bytes]) -> None:
     got: list[Any] = []
     with OculusStandIn(capture, free_udp_port()) as dev:
         cfg = _config(dev)
-        drv = OculusDriver(cfg.sonar, got.append, WallClock(), status_bind="127.0.0.1")
+        drv = OculusDriver(cfg, _pings(got), WallClock(), status_bind="127.0.0.1")
         with _running(drv):
             assert _wait(lambda: len(got) >= 1)
-            drv.update_config(oconfig.from_dict({"sonar": {**oconfig.asdict(cfg)["sonar"], "gain_percent": 80.0}}).sonar)
+            drv.update_config(oconfig.from_dict({"sonar": {**oconfig.asdict(cfg)["sonar"], "gain_percent": 80.0}}))
             assert _wait(lambda: len(dev.fire_messages) >= 2, 5.0)
         assert wire.fire_fields(dev.fire_messages[-1])["gain"] == 80.0 and dev.connections == 1

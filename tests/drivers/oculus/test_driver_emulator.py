@@ -46,6 +46,14 @@ def emulator() -> Iterator[SimulationRunner]:
         runner.stop()
 
 
+
+def _pings(got: list[Any]) -> Any:
+    """publish(stream, msg) of the driver: every message is a sonar/ping, collected in ``got``."""
+    def publish(stream: str, msg: Any) -> None:
+        assert stream == "sonar/ping"
+        got.append(msg)
+    return publish
+
 def _config(runner: SimulationRunner, **sonar: Any) -> oconfig.OasisConfig:
     values = {"address": "", "status_port": runner.ports.oculus_status_port, "tcp_port": runner.oculus.port,
               "model": "M750d", "data_timeout_s": 2.0, "status_timeout_s": 2.0, "reconnect_max_s": 1.0}
@@ -93,7 +101,7 @@ def test_driver_against_the_emulator_over_zenoh_with_a_power_cycle(zenoh_pair: t
 def test_v1_high_frequency_8_bit_against_the_emulator(emulator: SimulationRunner) -> None:
     got: list[Any] = []
     cfg = _config(emulator, fire_version=1, frequency_mode=2, range_m=4.0, bits=8, beams=256, gain_percent=50.0)
-    drv = OculusDriver(cfg.sonar, got.append, WallClock(), status_bind="127.0.0.1")
+    drv = OculusDriver(cfg, _pings(got), WallClock(), status_bind="127.0.0.1")
     stop = threading.Event()
     t = threading.Thread(target=drv.run, args=(stop,), daemon=True)
     t.start()
