@@ -7,7 +7,7 @@ Two threads and a bounded queue:
   read minus ``camera.latency_s``, decimates to ``camera.rate_hz`` and queues it. A file plays at
   its own frame rate and loops (end of file = the source vanished: it is reopened). No frame
   for ``camera.timeout_s``, a failed read or a failed open -> release and reopen with
-  exponential backoff up to ``camera.reconnect_max_s``.
+  exponential backoff up to ``camera.reconnect_max_s`` (the loop of :mod:`drivers.loop`).
 - publish: takes frames off the queue, fits them to ``camera.width`` x ``camera.height`` (the
   size the intrinsics are for), JPEG-encodes at ``camera.jpeg_quality`` and publishes
   ``camera/image`` (stamp = capture time, frame ``camera``); ``camera/info`` goes out at 1 Hz.
@@ -25,27 +25,28 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
+import cv2
 import numpy as np
 
 from drivers.camera.frames import Decimator, camera_info, compressed_image, encode_jpeg, fit_to
-from drivers.camera.source import CameraSource, SourceError, open_capture, parse_source, pinned_sdp
+from drivers.camera.source import CameraSource, SourceError, open_capture, parse_source, pinned_sdp, write_sdp
+from drivers.loop import DriverLoop, LoopCounters, Publish, StreamEnded, bus_publish, health_message, serve
 from onboard.clock import Clock
-from onboard.config import CameraConfig, OasisConfig
+from onboard.config import OasisConfig
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HealthTracker
 
 HELP = "camera: OpenCV capture (device, file, SDP/RTP, RTSP, MJPEG HTTP) -> camera/image, camera/info"
 COMPONENT = "driver_camera"
 log = logging.getLogger("oasis.camera")
 
-Publish = Callable[[str, Any], None]
-
 
 @dataclass
-class CameraCounters:
+class CameraCounters(LoopCounters):
+    """Link counts (drivers.loop: a connect is an open of the source) plus the camera's own."""
+
     captured: int = 0        # frames read from the source
     decimated: int = 0       # skipped to meet rate_hz
     queued: int = 0
@@ -55,133 +56,146 @@ class CameraCounters:
     resized: int = 0
     read_failures: int = 0
     encode_failures: int = 0
-    opens: int = 0
-    open_failures: int = 0
-    reopens: int = 0         # source vanished / stalled / ended after a successful open
-    last_error: str = ""
+
+    # the camera's words for the loop's counts
+    @property
+    def opens(self) -> int:
+        return self.connects
+
+    @property
+    def open_failures(self) -> int:
+        return self.connect_failures
+
+    @property
+    def reopens(self) -> int:
+        """Source vanished / stalled / ended after a successful open."""
+        return self.disconnects
+
+
+class _Capture:
+    """An open OpenCV capture as a :class:`drivers.loop.Link`: one frame per read, None after a failed read
+    of a live source, :class:`StreamEnded` at the end of a file (which plays at its own frame rate)."""
+
+    def __init__(self, cap: Any, source: CameraSource, stop: threading.Event, counters: CameraCounters) -> None:
+        self.cap = cap
+        self.name = str(source)
+        self.live = source.live
+        self._stop = stop
+        self._counters = counters
+        self.file_fps = 0.0
+        if not self.live:
+            self.file_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+            if not 0.1 <= self.file_fps <= 1000.0:
+                self.file_fps = 30.0
+        self._t_start = time.monotonic()
+        self._index = 0
+
+    def read(self) -> np.ndarray | None:
+        if self.file_fps:
+            # a file plays in real time at its own frame rate
+            delay = self._t_start + self._index / self.file_fps - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                return None
+        try:
+            ok, frame = self.cap.read()
+        except Exception as exc:
+            ok, frame = False, None
+            self._counters.last_error = f"read: {exc.__class__.__name__}: {exc}"
+        if not ok or frame is None or getattr(frame, "size", 0) == 0:
+            if not self.live:
+                raise StreamEnded(f"end of {self.name}")  # reopen = loop
+            self._counters.read_failures += 1
+            self._stop.wait(0.01)
+            return None
+        self._index += 1
+        return frame
+
+    def close(self) -> None:
+        self.cap.release()
 
 
 class CameraDriver:
-    """Capture -> bounded queue -> JPEG publish (see module docstring)."""
+    """Capture (drivers.loop) -> bounded queue -> JPEG publish (see module docstring)."""
 
-    def __init__(self, config: CameraConfig, clock: Clock, publish: Publish) -> None:
-        self.config = config
+    component = COMPONENT
+
+    def __init__(self, config: OasisConfig, publish: Publish, clock: Clock) -> None:
+        self.config = c = config.camera
         self.clock = clock
-        self._publish = publish
-        self.source: CameraSource = parse_source(config.source)
+        self.source: CameraSource = parse_source(c.source)
         self.counters = CameraCounters()
         self.health = HealthTracker(COMPONENT, ("camera/source",))
-        self._queue: queue.Queue[tuple[int, np.ndarray]] = queue.Queue(maxsize=config.queue_size)
+        self.loop = DriverLoop("camera", self, publish, clock, reconnect_max_s=c.reconnect_max_s,
+                               data_timeout_s=c.timeout_s, counters=self.counters, health=self.health,
+                               logger=log)
+        self._queue: queue.Queue[tuple[int, np.ndarray]] = queue.Queue(maxsize=c.queue_size)
         self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
+        self._thread: threading.Thread | None = None
         self._streaming = False
-        self._last_frame_wall = 0.0
+        self._decimator = Decimator(c.rate_hz)
+
+    @property
+    def target(self) -> str:
+        return str(self.source)
 
     # lifecycle ---------------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        """Capture on this thread and publish on a second one until ``stop`` is set."""
+        publisher = threading.Thread(target=self._publish_loop, args=(stop,), name="oasis-camera-publish",
+                                     daemon=True)
+        publisher.start()
+        try:
+            self.loop.run(stop)
+        finally:
+            publisher.join(5.0)
+
     def start(self) -> CameraDriver:
+        """Run on a background thread (tests, benches); :meth:`stop` ends it."""
         self._stop.clear()
-        self._threads = [threading.Thread(target=self._capture_loop, name="oasis-camera-capture", daemon=True),
-                         threading.Thread(target=self._publish_loop, name="oasis-camera-publish", daemon=True)]
-        for t in self._threads:
-            t.start()
+        self._thread = threading.Thread(target=self.run, args=(self._stop,), name="oasis-camera-capture",
+                                        daemon=True)
+        self._thread.start()
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
-        for t in self._threads:
-            t.join(timeout)
-        self._threads = []
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
 
-    # capture thread ----------------------------------------------------------------------------
-    def _capture_loop(self) -> None:
-        backoff = 0.5
-        while not self._stop.is_set():
-            cap = self._open()
-            if cap is None:
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, self.config.reconnect_max_s)
-                continue
-            try:
-                frames = self._read_until_failure(cap)
-            finally:
-                cap.release()
-                self._streaming = False
-            if not self._stop.is_set():
-                self.counters.reopens += 1
-                if frames:
-                    backoff = 0.5
-                if self.source.live or not frames:  # a file that ended loops at once
-                    self._stop.wait(backoff)
-                    backoff = min(backoff * 2, self.config.reconnect_max_s)
-
-    def _open(self) -> Any:
+    # the Device of drivers.loop ----------------------------------------------------------------
+    def connect(self, stop: threading.Event) -> _Capture:
         c = self.config
         opened = pinned_sdp(self.source, c.rtp_sources)  # an SDP accepts only the configured RTP senders
         try:
             cap = open_capture(opened, timeout_s=c.timeout_s, width=c.width, height=c.height)
-        except SourceError as exc:
-            self.counters.open_failures += 1
-            self.counters.last_error = str(exc)
-            log.warning("camera: %s", exc)
-            return None
-        except Exception as exc:  # OpenCV can raise cv2.error on odd URLs
-            self.counters.open_failures += 1
-            self.counters.last_error = f"open {self.source}: {exc.__class__.__name__}: {exc}"
-            log.warning("camera: %s", self.counters.last_error)
-            return None
         finally:
             if opened is not self.source:  # FFmpeg read the filtered SDP copy at open
                 with contextlib.suppress(OSError):
                     os.unlink(str(opened.target))
-        self.counters.opens += 1
-        log.info("camera: opened %s", self.source)
-        return cap
+        return _Capture(cap, self.source, stop, self.counters)
 
-    def _read_until_failure(self, cap: Any) -> int:
-        """Read frames until the source fails, stalls or ends; returns how many were read."""
-        c = self.config
-        decimator = Decimator(c.rate_hz)
-        file_fps = 0.0
-        if not self.source.live:
-            import cv2
-            file_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-            if not 0.1 <= file_fps <= 1000.0:
-                file_fps = 30.0
-        t_start = time.monotonic()
-        index = 0
-        self._last_frame_wall = time.monotonic()
-        while not self._stop.is_set():
-            if file_fps:
-                # a file plays in real time at its own frame rate
-                delay = t_start + index / file_fps - time.monotonic()
-                if delay > 0 and self._stop.wait(delay):
-                    return index
-            try:
-                ok, frame = cap.read()
-            except Exception as exc:
-                ok, frame = False, None
-                self.counters.last_error = f"read: {exc.__class__.__name__}: {exc}"
-            if not ok or frame is None or getattr(frame, "size", 0) == 0:
-                if not self.source.live:
-                    return index  # end of file: reopen = loop
-                self.counters.read_failures += 1
-                if time.monotonic() - self._last_frame_wall > c.timeout_s:
-                    self.counters.last_error = f"{self.source}: no frame for {c.timeout_s:.1f} s"
-                    log.warning("camera: %s; reopening", self.counters.last_error)
-                    return index
-                self._stop.wait(0.01)
-                continue
-            stamp = self.clock.now_ns() - int(c.latency_s * 1e9)
-            index += 1
-            self._last_frame_wall = time.monotonic()
-            self._streaming = True
-            self.counters.captured += 1
-            self.health.arrived("camera/source", time.monotonic())
-            if not decimator.keep(stamp):
-                self.counters.decimated += 1
-                continue
-            self._enqueue(stamp, frame)
-        return index
+    def on_connect(self, link: _Capture) -> None:
+        self._decimator = Decimator(self.config.rate_hz)
+
+    def on_disconnect(self) -> None:
+        self._streaming = False
+
+    def check(self, now: float) -> str | None:
+        return None
+
+    def feed(self, frame: np.ndarray, rx_ns: int) -> list[tuple[str, Any]]:
+        """A captured frame: stamped at the read minus ``camera.latency_s``, decimated, queued for publishing."""
+        stamp = rx_ns - int(self.config.latency_s * 1e9)
+        self._streaming = True
+        self.counters.captured += 1
+        self.health.arrived("camera/source", time.monotonic())
+        if not self._decimator.keep(stamp):
+            self.counters.decimated += 1
+            self.health.dropped += 1
+            return []
+        self._enqueue(stamp, frame)
+        return []
 
     def _enqueue(self, stamp: int, frame: np.ndarray) -> None:
         while True:
@@ -193,19 +207,20 @@ class CameraDriver:
                 try:
                     self._queue.get_nowait()
                     self.counters.dropped += 1
+                    self.health.dropped += 1
                 except queue.Empty:
                     pass
 
     # publish thread ----------------------------------------------------------------------------
-    def _publish_loop(self) -> None:
+    def _publish_loop(self, stop: threading.Event) -> None:
         c = self.config
         next_info = time.monotonic()
-        while not self._stop.is_set():
+        while not stop.is_set():
             now = time.monotonic()
             if now >= next_info:
                 next_info = now + 1.0
-                self._safe_publish("camera/info", camera_info(c, self.clock.now_ns()))
-                self.counters.info_published += 1
+                if self.loop.publish("camera/info", camera_info(c, self.clock.now_ns())):
+                    self.counters.info_published += 1
             try:
                 stamp, frame = self._queue.get(timeout=0.05)
             except queue.Empty:
@@ -216,37 +231,31 @@ class CameraDriver:
                 jpeg = encode_jpeg(fitted, c.jpeg_quality)
             except Exception as exc:  # a corrupt frame from a broken stream
                 self.counters.encode_failures += 1
-                self.counters.last_error = f"encode: {exc.__class__.__name__}: {exc}"
+                self.loop.skip(f"encode: {exc.__class__.__name__}: {exc}")
                 continue
             self.counters.resized += int(resized)
-            if self._safe_publish("camera/image", compressed_image(jpeg, stamp)):
+            if self.loop.publish("camera/image", compressed_image(jpeg, stamp)):
                 self.counters.published += 1
-                self.health.done(time.perf_counter() - t0)
-
-    def _safe_publish(self, name: str, msg: Any) -> bool:
-        try:
-            self._publish(name, msg)
-            return True
-        except Exception as exc:
-            self.counters.last_error = f"publish {name}: {exc.__class__.__name__}: {exc}"
-            log.warning("camera: %s", self.counters.last_error)
-            return False
+                self.health.latency(time.perf_counter() - t0)
 
     # health ------------------------------------------------------------------------------------
-    def health_message(self, now_ns: int) -> Any:
-        h, k = self.health, self.counters
+    def health_status(self) -> tuple[int, str]:
+        k = self.counters
         if self._streaming:
-            h.state = HEALTH_OK
+            state = HEALTH_OK
         elif k.opens:
-            h.state = HEALTH_DEGRADED
+            state = HEALTH_DEGRADED
         else:
-            h.state = HEALTH_STARTING if not k.open_failures else HEALTH_DEGRADED
-        h.status = (f"{'streaming' if self._streaming else 'no frames'} from {self.source}; "
-                    f"published {k.published}, dropped {k.dropped}, reopens {k.reopens}")
-        h.dropped = k.dropped + k.decimated
-        h.failed = k.read_failures + k.encode_failures + k.open_failures
-        h.last_error = k.last_error
-        return h.message(now_ns, time.monotonic())
+            state = HEALTH_STARTING if not k.open_failures else HEALTH_DEGRADED
+        return state, (f"{'streaming' if self._streaming else 'no frames'} from {self.source}; "
+                       f"published {k.published}, dropped {k.dropped}, reopens {k.reopens}")
+
+    def failed_count(self) -> int:
+        k = self.counters
+        return k.read_failures + k.encode_failures + k.open_failures
+
+    def health_message(self, now_ns: int) -> Any:
+        return health_message(self, now_ns)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -257,30 +266,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_driver(config: OasisConfig, bus: Any, stop: threading.Event, args: argparse.Namespace | None = None) -> int:
     if args is not None and getattr(args, "write_sdp", None):
-        from drivers.camera.source import write_sdp
-
         print(write_sdp(args.write_sdp, sources=list(config.camera.rtp_sources)))
         return 0
-    cam_cfg = config.camera
     if args is not None and getattr(args, "source", None):
-        from dataclasses import replace
-
-        cam_cfg = replace(cam_cfg, source=args.source)
+        config = replace(config, camera=replace(config.camera, source=args.source))
     try:
-        parse_source(cam_cfg.source)
+        parse_source(config.camera.source)
     except SourceError as exc:
         print(f"oasis driver camera: {exc}")
         return 2
-    pubs = {name: bus.publisher(name) for name in ("camera/image", "camera/info")}
-    health_pub = bus.publisher("health/{component}", component=COMPONENT)
-    cam = CameraDriver(cam_cfg, bus.clock, lambda name, msg: pubs[name].put(msg)).start()
+    cam = CameraDriver(config, bus_publish(bus, ("camera/image", "camera/info")), bus.clock)
     show = bool(getattr(args, "status", False))
-    try:
-        while not stop.wait(1.0):
-            health = cam.health_message(bus.clock.now_ns())
-            health_pub.put(health)
-            if show:
-                print(f"[camera] {health.status}", flush=True)
-    finally:
-        cam.stop()
-    return 0
+    return serve(cam, bus, stop, status_line=(lambda h: f"[camera] {h.status}") if show else None)

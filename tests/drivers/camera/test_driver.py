@@ -15,7 +15,7 @@ from drivers.camera import driver as camera_driver
 from drivers.camera.driver import CameraDriver
 from onboard.bus import types as msgs
 from onboard.clock import WallClock
-from onboard.config import CameraConfig, from_dict
+from onboard.config import CameraConfig, OasisConfig, from_dict
 
 
 def wait_until(cond, timeout_s: float = 10.0) -> bool:
@@ -71,7 +71,7 @@ class Collector:
 def test_video_file_is_decimated_resized_and_looped(video_file) -> None:
     cfg = CameraConfig(source=str(video_file), rate_hz=10.0, width=640, height=480)
     out = Collector()
-    cam = CameraDriver(cfg, WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
         assert wait_until(lambda: cam.counters.reopens >= 1 and len(out.get("camera/image")) >= 18, 15.0)
     finally:
@@ -103,7 +103,7 @@ def test_video_file_is_decimated_resized_and_looped(video_file) -> None:
 def test_slow_publisher_drops_oldest_frames_counted(video_file) -> None:
     cfg = CameraConfig(source=str(video_file), rate_hz=30.0, queue_size=2, width=320, height=240)
     out = Collector(delay_s=0.15)
-    cam = CameraDriver(cfg, WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
         assert wait_until(lambda: cam.counters.dropped >= 5, 15.0)
     finally:
@@ -164,7 +164,7 @@ def test_mjpeg_http_stream_and_reconnect_after_it_vanishes() -> None:
     server = MjpegServer()
     cfg = CameraConfig(source=server.url, rate_hz=10.0, timeout_s=1.0, reconnect_max_s=0.5)
     out = Collector()
-    cam = CameraDriver(cfg, WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
         assert wait_until(lambda: len(out.get("camera/image")) >= 5, 15.0)
         n_before = len(out.get("camera/image"))
@@ -208,7 +208,7 @@ def test_oasis_driver_camera_publishes_over_zenoh(zenoh_pair, video_file) -> Non
 
 def test_unopenable_source_retries_without_crashing(tmp_path) -> None:
     cfg = CameraConfig(source=str(tmp_path / "not_there.mp4"), reconnect_max_s=0.5)
-    cam = CameraDriver(cfg, WallClock(), Collector()).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), Collector(), WallClock()).start()
     try:
         assert wait_until(lambda: cam.counters.open_failures >= 2, 10.0)
     finally:

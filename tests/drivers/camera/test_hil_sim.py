@@ -11,7 +11,7 @@ from drivers.camera.driver import CameraDriver
 from onboard.bus import types as msgs
 from onboard.bus.session import free_tcp_port
 from onboard.clock import WallClock
-from onboard.config import CameraConfig
+from onboard.config import CameraConfig, OasisConfig
 from tests.drivers.camera.test_driver import Collector, wait_until
 
 sim_runner = pytest.importorskip("onboard.harness.sim.runner", reason="simulator (onboard/harness/sim) not available")
@@ -24,7 +24,7 @@ def test_camera_driver_against_the_simulated_camera_with_restart() -> None:
                                          enable=("camera",)).start()
     cfg = CameraConfig(source=runner.camera.url, rate_hz=5.0, timeout_s=1.0, reconnect_max_s=0.5)
     out = Collector()
-    cam = CameraDriver(cfg, WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
         assert wait_until(lambda: len(out.get("camera/image")) >= 3, 20.0), cam.counters
         runner.restart("camera", down_s=1.5)            # the camera stream drops and comes back

@@ -20,7 +20,7 @@ import pytest
 
 from drivers.camera.driver import CameraDriver
 from onboard.clock import WallClock
-from onboard.config import CameraConfig
+from onboard.config import CameraConfig, OasisConfig
 from tests.drivers.camera.test_driver import Collector, wait_until
 
 VOP = b"\x00\x00\x01\xb6"
@@ -93,7 +93,7 @@ def test_camera_from_sdp_rtp_stream(tmp_path) -> None:
                               f"a=fmtp:96 profile-level-id=1; config={config.hex()}", ""]))
     sender = RtpSender(port, config, frames)
     out = Collector()
-    cam = CameraDriver(CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0), WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0)), out, WallClock()).start()
     try:
         assert wait_until(lambda: len(out.get("camera/image")) >= 5, 40.0), cam.counters
     finally:
@@ -124,8 +124,8 @@ def test_sdp_source_accepts_only_the_configured_senders(tmp_path) -> None:
     intruder = RtpSender(port, config, intruder_frames, source="127.0.0.2")
     sender = RtpSender(port, config, frames, source="127.0.0.1")
     out = Collector()
-    cam = CameraDriver(CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0, rtp_sources=["127.0.0.1"]),
-                       WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0,
+                                                     rtp_sources=["127.0.0.1"])), out, WallClock()).start()
     try:
         assert wait_until(lambda: len(out.get("camera/image")) >= 5, 40.0), cam.counters
     finally:
