@@ -15,14 +15,16 @@ from __future__ import annotations
 import argparse
 import logging
 import threading
+import time
 from collections import Counter
-from collections.abc import Callable
 from typing import Any
 
 from drivers.ardusub import signing
 from drivers.ardusub import telemetry as tm
 from drivers.ardusub.link import CONNECTED, LOST, ArduSubLink, acquire, release
 from drivers.ardusub.timesync import MonotonicStamps
+from drivers.loop import Publish, bus_publish, serve
+from onboard.clock import Clock
 from onboard.config import OasisConfig
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HealthTracker
 
@@ -30,8 +32,6 @@ HELP = "ArduSub MAVLink link: publish autopilot/imu, autopilot/attitude, autopil
 COMPONENT = "driver_ardusub"
 IMU_SOURCE_TIMEOUT_NS = 2_000_000_000
 log = logging.getLogger("oasis.ardusub")
-
-Publish = Callable[[str, Any], None]
 
 
 class TelemetryPublisher:
@@ -118,32 +118,71 @@ class TelemetryPublisher:
         return self.stamps.fix(stream, stamp, tm.autopilot_time_ns(msg), recv_ns)
 
     def _emit(self, stream: str, kind: str, out: Any, recv_ns: int) -> None:
-        self.health.arrived(f"mavlink/{kind}", recv_ns * 1e-9)
+        self.health.arrived(f"mavlink/{kind}", time.monotonic())   # rates on the clock HealthPublisher reports on
         self._publish(stream, out)
         self.published[stream] += 1
         self.health.done(max(0.0, (recv_ns - _stamp_of(out)) * 1e-9))
 
     # health ----------------------------------------------------------------------------------
-    def health_message(self, now_ns: int) -> Any:
-        link, h = self.link, self.health
+    def health_status(self) -> tuple[int, str]:
+        link = self.link
         sync = link.timesync.state()
         c = link.counters
         if link.state == CONNECTED:
-            h.state = HEALTH_OK if sync.offset_ns is not None else HEALTH_DEGRADED
+            state = HEALTH_OK if sync.offset_ns is not None else HEALTH_DEGRADED
         elif link.state == LOST:
-            h.state = HEALTH_DEGRADED
+            state = HEALTH_DEGRADED
         else:
-            h.state = HEALTH_STARTING
+            state = HEALTH_STARTING
         fw = f"ArduSub {link.firmware}" if link.firmware else "firmware ?"
         unc = f" +-{sync.uncertainty_ns / 1e6:.1f} ms" if sync.uncertainty_ns is not None else ""
         signed = signing.counters(link._conn) if link._conn is not None else {}  # {} when signing is off
-        h.status = (f"{link.state}, {fw}, imu {self.imu_source or '-'}, clock {sync.source}{unc}, "
-                    f"bad {c.bad_data} unknown {c.unknown}"
-                    + (f", signing {signed['good']} good {signed['rejected']} rejected" if signed else ""))
-        h.dropped = self.imu_ignored
-        h.failed = c.bad_data + c.unknown + c.parse_failures + c.callback_failures + sum(self.rejected.values())
-        h.last_error = c.last_error
-        return h.message(now_ns, now_ns * 1e-9)
+        self.health.dropped = self.imu_ignored
+        return state, (f"{link.state}, {fw}, imu {self.imu_source or '-'}, clock {sync.source}{unc}, "
+                       f"bad {c.bad_data} unknown {c.unknown}"
+                       + (f", signing {signed['good']} good {signed['rejected']} rejected" if signed else ""))
+
+    def failed_count(self) -> int:
+        c = self.link.counters
+        return c.bad_data + c.unknown + c.parse_failures + c.callback_failures + sum(self.rejected.values())
+
+    def health_message(self, now_ns: int) -> Any:
+        h = self.health
+        h.state, h.status = self.health_status()
+        h.failed = self.failed_count()
+        h.last_error = self.link.counters.last_error
+        return h.message(now_ns, time.monotonic())
+
+
+class ArduSubDriver:
+    """The ``ardusub`` driver: the process's :class:`ArduSubLink` (its reader runs on drivers.loop) and the
+    telemetry it publishes. ``link`` injects one; by default the process's shared link for
+    ``config.autopilot.endpoint`` is acquired and released when :meth:`run` ends."""
+
+    component = COMPONENT
+
+    def __init__(self, config: OasisConfig, publish: Publish, clock: Clock, *, link: ArduSubLink | None = None) -> None:
+        self._owns_link = link is None
+        self.link = acquire(config.autopilot, clock) if link is None else link
+        self.telemetry = TelemetryPublisher(config, self.link, publish)
+        self.health = self.telemetry.health
+        self.loop = self.link.loop
+
+    def run(self, stop: threading.Event) -> None:
+        """Publish telemetry until ``stop`` is set (the link's own threads read and keep it alive)."""
+        self.telemetry.attach()
+        try:
+            stop.wait()
+        finally:
+            self.telemetry.detach()
+            if self._owns_link:
+                release(self.link)
+
+    def health_status(self) -> tuple[int, str]:
+        return self.telemetry.health_status()
+
+    def failed_count(self) -> int:
+        return self.telemetry.failed_count()
 
 
 def _stamp_of(msg: Any) -> int:
@@ -154,22 +193,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--status", action="store_true", help="print a status line every second")
 
 
+def _status_line(health: Any) -> str:
+    rates = ", ".join(f"{n.split('/', 1)[1]} {r:.0f} Hz" for n, r in zip(health.input_names, health.input_rates_hz)
+                      if r > 0)
+    return f"[ardusub] {health.status}; {rates}"
+
+
 def run_driver(config: OasisConfig, bus: Any, stop: threading.Event, args: argparse.Namespace | None = None) -> int:
-    """Run until ``stop`` is set. The link is shared (drivers.ardusub.link.acquire)."""
-    link = acquire(config.autopilot, bus.clock)
-    pubs = {name: bus.publisher(name) for name in ("autopilot/imu", "autopilot/attitude", "autopilot/pressure")}
-    health_pub = bus.publisher("health/{component}", component=COMPONENT)
-    tp = TelemetryPublisher(config, link, lambda name, msg: pubs[name].put(msg)).attach()
-    show = bool(getattr(args, "status", False))
-    try:
-        while not stop.wait(1.0):
-            health = tp.health_message(bus.clock.now_ns())
-            health_pub.put(health)
-            if show:
-                rates = ", ".join(f"{n.split('/', 1)[1]} {r:.0f} Hz" for n, r in
-                                  zip(health.input_names, health.input_rates_hz) if r > 0)
-                print(f"[ardusub] {health.status}; {rates}", flush=True)
-    finally:
-        tp.detach()
-        release(link)
-    return 0
+    """Run until ``stop`` is set, on the process's shared link (drivers.ardusub.link.acquire)."""
+    driver = ArduSubDriver(config, bus_publish(bus, ("autopilot/imu", "autopilot/attitude", "autopilot/pressure")),
+                           bus.clock)
+    return serve(driver, bus, stop, status_line=_status_line if getattr(args, "status", False) else None)

@@ -15,8 +15,8 @@ rather than to a single user of it:
   :attr:`has_odometry` so an output can adapt (ArduSub 4.1 has no ODOMETRY);
 - the clock offset (:class:`~drivers.ardusub.timesync.TimeSync`) from TIMESYNC round trips and
   receipt bounds, used by :meth:`stamp` to put autopilot stamps on the run clock;
-- reopening the transport with exponential backoff when it fails (serial unplugged, TCP reset,
-  no heartbeat on a TCP/serial link).
+- reopening the transport with exponential backoff (the loop of :mod:`drivers.loop`) when it fails
+  (serial unplugged, TCP reset, no heartbeat on a TCP/serial link).
 
 Users share it: register callbacks with :meth:`on` (they run on the reader thread: keep them
 short, they never see an exception of another callback), send with :meth:`send` (any
@@ -40,6 +40,7 @@ from drivers.ardusub import mav as mavmod
 from drivers.ardusub import signing
 from drivers.ardusub.telemetry import CLOCK_MESSAGES, autopilot_time_ns
 from drivers.ardusub.timesync import TimeSync
+from drivers.loop import DriverLoop, LoopCounters
 from onboard.clock import Clock
 from onboard.config import AutopilotConfig
 
@@ -77,8 +78,8 @@ class FirmwareVersion:
 
 
 @dataclass
-class LinkCounters:
-    """What went over the link since start (monotonic counts)."""
+class LinkCounters(LoopCounters):
+    """What went over the link since start (monotonic counts); the transport's opens are the loop's connects."""
 
     received: int = 0
     bad_data: int = 0
@@ -93,14 +94,19 @@ class LinkCounters:
     timesync_answers: int = 0
     timesync_foreign: int = 0
     interval_requests: int = 0
-    opens: int = 0
-    open_failures: int = 0
     transport_failures: int = 0
     heartbeat_losses: int = 0
     autopilot_reboots: int = 0
     acks: Counter = field(default_factory=Counter)  # (command, result) -> count
     by_type: Counter = field(default_factory=Counter)
-    last_error: str = ""
+
+    @property
+    def opens(self) -> int:
+        return self.connects
+
+    @property
+    def open_failures(self) -> int:
+        return self.connect_failures
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,46 @@ class Autopilot:
     component: int
     mav_type: int
     autopilot: int
+
+
+class _Transport:
+    """An open pymavlink connection as a :class:`drivers.loop.Link`: a read is a batch of (message, receive
+    time) parsed from what arrived within the poll period."""
+
+    def __init__(self, link: ArduSubLink, conn: Any, poll_s: float = 0.05) -> None:
+        self.link = link
+        self.conn = conn
+        self.name = link.config.endpoint
+        self.poll_s = poll_s
+
+    def read(self, timeout_s: float | None = None) -> list[tuple[Any, int]] | None:
+        """Wait up to the poll period for bytes, then parse what is there. A parser error on hostile input is
+        counted (``parse_failures``) and ends the batch; a transport failure raises ConnectionError."""
+        link, conn, out = self.link, self.conn, []
+        wait_s = self.poll_s if timeout_s is None else timeout_s
+        try:
+            if wait_s > 0:
+                try:
+                    conn.select(wait_s)
+                except ValueError as exc:  # select on a closed descriptor
+                    raise OSError(str(exc)) from exc
+            for _ in range(_MAX_DRAIN):
+                msg = conn.recv_msg()
+                if msg is None:
+                    break
+                out.append((msg, link.clock.now_ns()))
+        except (OSError, ConnectionError) as exc:  # serial.SerialException is an OSError
+            link.counters.transport_failures += 1
+            link.counters.last_error = f"transport: {exc.__class__.__name__}: {exc}"
+            log.warning("ardusub link: %s; reopening", link.counters.last_error)
+            raise ConnectionError(link.counters.last_error) from exc
+        except Exception as exc:  # a pymavlink parser bug on hostile input: count, keep going
+            link.counters.parse_failures += 1
+            link.counters.last_error = f"parse: {exc.__class__.__name__}: {exc}"
+        return out or None
+
+    def close(self) -> None:
+        self.link._close()
 
 
 class ArduSubLink:
@@ -133,6 +179,10 @@ class ArduSubLink:
         self.capabilities: int | None = None
         self.last_heartbeat_ns: int | None = None
         self._conn = connection
+        self._injected = connection is not None   # the first session uses it instead of opening the endpoint
+        self.loop = DriverLoop("ardusub link", self, lambda _stream, _msg: None, clock,
+                               reconnect_max_s=config.reconnect_max_s, data_timeout_s=None,
+                               counters=self.counters, logger=log)
         self._kind = mavmod.scheme_of(config.endpoint)
         self._send_lock = threading.RLock()
         self._cb_lock = threading.Lock()
@@ -463,70 +513,58 @@ class ArduSubLink:
             except Exception:
                 pass
 
-    def _open(self) -> bool:
+    # --- the Device of drivers.loop (the reader thread) -------------------------------------------
+    @property
+    def target(self) -> str:
+        return self.config.endpoint
+
+    def connect(self, stop: threading.Event) -> _Transport:
+        if self._injected:
+            self._injected = False
+            return _Transport(self, self._conn)
+        conn = mavmod.open_connection(self.config.endpoint, self.config.source_system, self.config.source_component)
         try:
-            conn = mavmod.open_connection(self.config.endpoint, self.config.source_system,
-                                          self.config.source_component)
             signing.configure(conn, self.config.signing_key_file, self.config.signing_accept_unsigned)
-        except Exception as exc:  # port busy, device absent, connection refused ...
-            self.counters.open_failures += 1
-            self.counters.last_error = f"open {self.config.endpoint}: {exc.__class__.__name__}: {exc}"
-            log.warning("ardusub link: %s", self.counters.last_error)
-            return False
+        except Exception:
+            conn.close()
+            raise
         with self._send_lock:
             self._conn = conn
-        self.counters.opens += 1
+        return _Transport(self, conn)
+
+    def on_connect(self, transport: _Transport) -> None:
+        self._reopen.clear()
         self._intervals_due = True
-        self._new_session(f"transport opened ({self.counters.opens})")
-        log.info("ardusub link opened %s as %d/%d", self.config.endpoint,
-                 self.config.source_system, self.config.source_component)
-        return True
+        self._new_session(f"transport {self.config.endpoint} opened ({self.counters.opens}) as "
+                          f"{self.config.source_system}/{self.config.source_component}")
+
+    def feed(self, batch: list[tuple[Any, int]], rx_ns: int) -> list:
+        for msg, recv_ns in batch:
+            self.ingest(msg, recv_ns)
+        return []
+
+    def check(self, now: float) -> str | None:
+        """A failed send or a silent stream transport (:meth:`_check_liveness`) asks for a reopen."""
+        if self._reopen.is_set():
+            self._reopen.clear()
+            return "transport reopen requested"
+        return None
+
+    def on_disconnect(self) -> None: ...
 
     def _reader(self) -> None:
-        backoff = 0.5
-        while not self._stop.is_set():
-            if self._reopen.is_set():
-                self._reopen.clear()
-                self._close()
-            conn = self._conn
-            if conn is None:
-                if self._open():
-                    backoff = 0.5
-                    continue
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, self.config.reconnect_max_s)
-                continue
-            if self.pump(conn, 0.05) < 0:
-                self._close()
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, self.config.reconnect_max_s)
+        self.loop.run(self._stop)
 
     def pump(self, conn: Any, timeout_s: float = 0.0) -> int:
-        """One pass of the parse loop: wait up to ``timeout_s`` for bytes, then parse and ingest
-        what is there. Returns the number of messages handled, or -1 when the transport failed
-        (the caller reopens it). Never raises."""
-        n = 0
+        """One pass of the parse loop on ``conn`` (tests, a .tlog): wait up to ``timeout_s`` for bytes, then
+        parse and ingest what is there. Returns the number of messages handled, or -1 when the transport
+        failed. Never raises."""
         try:
-            if timeout_s > 0:
-                try:
-                    conn.select(timeout_s)
-                except ValueError as exc:  # select on a closed descriptor
-                    raise OSError(str(exc)) from exc
-            for _ in range(_MAX_DRAIN):
-                msg = conn.recv_msg()
-                if msg is None:
-                    break
-                self.ingest(msg, self.clock.now_ns())
-                n += 1
-        except (OSError, ConnectionError) as exc:  # serial.SerialException is an OSError
-            self.counters.transport_failures += 1
-            self.counters.last_error = f"transport: {exc.__class__.__name__}: {exc}"
-            log.warning("ardusub link: %s; reopening", self.counters.last_error)
+            batch = _Transport(self, conn).read(timeout_s) or []
+        except ConnectionError:
             return -1
-        except Exception as exc:  # a pymavlink parser bug on hostile input: count, keep going
-            self.counters.parse_failures += 1
-            self.counters.last_error = f"parse: {exc.__class__.__name__}: {exc}"
-        return n
+        self.feed(batch, 0)
+        return len(batch)
 
     def _housekeeping(self) -> None:
         c = self.config

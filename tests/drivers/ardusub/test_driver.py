@@ -45,7 +45,8 @@ def test_driver_publishes_streams_and_health(zenoh_pair) -> None:
     assert not th.is_alive()
     with lock:
         imu = got["autopilot/imu"][-1]
-        health = got["health"][-1]
+        assert got["health"][-1].state == 4                          # the last report: STOPPED
+        health = got["health"][-2]
         att = got["autopilot/attitude"][-1]
     assert imu.header.frame_id == "body" and imu.linear_acceleration.z == pytest.approx(-9.80665)
     assert health.component == "driver_ardusub" and health.state == 0, health.status
