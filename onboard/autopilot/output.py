@@ -4,7 +4,8 @@ Component ``autopilot_output``: inputs ``nav/corrected`` (nav_msgs/Odometry, bod
 the applied map correction, :mod:`onboard.mapping.correction`), ``nav/correction_status`` (its declared resets) and
 ``dvl/velocity``; output ``autopilot/output`` (NavOutputStatus, 1 Hz from :meth:`tick`).
 
-What it sends, through a *sender* (below):
+What it sends, through the process's MAVLink link (:class:`drivers.ardusub.link.ArduSubLink`, the one owner of
+the connection, its heartbeat and STATUSTEXT; handed to the constructor, below):
 
 - ``VISION_POSITION_ESTIMATE`` (102) at ``output.rate_hz``: x, y, z of the body in the world NED
   frame (the EKF's north-aligned local NED, as ``VISO_TYPE = 1`` expects: no alignment is done by
@@ -26,13 +27,15 @@ What it sends, through a *sender* (below):
   ``position_delta = v_body * dt``, ``angle_delta = omega * dt`` (body rates from the last
   nav/corrected), ``confidence`` chosen so that ArduPilot's
   ``EK3_VIS_VERR_MIN + (MAX - MIN) (1 - confidence/100)`` equals the DVL's velocity 1-sigma.
-- ``SET_GPS_GLOBAL_ORIGIN`` (48) at start when ``output.set_origin``: when the sender can receive
-  (``on`` / ``command``, as :class:`drivers.ardusub.link.ArduSubLink`), the origin is first asked
-  for (``MAV_CMD_REQUEST_MESSAGE`` 49) and set only if the vehicle has none; otherwise it is sent once.
-- ``STATUSTEXT`` when the output stops (estimate unhealthy: sigma > ``output.max_sigma_m``,
-  stale: older than ``output.max_age_s``, non-finite) and when it resumes.
-- ``HEARTBEAT`` at ``autopilot.heartbeat_hz`` only when the sender asks for it (``needs_heartbeat``;
-  ArduSubLink sends its own).
+- ``SET_GPS_GLOBAL_ORIGIN`` (48) at start when ``output.set_origin``: the origin is first asked
+  for (``MAV_CMD_REQUEST_MESSAGE`` 49) and set only if the vehicle has none.
+- ``STATUSTEXT`` (the link's :meth:`~drivers.ardusub.link.ArduSubLink.statustext`) when the output stops
+  (estimate unhealthy: sigma > ``output.max_sigma_m``, stale: older than ``output.max_age_s``, non-finite) and when
+  it resumes.
+- ``DISTANCE_SENSOR`` from ``dvl/velocity`` through ``rangefinder`` when one is given
+  (:mod:`onboard.autopilot.rangefinder`).
+
+The heartbeat, the clock offset, the firmware version and the reconnects are the link's.
 
 Guards: nothing non-finite is ever sent (checked after float32 conversion); a fix older than
 ``max_age_s`` is never sent; when unhealthy nothing is sent until it recovers.
@@ -52,22 +55,15 @@ with a GPS; keep ``EK3_VIS_VERR_MIN/MAX`` equal to ``output.vis_verr_min_mps/max
 the BlueOS Water Linked DVL extension at the same time: both would feed EKF3's external
 navigation.
 
-The sender protocol (what this needs from a MAVLink connection): ``send(msg)`` taking a pymavlink
-message object, thread-safe, returning False (or raising OSError) on failure. Optional:
-``connected`` (bool), ``has_odometry`` (bool | None) or ``firmware`` (with ``major``/``minor``),
-``timesync.offset_ns`` (property or method; run = autopilot + offset), ``on(type, cb)`` and
-``command(cmd, *params)``, ``needs_heartbeat``. :class:`drivers.ardusub.link.ArduSubLink` provides
-all but the last; :class:`PymavlinkSender` adapts a plain pymavlink connection (tests, a bench).
-Message objects come from pymavlink's MAVLink 2 ardupilotmega module; the connection packs them
-with its own system/component ids and sequence numbers.
+What it uses of the link: ``send(msg)`` (a pymavlink message object; False when the transport is down),
+``statustext``, ``command``, ``on``, ``connected``, ``session``, ``output_blocker``, ``has_odometry``,
+``firmware``, ``timesync.offset_ns`` and ``target_system``.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import os
-import sys
 import threading
 from collections import Counter
 from typing import Any
@@ -75,7 +71,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from drivers.ardusub.mav import statustext_messages
+from drivers.ardusub.link import ArduSubLink
+from onboard.autopilot.rangefinder import DistanceSensorOutput
 from onboard.bus import types as msgs
 from onboard.clock import Clock
 from onboard.config import OasisConfig
@@ -134,61 +131,18 @@ def _finite32(values: list[float]) -> bool:
     return all(math.isfinite(v) and abs(v) <= _F32_MAX for v in values)
 
 
-def _version_has_odometry(sender: Any) -> bool | None:
-    flag = getattr(sender, "has_odometry", None)
-    if isinstance(flag, bool):
-        return flag
-    fw = getattr(sender, "firmware", None)
-    if fw is not None and hasattr(fw, "major"):
-        return (fw.major, fw.minor) >= (4, 5)
-    return None
-
-
-class PymavlinkSender:
-    """A plain pymavlink connection as a sender: thread-safe ``send``, heartbeats requested from the output."""
-
-    needs_heartbeat = True
-
-    def __init__(self, conn: Any) -> None:
-        module = sys.modules.get(type(conn.mav).__module__)
-        if getattr(module, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
-            raise ValueError("the pymavlink connection is MAVLink 1: set MAVLINK20=1 before opening it "
-                             "(extension fields such as covariance and reset_counter need MAVLink 2)")
-        self.conn = conn
-        self._lock = threading.Lock()
-        self.connected = True
-        self.firmware = None
-
-    @staticmethod
-    def open(url: str, source_system: int, source_component: int) -> PymavlinkSender:
-        os.environ["MAVLINK20"] = "1"
-        from pymavlink import mavutil
-
-        conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
-                                          dialect="ardupilotmega")
-        if url.startswith("udpout:") and url.split(":")[1] in ("127.0.0.1", "localhost"):
-            conn.port.bind(("127.0.0.1", 0))
-        return PymavlinkSender(conn)
-
-    def send(self, msg: Any) -> bool:
-        with self._lock:
-            self.conn.mav.send(msg)
-        return True
-
-    def close(self) -> None:
-        self.conn.close()
-
-
 class AutopilotOutput:
     """MAVLink position output (a runtime Component); see the module docstring."""
 
     name = "autopilot_output"
     inputs = ("nav/corrected", "dvl/velocity", "nav/correction_status")
 
-    def __init__(self, config: OasisConfig, sender: Any, clock: Clock | None = None) -> None:
+    def __init__(self, config: OasisConfig, link: ArduSubLink, clock: Clock | None = None, *,
+                 rangefinder: DistanceSensorOutput | None = None) -> None:
         self.config = config
         self.cfg = config.output
-        self.sender = sender
+        self.link = link
+        self.rangefinder = rangefinder
         self.clock = clock
         self.counters: Counter = Counter()
         self.sent_count = 0
@@ -201,7 +155,6 @@ class AutopilotOutput:
         self._latest: dict | None = None
         self._last_sent: dict | None = None
         self._last_status_ns: int | None = None
-        self._last_heartbeat_ns: int | None = None
         self._now_ns = 0
         self._usec_offset_ns: int | None = None      # run - autopilot, fixed at the first send
         self._usec_domain: str | None = None
@@ -214,7 +167,7 @@ class AutopilotOutput:
         self._declared_resets: int | None = None     # reset_count of the newest nav/correction_status
         self._reset_due_ns: int | None = None        # bump reset_counter on the first fix stamped at or after this
         self.tick_hz = max(self.cfg.rate_hz, 1.0)
-        self._session: int | None = None             # the sender's link session (reconnect / reboot detection)
+        self._session: int | None = None             # the link's session (reconnect / reboot detection)
         self._origin_listening = False
         self._store = CheckpointStore.for_component(config, self.name)
         self.resume_note = self._restore(self._store.load_for_resume())
@@ -229,16 +182,8 @@ class AutopilotOutput:
         return self._now_ns
 
     def _link_offset_ns(self) -> int | None:
-        """run - autopilot clock offset from the sender's ``timesync`` (property or method), None when unknown."""
-        ts = getattr(self.sender, "timesync", None)
-        if ts is None:
-            return None
-        try:
-            v = getattr(ts, "offset_ns", None)
-            v = v() if callable(v) else v
-        except Exception:  # a link without evidence yet
-            return None
-        return int(v) if v is not None else None
+        """run - autopilot clock offset of the link, None while unknown."""
+        return self.link.timesync.offset_ns
 
     def _usec(self, stamp_ns: int) -> int:
         """Measurement time for MAVLink: the autopilot clock when the link knows the offset at the
@@ -259,6 +204,8 @@ class AutopilotOutput:
         if stream == "nav/corrected":
             self._on_corrected(msg)
         elif stream == "dvl/velocity":
+            if self.rangefinder is not None:
+                self.rangefinder.handle(msg)
             self._on_dvl(msg)
         elif stream == "nav/correction_status":
             self._on_correction_status(msg)
@@ -278,7 +225,6 @@ class AutopilotOutput:
     def tick(self, now_ns: int) -> list[Output]:
         now = self._now(now_ns)
         self._follow_session()
-        self._heartbeat(now)
         self._origin(now)
         if self._store.due():
             self._store.save(self.checkpoint_state(), now)
@@ -299,7 +245,7 @@ class AutopilotOutput:
         return HEALTH_OK, text
 
     def status_msg(self, now_ns: int) -> Any:
-        fw = getattr(self.sender, "firmware", None)
+        fw = self.link.firmware
         age = (now_ns - self._last_sent["stamp"]) * 1e-9 if self._last_sent else -1.0
         return msgs.NavOutputStatus(
             header=msgs.header(now_ns), state=self.state, message_type=self.message_type,
@@ -356,7 +302,7 @@ class AutopilotOutput:
             self._suppress("disabled: output.enabled = false")
             self.state = HOLDING
             return
-        if getattr(self.sender, "connected", True) is False:
+        if not self.link.connected:
             self._suppress("disconnected: no autopilot heartbeat")
             self.state = DISCONNECTED
             return
@@ -378,7 +324,7 @@ class AutopilotOutput:
             self.reset_counter = (self.reset_counter + 1) % 256
             self.counters["resets"] += 1
         usec = self._usec(s["stamp"])
-        use_odom = self.cfg.message == "odometry" or (self.cfg.message == "auto" and _version_has_odometry(self.sender) is True)
+        use_odom = self.cfg.message == "odometry" or (self.cfg.message == "auto" and self.link.has_odometry is True)
         x, y, z = (float(v) for v in s["pos"])
         if use_odom:
             quality = int(max(1, min(100, round(100 * (1 - sigma / self.cfg.max_sigma_m)))))
@@ -409,7 +355,7 @@ class AutopilotOutput:
 
     def _send(self, msg: Any) -> bool:
         try:
-            ok = self.sender.send(msg)
+            ok = self.link.send(msg)
         except (OSError, ConnectionError) as exc:
             self.counters["send_errors"] += 1
             log.warning("MAVLink send failed: %s", exc)
@@ -431,11 +377,10 @@ class AutopilotOutput:
             self._statustext(mavlink2.MAV_SEVERITY_WARNING, f"OASIS hold: {reason}")   # fits 50 chars mostly
 
     def _statustext(self, severity: int, text: str) -> None:
-        """STATUSTEXT, chunked (MAVLink 2 ``id``/``chunk_seq``) when longer than 50 characters."""
-        if getattr(self.sender, "connected", True) is False:
+        """STATUSTEXT through the link (chunked there when longer than 50 characters)."""
+        if not self.link.connected:
             return
-        self._statustext_id = getattr(self, "_statustext_id", 0) % 0xFFFF + 1
-        if all([self._send(m) for m in statustext_messages(severity, text, self._statustext_id)]):
+        if self.link.statustext(severity, text):
             self.counters["statustext"] += 1
 
     # --- link sessions and persistence ----------------------------------------------------------
@@ -443,14 +388,13 @@ class AutopilotOutput:
     def _link_blocker(self) -> str | None:
         """Why the link cannot take a stamped message now (``output_blocker``: after a reconnect or reboot,
         until the autopilot clock and, with ``message = auto``, the firmware version are known again)."""
-        check = getattr(self.sender, "output_blocker", None)
-        return check(self.cfg.message == "auto") if callable(check) else None
+        return self.link.output_blocker(self.cfg.message == "auto")
 
     def _follow_session(self) -> None:
         """A new link session (transport reopened, heartbeat back, autopilot reboot): pick the clock of
         ``time_usec`` again at the next send and check the EKF origin again (a rebooted EKF3 has none)."""
-        session = getattr(self.sender, "session", None)
-        if not isinstance(session, int) or session == self._session:
+        session = self.link.session
+        if session == self._session:
             return
         first, self._session = self._session is None, session
         if first:
@@ -509,43 +453,26 @@ class AutopilotOutput:
         if not _finite32(pos_delta + ang_delta + [confidence]):
             self.counters["dvl_invalid"] += 1
             return
-        if getattr(self.sender, "connected", True) is False or self._link_blocker():
+        if not self.link.connected or self._link_blocker():
             return
         m = mavlink2.MAVLink_vision_position_delta_message(self._usec(stamp), int(round(dt * 1e6)), ang_delta, pos_delta, confidence)
         if self._send(m):
             self.counters["velocity_delta"] += 1
 
-    # --- heartbeat and origin -------------------------------------------------------------------
-
-    def _heartbeat(self, now: int) -> None:
-        if not getattr(self.sender, "needs_heartbeat", False):
-            return
-        period = int(1e9 / self.config.autopilot.heartbeat_hz)
-        if self._last_heartbeat_ns is not None and now - self._last_heartbeat_ns < period:
-            return
-        self._last_heartbeat_ns = now
-        status = mavlink2.MAV_STATE_ACTIVE if self.state == SENDING else mavlink2.MAV_STATE_STANDBY
-        if self._send(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
-                                                         0, 0, status, 3)):
-            self.counters["heartbeats"] += 1
+    # --- origin ----------------------------------------------------------------------------
 
     def _origin(self, now: int) -> None:
         st = self._origin_state
         if st in ("off", "done"):
             return
-        if getattr(self.sender, "connected", True) is False or self._link_blocker():
+        if not self.link.connected or self._link_blocker():
             return
-        can_ask = callable(getattr(self.sender, "on", None)) and callable(getattr(self.sender, "command", None))
         if st == "start":
-            if can_ask:
-                if not self._origin_listening:
-                    self._origin_listening = True
-                    self.sender.on("GPS_GLOBAL_ORIGIN", lambda _m, _t: self._origin_seen.set())
-                self.sender.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-                self._origin_state, self._origin_asked_ns = "asked", now
-            else:
-                self._send_origin(now)
-                self._origin_state = "done"
+            if not self._origin_listening:
+                self._origin_listening = True
+                self.link.on("GPS_GLOBAL_ORIGIN", lambda _m, _t: self._origin_seen.set())
+            self.link.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+            self._origin_state, self._origin_asked_ns = "asked", now
             return
         if self._origin_seen.is_set():
             self._origin_state = "done"
@@ -559,11 +486,11 @@ class AutopilotOutput:
             return
         self._send_origin(now)
         self._origin_attempts += 1
-        self.sender.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        self.link.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         self._origin_asked_ns = now
 
     def _send_origin(self, now: int) -> None:
-        target = int(getattr(self.sender, "target_system", self.config.autopilot.target_system))
+        target = int(self.link.target_system)
         m = mavlink2.MAVLink_set_gps_global_origin_message(
             target, int(round(self.cfg.origin_lat_deg * 1e7)), int(round(self.cfg.origin_lon_deg * 1e7)),
             int(round(self.cfg.origin_alt_m * 1000)), self._usec(now))

@@ -1,8 +1,9 @@
 """STATUSTEXT to the pilot when a sensor or a processing stage degrades, and when it recovers.
 
 :class:`HealthAlerts` is a component (``health_alerts``) that watches ``health/*`` and speaks
-through the process's shared :class:`~drivers.ardusub.link.ArduSubLink` (``acquire``), so it
-runs in the same process as the ArduSub driver and the MAVLink output (``[run] colocate``).
+through the process's :class:`~drivers.ardusub.link.ArduSubLink`, which the worker hands to it
+(``factory(config, link)``, onboard/service/factories.py), so it runs in the same process as the
+ArduSub driver and the MAVLink output (``[run] colocate``).
 
 Who says what (no duplicate messages to the pilot):
 
@@ -27,6 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from drivers.ardusub.link import CONNECTED, ArduSubLink
+from drivers.ardusub.link import LOST as LINK_LOST
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED
 
 log = logging.getLogger("oasis.alerts")
@@ -152,15 +155,15 @@ class AlertPolicy:
 class HealthAlerts:
     """The ``health_alerts`` component: health transitions -> STATUSTEXT on the shared MAVLink link.
 
-    send: ``send(severity, text) -> bool``; default: STATUSTEXT through
-    ``drivers.ardusub.link.acquire(config.autopilot, ...)``.
+    ``link``: the process's MAVLink link (the worker's, not owned here); its STATUSTEXT is the default
+    ``send(severity, text) -> bool`` (tests pass their own ``send``).
     """
 
     name = "health_alerts"
     inputs = ("health/*",)
     tick_hz = 2.0
 
-    def __init__(self, config: Any, send: Callable[[int, str], bool] | None = None,
+    def __init__(self, config: Any, link: ArduSubLink | None = None, *, send: Callable[[int, str], bool] | None = None,
                  clock: Callable[[], float] = time.monotonic, min_interval_s: float = 0.5,
                  backlog: int = 8) -> None:
         self.policy = AlertPolicy(health_timeout_s=config.run.health_timeout_s)
@@ -172,23 +175,21 @@ class HealthAlerts:
         self.failed = 0
         self.dropped = 0
         self.last_text = ""
-        self._link: Any = None
+        self._link: Any = link
         # sent over the link but not yet known delivered: (link session, run-clock ns at send, severity, text)
         self._unconfirmed: list[tuple[int, int, int, str]] = []
         self.resent = 0
         if send is None:
-            from drivers.ardusub.link import acquire
-            from onboard.clock import WallClock
-
-            self._link = acquire(config.autopilot, WallClock())
+            if link is None:
+                raise ValueError("HealthAlerts needs the MAVLink link (or a send function)")
             send = self._send_statustext
         self._send = send
 
     def _send_statustext(self, severity: int, text: str) -> bool:
         link = self._link
-        if link.state == "lost":
+        if link.state == LINK_LOST:
             return False       # the autopilot is gone: keep it queued
-        session, sent_ns, connected = link.session, link.clock.now_ns(), link.state == "connected"
+        session, sent_ns, connected = link.session, link.clock.now_ns(), link.state == CONNECTED
         if not link.statustext(severity, text):
             return False
         if connected:          # (no autopilot heard yet: nothing could ever confirm it)
@@ -206,7 +207,7 @@ class HealthAlerts:
         keep, again = [], []
         for item in self._unconfirmed:
             session, sent_ns, severity, text = item
-            if session != link.session or link.state != "connected":
+            if session != link.session or link.state != CONNECTED:
                 again.append((severity, text))
             elif (link.last_heartbeat_ns or 0) >= sent_ns + DELIVERY_MARGIN_NS:
                 continue
@@ -259,10 +260,3 @@ class HealthAlerts:
         if bad:
             text += "; announced: " + ", ".join(bad)
         return (HEALTH_DEGRADED if self.failed and not self.sent else HEALTH_OK), text
-
-    def close(self) -> None:
-        if self._link is not None:
-            from drivers.ardusub.link import release
-
-            release(self._link)
-            self._link = None

@@ -2,7 +2,8 @@
 
 A *unit* is either a driver (a module of :data:`DRIVERS` exposing
 ``run_driver(config, bus, stop, args)``) or a processing component (a factory
-``factory(config) -> Component`` named ``"module:attribute"`` in :data:`COMPONENTS`). Each unit
+``factory(config) -> Component`` named ``"module:attribute"`` in :data:`COMPONENTS`; the units of
+:data:`LINK_COMPONENTS` are built ``factory(config, link)`` on the process's MAVLink link). Each unit
 publishes ``health/<health_name>`` at 1 Hz: components through their :class:`~onboard.runtime.BusNode`
 (``health_name`` is the component's ``name``), drivers themselves (``driver_<name>``).
 
@@ -39,7 +40,8 @@ DRIVERS: dict[str, str] = {
     "ros2": "onboard.service.ros2_bridge",   # not a sensor: the bus on rmw_zenoh keys ([ros2] enabled)
 }
 
-# name -> ("module:factory", description). factory(config: OasisConfig) -> Component.
+# name -> ("module:factory", description). factory(config: OasisConfig) -> Component; those in LINK_COMPONENTS
+# factory(config, link) with the process's drivers.ardusub.link.ArduSubLink (onboard/service/worker.py hands it over).
 COMPONENTS: dict[str, tuple[str, str]] = {
     "perception": ("onboard.perception.component:PerceptionComponent",
                    "DINO patch tokens, MaskCut object discovery and embeddings (camera/image -> perception/objects)"),
@@ -62,6 +64,8 @@ COMPONENTS: dict[str, tuple[str, str]] = {
 
 # Units that run next to the MAVLink connection (the alerts go wherever the link is).
 MAVLINK_UNITS = ("ardusub", "autopilot_output")
+# Components whose factory takes the MAVLink link: factory(config, link).
+LINK_COMPONENTS = ("autopilot_output", "health_alerts")
 
 
 class UnitError(ValueError):
@@ -77,6 +81,11 @@ class UnitSpec:
     target: str          # driver: module name; component: "module:attribute"
     health_name: str     # publishes health/<health_name>
     description: str = ""
+
+    @property
+    def needs_link(self) -> bool:
+        """A component built on the process's MAVLink link (``factory(config, link)``)."""
+        return self.kind == COMPONENT and self.name in LINK_COMPONENTS
 
     @property
     def module(self) -> str:

@@ -2,7 +2,10 @@
 
 Components run as :class:`~onboard.runtime.BusNode` (one worker thread each, bounded input
 queues, health at 1 Hz); drivers run ``run_driver(config, bus, stop, args)`` on a thread each and
-publish their own health. The worker exits when asked to stop, when its parent supervisor
+publish their own health. The components that talk to ArduSub (``registry.LINK_COMPONENTS``) get the
+process's one MAVLink link from here (``factory(config, link)``): the worker acquires it
+(``drivers.ardusub.link.acquire``, the same object the ArduSub driver of this process uses) and
+releases it at shutdown. The worker exits when asked to stop, when its parent supervisor
 disappears, or -- with a non-zero code so the supervisor restarts it -- when a driver returns or
 raises on its own. A unit that cannot be loaded exits with :data:`EXIT_CONFIG`, which the
 supervisor does not restart (restarting does not fix a missing module).
@@ -19,9 +22,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from drivers.ardusub.link import ArduSubLink, acquire, release
 from onboard.bus import Bus
 from onboard.bus.lockstep import follow_replay_clock
-from onboard.clock import ManualClock
+from onboard.clock import ManualClock, WallClock
 from onboard.config import OasisConfig, ZenohConfig
 from onboard.runtime import BusNode
 from onboard.service.registry import COMPONENT, DRIVER, UnitError, UnitSpec
@@ -84,6 +88,7 @@ class Worker:
         self.nodes: list[Any] = []
         self.components: list[Any] = []
         self.drivers: list[_DriverThread] = []
+        self.link: ArduSubLink | None = None   # the process's MAVLink link, when a component needs it
         self.exit_reason = ""
 
     # --- start-up ------------------------------------------------------------------------------
@@ -96,7 +101,7 @@ class Worker:
         for spec, factory in loaded:
             if spec.kind != COMPONENT:
                 continue
-            comp = factory(self.config)
+            comp = factory(self.config, self._link()) if spec.needs_link else factory(self.config)
             for required in ("name", "inputs", "handle"):
                 if not hasattr(comp, required):
                     raise UnitError(f"component '{spec.name}' ({spec.target}) lacks '{required}'")
@@ -110,6 +115,12 @@ class Worker:
             self.components.append(comp)
             self.nodes.append(BusNode(self.bus, comp, queue_size=queue_size, tick_hz=tick_hz).start())
             log.info("component %s started (%s, tick %.3g Hz, queue %d)", spec.name, spec.target, tick_hz, queue_size)
+
+    def _link(self) -> ArduSubLink:
+        """The process's MAVLink link (acquired on first use, released by :meth:`_shutdown`)."""
+        if self.link is None:
+            self.link = acquire(self.config.autopilot, WallClock())
+        return self.link
 
     def _start_drivers(self, loaded: list[tuple[UnitSpec, Any]], stop: threading.Event) -> None:
         for spec, module in loaded:
@@ -216,5 +227,8 @@ class Worker:
             d.thread.join(max(0.0, deadline - time.monotonic()))
             if d.thread.is_alive():
                 log.warning("driver %s did not stop within %.1f s", d.spec.name, self.config.run.stop_timeout_s)
+        if self.link is not None:
+            release(self.link)
+            self.link = None
         if self.bus is not None:
             self.bus.close()

@@ -14,12 +14,13 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from onboard.autopilot.output import (UT_DIAG, AutopilotOutput, PymavlinkSender, ardupilot_entry, ardupilot_sigma,  # noqa: E402
+from onboard.autopilot.output import (UT_DIAG, AutopilotOutput, ardupilot_entry, ardupilot_sigma,  # noqa: E402
                                       pose_covariance_for_ardupilot, upper_triangle)
 from onboard.bus import types as msgs  # noqa: E402
 from onboard.clock import ManualClock  # noqa: E402
 from onboard.config import OasisConfig  # noqa: E402
 from onboard.mapping.odometry import odometry_msg  # noqa: E402
+from tests.onboard.autopilot.udp_link import UdpLink  # noqa: E402
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS      # an epoch-based run clock, as WallClock gives
@@ -33,10 +34,10 @@ def _free_port() -> int:
 
 @pytest.fixture
 def link():
-    """(receiver: the autopilot side, udpin) and (sender: ours, udpout, sysid 1 compid 197)."""
+    """(receiver: the autopilot side, udpin) and (our ArduSubLink, udpout, sysid 1 compid 197)."""
     port = _free_port()
     rx = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1, dialect="ardupilotmega")
-    tx = PymavlinkSender.open(f"udpout:127.0.0.1:{port}", 1, 197)
+    tx = UdpLink(f"udpout:127.0.0.1:{port}", 1, 197)
     try:
         yield rx, tx
     finally:
@@ -234,9 +235,9 @@ def test_status_heartbeat_and_origin(link):
     origin = [m for m in got if m.get_type() == "SET_GPS_GLOBAL_ORIGIN"]
     assert len(origin) == 1
     assert (origin[0].latitude, origin[0].longitude, origin[0].altitude) == (473977419, 85455938, 488000)
-    hb = [m for m in got if m.get_type() == "HEARTBEAT"]
-    assert len(hb) == 3 and hb[0].type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
-    assert hb[0].autopilot == mavutil.mavlink.MAV_AUTOPILOT_INVALID
+    asks = [m for m in got if m.get_type() == "COMMAND_LONG" and m.command == mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE]
+    assert asks and asks[0].param1 == mavutil.mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN   # asked before it was set
+    assert not [m for m in got if m.get_type() == "HEARTBEAT"]   # the heartbeat is the link's (tests/drivers/ardusub)
 
 
 def test_vision_position_delta_from_dvl(link):

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+from drivers.ardusub.link import ArduSubLink
 from onboard.autopilot.output import AutopilotOutput
+from onboard.clock import ManualClock
 from onboard.config import OasisConfig
 
 
-class NullSender:
-    """Takes every message (the output's persistence is what is under test here)."""
-
-    def send(self, msg) -> bool:
-        return True
+def NullSender() -> ArduSubLink:
+    """A link that is never opened (the output's persistence is what is under test here)."""
+    return ArduSubLink(OasisConfig().autopilot, ManualClock(0))
 
 
 def test_reset_counter_and_the_declared_reset_base_survive_a_restart(tmp_path, monkeypatch) -> None:

@@ -12,9 +12,11 @@ from http.server import BaseHTTPRequestHandler, HTTPServer
 import numpy as np
 import pytest
 
+from drivers.ardusub.link import ArduSubLink
 from onboard.autopilot.rangefinder import DistanceSensorOutput, distance_sensor_wanted
 from onboard.bus import types as m
 from onboard.bus.session import free_tcp_port
+from onboard.clock import WallClock
 from onboard.config import OasisConfig
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.emulators.ardusub import ML, ArduSubEmulator
@@ -107,7 +109,8 @@ def test_the_output_unit_sends_distance_sensor_that_the_autopilot_decodes():
     cfg = OasisConfig()
     cfg.autopilot.endpoint = f"udpin:127.0.0.1:{port}"
     cfg.rangefinder.distance_sensor = "on"
-    comp = autopilot_output(cfg)
+    link = ArduSubLink(cfg.autopilot, WallClock()).start()
+    comp = autopilot_output(cfg, link)
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not emu.count("DISTANCE_SENSOR"):
@@ -118,5 +121,5 @@ def test_the_output_unit_sends_distance_sensor_that_the_autopilot_decodes():
         assert got.fields["current_distance"] == 327 and got.fields["orientation"] == ML.MAV_SENSOR_ROTATION_PITCH_270
         assert got.src_system == cfg.autopilot.source_system and math.isclose(got.fields["max_distance"], 5000)
     finally:
-        comp.close()
+        link.stop()
         emu.stop()

@@ -97,7 +97,7 @@ def test_the_component_rate_limits_and_keeps_the_newest_backlog():
 
 
 def test_statustext_goes_out_on_the_shared_ardusub_link():
-    """HealthAlerts with its default sender: decoded by pymavlink on the receiving side."""
+    """HealthAlerts on the process's link (its STATUSTEXT): decoded by pymavlink on the receiving side."""
     from drivers.ardusub import mav
     from drivers.ardusub.link import acquire, release
     from onboard.bus.session import free_tcp_port
@@ -108,7 +108,7 @@ def test_statustext_goes_out_on_the_shared_ardusub_link():
     cfg = OasisConfig()
     cfg.autopilot.endpoint = f"udpout:127.0.0.1:{port}"
     driver_link = acquire(cfg.autopilot, WallClock())  # as the ardusub driver would, in the same process
-    alerts = HealthAlerts(cfg)
+    alerts = HealthAlerts(cfg, driver_link)             # as the worker hands it over
     try:
         assert alerts._link is driver_link, "the alerts must share the process's link"
         alerts.policy.debounce_s = 0.0
@@ -126,7 +126,6 @@ def test_statustext_goes_out_on_the_shared_ardusub_link():
         assert got.get_srcSystem() == cfg.autopilot.source_system
         assert got.get_srcComponent() == cfg.autopilot.source_component
     finally:
-        alerts.close()
         release(driver_link)
         gcs.close()
 
