@@ -32,6 +32,9 @@ from scipy.stats import chi2
 
 from onboard.bus import types as msgs
 from onboard.mapping.association import Match
+from onboard.mapping.correction import CorrectionComponent
+from onboard.mapping.mapper import Mapper
+from onboard.runtime import LockstepPipeline
 
 Item = tuple[str, int, Any]
 Fault = Callable[[Iterable[Item]], Iterator[Item]]
@@ -251,10 +254,6 @@ class ClosedLoopRun:
 def run_back_end(items: Iterable[Item], config: Any, *, mapper_hook: Callable[[Any], Any] | None = None) -> ClosedLoopRun:
     """The mapper and the correction over odometry + measurement items in lockstep (the evaluation's back end,
     :data:`onboard.harness.eval.pipeline.BACKEND`), with every output and the inputs they consumed recorded."""
-    from onboard.mapping.correction import CorrectionComponent
-    from onboard.mapping.mapper import Mapper
-    from onboard.runtime import LockstepPipeline
-
     mapper, correction = Mapper(config), CorrectionComponent(config)
     if mapper_hook is not None:
         mapper_hook(mapper)

@@ -14,8 +14,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
+
+import cv2
+import numpy as np
+
+from onboard import config as config_mod
+from onboard.harness.eval.results_doc import write_section
+from onboard.harness.synthetic import perception as synthetic
+from onboard.perception import model_setup
+
+# onnxruntime and the modules that load it (the backbone, discovery, perception_real) are imported inside the
+# functions that time them: `oasis bench --help` (every `oasis` command builds that parser) imports every
+# benchmark module (start-up time).
 
 HELP = "per-frame perception cost (forward, NCut, embeddings, total) for fp32 and int8 models"
 
@@ -49,10 +62,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _frames(n: int) -> list[bytes]:
-    import cv2
-
-    from onboard.harness.synthetic import perception as synthetic
-
     images = []
     shared = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "suim_sample" / "images"
     if shared.is_dir():
@@ -69,16 +78,11 @@ def _frames(n: int) -> list[bytes]:
 
 
 def _stats(values: list[float]) -> tuple[float, float]:
-    import numpy as np
-
     a = 1e3 * np.asarray(values)
     return float(np.median(a)), float(np.percentile(a, 95))
 
 
 def run(args: argparse.Namespace) -> int:
-    from onboard import config as config_mod
-    from onboard.perception import model_setup
-
     cfg = config_mod.load(args.config, args.overrides)
     pc = cfg.perception
     if args.input:
@@ -86,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         pc.input_width, pc.input_height = w, h
     model_setup.setup_models(say=print)
     if args.dataset:
-        from onboard.harness.bench.perception_real import run_dataset  # lazy, as the imports above
+        from onboard.harness.bench.perception_real import run_dataset  # loads onnxruntime (start-up time)
 
         return run_dataset(args, cfg)
     return time_models(args, cfg)
@@ -94,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _available_providers(requested: str | None) -> list[str]:
     """``perception.providers`` names to time: the given ones, or every one this onnxruntime build has."""
-    import onnxruntime as ort
+    import onnxruntime as ort  # start-up time (see the top)
 
     from onboard.perception.backbone import PROVIDER_NAMES
 
@@ -107,13 +111,7 @@ def _available_providers(requested: str | None) -> list[str]:
 def time_models(args: argparse.Namespace, cfg: Any) -> int:
     """The timing table: every (model variant, execution provider) on the same JPEG frames, interleaved
     frame by frame; wall and process-CPU milliseconds per stage."""
-    import time
-
-    import cv2
-    import numpy as np
-
-    from onboard.perception import model_setup
-    from onboard.perception.backbone import DinoBackbone
+    from onboard.perception.backbone import DinoBackbone  # start-up time (see the top)
     from onboard.perception.discovery import ObjectDiscoverer
 
     pc = cfg.perception
@@ -220,14 +218,12 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
 
 
 def _ort_version() -> str:
-    import onnxruntime as ort
+    import onnxruntime as ort  # start-up time (see the top)
 
     return ort.__version__
 
 
 def _write_timing_doc(head: str, load: str, result: dict[str, Any], input_size: tuple[int, int]) -> None:
-    from onboard.harness.eval.results_doc import write_section
-
     lines = ["## Perception cost per frame", "",
              f"`oasis bench perception` (timing mode) on this machine: {head}; {load}.", "",
              ("| model | provider | attention | total wall median (p95) ms | forward wall ms | CPU ms per frame "
