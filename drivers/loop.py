@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import random
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -40,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from onboard.clock import Clock
-from onboard.runtime import HealthPublisher, HealthTracker, Output
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_STARTING, HealthPublisher, HealthTracker, Output
 
 log = logging.getLogger("oasis.driver")
 
@@ -136,6 +137,37 @@ class Backoff:
 
     def reset(self) -> None:
         self._base = self.start_s
+
+
+class TcpLink:
+    """A TCP client connection as a :class:`Link`: chunks of the stream, None on a poll timeout."""
+
+    def __init__(self, host: str, port: int, *, connect_timeout_s: float, poll_s: float,
+                 recv_bytes: int = 65536, peer: str = "the device") -> None:
+        self.sock = socket.create_connection((host, port), timeout=connect_timeout_s)
+        self.sock.settimeout(poll_s)
+        self.name = f"{host}:{port}"
+        self.recv_bytes = recv_bytes
+        self.peer = peer
+
+    def read(self) -> bytes | None:
+        """Bytes, None on a poll timeout; raises ConnectionError when the peer closed."""
+        try:
+            data = self.sock.recv(self.recv_bytes)
+        except TimeoutError:
+            return None
+        if not data:
+            raise ConnectionError(f"{self.peer} closed the connection")
+        return data
+
+    def write(self, data: bytes) -> None:
+        self.sock.sendall(data)
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
 
 
 def _size(item: Any) -> int:
@@ -265,6 +297,15 @@ class DriverLoop:
         for stream, msg in outputs:
             self.publish(stream, msg)
 
+    def link_status(self) -> tuple[int, str] | None:
+        """Health while there is no link: STARTING before the first connect, DEGRADED after a drop; None
+        while connected (the device judges its data then)."""
+        if self.connected:
+            return None
+        if self.counters.connects == 0:
+            return HEALTH_STARTING, f"connecting to {self.device.target}"
+        return HEALTH_DEGRADED, f"link lost, reconnecting ({self.counters.disconnects} drops)"
+
     # --- what devices call --------------------------------------------------------------------------
     def publish(self, stream: str, msg: Any) -> bool:
         """Hand one message to ``publish``; a failure is counted and logged, never raised.
@@ -361,5 +402,5 @@ def serve(driver: Driver, bus: Any, stop: threading.Event, *, status_line: Calla
     return 0
 
 
-__all__ = ["Backoff", "Device", "Driver", "DriverLoop", "Link", "LoopCounters", "Publish", "StreamEnded",
+__all__ = ["Backoff", "Device", "Driver", "DriverLoop", "Link", "LoopCounters", "Publish", "StreamEnded", "TcpLink",
            "bus_publish", "health_message", "refresh_health", "serve"]

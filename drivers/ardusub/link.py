@@ -79,7 +79,7 @@ class FirmwareVersion:
 
 @dataclass
 class LinkCounters(LoopCounters):
-    """What went over the link since start (monotonic counts); the transport's opens are the loop's connects."""
+    """What went over the link since start (monotonic counts); opening the transport is the loop's connect."""
 
     received: int = 0
     bad_data: int = 0
@@ -99,14 +99,6 @@ class LinkCounters(LoopCounters):
     autopilot_reboots: int = 0
     acks: Counter = field(default_factory=Counter)  # (command, result) -> count
     by_type: Counter = field(default_factory=Counter)
-
-    @property
-    def opens(self) -> int:
-        return self.connects
-
-    @property
-    def open_failures(self) -> int:
-        return self.connect_failures
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ log = logging.getLogger("oasis.camera")
 
 @dataclass
 class CameraCounters(LoopCounters):
-    """Link counts (drivers.loop: a connect is an open of the source) plus the camera's own."""
+    """Link counts (drivers.loop: a connect is an open of the source, a disconnect a reopen) plus the camera's own."""
 
     captured: int = 0        # frames read from the source
     decimated: int = 0       # skipped to meet rate_hz
@@ -56,20 +56,6 @@ class CameraCounters(LoopCounters):
     resized: int = 0
     read_failures: int = 0
     encode_failures: int = 0
-
-    # the camera's words for the loop's counts
-    @property
-    def opens(self) -> int:
-        return self.connects
-
-    @property
-    def open_failures(self) -> int:
-        return self.connect_failures
-
-    @property
-    def reopens(self) -> int:
-        """Source vanished / stalled / ended after a successful open."""
-        return self.disconnects
 
 
 class _Capture:
@@ -243,16 +229,16 @@ class CameraDriver:
         k = self.counters
         if self._streaming:
             state = HEALTH_OK
-        elif k.opens:
+        elif k.connects:
             state = HEALTH_DEGRADED
         else:
-            state = HEALTH_STARTING if not k.open_failures else HEALTH_DEGRADED
+            state = HEALTH_STARTING if not k.connect_failures else HEALTH_DEGRADED
         return state, (f"{'streaming' if self._streaming else 'no frames'} from {self.source}; "
-                       f"published {k.published}, dropped {k.dropped}, reopens {k.reopens}")
+                       f"published {k.published}, dropped {k.dropped}, reopens {k.disconnects}")
 
     def failed_count(self) -> int:
         k = self.counters
-        return k.read_failures + k.encode_failures + k.open_failures
+        return k.read_failures + k.encode_failures + k.connect_failures
 
     def health_message(self, now_ns: int) -> Any:
         return health_message(self, now_ns)

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -40,11 +39,11 @@ import numpy as np
 
 from drivers.dvl import a50, pd0, pd6
 from drivers.dvl.velocity import Solution, dead_reckoning_msg, dvl_velocity_msg
-from drivers.loop import DriverLoop, LoopCounters, Publish, bus_publish, serve
+from drivers.loop import DriverLoop, LoopCounters, Publish, TcpLink, bus_publish, serve
 from onboard.clock import Clock
 from onboard.config import OasisConfig
 from onboard.frames import RigidTransform
-from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HealthTracker
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HealthTracker
 
 log = logging.getLogger("oasis.driver.dvl")
 
@@ -68,32 +67,6 @@ class DvlCounters(LoopCounters):
 
 
 # --- links ------------------------------------------------------------------------------------
-
-
-class _TcpLink:
-    def __init__(self, host: str, port: int, timeout_s: float, poll_s: float) -> None:
-        self.sock = socket.create_connection((host, port), timeout=timeout_s)
-        self.sock.settimeout(poll_s)
-        self.name = f"{host}:{port}"
-
-    def read(self) -> bytes | None:
-        """Bytes, None on a poll timeout; raises ConnectionError when the peer closed."""
-        try:
-            data = self.sock.recv(RECV_BYTES)
-        except TimeoutError:
-            return None
-        if not data:
-            raise ConnectionError("the DVL closed the connection")
-        return data
-
-    def write(self, data: bytes) -> None:
-        self.sock.sendall(data)
-
-    def close(self) -> None:
-        try:
-            self.sock.close()
-        except OSError:
-            pass
 
 
 class _SerialLink:
@@ -305,7 +278,7 @@ class DvlDriver:
         self.startup_commands = list(startup_commands or [])
         self.last_velocity_mono: float | None = None
         self.last_valid_mono: float | None = None
-        self._link: _TcpLink | _SerialLink | None = None
+        self._link: TcpLink | _SerialLink | None = None
         self._write_lock = threading.Lock()
 
     @property
@@ -345,12 +318,13 @@ class DvlDriver:
         self.loop.run(stop)
 
     # the Device of drivers.loop ------------------------------------------------------------
-    def connect(self, stop: threading.Event) -> _TcpLink | _SerialLink:
+    def connect(self, stop: threading.Event) -> TcpLink | _SerialLink:
         if self.cfg.kind == "a50":
-            return _TcpLink(self.cfg.address, self.cfg.port, self.connect_timeout_s, self.poll_s)
+            return TcpLink(self.cfg.address, self.cfg.port, connect_timeout_s=self.connect_timeout_s, poll_s=self.poll_s,
+                           recv_bytes=RECV_BYTES, peer="the DVL")
         return _SerialLink(self.cfg.serial_port, self.cfg.baudrate, self.poll_s)
 
-    def on_connect(self, link: _TcpLink | _SerialLink) -> None:
+    def on_connect(self, link: TcpLink | _SerialLink) -> None:
         self.handler.reset()
         self._link = link
         for name, params in self.startup_commands:
@@ -385,11 +359,10 @@ class DvlDriver:
 
     # health --------------------------------------------------------------------------------
     def health_status(self) -> tuple[int, str]:
+        link = self.loop.link_status()
+        if link is not None:
+            return link
         now = time.monotonic()
-        if not self.connected:
-            if self.counters.connects == 0:
-                return HEALTH_STARTING, f"opening {self.target}"
-            return HEALTH_DEGRADED, f"link lost, reconnecting ({self.counters.disconnects} drops)"
         if self.last_velocity_mono is None or now - self.last_velocity_mono > 2.0:
             return HEALTH_DEGRADED, f"connected to {self.target}, no velocity for 2 s"
         if self.last_valid_mono is None or now - self.last_valid_mono > 2.0:

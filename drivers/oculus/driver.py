@@ -35,11 +35,11 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.loop import DriverLoop, LoopCounters, Publish, bus_publish, serve
+from drivers.loop import DriverLoop, LoopCounters, Publish, TcpLink, bus_publish, serve
 from drivers.oculus import protocol as proto
 from onboard.clock import Clock
 from onboard.config import OasisConfig
-from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HealthTracker
+from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HealthTracker
 
 log = logging.getLogger("oasis.driver.oculus")
 
@@ -168,30 +168,6 @@ class StatusListener:
             log.warning(message)
 
 
-class _TcpLink:
-    """The TCP session with the sonar: chunks of its stream, None on a poll timeout."""
-
-    def __init__(self, host: str, port: int, connect_timeout_s: float, poll_s: float) -> None:
-        self.sock = socket.create_connection((host, port), timeout=connect_timeout_s)
-        self.sock.settimeout(poll_s)
-        self.name = f"{host}:{port}"
-
-    def read(self) -> bytes | None:
-        try:
-            chunk = self.sock.recv(RECV_BYTES)
-        except TimeoutError:
-            return None
-        if not chunk:
-            raise ConnectionError("the sonar closed the connection")
-        return chunk
-
-    def close(self) -> None:
-        try:
-            self.sock.close()
-        except OSError:
-            pass
-
-
 class OculusDriver:
     """One sonar: discovery, the TCP session and its reconnect rules (drivers.loop), decode and publish."""
 
@@ -216,7 +192,7 @@ class OculusDriver:
         self.last_ping_mono: float | None = None
         self._fire = proto.FireConfig.from_config(cfg)
         self._resend = threading.Event()
-        self._link: _TcpLink | None = None
+        self._link: TcpLink | None = None
         self._t_connect = 0.0
         self._warned_model = False
         self._check_range()
@@ -276,11 +252,12 @@ class OculusDriver:
             self.listener.stop()
 
     # the Device of drivers.loop ------------------------------------------------------------
-    def connect(self, stop: threading.Event) -> _TcpLink:
+    def connect(self, stop: threading.Event) -> TcpLink:
         host = self._target(stop)
         if host is None:
             raise ConnectionError("stopped while discovering the sonar")
-        return _TcpLink(host, self.cfg.tcp_port, self.connect_timeout_s, self.poll_s)
+        return TcpLink(host, self.cfg.tcp_port, connect_timeout_s=self.connect_timeout_s, poll_s=self.poll_s,
+                       recv_bytes=RECV_BYTES, peer="the sonar")
 
     def _target(self, stop: threading.Event) -> str | None:
         if self.cfg.address:
@@ -294,7 +271,7 @@ class OculusDriver:
                 return self.address
         return None
 
-    def on_connect(self, link: _TcpLink) -> None:
+    def on_connect(self, link: TcpLink) -> None:
         self.framer.reset()
         self._t_connect = time.monotonic()
         self._resend.clear()
@@ -304,10 +281,10 @@ class OculusDriver:
     def on_disconnect(self) -> None:
         self._link = None
 
-    def _send_fire(self, link: _TcpLink) -> None:
+    def _send_fire(self, link: TcpLink) -> None:
         status = self.listener.latest
         dst = status.header.src_device_id if status is not None else 0
-        link.sock.sendall(proto.encode_fire(self._fire, dst))
+        link.write(proto.encode_fire(self._fire, dst))
         self.counters.fire_sent += 1
 
     def check(self, now: float) -> str | None:
@@ -349,12 +326,10 @@ class OculusDriver:
     # health --------------------------------------------------------------------------------
     def health_status(self) -> tuple[int, str]:
         """(state, one line) per onboard.runtime: OK pinging, DEGRADED standby/lost, STARTING."""
+        link = self.loop.link_status()
+        if link is not None:
+            return link
         now = time.monotonic()
-        if not self.connected:
-            if self.counters.connects == 0:
-                where = self.address or "discovering"
-                return HEALTH_STARTING, f"not connected yet ({where})"
-            return HEALTH_DEGRADED, f"link lost, reconnecting ({self.counters.disconnects} drops)"
         if self.last_ping_mono is not None and now - self.last_ping_mono < 2.0:
             return HEALTH_OK, f"pinging at {self.address} ({self.counters.pings} pings)"
         if self._fire.ping_rate == proto.PING_RATE_STANDBY:

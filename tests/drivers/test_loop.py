@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from drivers.loop import Backoff, DriverLoop, LoopCounters, StreamEnded, serve
+from drivers.loop import Backoff, DriverLoop, LoopCounters, StreamEnded, TcpLink, serve
 from onboard.clock import WallClock
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED, HealthTracker
 
@@ -78,25 +78,6 @@ class LinePeer:
         self.server.close()
 
 
-class _TcpLines:
-    def __init__(self, port: int) -> None:
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=2.0)
-        self.sock.settimeout(0.05)
-        self.name = f"127.0.0.1:{port}"
-
-    def read(self) -> bytes | None:
-        try:
-            data = self.sock.recv(4096)
-        except TimeoutError:
-            return None
-        if not data:
-            raise ConnectionError("peer closed")
-        return data
-
-    def close(self) -> None:
-        self.sock.close()
-
-
 class LineDriver:
     """A minimal device on the loop: newline-terminated integers -> ("test/value", int).
 
@@ -118,10 +99,10 @@ class LineDriver:
     def run(self, stop: threading.Event) -> None:
         self.loop.run(stop)
 
-    def connect(self, stop: threading.Event) -> _TcpLines:
-        return _TcpLines(self.port)
+    def connect(self, stop: threading.Event) -> TcpLink:
+        return TcpLink("127.0.0.1", self.port, connect_timeout_s=2.0, poll_s=0.05, peer="the peer")
 
-    def on_connect(self, link: _TcpLines) -> None:
+    def on_connect(self, link: TcpLink) -> None:
         self._partial = b""
 
     def on_disconnect(self) -> None: ...

@@ -268,7 +268,7 @@ def test_tcp_disconnect_reopens_the_transport() -> None:
         assert link.wait_connected(10.0)
         server.drop()                                   # forced disconnect by the peer
         assert wait_until(lambda: server.accepted >= 2, 10.0)
-        assert wait_until(lambda: link.counters.opens >= 2)
+        assert wait_until(lambda: link.counters.connects >= 2)
         n = link.counters.by_type["ATTITUDE"]
         assert wait_until(lambda: link.counters.by_type["ATTITUDE"] > n + 3)
         assert link.counters.transport_failures >= 1
@@ -285,7 +285,7 @@ def test_no_autopilot_means_no_crash_and_open_retries() -> None:
         port = s.getsockname()[1]
     link = ArduSubLink(fast_config(f"tcp:127.0.0.1:{port}"), clock).start()
     try:
-        assert wait_until(lambda: link.counters.open_failures >= 2, 10.0)
+        assert wait_until(lambda: link.counters.connect_failures >= 2, 10.0)
         assert link.state == "waiting" and not link.send("heartbeat", 18, 8, 0, 0, 4)
     finally:
         link.stop()

@@ -73,14 +73,14 @@ def test_video_file_is_decimated_resized_and_looped(video_file) -> None:
     out = Collector()
     cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
-        assert wait_until(lambda: cam.counters.reopens >= 1 and len(out.get("camera/image")) >= 18, 15.0)
+        assert wait_until(lambda: cam.counters.disconnects >= 1 and len(out.get("camera/image")) >= 18, 15.0)
     finally:
         cam.stop()
     k = cam.counters
     images = out.get("camera/image")
     # 1.5 s of 30 fps video played in real time, decimated to 10 Hz: every third frame
     first_pass = k.decimated + k.queued
-    assert k.captured >= 45 and k.reopens >= 1  # end of file -> reopened: the file loops
+    assert k.captured >= 45 and k.disconnects >= 1  # end of file -> reopened: the file loops
     assert k.queued / first_pass == pytest.approx(1 / 3, abs=0.06)
     assert k.resized == k.published and k.dropped == 0
     stamps = np.array([msgs.stamp_ns(m) for m in images])
@@ -170,15 +170,15 @@ def test_mjpeg_http_stream_and_reconnect_after_it_vanishes() -> None:
         n_before = len(out.get("camera/image"))
         port = server.port
         server.close()                                  # the camera vanishes
-        assert wait_until(lambda: cam.counters.reopens >= 1, 15.0)
+        assert wait_until(lambda: cam.counters.disconnects >= 1, 15.0)
         health = cam.health_message(0)
-        assert health.state != 0 or cam.counters.open_failures == 0
+        assert health.state != 0 or cam.counters.connect_failures == 0
         server = MjpegServer(port=port)                 # and comes back on the same address
         assert wait_until(lambda: len(out.get("camera/image")) >= n_before + 5, 20.0)
     finally:
         cam.stop()
         server.close()
-    assert cam.counters.opens >= 2
+    assert cam.counters.connects >= 2
     live = out.get("camera/image")
     rate = (len(live) - 1) / ((msgs.stamp_ns(live[-1]) - msgs.stamp_ns(live[0])) * 1e-9)
     assert rate <= 11.0  # decimated from 25 fps; gaps while reconnecting only lower it
@@ -210,7 +210,7 @@ def test_unopenable_source_retries_without_crashing(tmp_path) -> None:
     cfg = CameraConfig(source=str(tmp_path / "not_there.mp4"), reconnect_max_s=0.5)
     cam = CameraDriver(OasisConfig(camera=cfg), Collector(), WallClock()).start()
     try:
-        assert wait_until(lambda: cam.counters.open_failures >= 2, 10.0)
+        assert wait_until(lambda: cam.counters.connect_failures >= 2, 10.0)
     finally:
         cam.stop()
     assert cam.health_message(0).state == 1  # degraded

@@ -33,7 +33,7 @@ def test_camera_driver_against_the_simulated_camera_with_restart() -> None:
     finally:
         cam.stop()
         runner.stop()
-    assert cam.counters.reopens >= 1 and cam.counters.opens >= 2
+    assert cam.counters.disconnects >= 1 and cam.counters.connects >= 2
     images = out.get("camera/image")
     img = cv2.imdecode(np.asarray(images[-1].data), cv2.IMREAD_COLOR)
     assert img.shape == (cfg.height, cfg.width, 3) and img.std() > 1.0   # a rendered scene, not a blank
