@@ -230,7 +230,10 @@ class DriverLoop:
                     link.close()
                 except Exception:  # closing a vanished device
                     pass
-                self.device.on_disconnect()
+                try:
+                    self.device.on_disconnect()
+                except Exception as exc:
+                    self.note(f"{self.name}: on_disconnect failed: {exc.__class__.__name__}: {exc}")
             if stop.is_set():
                 break
             c.disconnects += 1
@@ -255,8 +258,8 @@ class DriverLoop:
         """One connection; returns (any data arrived, it ended with StreamEnded)."""
         try:
             self.device.on_connect(link)
-        except OSError as exc:
-            self.note(f"{self.name}: setting up {link.name} failed: {exc}")
+        except Exception as exc:  # OSError from the link, or a device bug: the session ends, the loop goes on
+            self.note(f"{self.name}: setting up {link.name} failed: {exc.__class__.__name__}: {exc}")
             return False, False
         self.link = link
         self.connected = True
@@ -281,7 +284,10 @@ class DriverLoop:
                 self.counters.data_timeouts += 1
                 self.note(f"{self.name}: no data from {link.name} for {now - last:.1f} s")
                 return got, False
-            reason = self.device.check(now)
+            try:
+                reason = self.device.check(now)
+            except Exception as exc:  # a device bug must not take the driver down
+                reason = f"check failed: {exc.__class__.__name__}: {exc}"
             if reason:
                 self.note(f"{self.name}: {reason}")
                 return got, False

@@ -527,7 +527,7 @@ class ArduSubLink:
     def on_connect(self, transport: _Transport) -> None:
         self._reopen.clear()
         self._intervals_due = True
-        self._new_session(f"transport {self.config.endpoint} opened ({self.counters.opens}) as "
+        self._new_session(f"transport {self.config.endpoint} opened ({self.counters.connects}) as "
                           f"{self.config.source_system}/{self.config.source_component}")
 
     def feed(self, batch: list[tuple[Any, int]], rx_ns: int) -> list:

@@ -281,12 +281,30 @@ def test_serve_withholds_health_when_the_driver_stalls(zenoh_pair) -> None:
     drv = LineDriver(0)
     drv.run = lambda stop: release.wait(30.0)              # type: ignore[method-assign]  # a hung loop: no beats
     stop = threading.Event()
-    t = threading.Thread(target=lambda: serve(drv, a, stop, stall_after_s=2.0), daemon=True)
+    t = threading.Thread(target=lambda: serve(drv, a, stop, stall_after_s=3.0), daemon=True)
     t.start()
     try:
-        assert wait_until(lambda: len(reports) >= 1, 10.0)  # published while the last beat is recent
-        assert not wait_until(lambda: len(reports) >= 5, 4.0)   # then withheld: the supervisor would restart it
+        assert wait_until(lambda: len(reports) >= 1, 10.0)  # published while the last beat is recent (1 Hz)
+        assert not wait_until(lambda: len(reports) >= 6, 6.0)   # then withheld: the supervisor would restart it
     finally:
         release.set()
         stop.set()
         t.join(10.0)
+
+
+def test_a_device_that_raises_while_setting_up_a_link_does_not_end_the_loop() -> None:
+    drv = LineDriver(0)
+    drv.loop.backoff = Backoff(0.01, 0.02)
+    calls: list[int] = []
+
+    def on_connect(link: Any) -> None:
+        calls.append(1)
+        if len(calls) == 1:
+            raise AttributeError("a bug in the device")
+
+    drv.connect = lambda stop: _EndingLink()               # type: ignore[method-assign]
+    drv.on_connect = on_connect                            # type: ignore[method-assign]
+    drv.feed = lambda data, rx_ns: [("test/value", 1)]     # type: ignore[method-assign]
+    with running(drv):
+        assert wait_until(lambda: drv.loop.counters.messages >= 2, 10.0)
+    assert len(calls) >= 3 and drv.loop.counters.connects == len(calls)
