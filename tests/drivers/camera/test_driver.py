@@ -15,7 +15,7 @@ from drivers.camera import driver as camera_driver
 from drivers.camera.driver import CameraDriver
 from onboard.bus import types as msgs
 from onboard.clock import WallClock
-from onboard.config import CameraConfig, from_dict
+from onboard.config import CameraConfig, OasisConfig, from_dict
 
 
 def wait_until(cond, timeout_s: float = 10.0) -> bool:
@@ -71,16 +71,16 @@ class Collector:
 def test_video_file_is_decimated_resized_and_looped(video_file) -> None:
     cfg = CameraConfig(source=str(video_file), rate_hz=10.0, width=640, height=480)
     out = Collector()
-    cam = CameraDriver(cfg, WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
-        assert wait_until(lambda: cam.counters.reopens >= 1 and len(out.get("camera/image")) >= 18, 15.0)
+        assert wait_until(lambda: cam.counters.disconnects >= 1 and len(out.get("camera/image")) >= 18, 15.0)
     finally:
         cam.stop()
     k = cam.counters
     images = out.get("camera/image")
     # 1.5 s of 30 fps video played in real time, decimated to 10 Hz: every third frame
     first_pass = k.decimated + k.queued
-    assert k.captured >= 45 and k.reopens >= 1  # end of file -> reopened: the file loops
+    assert k.captured >= 45 and k.disconnects >= 1  # end of file -> reopened: the file loops
     assert k.queued / first_pass == pytest.approx(1 / 3, abs=0.06)
     assert k.resized == k.published and k.dropped == 0
     stamps = np.array([msgs.stamp_ns(m) for m in images])
@@ -103,7 +103,7 @@ def test_video_file_is_decimated_resized_and_looped(video_file) -> None:
 def test_slow_publisher_drops_oldest_frames_counted(video_file) -> None:
     cfg = CameraConfig(source=str(video_file), rate_hz=30.0, queue_size=2, width=320, height=240)
     out = Collector(delay_s=0.15)
-    cam = CameraDriver(cfg, WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
         assert wait_until(lambda: cam.counters.dropped >= 5, 15.0)
     finally:
@@ -164,21 +164,21 @@ def test_mjpeg_http_stream_and_reconnect_after_it_vanishes() -> None:
     server = MjpegServer()
     cfg = CameraConfig(source=server.url, rate_hz=10.0, timeout_s=1.0, reconnect_max_s=0.5)
     out = Collector()
-    cam = CameraDriver(cfg, WallClock(), out).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), out, WallClock()).start()
     try:
         assert wait_until(lambda: len(out.get("camera/image")) >= 5, 15.0)
         n_before = len(out.get("camera/image"))
         port = server.port
         server.close()                                  # the camera vanishes
-        assert wait_until(lambda: cam.counters.reopens >= 1, 15.0)
+        assert wait_until(lambda: cam.counters.disconnects >= 1, 15.0)
         health = cam.health_message(0)
-        assert health.state != 0 or cam.counters.open_failures == 0
+        assert health.state != 0 or cam.counters.connect_failures == 0
         server = MjpegServer(port=port)                 # and comes back on the same address
         assert wait_until(lambda: len(out.get("camera/image")) >= n_before + 5, 20.0)
     finally:
         cam.stop()
         server.close()
-    assert cam.counters.opens >= 2
+    assert cam.counters.connects >= 2
     live = out.get("camera/image")
     rate = (len(live) - 1) / ((msgs.stamp_ns(live[-1]) - msgs.stamp_ns(live[0])) * 1e-9)
     assert rate <= 11.0  # decimated from 25 fps; gaps while reconnecting only lower it
@@ -208,9 +208,9 @@ def test_oasis_driver_camera_publishes_over_zenoh(zenoh_pair, video_file) -> Non
 
 def test_unopenable_source_retries_without_crashing(tmp_path) -> None:
     cfg = CameraConfig(source=str(tmp_path / "not_there.mp4"), reconnect_max_s=0.5)
-    cam = CameraDriver(cfg, WallClock(), Collector()).start()
+    cam = CameraDriver(OasisConfig(camera=cfg), Collector(), WallClock()).start()
     try:
-        assert wait_until(lambda: cam.counters.open_failures >= 2, 10.0)
+        assert wait_until(lambda: cam.counters.connect_failures >= 2, 10.0)
     finally:
         cam.stop()
     assert cam.health_message(0).state == 1  # degraded
