@@ -572,6 +572,52 @@ class EvalConfig:
 
 
 @dataclass
+class VisualOdometryConfig:
+    """The feature-based visual baseline (onboard/nav/visual_odometry.py): monocular ORB visual odometry
+    whose translation is scaled by the metres travelled between frames (DVL, or smoothed position fixes)."""
+
+    features: int = opt(1500, "ORB keypoints detected per frame (cv2.ORB.create nfeatures)", min=50, max=20000)
+    scale_factor: float = opt(1.2, "ORB image pyramid scale step between levels", min=1.05, max=2.0)
+    levels: int = opt(8, "ORB image pyramid levels", min=1, max=16)
+    fast_threshold: int = opt(7, "FAST corner threshold of the ORB detector (grey levels, 8-bit); 7 is ORB-SLAM's "
+                              "fallback threshold for low-contrast image cells (OpenCV's default 20 finds almost no "
+                              "corners in turbid water)", min=1, max=100)
+    clahe_clip: float = opt(0.0, "contrast-limited histogram equalisation (cv2.createCLAHE clipLimit, 8x8 tiles) of the "
+                            "grey image before detection, common in underwater VO for low-contrast water; 0 = off "
+                            "(ORB-SLAM's behaviour)", min=0.0, max=40.0)
+    ratio: float = opt(0.8, "Lowe ratio test: the best Hamming match must be below this fraction of the second best",
+                       min=0.1, max=1.0)
+    cross_check: bool = opt(True, "keep only mutual best matches (frame 1 -> 2 and 2 -> 1 agree)")
+    ransac_threshold_px: float = opt(1.0, "RANSAC inlier threshold of the essential matrix: Sampson distance in "
+                                     "pixels (converted to normalised coordinates with the focal length)", "px",
+                                     min=0.05, max=20.0)
+    ransac_confidence: float = opt(0.999, "RANSAC confidence of the essential-matrix fit", min=0.5, max=0.999999)
+    robust_fit: str = opt("usac_accurate", "robust estimator of the essential matrix (cv2.findEssentialMat method): "
+                          "usac_accurate (RANSAC with local optimisation of the inlier set), ransac (plain; with a "
+                          "0.1-0.2 m baseline at 2-5 m it returns a model many degrees off the true translation "
+                          "direction that merely counts as many inliers), usac_magsac or lmeds",
+                          choices=("usac_accurate", "ransac", "usac_magsac", "lmeds"))
+    min_inliers: int = opt(30, "a frame pair with fewer essential-matrix inliers passing the cheirality check "
+                           "(recoverPose) is not tracked: tracking is declared lost and re-initialised on the next "
+                           "frame (30 is ORB-SLAM's test on the inlier matches of its local map)", min=5, max=5000)
+    min_matches: int = opt(30, "fewer ratio-test / cross-checked matches than this between a frame pair: lost, without "
+                           "fitting an essential matrix (below min_inliers the pair cannot pass anyway)", min=5, max=5000)
+    max_rotation_rate_dps: float = opt(45.0, "a frame-to-frame rotation faster than this is rejected as a wrong fit "
+                                       "(lost): a BlueROV2 turns far slower", "deg/s", min=1.0, max=720.0)
+    min_baseline_m: float = opt(0.03, "metres travelled between frames below which the translation direction is not "
+                                "observable: the pose is held and the reference frame kept", "m", min=0.0, max=5.0)
+    scale_source: str = opt("auto", "metres travelled between frames: dvl (|velocity| integrated over the frame "
+                            "interval), fix (distance between the smoothed absolute fixes at the two frames), auto "
+                            "(dvl when the recording has DVL velocities, else fix)",
+                            choices=("auto", "dvl", "fix"))
+    fix_window_s: float = opt(6.0, "scale from fixes: positions at a frame time from a straight-line least-squares fit "
+                              "of the fixes within +- half this window (a 1 Hz fix with 0.15 m noise is noisier than "
+                              "the 0.1-0.2 m travelled between 2 Hz frames)", "s", min=0.5, max=60.0)
+    max_scale_gap_s: float = opt(2.0, "a frame interval whose scale samples (DVL or fixes) are further apart than this "
+                                 "has no scale: lost", "s", min=0.1, max=60.0)
+
+
+@dataclass
 class RunConfig:
     drivers: list[str] = opt(["oculus", "dvl", "camera", "ardusub"],
                              "drivers `oasis run` starts (names of `oasis driver NAME`); [] against `oasis replay`, "
@@ -691,6 +737,7 @@ class OasisConfig:
     correction: CorrectionConfig = section(CorrectionConfig, "the applied map->odom correction: what reaches the autopilot")
     output: OutputConfig = section(OutputConfig, "corrected position to ArduSub")
     eval: EvalConfig = section(EvalConfig, "evaluation against ground truth (oasis eval, oasis demo)")
+    vo: VisualOdometryConfig = section(VisualOdometryConfig, "feature-based visual odometry baseline (ORB, oasis eval method orb-vo)")
     run: RunConfig = section(RunConfig, "the onboard stack of `oasis run`: units, processes, supervision")
     monitor: MonitorConfig = section(MonitorConfig, "topside `oasis monitor`: vehicle endpoint, dashboard, Foxglove")
     record: RecordConfig = section(RecordConfig, "recordings (`oasis record`)")

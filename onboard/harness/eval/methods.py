@@ -4,6 +4,11 @@ Each method is a data-association setting of the mapper (``association.method``)
 per-object embedding the perception computes (``perception.embedding``). ``Odometry`` is the EKF
 dead reckoning itself: its trajectory is ``nav/odometry``; its map is the one the mapper builds
 without association (every measurement a new landmark, per the mapper's ``odometry`` mode).
+
+``orb-vo`` is of another kind (``kind="visual"``): the feature-based visual baseline of the paper's
+ORB-SLAM3 column, ORB visual odometry over the dive's camera frames scaled by the DVL or the fixes
+(onboard/harness/eval/visual_baseline.py). It needs no front end and makes no map; it is scored on
+the tracked part of the run, with the tracked fraction beside its APE.
 """
 
 from __future__ import annotations
@@ -22,6 +27,11 @@ class Method:
     embedding: str           # perception.embedding
     trajectory_stream: str   # the stream whose poses are scored for APE
     requires: str = ""       # an optional Python module the method needs ("" = none)
+    kind: str = "backend"    # backend: a mapper configuration on the front end; visual: the VO baseline (no map)
+
+    @property
+    def visual(self) -> bool:
+        return self.kind == "visual"
 
     def available(self) -> bool:
         return not self.requires or importlib.util.find_spec(self.requires) is not None
@@ -40,11 +50,13 @@ METHODS: tuple[Method, ...] = (
     Method("semantic-pa", "+Semantics (PA)", "semantic", "pa", "nav/corrected"),
     Method("semantic-umap", "+Semantics (UMAP)", "semantic", "umap", "nav/corrected", requires="umap"),
     Method("oracle", "Closed-set oracle", "oracle", "pa", "nav/corrected"),
+    Method("orb-vo", "ORB VO", "odometry", "pa", "", kind="visual"),
 )
 
 BY_KEY: dict[str, Method] = {m.key: m for m in METHODS}
 ALIASES = {"odom": "odometry", "semantic": "semantic-pa", "semantics": "semantic-pa", "pa": "semantic-pa",
-           "umap": "semantic-umap", "closed-set": "oracle"}
+           "umap": "semantic-umap", "closed-set": "oracle",
+           "orb": "orb-vo", "vo": "orb-vo", "orb-slam": "orb-vo"}
 
 
 def select(keys: list[str] | None) -> tuple[list[Method], list[str]]:

@@ -173,7 +173,8 @@ def frontend_code_digest(root: Path) -> str:
     return module_digest(FRONTEND_MODULES) + files_digest(root / MODEL_DIR)
 
 
-def config_digest(config: OasisConfig, drop: Iterable[str] = ("association", "mapper", "correction", "output", "eval", "zenoh")) -> str:
+def config_digest(config: OasisConfig, drop: Iterable[str] = ("association", "mapper", "correction", "output", "eval", "zenoh",
+                                                              "vo")) -> str:
     data = asdict(config)
     for k in drop:
         data.pop(k, None)

@@ -26,12 +26,43 @@ def _methods(results: dict) -> list[tuple[str, str]]:
     return [(m["key"], m["label"]) for m in results["methods"]]
 
 
+def _visual_keys(results: dict) -> set[str]:
+    """Methods that make no map (the visual-odometry baseline): declared so, or scored with a ``visual`` summary."""
+    keys = {m["key"] for m in results["methods"] if m.get("kind") == "visual"}
+    for r in results["runs"].values():
+        keys |= {k for k, m in r["methods"].items() if (m or {}).get("visual")}
+    return keys
+
+
+def _mapping_methods(results: dict) -> list[tuple[str, str]]:
+    visual = _visual_keys(results)
+    return [(k, label) for k, label in _methods(results) if k not in visual]
+
+
+def tracked_share(method: dict | None) -> str:
+    """The share of the run a visual baseline tracked, in per cent (``mean (min-max)`` over seeds); "–" if none."""
+    v = (method or {}).get("visual") or {}
+    if not v:
+        return "–"
+    sp = (method or {}).get("over_seeds", {}).get("tracked_fraction")
+    if sp and sp["n"] > 1:
+        return f"{100 * sp['mean']:.0f} ({100 * sp['min']:.0f}-{100 * sp['max']:.0f}) %"
+    return f"{100 * v['tracked_fraction']:.0f} %"
+
+
+def tracked_cell(method: dict | None, value: str) -> str:
+    """A visual baseline's number with the share of the run it tracked: ``2.28 (27 % tracked)``."""
+    if not (method or {}).get("visual") or value == "–":
+        return value
+    return f"{value} ({tracked_share(method)} tracked)"
+
+
 def _run_rows(results: dict) -> list[tuple[str, dict]]:
     return list(results["runs"].items())
 
 
 def table_map(results: dict) -> str:
-    methods = _methods(results)
+    methods = _mapping_methods(results)
     radius = results["settings"]["match_radius_m"]
     head = "| Run | objects | " + " | ".join(label for _, label in methods) + " |"
     sep = "|---|---:|" + "---:|" * len(methods)
@@ -51,7 +82,9 @@ def table_ape(results: dict) -> str:
     methods = _methods(results)
     head = "| Run | path (m) | " + " | ".join(label for _, label in methods) + " | best vs odometry |"
     sep = "|---|---:|" + "---:|" * len(methods) + "---:|"
-    lines = ["**Table III: trajectory error**, APE translation RMSE in metres (SE(3) Umeyama alignment, no scale)",
+    visual = _visual_keys(results)
+    lines = ["**Table III: trajectory error**, APE translation RMSE in metres (SE(3) Umeyama alignment, no scale)"
+             + ("; a visual baseline over the part of the run it tracked, with that share" if visual else ""),
              "", head, sep]
     for _run, r in _run_rows(results):
         cells = []
@@ -60,9 +93,9 @@ def table_ape(results: dict) -> str:
             s = r["methods"].get(key)
             v = None if s is None else s["ape_rmse_m"]
             vals[key] = v
-            cells.append(seeds.cell(s, "ape_rmse_m", v))
+            cells.append(tracked_cell(s, seeds.cell(s, "ape_rmse_m", v)))
         odo = vals.get("odometry")
-        others = [(v, k) for k, v in vals.items() if k not in ("odometry", "oracle") and v is not None]
+        others = [(v, k) for k, v in vals.items() if k not in ("odometry", "oracle") and k not in visual and v is not None]
         change = "–"
         if odo and others:
             best, _ = min(others)
@@ -80,8 +113,8 @@ def table_rpe(results: dict) -> str:
     lines = [f"**RPE**, translation drift per metre travelled (m/m, segments of {delta:g} m along the ground truth)",
              "", head, sep]
     for _run, r in _run_rows(results):
-        cells = [seeds.cell(r["methods"].get(k), "rpe_per_m", None if r["methods"].get(k) is None
-                            else r["methods"][k]["rpe_per_m"], "{:.3f}") for k, _ in methods]
+        cells = [tracked_cell(r["methods"].get(k), seeds.cell(r["methods"].get(k), "rpe_per_m", None if r["methods"].get(k) is None
+                              else r["methods"][k]["rpe_per_m"], "{:.3f}")) for k, _ in methods]
         lines.append(f"| {r['title']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -134,13 +167,46 @@ def table_association(results: dict) -> str:
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
+def table_visual(results: dict) -> str:
+    """The visual-odometry baseline per run: how much it tracked, why it lost track, and its inlier counts."""
+    visual = _visual_keys(results)
+    rows = []
+    for _, r in _run_rows(results):
+        for key, label in _methods(results):
+            m = r["methods"].get(key)
+            v = (m or {}).get("visual")
+            if key not in visual or not v:
+                continue
+
+            def q(d: dict, fmt: str = "{:.0f}") -> str:
+                return f"{_num(d.get('median'), fmt)} ({_num(d.get('p10'), fmt)}-{_num(d.get('p90'), fmt)})"
+
+            seg = v.get("longest_segment") or {}
+            lost = ", ".join(f"{k} {n}" for k, n in sorted((v.get("lost_reasons") or {}).items(), key=lambda kv: -kv[1]))
+            rows.append(f"| {r['title']} | {label} | {tracked_share(m)} ({v['tracked_pairs']}/{v['pairs']}) | {v['segments']} | {v['scale_source']} | "
+                        f"{q(v.get('keypoints') or {})} | {q(v.get('matches') or {})} | {q(v.get('inliers') or {})} | "
+                        f"{lost or '–'} | {_num(seg.get('ape_rmse_m'))} over {_num(seg.get('duration_s'), '{:.0f}')} s "
+                        f"({_num(100 * (v.get('longest_segment_share') or 0.0), '{:.0f}')} %) |")
+    if not rows:
+        return ""
+    min_inl = (results.get("vo_settings") or {}).get("min_inliers")
+    return "\n".join([
+        "**Feature-based visual baseline** (ORB visual odometry, onboard/nav/visual_odometry.py): share of frame pairs "
+        "tracked, tracking segments (re-initialisations + 1), the scale source, per-frame keypoints and per-pair "
+        "matches (ratio test + cross-check) and essential-matrix inliers (median (p10-p90), pairs with motion), why "
+        "tracking was lost" + (f" (inliers: fewer than {min_inl})" if min_inl else "") + ", and the APE of the longest "
+        "tracked segment aligned on itself (its duration and share of the run)", "",
+        "| Run | method | tracked | segments | scale | keypoints | matches | inliers | lost because | longest segment APE (m) |",
+        "|---|---|---:|---:|---|---:|---:|---:|---|---:|"] + rows)
+
+
 def table_map_details(results: dict) -> str:
     lines = ["**Map details** at the match radius: landmarks, matched, duplicates, misplaced, other false positives, "
              "RMSE of matched landmarks (m), F1", "",
              "| Run | method | landmarks | matched | duplicates | misplaced | other FP | matched RMSE (m) | F1 |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for _run, r in _run_rows(results):
-        for key, label in _methods(results):
+        for key, label in _mapping_methods(results):
             s = r["methods"].get(key)
             if s is None:
                 continue
@@ -228,7 +294,7 @@ def render_markdown(results: dict, figures: dict[str, list[str]] | None = None, 
     for note in results.get("notes", []):
         parts.append(f"- {note}")
     parts += ["", table_map(results), "", table_ape(results), "", paper.table_ape_vs_paper(results), "",
-              table_rpe(results), "", table_sent(results), "",
+              table_rpe(results), "", table_visual(results), "", table_sent(results), "",
               table_map_details(results), "", table_association(results), "", ablation.explain(results), "",
               table_frontend(results), "",
               table_runtime(results), ""]

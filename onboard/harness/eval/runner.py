@@ -23,7 +23,7 @@ from onboard import __version__
 from onboard import config as cfgmod
 from onboard.bus.recording import RecordingReader
 from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
-from onboard.harness.eval import audit, dataset, jobs, pipeline, report, results_doc, seeds
+from onboard.harness.eval import audit, dataset, jobs, pipeline, report, results_doc, seeds, visual_baseline
 from onboard.harness.eval.collect import SCORED_STREAMS, Collector, TruthArrays
 from onboard.harness.eval.methods import BY_KEY, Method, select
 from onboard.harness.eval.metrics import Trajectory
@@ -225,6 +225,9 @@ def evaluate_dive(dive: dataset.Dive, methods: list[Method], opts: EvalOptions, 
     frontends: dict[str, tuple[Path, pipeline.StageStats]] = {}
     scores: dict[str, MethodScore] = {}
     for method in methods:
+        if method.visual:
+            scores[method.key] = score_visual(dive, method, dt, log)
+            continue
         mcfg = method.config(dt.config)
         emb = mcfg.perception.embedding
         if emb not in frontends:
@@ -232,6 +235,11 @@ def evaluate_dive(dive: dataset.Dive, methods: list[Method], opts: EvalOptions, 
         scores[method.key] = score_backend(dive, method, dt, frontends[emb][0], opts, log)
     return RunEvaluation(dive, dt.config, dt.truth, dt.objects, dt.laps, dt.camera_frames,
                          {k: v[1] for k, v in frontends.items()}, scores)
+
+
+def score_visual(dive: dataset.Dive, method: Method, dt: DiveTruth, log: Callable[[str], None]) -> MethodScore:
+    """The visual baseline (orb-vo) on the dive's recorded frames: no front end, no map."""
+    return visual_baseline.score_visual(method.key, method.label, dive.recording, dt.config, dt.truth, log, dive.title)
 
 
 def score_backend(dive: dataset.Dive, method: Method, dt: DiveTruth, path: Path, opts: EvalOptions,
@@ -420,7 +428,7 @@ def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
 
     out = []
     series = []
-    for key in ("odometry", "semantic-pa", "semantic-umap"):
+    for key in ("odometry", "semantic-pa", "semantic-umap", "orb-vo"):
         s = ev.scores.get(key)
         if s is not None and s.ape is not None:
             series.append((key, s.label, s.ape.aligned_est))
@@ -429,10 +437,12 @@ def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
                                        f"{ev.dive.title}: trajectories (aligned, SE(3))"))
     objs = ev.objects.positions if ev.objects is not None else []
     names = ev.objects.class_names if ev.objects is not None else []
-    for key, s in ev.scores.items():
+    mapped = [s for s in ev.scores.values() if not s.visual]   # the visual baseline makes no map
+    for s in mapped:
+        key = s.method
         out.append(plots.plot_map(fig_dir / f"{name}_map_{key}.png", objs, names, s, ev.truth,
                                   f"{ev.dive.title}: map, {s.label}"))
-    out.append(plots.plot_pr_vs_radius(fig_dir / f"{name}_pr_radius.png", list(ev.scores.values()), ev.dive.title))
+    out.append(plots.plot_pr_vs_radius(fig_dir / f"{name}_pr_radius.png", mapped, ev.dive.title))
     return out
 
 
@@ -470,6 +480,8 @@ def backend_job(item: tuple[str, list[str], str, str, EvalOptions]) -> MethodSco
     """Worker: one method's back end on a dive's cached front end, scored."""
     name, overrides, method_key, frontend, opts = item
     dive = dataset.load_dive(name, opts.cache, overrides=overrides, log=_worker_log(), progress=False)
+    if BY_KEY[method_key].visual:
+        return score_visual(dive, BY_KEY[method_key], dive_truth(dive, opts), _worker_log())
     return score_backend(dive, BY_KEY[method_key], dive_truth(dive, opts), Path(frontend), opts, _worker_log())
 
 
@@ -481,13 +493,15 @@ def evaluate_parallel(plan: list[tuple[str, list[str]]], methods: list[Method], 
     wopts = dataclasses.replace(opts, progress=False)
     firsts = {}
     for m in methods:
-        firsts.setdefault(m.embedding, m.key)
+        if not m.visual:    # the visual baseline reads the recording, not a front end
+            firsts.setdefault(m.embedding, m.key)
     with jobs.executor(opts.executor, n_jobs, opts.address) as pmap:
         pmap(simulate_job, [(n, ov, wopts) for n, ov in plan])
         fe_items = [(n, ov, key, wopts) for n, ov in plan for key in firsts.values()]
         fes = pmap(frontend_job, fe_items)
         fe_of = {(i // len(firsts), BY_KEY[item[2]].embedding): fe for i, (item, fe) in enumerate(zip(fe_items, fes))}
-        be_items = [(n, ov, m.key, fe_of[(i, m.embedding)][0], wopts) for i, (n, ov) in enumerate(plan) for m in methods]
+        be_items = [(n, ov, m.key, "" if m.visual else fe_of[(i, m.embedding)][0], wopts)
+                    for i, (n, ov) in enumerate(plan) for m in methods]
         scores = pmap(backend_job, be_items)
     out = []
     for i, (name, ov) in enumerate(plan):
@@ -532,7 +546,8 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
     results: dict = {"oasis_version": __version__, "quick": opts.quick, "seed": opts.seed,
                      "duration_limit_s": opts.duration_s, "settings": {}, "notes": notes + ([QUICK_FLOOR_REASON, QUICK_RECALL_REASON] if opts.quick else []),
                      "methods": [{"key": m.key, "label": m.label, "association": m.association,
-                                  "embedding": m.embedding, "trajectory": m.trajectory_stream} for m in methods],
+                                  "embedding": m.embedding, "trajectory": m.trajectory_stream, "kind": m.kind}
+                                 for m in methods],
                      "runs": {}}
     figures: dict[str, list[str]] = {}
     t0 = time.perf_counter()
@@ -554,6 +569,8 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
         ev = evs[0]
         evaluations.append(ev)
         results["settings"] = asdict(ev.config.eval)
+        if any(m.visual for m in methods):
+            results["vo_settings"] = asdict(ev.config.vo)
         summaries = [e.summary(e.config.eval) for e in evs]
         results["runs"][ev.dive.name] = seeds.combine(summaries) if len(summaries) > 1 else summaries[0]
         dive = ev.dive

@@ -39,6 +39,7 @@ class MethodScore:
     streams: dict[str, dict] = field(default_factory=dict)  # odometry / map / sent: APE and RPE (trajectory_errors)
     correction: dict = field(default_factory=dict)          # declared resets and gate switches (correction_events)
     association: dict = field(default_factory=dict)         # association errors from truth labels (audit.py)
+    visual: dict = field(default_factory=dict)              # a visual-odometry baseline: tracked fraction, inliers (visual_baseline.py)
 
     @property
     def alignment(self) -> Alignment:
@@ -66,7 +67,7 @@ class MethodScore:
             },
             "wall_s": self.wall_s, "cpu_s": self.cpu_s, "component_s": self.component_s, "failures": self.failures, "status": self.status,
             "notes": self.notes, "streams": self.streams, "correction": self.correction,
-            "association": self.association,
+            "association": self.association, "visual": self.visual,
         }
 
 

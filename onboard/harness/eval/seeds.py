@@ -23,6 +23,7 @@ HEADLINE: tuple[tuple[tuple[str, ...], str], ...] = (
     (("map", "duplicates"), "duplicates"),
     (("association", "merged_landmarks"), "merged_landmarks"),
     (("association", "duplicate_landmarks"), "duplicate_landmarks"),
+    (("visual", "tracked_fraction"), "tracked_fraction"),
 )
 
 
