@@ -22,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=_csv, default=None, metavar="LIST",
                    help="runs to evaluate: 1,3 or run1,run3 or scenario TOML paths (default: all five)")
     p.add_argument("--methods", type=_csv, default=None, metavar="LIST",
-                   help="odometry, geometric, uncertainty, semantic-pa, semantic-umap, oracle (default: all available)")
+                   help="odometry, geometric, uncertainty, semantic-pa, semantic-umap, oracle, orb-vo (the ORB visual "
+                        "odometry baseline; default: all available)")
     p.add_argument("--out", type=Path, default=Path("out/eval"), metavar="DIR",
                    help="where results.md, results.json and figures/ go (default out/eval)")
     p.add_argument("--cache", type=Path, default=Path("out/cache"), metavar="DIR",

@@ -100,3 +100,25 @@ def test_a_dive_without_frames_gives_a_note_not_a_crash(tmp_path) -> None:
     truth = Trajectory(np.array([T0, T0 + 10**9, T0 + 2 * 10**9]), np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (3, 1)))
     sc = score_visual("orb-vo", "ORB VO", path, OasisConfig(), truth, lambda s: None)
     assert sc.ape is None and any("0 camera/image frames" in n for n in sc.notes)
+
+
+def test_eval_runs_orb_vo_beside_the_mapping_methods_without_a_front_end(monkeypatch, tmp_path) -> None:
+    """``oasis eval --methods odometry,orb-vo`` on the fake dive (it has no camera frames): the VO gets a note,
+    the mapping method its front end, and the tables render with the VO in Table III but not in Table II."""
+    from onboard.harness.eval import dataset, pipeline, runner
+    from tests.onboard.harness.eval import fakes
+
+    monkeypatch.setattr(dataset, "_sim", lambda: fakes.SIM)
+    monkeypatch.setattr(pipeline, "COMPONENTS", dict(fakes.COMPONENTS))
+    fakes.FakeEkf.runs = 0
+    opts = runner.EvalOptions(out=tmp_path / "out", cache=tmp_path / "cache", runs=["3"], progress=False,
+                              methods=["odometry", "orb-vo"], jobs=1, figures=False)
+    code, res = runner.evaluate(opts, log=lambda s: None)
+    assert code == 0 and fakes.FakeEkf.runs == 1
+    vo = res["runs"]["run3"]["methods"]["orb-vo"]
+    assert vo["ape_rmse_m"] is None and any("camera/image" in n for n in vo["notes"])
+    assert [m["kind"] for m in res["methods"]] == ["backend", "visual"]
+    md = (tmp_path / "out" / "results.md").read_text()
+    table2 = md.split("**Table II")[1].split("\n\n")[1]
+    table3 = md.split("**Table III")[1].split("\n\n")[1]
+    assert "ORB VO" not in table2 and "ORB VO" in table3
