@@ -22,7 +22,7 @@ MATCH_STYLE = {
     FALSE_POSITIVE: dict(color="#d62728", ls="none", label="false positive"),
 }
 METHOD_COLORS = {"odometry": "#7f7f7f", "geometric": "#9467bd", "uncertainty": "#8c564b",
-                 "semantic-pa": "#1f77b4", "semantic-umap": "#17becf", "oracle": "#bcbd22"}
+                 "semantic-pa": "#1f77b4", "semantic-umap": "#17becf", "oracle": "#bcbd22", "orb-vo": "#e377c2"}
 
 
 def available() -> bool:
@@ -199,4 +199,27 @@ def plot_ape_summary(path: Path, table: dict[str, dict[str, float | None]], labe
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("trajectory error by method (lower is better)")
+    return _save(fig, path)
+
+
+def plot_vo_tracking(path: Path, visual: dict[str, Any], min_inliers: int, title: str) -> Path:
+    """A visual baseline's matches and essential-matrix inliers per frame pair over the run, the lost-tracking
+    threshold, and the pairs where tracking was lost (``visual``: the method's ``visual`` summary)."""
+    plt = _plt()
+    t = np.asarray(visual.get("pair_t_s", []), dtype=float)
+    inl = np.asarray(visual.get("pair_inliers", []), dtype=float)
+    mat = np.asarray(visual.get("pair_matches", []), dtype=float)
+    tracked = np.asarray(visual.get("pair_tracked", []), dtype=bool)
+    fig, ax = plt.subplots(figsize=(11, 3.6))
+    ax.plot(t, mat, color="#bbbbbb", lw=1.0, label="matches (ratio test + cross-check)")
+    ax.plot(t, inl, color=METHOD_COLORS["orb-vo"], lw=1.2, label="essential-matrix inliers")
+    ax.axhline(min_inliers, color="k", ls="--", lw=0.8, label=f"min_inliers {min_inliers}")
+    if t.size:
+        ax.scatter(t[~tracked], np.zeros(int((~tracked).sum())), marker="|", color="#d62728", s=60, label="lost")
+    ax.set_xlabel("time since the first frame (s)")
+    ax.set_ylabel("count per frame pair")
+    ax.set_yscale("symlog", linthresh=10)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{title}: ORB VO tracking ({100 * float(visual.get('tracked_fraction', 0.0)):.0f} % of pairs tracked)")
+    ax.legend(fontsize=8, loc="upper right")
     return _save(fig, path)

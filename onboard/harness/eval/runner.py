@@ -442,7 +442,12 @@ def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
         key = s.method
         out.append(plots.plot_map(fig_dir / f"{name}_map_{key}.png", objs, names, s, ev.truth,
                                   f"{ev.dive.title}: map, {s.label}"))
-    out.append(plots.plot_pr_vs_radius(fig_dir / f"{name}_pr_radius.png", mapped, ev.dive.title))
+    if mapped:
+        out.append(plots.plot_pr_vs_radius(fig_dir / f"{name}_pr_radius.png", mapped, ev.dive.title))
+    for s in ev.scores.values():
+        if s.visual:
+            out.append(plots.plot_vo_tracking(fig_dir / f"{name}_tracking_{s.method}.png", s.visual,
+                                              ev.config.vo.min_inliers, ev.dive.title))
     return out
 
 

@@ -216,6 +216,8 @@ def visual_summary(run: VoRun, truth: Trajectory, settings: EvalConfig) -> dict[
         "keypoints": _percentiles(kps), "matches": _percentiles(matches), "inliers": _percentiles(inl),
         "inliers_tracked": _percentiles(np.array([s.inliers for s in tracked], dtype=float)),
         "series": series, "longest_segment": longest,
+        "pair_t_s": [round((s.stamp_ns - t0) * 1e-9, 3) for s in pairs], "pair_inliers": [s.inliers for s in pairs],
+        "pair_matches": [s.matches for s in pairs], "pair_tracked": [s.tracked for s in pairs],
         "longest_segment_share": (longest["duration_s"] / dur) if longest["duration_s"] and dur > 0 else 0.0,
         "vo_s": run.wall_s,
     }

@@ -9,7 +9,7 @@ from onboard.bus import types as m
 from onboard.bus.recording import RecordingWriter
 from onboard.config import OasisConfig
 from onboard.frames import RigidTransform, quat_from_rot
-from onboard.harness.eval import paper, report
+from onboard.harness.eval import paper, plots, report
 from onboard.harness.eval.methods import BY_KEY, select
 from onboard.harness.eval.metrics import Trajectory
 from onboard.harness.eval.visual_baseline import score_visual
@@ -92,6 +92,10 @@ def test_orb_vo_scored_over_a_recorded_dive_and_rendered(tmp_path) -> None:
     assert "| Run 5 | ORB VO | 56 % (5/9) | " in vis and "matches 4" in vis and "fewer than 30" in vis
     vs_paper = paper.table_ape_vs_paper(results)
     assert f"{d['ape_rmse_m']:.2f} (56 %) / 2.28 (27 %)" in vs_paper
+    assert v["pair_tracked"] == [True] * 5 + [False] * 4 and len(v["pair_inliers"]) == 9
+    if plots.available():
+        png = plots.plot_vo_tracking(tmp_path / "tracking.png", v, 30, "Run 9")
+        assert png.stat().st_size > 5_000
 
 
 def test_a_dive_without_frames_gives_a_note_not_a_crash(tmp_path) -> None:
