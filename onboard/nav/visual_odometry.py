@@ -198,7 +198,7 @@ class OrbVisualOdometry:
                                            prob=s.ransac_confidence, threshold=thr)
         except cv2.error:   # degenerate samples (the five-point solver's polynomial vanishes)
             E, mask = None, None
-        if E is None or E.shape != (3, 3):   # several solutions come stacked (3k x 3): take none of them
+        if E is None or E.shape != (3, 3):   # several solutions come stacked (3k x 3): take the first
             E = E[:3] if E is not None and E.shape[0] >= 3 and E.shape[1] == 3 else None
         if E is None:
             return self._lost(current, "no essential matrix", "fit", len(kps), len(pairs), 0, travelled_m)
