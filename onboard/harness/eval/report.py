@@ -63,6 +63,8 @@ def _run_rows(results: dict) -> list[tuple[str, dict]]:
 
 def table_map(results: dict) -> str:
     methods = _mapping_methods(results)
+    if not methods:      # only a visual baseline evaluated: no map
+        return ""
     radius = results["settings"]["match_radius_m"]
     head = "| Run | objects | " + " | ".join(label for _, label in methods) + " |"
     sep = "|---|---:|" + "---:|" * len(methods)
@@ -141,7 +143,7 @@ def table_sent(results: dict) -> str:
             lines.append(f"| {r['title']} | {label} | {cell(st.get('odometry'))} | {cell(st.get('map'))} | "
                          f"{cell(st.get('sent'))} | {c.get('resets', 0)} ({_num(c.get('resets_per_10min'), '{:.1f}')}) | "
                          f"{c.get('gate_enters', 0)} / {c.get('gate_leaves', 0)} / {c.get('flip_flops', 0)} |")
-    return "\n".join(lines)
+    return "\n".join(lines) if len(lines) > 4 else ""
 
 
 def table_association(results: dict) -> str:
@@ -192,7 +194,7 @@ def table_visual(results: dict) -> str:
     min_inl = (results.get("vo_settings") or {}).get("min_inliers")
     return "\n".join([
         "**Feature-based visual baseline** (ORB visual odometry, onboard/nav/visual_odometry.py): share of frame pairs "
-        "tracked, tracking segments (re-initialisations + 1), the scale source, per-frame keypoints and per-pair "
+        "tracked, tracked segments (stretches between re-initialisations), the scale source, per-frame keypoints and per-pair "
         "matches (ratio test + cross-check) and essential-matrix inliers (median (p10-p90), pairs with motion), why "
         "tracking was lost" + (f" (inliers: fewer than {min_inl})" if min_inl else "") + ", and the APE of the longest "
         "tracked segment aligned on itself (its duration and share of the run)", "",
@@ -214,7 +216,7 @@ def table_map_details(results: dict) -> str:
             other = m["false_positives"] - m["duplicates"] - m["misplaced"]
             lines.append(f"| {r['title']} | {label} | {m['estimated']} | {m['tp']} | {m['duplicates']} | "
                          f"{m['misplaced']} | {other} | {_num(m['rmse_m'])} | {_num(m['f1'])} |")
-    return "\n".join(lines)
+    return "\n".join(lines) if len(lines) > 4 else ""
 
 
 def table_runtime(results: dict) -> str:
@@ -274,7 +276,7 @@ def table_frontend(results: dict) -> str:
             share = f"{100 * lab / obs:.0f} %" if obs else "–"
             lines.append(f"| {r['title']} | {emb} | {c.get('perception/objects', '–')} | {obs if obs is not None else '–'} "
                          f"| {share} | {c.get('_measured_objects', '–')} |")
-    return "\n".join(lines)
+    return "\n".join(lines) if len(lines) > 4 else ""
 
 
 def render_markdown(results: dict, figures: dict[str, list[str]] | None = None, *, heading: str = "#",
