@@ -1,8 +1,9 @@
 """``oasis eval``: the paper's evaluation on the built-in simulated dives.
 
 For each run: simulate the dive offline (cached), run the front end once per embedding (cached),
-run the back end once per method, score APE/RPE and map precision/recall against the simulator's
-ground truth, and write Markdown + JSON tables and PNG figures. ``--quick`` is the CI subset: a
+run the back end once per method (the visual baseline ``orb-vo`` instead runs ORB visual odometry on
+the recorded frames, onboard/harness/eval/visual_baseline.py), score APE/RPE and map precision/recall
+against the simulator's ground truth, and write Markdown + JSON tables and PNG figures. ``--quick`` is the CI subset: a
 truncated Run 3 whose gates fail the command when +Semantics stops beating odometry.
 """
 
