@@ -438,7 +438,7 @@ def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
                                        f"{ev.dive.title}: trajectories (aligned, SE(3))"))
     objs = ev.objects.positions if ev.objects is not None else []
     names = ev.objects.class_names if ev.objects is not None else []
-    mapped = [s for s in ev.scores.values() if not s.visual]   # the visual baseline makes no map
+    mapped = [s for s in ev.scores.values() if not (s.method in BY_KEY and BY_KEY[s.method].visual)]  # no map from a VO
     for s in mapped:
         key = s.method
         out.append(plots.plot_map(fig_dir / f"{name}_map_{key}.png", objs, names, s, ev.truth,

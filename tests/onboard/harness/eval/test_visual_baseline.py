@@ -116,7 +116,7 @@ def test_eval_runs_orb_vo_beside_the_mapping_methods_without_a_front_end(monkeyp
     monkeypatch.setattr(pipeline, "COMPONENTS", dict(fakes.COMPONENTS))
     fakes.FakeEkf.runs = 0
     opts = runner.EvalOptions(out=tmp_path / "out", cache=tmp_path / "cache", runs=["3"], progress=False,
-                              methods=["odometry", "orb-vo"], jobs=1, figures=False)
+                              methods=["odometry", "orb-vo"], jobs=1, figures=plots.available())
     code, res = runner.evaluate(opts, log=lambda s: None)
     assert code == 0 and fakes.FakeEkf.runs == 1
     vo = res["runs"]["run3"]["methods"]["orb-vo"]
@@ -126,3 +126,4 @@ def test_eval_runs_orb_vo_beside_the_mapping_methods_without_a_front_end(monkeyp
     table2 = md.split("**Table II")[1].split("\n\n")[1]
     table3 = md.split("**Table III")[1].split("\n\n")[1]
     assert "ORB VO" not in table2 and "ORB VO" in table3
+    assert not list((tmp_path / "out").rglob("*map_orb-vo*"))      # no map figure for a method without a map
