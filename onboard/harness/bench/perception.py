@@ -1,12 +1,13 @@
-"""``oasis bench perception``: per-frame cost of discovery on 640x480 frames, fp32 vs int8.
+"""``oasis bench perception``: per-frame cost of discovery on 640x480 frames, per model and input size.
 
-For each model variant, frames (synthetic scenes with 3 objects, plus the SUIM sample photos
+For each model variant (and each input size given with ``--input``), frames (synthetic scenes with 3 objects, plus the SUIM sample photos
 resized to 640x480 when ../shared/data is present) are JPEG-encoded like camera frames and run
 through the same path as the perception component: JPEG decode, backbone forward (with
 preprocessing), MaskCut (artefact handling, cuts, upsampling, filters) and embeddings. Variants are
 interleaved frame by frame so that load from other processes on the shared CPU hits them alike;
-the table gives median and p95 per stage, the process CPU time per frame (all threads; inflated far
-less than wall-clock time by other processes' load) and the int8/fp32 ratio of the medians.
+the table gives the median wall-clock and process CPU time (all threads; inflated far less than
+wall-clock time by other processes' load) per stage, the input size, patch grid, model and execution
+provider of each row, and each row's ratio of the medians to the first row's.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup", type=int, default=2, help="untimed frames per model first (default 2)")
     p.add_argument("--models", default="tokens_fp32,tokens_int8,saliency_fp32,saliency_int8",
                    help=f"comma-separated variants of the manifest ({', '.join(VARIANT_NAMES)}) or .onnx paths")
-    p.add_argument("--input", metavar="WxH", help="network input size (default: perception.input_width x input_height)")
+    p.add_argument("--input", metavar="WxH[,WxH...]",
+                   help="network input size(s) (default: perception.input_width x input_height); with several, every "
+                        "model is timed at each size, interleaved")
     p.add_argument("--json", action="store_true", help="also print the numbers as JSON")
     p.add_argument("--providers", metavar="LIST",
                    help="execution providers to time, comma-separated perception.providers names (default: every one "
@@ -81,15 +84,29 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = config_mod.load(args.config, args.overrides)
     pc = cfg.perception
-    if args.input:
-        w, h = (int(v) for v in args.input.lower().split("x"))
-        pc.input_width, pc.input_height = w, h
+    sizes = parse_sizes(args.input) if args.input else []
+    if sizes:
+        pc.input_width, pc.input_height = sizes[0]
     model_setup.setup_models(say=print)
     if args.dataset:
         from onboard.harness.bench.perception_real import run_dataset  # lazy, as the imports above
 
         return run_dataset(args, cfg)
     return time_models(args, cfg)
+
+
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+    """``"448x336,392x294"`` -> [(448, 336), (392, 294)] (width, height in pixels)."""
+    sizes = []
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        try:
+            w, h = (int(v) for v in item.lower().split("x"))
+        except ValueError:
+            raise ValueError(f"input size {item!r} is not WxH (e.g. 448x336)") from None
+        if w <= 0 or h <= 0:
+            raise ValueError(f"input size {item!r} must be positive")
+        sizes.append((w, h))
+    return sizes
 
 
 def _available_providers(requested: str | None) -> list[str]:
@@ -105,8 +122,9 @@ def _available_providers(requested: str | None) -> list[str]:
 
 
 def time_models(args: argparse.Namespace, cfg: Any) -> int:
-    """The timing table: every (model variant, execution provider) on the same JPEG frames, interleaved
-    frame by frame; wall and process-CPU milliseconds per stage."""
+    """The timing table: every (model variant, input size, execution provider) on the same JPEG frames,
+    interleaved frame by frame; wall and process-CPU milliseconds per stage, and each row's ratio to
+    the first row (the reference) of the medians."""
     import time
 
     import cv2
@@ -124,99 +142,141 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
             variants.append((name, model_setup.default_build_dir() / manifest["models"][name]["file"]))
         else:
             variants.append((Path(name).stem, model_setup.resolve_model_path(name)))
+    sizes = (parse_sizes(args.input) if args.input else []) or [(pc.input_width, pc.input_height)]
     discoverers: dict[str, Any] = {}
     for provider in _available_providers(args.providers):
         for name, path in variants:
-            bb = DinoBackbone(path, input_size=(pc.input_width, pc.input_height), threads=pc.threads,
-                              providers=[provider])
-            if bb.provider_notices:  # asked for a provider the build lacks: that row would only time the CPU again
-                print(f"skipped {name} on {provider}: " + "; ".join(bb.provider_notices))
-                continue
-            discoverers[f"{name}@{provider}"] = ObjectDiscoverer(pc, backbone=bb)
+            for size in sizes:
+                bb = DinoBackbone(path, input_size=size, threads=pc.threads, providers=[provider])
+                if bb.provider_notices:  # asked for a provider the build lacks: that row would only time the CPU again
+                    print(f"skipped {name} on {provider}: " + "; ".join(bb.provider_notices))
+                    break
+                key = f"{name}@{bb.input_size[0]}x{bb.input_size[1]}@{provider}"
+                discoverers[key] = ObjectDiscoverer(pc, backbone=bb)
     if not discoverers:
         print("nothing to time")
         return 1
     frames = _frames(args.frames + args.warmup)
-    stages = ("decode", "forward", "ncut", "embed", "total")
-    cpu_stages = ("forward", "cut+embed", "total")
-    times = {key: {s: [] for s in stages} for key in discoverers}
-    cpus = {key: {s: [] for s in cpu_stages} for key in discoverers}
+    times = {key: {s: [] for s in STAGES} for key in discoverers}
+    cpus = {key: {s: [] for s in STAGES} for key in discoverers}
     objects = dict.fromkeys(discoverers, 0)
     load_before = os.getloadavg()
     for i, jpeg in enumerate(frames):
         for key, d in discoverers.items():
-            encodes: list[Any] = []
-            encode = d.backbone.encode
-
-            def recording_encode(*a: Any, _encode: Any = encode, _out: list = encodes, **k: Any) -> Any:
-                feats = _encode(*a, **k)
-                _out.append(feats)
-                return feats
-
-            d.backbone.encode = recording_encode  # the frame's forward (and crop re-encodings) with their CPU time
-            try:
-                c0 = time.process_time()
-                t0 = time.perf_counter()
-                img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-                t_dec = time.perf_counter() - t0
-                found = d.discover(img)
-                cpu = time.process_time() - c0
-            finally:
-                del d.backbone.encode
+            wall, cpu, found = _timed_discover(d, jpeg)
             if i < args.warmup:
                 continue
-            t = d.timing
-            for s, v in zip(stages, (t_dec, t.forward_s, t.ncut_s, t.embed_s, t_dec + t.total_s)):
-                times[key][s].append(v)
-            fwd_cpu = encodes[0].forward_cpu_s if encodes else 0.0
-            for s, v in zip(cpu_stages, (fwd_cpu, cpu - fwd_cpu, cpu)):
-                cpus[key][s].append(v)
+            for s in STAGES:
+                times[key][s].append(wall[s])
+                cpus[key][s].append(cpu[s])
             objects[key] += len(found)
     load_after = os.getloadavg()
     bb0 = next(iter(discoverers.values())).backbone
-    head = (f"perception per 640x480 frame, input {bb0.input_size[0]}x{bb0.input_size[1]} (patch grid "
-            f"{bb0.input_size[1] // bb0.patch}x{bb0.input_size[0] // bb0.patch}), {pc.threads} onnxruntime threads, "
-            f"embedding {pc.embedding}, {args.frames} frames per row, {os.cpu_count()} CPUs, onnxruntime "
-            f"{_ort_version()}")
+    head = (f"perception per 640x480 frame, {pc.threads} onnxruntime threads, embedding {pc.embedding}, "
+            f"{args.frames} frames per row (+{args.warmup} warm-up), {os.cpu_count()} CPUs, onnxruntime {_ort_version()}")
     load = (f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (other processes share the CPU: "
             f"wall time grows with the load, process CPU time much less)")
     print(head)
     print(load)
-    print("wall-clock ms per stage (median / p95), then process CPU ms per frame (all threads): forward = "
-          "preprocessing + model, cut+embed = decode + MaskCut + filters + embeddings")
-    header = (f"{'model@provider':24s}" + "".join(f"{s + ' med/p95 ms':>23s}" for s in stages)
-              + "".join(f"{'cpu ' + s:>16s}" for s in cpu_stages) + f"{'objects/frame':>15s}")
+    print("median ms per frame and stage, wall-clock then process CPU (all threads); forward = preprocessing + "
+          "model, ncut = artefacts + MaskCut + mask filters, embed = embeddings")
+    header = (f"{'model':20s}{'input':>9s}{'grid':>7s}{'provider':>10s}"
+              + "".join(f"{'wall ' + s:>13s}" for s in STAGES) + f"{'wall p95':>10s}"
+              + "".join(f"{'cpu ' + s:>12s}" for s in STAGES) + f"{'objects/frame':>15s}")
     print(header)
     result: dict[str, Any] = {}
     for key, d in discoverers.items():
-        name, provider = key.split("@")
-        entry: dict[str, Any] = {"model": name, "provider": d.backbone.provider,
+        name = key.split("@")[0]
+        bb = d.backbone
+        entry: dict[str, Any] = {"model": name, "file": bb.path.name, "provider": bb.provider,
+                                 "input": list(bb.input_size),
+                                 "grid": [bb.input_size[1] // bb.patch, bb.input_size[0] // bb.patch],
                                  "attention": manifest.get("models", {}).get(name, {}).get("attention", "?")}
-        row = f"{key:24s}"
-        for s in stages:
+        for s in STAGES:
             med, p95 = _stats(times[key][s])
             entry[s] = {"median_ms": round(med, 1), "p95_ms": round(p95, 1)}
-            row += f"{med:14.1f} / {p95:6.1f}"
-        for s in cpu_stages:
-            med, _ = _stats(cpus[key][s])
-            entry[f"cpu_{s}"] = {"median_ms": round(med, 1)}
-            row += f"{med:16.1f}"
+            entry[f"cpu_{s}"] = {"median_ms": round(_stats(cpus[key][s])[0], 1)}
         entry["objects_per_frame"] = objects[key] / max(1, args.frames)
         result[key] = entry
-        print(row + f"{entry['objects_per_frame']:15.2f}")
-    for provider in {k.split("@")[1] for k in result}:
-        for base in ("tokens", "saliency"):
-            a, b = result.get(f"{base}_int8@{provider}"), result.get(f"{base}_fp32@{provider}")
-            if a and b:
-                print(f"{base} on {provider}: int8/fp32 median ratio forward "
-                      f"{a['forward']['median_ms'] / b['forward']['median_ms']:.2f}, "
-                      f"total {a['total']['median_ms'] / b['total']['median_ms']:.2f}")
+        print(f"{name:20s}{bb.input_size[0]:>5d}x{bb.input_size[1]:<3d}{entry['grid'][0]:>4d}x{entry['grid'][1]:<2d}"
+              f"{bb.provider.replace('ExecutionProvider', ''):>10s}"
+              + "".join(f"{entry[s]['median_ms']:13.1f}" for s in STAGES) + f"{entry['total']['p95_ms']:10.1f}"
+              + "".join(f"{entry['cpu_' + s]['median_ms']:12.1f}" for s in STAGES)
+              + f"{entry['objects_per_frame']:15.2f}")
+    ref_key = next(iter(result))
+    ref = result[ref_key]
+    for key, entry in list(result.items())[1:]:
+        ratios = {s: _ratio(entry, ref, s) for s in ("forward", "total")}
+        print(f"{key} / {ref_key}: wall forward {ratios['forward'][0]:.2f}, total {ratios['total'][0]:.2f}; "
+              f"CPU forward {ratios['forward'][1]:.2f}, total {ratios['total'][1]:.2f}")
+        entry["ratio_to_reference"] = {"reference": ref_key, **{f"{k}_{s}": v for s, r in ratios.items()
+                                                               for k, v in zip(("wall", "cpu"), r)}}
     if args.json:
-        print(json.dumps({"input": list(bb0.input_size), "frames": args.frames, "load": [load_before[0], load_after[0]],
-                          "results": result}, indent=2))
+        print(json.dumps({"frames": args.frames, "load": [load_before[0], load_after[0]], "results": result}, indent=2))
     if getattr(args, "write_docs", False):
-        _write_timing_doc(head, load, result, bb0.input_size)
+        _write_timing_doc(head, load, result, (pc.input_width, pc.input_height))
     return 0
+
+
+STAGES = ("decode", "forward", "ncut", "embed", "total")
+
+
+def _ratio(entry: dict[str, Any], ref: dict[str, Any], stage: str) -> tuple[float, float]:
+    """(wall, CPU) median ratio of ``entry`` to ``ref`` for one stage."""
+    wall = entry[stage]["median_ms"] / max(ref[stage]["median_ms"], 1e-9)
+    cpu = entry[f"cpu_{stage}"]["median_ms"] / max(ref[f"cpu_{stage}"]["median_ms"], 1e-9)
+    return wall, cpu
+
+
+def _timed_discover(d: Any, jpeg: bytes) -> tuple[dict[str, float], dict[str, float], list[Any]]:
+    """Decode + discover one JPEG frame; (wall seconds per stage, process CPU seconds per stage, objects).
+
+    The backbone's forward reports its own CPU time; the cut's CPU time is measured around the
+    discoverer's cut step when it has one (``_cut``), else the rest after the forward counts as ncut.
+    """
+    import time
+
+    import cv2
+    import numpy as np
+
+    encodes: list[Any] = []
+    cut_cpu: list[float] = []
+    encode = d.backbone.encode
+    cut = getattr(d, "_cut", None)
+
+    def recording_encode(*a: Any, **k: Any) -> Any:
+        feats = encode(*a, **k)
+        encodes.append(feats)
+        return feats
+
+    def recording_cut(*a: Any, **k: Any) -> Any:
+        c = time.process_time()
+        try:
+            return cut(*a, **k)
+        finally:
+            cut_cpu.append(time.process_time() - c)
+
+    d.backbone.encode = recording_encode  # the frame's forward (and crop re-encodings) with their CPU time
+    if cut is not None:
+        d._cut = recording_cut
+    try:
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        t_dec, c_dec = time.perf_counter() - t0, time.process_time() - c0
+        found = d.discover(img)
+        cpu_total = time.process_time() - c0
+    finally:
+        del d.backbone.encode
+        if cut is not None:
+            del d._cut
+    t = d.timing
+    fwd_cpu = encodes[0].forward_cpu_s if encodes else 0.0
+    ncut_cpu = cut_cpu[0] if cut_cpu else cpu_total - c_dec - fwd_cpu
+    wall = {"decode": t_dec, "forward": t.forward_s, "ncut": t.ncut_s, "embed": t.embed_s, "total": t_dec + t.total_s}
+    cpu = {"decode": c_dec, "forward": fwd_cpu, "ncut": ncut_cpu,
+           "embed": max(0.0, cpu_total - c_dec - fwd_cpu - ncut_cpu), "total": cpu_total}
+    return wall, cpu, found
 
 
 def _ort_version() -> str:
@@ -230,14 +290,17 @@ def _write_timing_doc(head: str, load: str, result: dict[str, Any], input_size: 
 
     lines = ["## Perception cost per frame", "",
              f"`oasis bench perception` (timing mode) on this machine: {head}; {load}.", "",
-             ("| model | provider | attention | total wall median (p95) ms | forward wall ms | CPU ms per frame "
-              "(forward / rest) | objects per frame |"),
-             "|---|---|---|---|---|---|---|"]
+             ("| model | input (grid) | provider | attention | total wall median (p95) ms | forward wall ms | "
+              "CPU ms per frame (forward / ncut / embed) | CPU vs first row | objects per frame |"),
+             "|---|---|---|---|---|---|---|---|---|"]
     for entry in result.values():
-        lines.append(f"| {entry['model']} | {entry['provider']} | {entry['attention']} | "
+        ratio = entry.get("ratio_to_reference", {}).get("cpu_total")
+        lines.append(f"| {entry['model']} | {entry['input'][0]}x{entry['input'][1]} ({entry['grid'][0]}x"
+                     f"{entry['grid'][1]}) | {entry['provider']} | {entry['attention']} | "
                      f"{entry['total']['median_ms']:.0f} ({entry['total']['p95_ms']:.0f}) | "
                      f"{entry['forward']['median_ms']:.0f} | {entry['cpu_total']['median_ms']:.0f} "
-                     f"({entry['cpu_forward']['median_ms']:.0f} / {entry['cpu_cut+embed']['median_ms']:.0f}) | "
+                     f"({entry['cpu_forward']['median_ms']:.0f} / {entry['cpu_ncut']['median_ms']:.0f} / "
+                     f"{entry['cpu_embed']['median_ms']:.0f}) | {'1.00' if ratio is None else f'{ratio:.2f}'} | "
                      f"{entry['objects_per_frame']:.2f} |")
     lines += ["", (f"Targets (issue 13): median <= 250 ms and <= 350 CPU-ms per frame on 2 cores, with the default "
                    f"model at the default input ({input_size[0]}x{input_size[1]}).")]
