@@ -125,11 +125,6 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
     """The timing table: every (model variant, input size, execution provider) on the same JPEG frames,
     interleaved frame by frame; wall and process-CPU milliseconds per stage, and each row's ratio to
     the first row (the reference) of the medians."""
-    import time
-
-    import cv2
-    import numpy as np
-
     from onboard.perception import model_setup
     from onboard.perception.backbone import DinoBackbone
     from onboard.perception.discovery import ObjectDiscoverer
@@ -171,7 +166,6 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
                 cpus[key][s].append(cpu[s])
             objects[key] += len(found)
     load_after = os.getloadavg()
-    bb0 = next(iter(discoverers.values())).backbone
     head = (f"perception per 640x480 frame, {pc.threads} onnxruntime threads, embedding {pc.embedding}, "
             f"{args.frames} frames per row (+{args.warmup} warm-up), {os.cpu_count()} CPUs, onnxruntime {_ort_version()}")
     load = (f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (other processes share the CPU: "
