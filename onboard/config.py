@@ -225,7 +225,12 @@ class WaterConfig:
 @dataclass
 class PerceptionConfig:
     model: str = opt("models/build/dino_vits14_tokens_int8.onnx", "ONNX patch-token model (relative to the project root or absolute)")
-    input_width: int = opt(448, "network input width (multiple of the patch size)", "px", min=56, max=2048)
+    input_width: int = opt(448, "network input width (multiple of the patch size). Fewer patches cost less but find less "
+                           "(measured 2026-12-19 against 448x336, same code): CPU per frame 0.89x at 420x308, 0.81x at "
+                           "392x294 (oasis bench perception --input, interleaved); robosub_transdec, all 487 frames: "
+                           "recall at box IoU 0.3 0.236 -> 0.219 / 0.203, on a labelled box 69 % -> 65 % / 64 %, re-ID "
+                           "AUC 0.907 -> 0.906 / 0.879; at 392x294 the simulator's Run 3 +Semantics APE 0.32 -> 0.35 m, "
+                           "map precision 0.90 -> 0.82, and 40 px objects 8/8 -> 6/8 found", "px", min=56, max=2048)
     input_height: int = opt(336, "network input height (multiple of the patch size)", "px", min=56, max=2048)
     threads: int = opt(2, "onnxruntime intra-op threads (they never busy-wait: idle threads sleep and leave the cores to "
                        "the rest of the stack)", min=1, max=64)
