@@ -485,6 +485,17 @@ class MapperConfig:
     loop_closure_gap_s: float = opt(30.0, "re-observing a landmark unseen this long counts as a loop closure (extra iSAM2 iterations)",
                                     "s", min=0.0)
     loop_closure_iterations: int = opt(1, "extra iSAM2 update() iterations after a loop closure", min=0, max=20)
+    smoother_window_s: float = opt(300.0, "fixed-lag smoothing: keyframe poses older than this behind the newest keyframe are "
+                                   "marginalised into one linear summary factor on the oldest live pose and the landmarks "
+                                   "(onboard/mapping/summary.py), so the live graph, the update cost and the memory stay bounded "
+                                   "on long dives; landmarks are never marginalised (re-seeing one from an hour ago still "
+                                   "corrects the live trajectory), older poses stay as estimated when they left; must exceed "
+                                   "odometry_buffer_s (object frames older than the window are dropped, counted in "
+                                   "frames_behind_window); 0 = keep every keyframe in the graph (unbounded)",
+                                   "s", min=0.0, max=86400.0)
+    smoother_batch_keyframes: int = opt(100, "keyframes marginalised at once: each batch costs one batch rebuild of the live "
+                                        "window (tens of ms), so larger batches make that rarer but let the graph grow by this "
+                                        "many keyframes beyond the window", min=1, max=100000)
     prior_map: str = opt("", "start a new dive from this map file (`oasis map save`; onboard/mapping/prior_map.py): its landmarks "
                          "enter the graph with their saved covariances; empty = the one `oasis map load` installed, if any")
     prior_map_start_sigma_m: float = opt(3.0, "with a prior map: north/east 1-sigma of the first keyframe's prior (how far this "

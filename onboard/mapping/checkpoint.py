@@ -9,7 +9,10 @@ records do not depend on the gtsam build):
   relative pose and covariance), the landmark bearing-range factors (keyframe, landmark, measured
   body point, base covariance); the per-keyframe depth and roll/pitch priors are rebuilt from the
   keyframe samples and the configuration, the robust kernel from the configuration;
-- the current estimate of every pose and landmark (the initial values of the rebuild);
+- the current estimate of every live pose and landmark (the initial values of the rebuild);
+- with fixed-lag smoothing (``mapper.smoother_window_s``): the index of the first live keyframe, the
+  estimates the marginalised keyframes left the window with, and the summary factor on the live
+  variables as arrays (keys, augmented information matrix, linearisation point; onboard/mapping/summary.py);
 - the landmark table (positions, covariances, embedding sums, counts, class/truth votes, tentative
   observations, views, id counter) and the mapper's counters.
 
@@ -30,6 +33,7 @@ from gtsam.symbol_shorthand import L, X
 from onboard.mapping.association import Measurement
 from onboard.mapping.landmarks import Landmark, PendingObservation
 from onboard.mapping.odometry import OdometrySample
+from onboard.mapping.summary import Summary, summary_factor
 
 log = logging.getLogger("oasis.mapping.checkpoint")
 _X, _L = ord("x"), ord("l")
@@ -41,15 +45,24 @@ def _noise_cov(noise: Any) -> np.ndarray:
 
 
 class _Records:
-    """Factor and keyframe records already converted (the graph and the keyframes only grow), so a checkpoint
-    converts only what is new since the previous one; rebuilt from scratch when iSAM2 was replaced."""
+    """Factor records of one iSAM2 instance already converted (its graph only grows), so a checkpoint converts only
+    what is new since the previous one; rebuilt from scratch when iSAM2 was replaced (a recovery or a
+    marginalisation rebuild: the new graph is the live window)."""
 
     def __init__(self, isam: Any) -> None:
         self.isam = isam
         self.n_factors = 0
-        self.n_keyframes = 0
         self.kinds: dict[str, list] = {"prior": [], "between": [], "lm": [], "pp": []}
+
+
+class _KeyframeRecords:
+    """Keyframe records already converted (the keyframe list only grows)."""
+
+    def __init__(self) -> None:
+        self.n_keyframes = 0
         self.kf: dict[str, list] = {k: [] for k in ("stamp", "pose", "cov", "linear", "angular", "twist_cov", "known")}
+        self.n_frozen = 0
+        self.frozen: list[np.ndarray] = []   # world_T_body (4x4) of the marginalised keyframes
 
 
 def _convert(f: Any, kinds: dict[str, list]) -> None:
@@ -71,23 +84,32 @@ def mapper_state(mapper: Any) -> dict | None:
     if not mapper.keyframes:
         return None
     kfs = mapper.keyframes
-    rec = getattr(mapper, "_checkpoint_records", None)
-    if rec is None or rec.isam is not mapper.isam or rec.n_keyframes > len(kfs):
-        rec = mapper._checkpoint_records = _Records(mapper.isam)
-    for k in kfs[rec.n_keyframes:]:
+    live_from = int(getattr(mapper, "_live_from", 0))
+    krec = getattr(mapper, "_checkpoint_kf_records", None)
+    if krec is None or krec.n_keyframes > len(kfs) or krec.n_frozen > live_from:
+        krec = mapper._checkpoint_kf_records = _KeyframeRecords()
+    for k in kfs[krec.n_keyframes:]:
         o = k.odom
         for name, value in (("stamp", k.stamp_ns), ("pose", o.pose.matrix()), ("cov", o.cov), ("linear", o.linear),
                             ("angular", o.angular), ("twist_cov", o.twist_cov), ("known", bool(o.cov_known))):
-            rec.kf[name].append(value)
-    rec.n_keyframes = len(kfs)
+            krec.kf[name].append(value)
+    krec.n_keyframes = len(kfs)
+    for k in kfs[krec.n_frozen:live_from]:
+        krec.frozen.append((k.estimate if k.estimate is not None else k.odom.pose).matrix())
+    krec.n_frozen = live_from
+    rec = getattr(mapper, "_checkpoint_records", None)
+    if rec is None or rec.isam is not mapper.isam:
+        rec = mapper._checkpoint_records = _Records(mapper.isam)
     state: dict = {
-        "kf_stamp": np.array(rec.kf["stamp"], dtype=np.int64),
-        "kf_pose": np.array(rec.kf["pose"]),
-        "kf_cov": np.array(rec.kf["cov"]),
-        "kf_linear": np.array(rec.kf["linear"]),
-        "kf_angular": np.array(rec.kf["angular"]),
-        "kf_twist_cov": np.array(rec.kf["twist_cov"]),
-        "kf_cov_known": np.array(rec.kf["known"]),
+        "kf_stamp": np.array(krec.kf["stamp"], dtype=np.int64),
+        "kf_pose": np.array(krec.kf["pose"]),
+        "kf_cov": np.array(krec.kf["cov"]),
+        "kf_linear": np.array(krec.kf["linear"]),
+        "kf_angular": np.array(krec.kf["angular"]),
+        "kf_twist_cov": np.array(krec.kf["twist_cov"]),
+        "kf_cov_known": np.array(krec.kf["known"]),
+        "live_from": live_from,
+        "kf_frozen_pose": np.array(krec.frozen).reshape(-1, 4, 4),
         "counters": {k: int(v) for k, v in mapper.counters.items()},
         "correcting": bool(mapper._correcting),
         "table": _table_state(mapper.table),
@@ -106,7 +128,7 @@ def mapper_state(mapper: Any) -> dict | None:
         lm, point_prior = rec.kinds["lm"] + staged["lm"], rec.kinds["pp"] + staged["pp"]
         est = mapper.isam.calculateEstimate()
         est.insert(mapper._lm_values) if mapper._lm_values.size() else None
-        x_keys = [X(k.index) for k in kfs]
+        x_keys = [X(k.index) for k in kfs[live_from:]]
         l_keys = [int(k) for k in est.keys() if gtsam.Symbol(k).chr() == _L]
         state["graph"] = {
             "prior_key": np.array([p[0] for p in prior], dtype=np.uint64),
@@ -126,6 +148,15 @@ def mapper_state(mapper: Any) -> dict | None:
             "l_keys": np.array(l_keys, dtype=np.uint64),
             "l_point": np.array([np.asarray(est.atPoint3(k)) for k in l_keys]).reshape(-1, 3),
         }
+        summary = getattr(mapper, "_summary", None)
+        if summary is not None:
+            sx = [k for k in summary.keys if gtsam.Symbol(k).chr() == _X]
+            sl = [k for k in summary.keys if gtsam.Symbol(k).chr() == _L]
+            state["graph"]["summary"] = {
+                "keys": np.array(summary.keys, dtype=np.uint64), "augmented": np.asarray(summary.augmented, dtype=float),
+                "x_keys": np.array(sx, dtype=np.uint64), "x_pose": np.array([summary.linpoint.atPose3(k).matrix() for k in sx]).reshape(-1, 4, 4),
+                "l_keys": np.array(sl, dtype=np.uint64),
+                "l_point": np.array([np.asarray(summary.linpoint.atPoint3(k)) for k in sl]).reshape(-1, 3)}
     return state
 
 
@@ -203,7 +234,27 @@ def restore_mapper(mapper: Any, state: dict) -> bool:
             g.add(gtsam.BetweenFactorPose3(int(keys[0]), int(keys[1]), gtsam.Pose3(pose), Gauss(cov)))
         for key, point, cov in zip(gs.get("pp_key", []), gs.get("pp_point", []), gs.get("pp_cov", [])):
             g.add(gtsam.PriorFactorPoint3(int(key), gtsam.Point3(*point), Gauss(cov)))
-        for kf in kfs:
+        live_from = int(state.get("live_from", 0))
+        frozen = np.asarray(state.get("kf_frozen_pose", np.zeros((0, 4, 4))), dtype=float)
+        if not 0 <= live_from < len(kfs) or len(frozen) != live_from:
+            return False
+        for kf, pose in zip(kfs, frozen):
+            kf.estimate = gtsam.Pose3(pose)
+        summary = None
+        if gs.get("summary") is not None:
+            sd = gs["summary"]
+            linpoint = gtsam.Values()
+            for key, pose in zip(sd["x_keys"], sd["x_pose"]):
+                linpoint.insert(int(key), gtsam.Pose3(pose))
+            for key, point in zip(sd["l_keys"], sd["l_point"]):
+                linpoint.insert(int(key), gtsam.Point3(*point))
+            summary = Summary([int(k) for k in sd["keys"]], np.asarray(sd["augmented"], dtype=float), linpoint)
+            try:
+                g.add(summary_factor(summary.keys, summary.augmented, summary.linpoint))
+            except ValueError as exc:
+                log.warning("mapper checkpoint: summary factor unusable (%s): not resumed", exc)
+                return False
+        for kf in kfs[live_from:]:
             t = kf.odom.pose.translation()
             g.add(gtsam.PoseTranslationPrior3D(X(kf.index), gtsam.Point3(t[0], t[1], t[2]), mapper._depth_noise))
             b_down = gtsam.Unit3(kf.odom.pose.rotation().matrix().T @ _DOWN)
@@ -219,7 +270,7 @@ def restore_mapper(mapper: Any, state: dict) -> bool:
             values.insert(int(key), gtsam.Pose3(pose))
         for key, point in zip(gs["l_keys"], gs["l_point"]):
             values.insert(int(key), gtsam.Point3(*point))
-        if any(not values.exists(X(kf.index)) for kf in kfs):
+        if any(not values.exists(X(kf.index)) for kf in kfs[live_from:]):
             return False
         try:
             mapper.isam = gtsam.ISAM2(mapper.isam.params())
@@ -229,6 +280,7 @@ def restore_mapper(mapper: Any, state: dict) -> bool:
         except RuntimeError as exc:
             log.warning("mapper checkpoint: rebuilding the graph failed (%s): not resumed", exc)
             return False
+        mapper._live_from, mapper._summary = live_from, summary
     mapper.keyframes = kfs
     mapper._kf_stamps = [k.stamp_ns for k in kfs]
     _restore_table(mapper.table, state["table"])

@@ -50,6 +50,13 @@ Corrected pose: ``world_T_corrected = T_correction * world_T_odom`` with
 EKF's rate and smoothness between keyframes; its covariance is the keyframe marginal propagated
 by the EKF relative motion since the keyframe.
 
+Fixed-lag smoothing (:mod:`onboard.mapping.summary`): after an update, once ``mapper.smoother_batch_keyframes``
+keyframes lie more than ``mapper.smoother_window_s`` behind the newest, their poses are eliminated into one linear
+summary factor on the oldest live pose and the landmarks, and iSAM2 is rebuilt on the live window (one batch solve per
+batch). Landmarks are never marginalised, so loop closures on old landmarks still correct the live trajectory; the
+marginalised keyframes keep the estimate they left with (:meth:`Mapper.keyframe_trajectory`). Object frames whose
+nearest keyframe was marginalised are dropped (``frames_behind_window``).
+
 ``association.method = odometry`` runs no graph: the corrected pose is the EKF's, and the map is
 built from odometry (nearest neighbour, world-point fusion), see :mod:`onboard.mapping.association`.
 """
@@ -74,6 +81,7 @@ from onboard.config import OasisConfig
 from onboard.mapping.association import Associator, Candidate, FramePose, Measurement, world_point
 from onboard.mapping.checkpoint import mapper_state, restore_mapper
 from onboard.mapping.prior_map import load_map, prior_map_path
+from onboard.mapping.summary import Summary, marginalise
 from onboard.mapping.landmarks import Landmark, LandmarkTable, PendingObservation, parse_embedding
 from onboard.mapping.odometry import (OdometryBuffer, OdometrySample, compose_covariance, odometry_msg, ros_cov_from_gtsam,
                                       sample_from_msg, with_floor)
@@ -95,6 +103,7 @@ class Keyframe:
     index: int
     stamp_ns: int
     odom: OdometrySample       # the EKF at the keyframe stamp (world_T_body, absolute covariance)
+    estimate: gtsam.Pose3 | None = None   # world_T_body when it left the live window (marginalised), else None
 
 
 def bearing_range_noise(point_body: np.ndarray, cov_body: np.ndarray) -> np.ndarray:
@@ -193,6 +202,8 @@ class Mapper:
         self._last_tick_ns = 0
         self.tick_hz = self.mcfg.corrected_rate_hz
         self._correcting = False   # see :attr:`correcting`
+        self._live_from = 0                    # keyframes before this index are marginalised (onboard/mapping/summary.py)
+        self._summary: Summary | None = None   # their linear marginal, one factor in the graph
         self._store = CheckpointStore.for_component(config, self.name)   # onboard/mapping/checkpoint.py
         self._first_pose_floor = _FIRST_POSE_FLOOR
         self.resume_note = self._resume()
@@ -444,6 +455,7 @@ class Mapper:
             self._lm_watch = []
             self._staged = False
             self._extra_iterations = 0
+        self._marginalise_old()
         est = self.isam.calculateEstimatePose3(X(k))
         self._last_estimate = est
         self.correction = est.compose(self.keyframes[-1].odom.pose.inverse())
@@ -452,6 +464,48 @@ class Mapper:
             lm.position = np.asarray(self.isam.calculateEstimatePoint3(L(lm.id)))
         self._map_dirty = True
         self._correction_dirty = True
+
+    def _marginalise_old(self) -> None:
+        """Fixed-lag smoothing: once ``mapper.smoother_batch_keyframes`` keyframes are older than
+        ``mapper.smoother_window_s`` behind the newest, eliminate their poses into the summary factor
+        (onboard/mapping/summary.py) and rebuild iSAM2 on the live window. Landmarks stay variables, so the graph is
+        bounded by the window and the number of landmarks; the frozen poses stay in :attr:`keyframes`."""
+        window = self.mcfg.smoother_window_s
+        if window <= 0 or len(self.keyframes) < 2:
+            return
+        cutoff = self._kf_stamps[-1] - int(window * 1e9)
+        end = min(bisect.bisect_left(self._kf_stamps, cutoff, lo=self._live_from), len(self.keyframes) - 1)
+        if end - self._live_from < self.mcfg.smoother_batch_keyframes:
+            return
+        drop = [X(i) for i in range(self._live_from, end)]
+        dropped = set(drop)
+        est = self.isam.calculateEstimate()
+        factors = self.isam.getFactorsUnsafe()
+        removed = set(self._remove_indices)
+        kept, touching = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+        for i in range(factors.size()):
+            f = factors.at(i)
+            if f is None or i in removed:
+                continue
+            (touching if any(key in dropped for key in f.keys()) else kept).add(f)
+        try:
+            summary = marginalise(touching, est, drop)
+            kept.add(summary.factor())
+            values = gtsam.Values(est)
+            for key in drop:
+                values.erase(key)
+            isam = gtsam.ISAM2(self.isam.params())
+            isam.update(kept, values)
+        except RuntimeError as exc:   # keep the full graph rather than lose the mapper
+            self.counters["marginalise_failed"] += 1
+            log.warning("marginalising %d keyframes failed (%s): the graph keeps them", len(drop), exc)
+            return
+        for i in range(self._live_from, end):
+            self.keyframes[i].estimate = est.atPose3(X(i))
+        self.isam, self._summary, self._live_from = isam, summary, end
+        self._remove_indices = []   # those factors were left out of the rebuild
+        self.counters["keyframes_marginalised"] += len(drop)
+        self.counters["smoother_rebuilds"] += 1
 
     def _screen_landmark_factors(self, graph: gtsam.NonlinearFactorGraph, result: gtsam.ISAM2Result, offset: int) -> None:
         """Landmark factors of this update that the updated estimate still does not explain (residual beyond the
@@ -535,6 +589,9 @@ class Mapper:
             joint = self._joint_new_keyframe
         else:
             kf = self._nearest_keyframe(stamp)
+            if kf.index < self._live_from:   # older than the smoother's window: its pose is no longer a variable
+                self.counters["frames_behind_window"] += 1
+                return
             meas = self._attach(kf, s, meas)
             pose = self._keyframe_pose(kf)
             joint = lambda ids: self._joint_existing(kf.index, ids)  # noqa: E731
@@ -657,6 +714,9 @@ class Mapper:
             self._lm_values.insert(L(lm.id), gtsam.Point3(*lm.position))
             self._lm_promoted.append(lm.id)
             for obs in lm.pending:
+                if obs.keyframe < self._live_from:   # its keyframe was marginalised while the landmark was tentative
+                    self.counters["observations_behind_window"] += 1
+                    continue
                 self._add_observation_factor(obs.keyframe, lm.id, Measurement(obs.point, obs.cov))
             self._cov_stale.add(lm.id)
         lm.pending = []
@@ -749,4 +809,11 @@ class Mapper:
         if not self.uses_graph or not self.keyframes:
             return [(kf.stamp_ns, kf.odom.pose) for kf in self.keyframes]
         est = self.isam.calculateBestEstimate()   # full back-substitution (deltas of untouched cliques may be stale)
-        return [(kf.stamp_ns, est.atPose3(X(kf.index))) for kf in self.keyframes]
+        return [(kf.stamp_ns, kf.estimate if kf.estimate is not None else est.atPose3(X(kf.index))) for kf in self.keyframes]
+
+    def graph_size(self) -> tuple[int, int]:
+        """(variables, factors) in the live iSAM2 graph (0, 0 without a graph)."""
+        if not self.uses_graph:
+            return 0, 0
+        factors = self.isam.getFactorsUnsafe()
+        return self.isam.getLinearizationPoint().size(), sum(1 for i in range(factors.size()) if factors.at(i) is not None)

@@ -26,8 +26,9 @@ def _config(method: str = "semantic", **mapper) -> OasisConfig:
     return cfg
 
 
-def _run(mapper: Mapper, messages, tick_ns: int = 100_000_000) -> dict[str, list]:
-    """Feed messages in order with ticks at the run clock; collect the outputs by stream."""
+def _run(mapper: Mapper, messages, tick_ns: int = 100_000_000, on_message=None) -> dict[str, list]:
+    """Feed messages in order with ticks at the run clock; collect the outputs by stream (``on_message(mapper)`` after
+    each message, if given)."""
     out: dict[str, list] = {"nav/map_estimate": [], "nav/map_correction": [], "map/landmarks": []}
     next_tick = None
     for stream, stamp, msg in messages:
@@ -38,6 +39,8 @@ def _run(mapper: Mapper, messages, tick_ns: int = 100_000_000) -> dict[str, list
             next_tick += tick_ns
         for name, m in mapper.handle(stream, msg):
             out[name].append(m)
+        if on_message is not None:
+            on_message(mapper)
     for name, m in mapper.tick(next_tick + NS):
         out[name].append(m)
     return out
@@ -397,3 +400,34 @@ def test_absolute_odometry_enters_as_keyframe_priors_only_in_absolute_mode():
         _run(m, odo)
         assert (m.counters["absolute_priors"] >= 2) is expect
         assert m.counters["absolute_priors"] <= 4
+
+
+# --- fixed-lag smoothing (mapper.smoother_window_s) -------------------------------------------------------------------
+
+
+def test_the_smoother_window_bounds_the_live_graph_and_a_late_loop_closure_still_corrects(dive, semantic_run):
+    """With a 30 s window the keyframes behind it are marginalised: the live graph stops growing with the dive, and
+    re-seeing the landmarks of lap 1 on lap 2 (every pose that saw them marginalised) still corrects the pose as the
+    unbounded graph does."""
+    m = Mapper(_config("semantic", smoother_window_s=30.0, smoother_batch_keyframes=10, odometry_buffer_s=10.0))
+    sizes: list[tuple[int, int, int]] = []   # (keyframes, live variables, live factors) after each new keyframe
+
+    def note(mapper: Mapper) -> None:
+        if not sizes or len(mapper.keyframes) > sizes[-1][0]:
+            sizes.append((len(mapper.keyframes), *mapper.graph_size()))
+
+    out = _run(m, dive.messages(), on_message=note)
+    assert m.counters["keyframes_marginalised"] > len(m.keyframes) // 2
+    n = len(sizes)
+    mid = max(v for k, v, f in sizes[n // 3: 2 * n // 3])
+    late = max(v for k, v, f in sizes[2 * n // 3:])
+    assert late <= mid + len(m.table.landmarks), (mid, late)      # flat: not growing with the keyframes
+    assert max(v for _, v, _ in sizes) < 0.5 * len(m.keyframes)
+    assert max(f for _, _, f in sizes) < 0.5 * sizes[-1][0] * 3   # ~3 factors per live keyframe, not per keyframe
+    _, _, unbounded = semantic_run
+    r = _evaluate(dive, m, out)
+    assert m.counters["loop_closures"] > 0
+    assert r["lap2_corrected"] < 0.75 * r["lap2_odometry"], r
+    assert r["lap2_corrected"] < 1.5 * unbounded["lap2_corrected"] + 0.05, (r, unbounded)
+    assert r["smoothed"] < 0.8 * r["odometry"], r                 # the frozen poses included
+    assert r["landmarks"] == unbounded["landmarks"], (r, unbounded)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from gtsam.symbol_shorthand import X
 
 from onboard.bus import types as msgs
 from onboard.config import OasisConfig
@@ -68,3 +69,33 @@ def test_a_restarted_mapper_resumes_its_map_and_continues_like_the_uninterrupted
     # the same restart without the checkpoint: an empty map, and the map's estimate restarts from the odometry
     fresh = Mapper(ref_cfg)
     assert not fresh.keyframes and fresh.resume_note.startswith("no persistence")
+
+
+def test_a_mapper_restarted_after_marginalising_resumes_with_its_summary(tmp_path, monkeypatch) -> None:
+    """The checkpoint carries the fixed-lag summary (mapper.smoother_window_s): the resumed graph has the same live
+    window and estimate, and lap 2 still closes the loop on landmarks whose lap-1 keyframes were marginalised."""
+    dive = make_dive(DiveSpec(seed=2, laps=1.6, length_m=16.0, width_m=8.0, n_objects=8))
+    messages = list(dive.messages())
+    kill = messages[0][1] + (messages[-1][1] - messages[0][1]) * 6 // 10
+    monkeypatch.setenv("OASIS_DIVE_ID", "mapper-window-dive")
+    cfg = OasisConfig()
+    cfg.run.state_dir = str(tmp_path)
+    cfg.mapper.smoother_window_s, cfg.mapper.smoother_batch_keyframes, cfg.mapper.odometry_buffer_s = 20.0, 10, 10.0
+    first = Mapper(cfg)
+    _feed(first, [m for m in messages if m[1] <= kill], [])
+    assert first._live_from > 0 and first._summary is not None
+    assert first.save_checkpoint(kill)
+    k = len(first.keyframes) - 1
+    frozen = first.keyframes[first._live_from - 1].estimate.translation()
+    newest = first.isam.calculateEstimatePose3(X(k)).translation()
+    live, lc = first._live_from, first.counters["loop_closures"]
+    del first
+
+    second = Mapper(cfg)
+    assert second.resume_note.startswith("resumed"), second.resume_note
+    assert second._live_from == live and second._summary is not None
+    assert np.allclose(second.keyframes[live - 1].estimate.translation(), frozen)
+    assert np.linalg.norm(second.isam.calculateEstimatePose3(X(k)).translation() - newest) < 0.05
+    _feed(second, [m for m in messages if m[1] > kill], [])
+    assert second.counters["loop_closures"] > lc
+    assert second._live_from > live
