@@ -491,7 +491,11 @@ class MapperConfig:
                                    "on long dives; landmarks are never marginalised (re-seeing one from an hour ago still "
                                    "corrects the live trajectory), older poses stay as estimated when they left; must exceed "
                                    "odometry_buffer_s (object frames older than the window are dropped, counted in "
-                                   "frames_behind_window); 0 = keep every keyframe in the graph (unbounded)",
+                                   "frames_behind_window). Measured: `oasis bench mapper --keyframes 7200` p95 3.7 ms flat (13 ms at 5,000 keyframes "
+                                   "unbounded); on the simulated Runs 3/4 (190 s / 390 s, so 300 s marginalises only Run 4's "
+                                   "tail) the eval is unchanged, but windows of 90-150 s, which marginalise laps before they are "
+                                   "revisited, made APE and map precision/recall worse (Run 4 +Uncertainty APE 0.36 -> 0.40-0.47 m): "
+                                   "the summary is linearised once; 0 = keep every keyframe in the graph (unbounded)",
                                    "s", min=0.0, max=86400.0)
     smoother_batch_keyframes: int = opt(100, "keyframes marginalised at once: each batch costs one batch rebuild of the live "
                                         "window (tens of ms), so larger batches make that rarer but let the graph grow by this "
