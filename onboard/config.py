@@ -508,6 +508,15 @@ class CorrectionConfig:
                                         "over the step, so a fast-drifting odometry (a poor DVL) is followed faster. Off by "
                                         "default: with the EKF's covariance growth, 1 raised the sent RPE on the quick Run 3 "
                                         "from 1.3x to 1.6x the odometry's, 3 to 2x", min=0.0, max=100.0)
+    convergence_time_s: float = opt(20.0, "besides those budgets, the applied correction closes the part of the gap that the map's "
+                                    "own uncertainty does not explain (beyond convergence_deadband_sigma of it) with this time "
+                                    "constant, never faster than max_translation_rate_mps / max_yaw_rate_deg_s: a large, "
+                                    "well-determined gap (the drift found when the map is first trusted, a loop closure) "
+                                    "closes in about this long instead of over hundreds of metres, while a gap within the map's "
+                                    "noise is followed only at the slow budgets. 0 = off (budgets only)", "s", min=0.0, max=3600.0)
+    convergence_deadband_sigma: float = opt(1.0, "the part of the gap within this many 1-sigma of the map's estimate (its "
+                                            "keyframe covariance: position trace, heading) closes only at the slow budgets",
+                                            min=0.0, max=100.0)
     max_yaw_rate_deg_s: float = opt(0.5, "its heading moves by at most this much per second", "deg/s", min=0.001, max=90.0)
     yaw_per_metre_deg: float = opt(0.3, "and by at most this much per metre travelled (plus hold_yaw_rate_deg_s): a heading "
                                    "change bends the path, 1 deg per metre is 1.7 cm of drift per metre", "deg/m", min=0.0, max=90.0)

@@ -120,6 +120,10 @@ class CorrectionEstimate:
         return CorrectionEstimate(msgs.stamp_ns(msg), bool(msg.valid), PlanarCorrection(t, wrap(float(msg.yaw))),
                                   _sym(mc.reshape(4, 4)), p, _sym(oc.reshape(4, 4)), int(msg.landmarks))
 
+    def position_sigma(self) -> tuple[float, float]:
+        """The map's 1-sigma at the keyframe: position (m, root of the position covariance's trace) and heading (rad)."""
+        return (math.sqrt(max(float(np.trace(self.map_cov[:3, :3])), 0.0)), math.sqrt(max(float(self.map_cov[3, 3]), 0.0)))
+
     def consistency_statistic(self, floor_m: float) -> float:
         """Squared Mahalanobis distance between the map's and the odometry's position at the keyframe, in their
         summed position covariance plus ``floor_m``^2 I (chi-square, 3 dof when both are honest)."""
@@ -283,7 +287,10 @@ class AppliedCorrection:
                 log.warning("declared reset %d: applied correction off by %.2f m / %.1f deg, closed at once",
                             self.reset_count, float(np.linalg.norm(gap)), math.degrees(gap_yaw))
             elif dt > 0.0:
-                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, self.step_limits(dt, travelled, *growth))
+                ref = self.trusted_estimate
+                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, self.step_limits(
+                    dt, travelled, *growth, gap_m=float(np.linalg.norm(gap)), gap_yaw=abs(gap_yaw),
+                    map_sigma=ref.position_sigma() if ref is not None else (0.0, 0.0)))
             p_app = self.applied.position(p_odom)
             self.gap_m = float(np.linalg.norm(p_tgt - p_app))
             self.gap_yaw = wrap(target.yaw - self.applied.yaw)
@@ -291,19 +298,26 @@ class AppliedCorrection:
         return SentPose(stamp_ns, p_app, R_sent, self._covariance(p_odom, R_odom, p_app, cov_odom_ros), self.state, reset)
 
     def step_limits(self, dt: float, travelled_m: float, sigma_growth_m: float = 0.0,
-                    yaw_sigma_growth: float = 0.0) -> tuple[float, float]:
+                    yaw_sigma_growth: float = 0.0, *, gap_m: float = 0.0, gap_yaw: float = 0.0,
+                    map_sigma: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
         """Largest position (m) and heading (rad) change of the applied correction over one step of ``dt`` seconds in
         which the odometry moved ``travelled_m`` and its position 1-sigma grew by ``sigma_growth_m`` (heading by
-        ``yaw_sigma_growth`` rad): the hold rate, plus the per-metre share, plus ``odometry_growth_factor`` times the
-        odometry's own uncertainty growth (the correction may follow the drift as fast as the odometry can drift),
-        capped by the maximum rate."""
+        ``yaw_sigma_growth`` rad).
+
+        The slow budget: the hold rate, plus the per-metre share, plus ``odometry_growth_factor`` times the odometry's
+        own uncertainty growth. The convergence term: ``(gap - convergence_deadband_sigma * map_sigma) * dt /
+        convergence_time_s`` for a gap of ``gap_m`` / ``gap_yaw`` (rad) to an estimate of 1-sigma ``map_sigma`` (m,
+        rad). The larger of the two, capped by the maximum rate."""
         c = self.cfg
         k = c.odometry_growth_factor
-        pos = min(c.max_translation_rate_mps * dt,
-                  c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m + k * sigma_growth_m)
-        yaw = min(math.radians(c.max_yaw_rate_deg_s) * dt, math.radians(c.hold_yaw_rate_deg_s) * dt
-                  + math.radians(c.yaw_per_metre_deg) * travelled_m + k * yaw_sigma_growth)
-        return pos, yaw
+        pos = c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m + k * sigma_growth_m
+        yaw = (math.radians(c.hold_yaw_rate_deg_s) * dt + math.radians(c.yaw_per_metre_deg) * travelled_m
+               + k * yaw_sigma_growth)
+        if c.convergence_time_s > 0.0:
+            band = c.convergence_deadband_sigma
+            pos = max(pos, max(gap_m - band * map_sigma[0], 0.0) * dt / c.convergence_time_s)
+            yaw = max(yaw, max(gap_yaw - band * map_sigma[1], 0.0) * dt / c.convergence_time_s)
+        return min(c.max_translation_rate_mps * dt, pos), min(math.radians(c.max_yaw_rate_deg_s) * dt, yaw)
 
     def _toward(self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float,
                 limits: tuple[float, float]) -> PlanarCorrection:

@@ -33,7 +33,7 @@ def _cfg(**kw) -> CorrectionConfig:
     """A stationary vehicle in most tests: the hold rates are the rates (the per-metre share is tested on its own)."""
     base = {"max_translation_rate_mps": 0.1, "max_yaw_rate_deg_s": 1.0, "reset_gap_m": 3.0, "reset_gap_deg": 20.0,
             "reset_min_interval_s": 100.0, "gate_floor_m": 0.5, "gate_min_dwell_s": 30.0, "translation_per_metre": 0.0,
-            "yaw_per_metre_deg": 0.0, "reset_confirm_s": 0.0}
+            "yaw_per_metre_deg": 0.0, "reset_confirm_s": 0.0, "convergence_time_s": 0.0}   # the budgets alone
     base.update(kw)
     base.setdefault("hold_translation_rate_mps", base["max_translation_rate_mps"])
     base.setdefault("hold_yaw_rate_deg_s", base["max_yaw_rate_deg_s"])
@@ -89,6 +89,66 @@ def test_while_moving_the_correction_is_spread_over_the_distance_travelled():
     offsets = np.array([s.position[1] for s in sent])
     assert np.allclose(np.diff(offsets), 0.001)                         # 1 mm per step, 10 cm over 5 m travelled
     assert offsets[-1] == pytest.approx(0.1)
+
+
+def test_a_significant_step_in_the_map_closes_with_the_time_constant_down_to_the_deadband():
+    """A 1 m step of the map's correction, its 1-sigma 0.1 m per axis (0.1 sqrt(3) = 0.173 m), time constant 10 s, a
+    1 mm/s slow budget, cap 0.1 m/s: each 0.1 s step closes 1 % of the gap beyond the deadband (0.827 m -> 8.3 mm,
+    below the 10 mm cap), so after n steps the gap is 0.173 + 0.827 * 0.99**n while that term beats the budget."""
+    f = AppliedCorrection(_cfg(max_translation_rate_mps=0.1, hold_translation_rate_mps=0.001, convergence_time_s=10.0,
+                               convergence_deadband_sigma=1.0, estimate_max_age_s=3600.0))
+    f.on_estimate(_estimate(0, t=(1.0, 0.0, 0.0), map_sigma=0.1))
+    p = np.array([5.0, 0.0, 3.0])
+    sent = [f.step(i * STEP, p, np.eye(3), _odom_cov()) for i in range(401)]
+    xs = np.array([s.position[0] for s in sent])
+    assert np.isfinite(xs).all()
+    band = 0.1 * math.sqrt(3.0)
+    assert xs[1] - xs[0] == pytest.approx((1.0 - band) * 0.01)
+    for n in (100, 300):   # 10 s: 63 % of the excess closed; 30 s: 95 %
+        assert 6.0 - xs[n] == pytest.approx(band + (1.0 - band) * 0.99 ** n, rel=1e-9)
+    assert np.all(np.diff(xs) <= 0.1 * 0.1 + 1e-12) and np.all(np.diff(xs) >= 0.0)   # never beyond the cap, no overshoot
+    # without the convergence term the same step closes at the 1 mm/s budget: 4 cm in 40 s
+    g = AppliedCorrection(_cfg(max_translation_rate_mps=0.1, hold_translation_rate_mps=0.001, estimate_max_age_s=3600.0))
+    g.on_estimate(_estimate(0, t=(1.0, 0.0, 0.0), map_sigma=0.1))
+    last = [g.step(i * STEP, p, np.eye(3), _odom_cov()) for i in range(401)][-1]
+    assert last.position[0] - 5.0 == pytest.approx(0.04)
+
+
+def test_a_large_gap_converges_at_the_capped_rate_and_a_gap_within_the_deadband_at_the_budget():
+    f = AppliedCorrection(_cfg(max_translation_rate_mps=0.05, hold_translation_rate_mps=0.002, convergence_time_s=10.0,
+                               convergence_deadband_sigma=2.0, reset_gap_m=10.0, gate_floor_m=5.0))
+    # 2.5 m: (2.5 - 2 * 0.173) / 10 s = 0.215 m/s wanted, 0.05 m/s allowed: 5 mm per 0.1 s step, a straight line
+    f.on_estimate(_estimate(0, t=(0.0, 2.5, 0.0), map_sigma=0.1))
+    p = np.array([0.0, 0.0, 3.0])
+    ys = np.array([f.step(i * STEP, p, np.eye(3), _odom_cov()).position[1] for i in range(201)])
+    assert np.allclose(np.diff(ys), 0.005)
+    # a 0.3 m gap to an estimate of 1-sigma 0.1 per axis lies within 2 sigma (0.346 m): only the 2 mm/s budget
+    g = AppliedCorrection(_cfg(max_translation_rate_mps=0.05, hold_translation_rate_mps=0.002, convergence_time_s=10.0,
+                               convergence_deadband_sigma=2.0))
+    g.on_estimate(_estimate(0, t=(0.3, 0.0, 0.0), map_sigma=0.1))
+    xs = np.array([g.step(i * STEP, p, np.eye(3), _odom_cov()).position[0] for i in range(51)])
+    assert np.allclose(np.diff(xs), 0.0002)
+    assert g.step_limits(0.1, 0.0, gap_m=0.3, map_sigma=(0.173, 0.0))[0] == pytest.approx(0.0002)
+    assert g.step_limits(0.1, 0.0, gap_m=0.746, map_sigma=(0.173, 0.0))[0] == pytest.approx(0.004)
+
+
+def test_a_significant_heading_gap_closes_with_the_time_constant_without_swinging_the_position():
+    """2 deg of heading at 100 m from the origin, 0.1 deg 1-sigma, deadband 1 sigma, 10 s: 0.019 deg per 0.1 s step
+    (under the 1 deg/s cap) while the position, 3.3 m through the lever arm, moves at most the 5 cm/s cap."""
+    f = AppliedCorrection(_cfg(max_translation_rate_mps=0.05, max_yaw_rate_deg_s=1.0, hold_yaw_rate_deg_s=0.0,
+                               convergence_time_s=10.0, convergence_deadband_sigma=1.0, gate_floor_m=5.0,
+                               reset_gap_m=10.0))
+    p = np.array([100.0, 0.0, 3.0])
+    f.on_estimate(CorrectionEstimate(0, True, PlanarCorrection(np.zeros(3), math.radians(2.0)),
+                                     np.diag([0.01] * 3 + [math.radians(0.1) ** 2]), p, np.diag([4.0] * 3 + [1e-3])))
+    prev = f.step(0, p, np.eye(3), _odom_cov())
+    s = f.step(STEP, p, np.eye(3), _odom_cov())
+    assert math.degrees(f.applied.yaw) == pytest.approx(1.9 * 0.01)
+    for i in range(2, 300):
+        assert np.linalg.norm(s.position - prev.position) <= 0.05 * 0.1 + 1e-9
+        prev, s = s, f.step(i * STEP, p, np.eye(3), _odom_cov())
+    assert math.degrees(f.applied.yaw) == pytest.approx(2.0 - 0.1 - 1.9 * 0.99 ** 299, rel=1e-6)
+    assert np.isfinite(s.position).all()
 
 
 def test_a_heading_correction_far_from_the_origin_does_not_swing_the_position():

@@ -1,0 +1,112 @@
+"""Re-run only the applied map->odom correction (onboard/mapping/correction.py) over a cached mapper output.
+
+The back end is the mapper, then the correction (pipeline.BACKEND). The mapper is the costly part and does not
+depend on ``[correction]``; so :func:`mapper_output` runs the mapper once over a dive's cached front end and keeps,
+in the order the lockstep pipeline dispatched them, exactly what the correction reads (``nav/odometry``,
+``nav/map_correction``) plus the map's own estimate (``nav/map_estimate``, for the score). :func:`replay` then runs
+the real :class:`~onboard.mapping.correction.CorrectionComponent` over that file in lockstep (a few seconds for a
+whole run) and :func:`score_replay` scores what it sends exactly as ``oasis eval`` does (``trajectory_errors``,
+``correction_events``). ``oasis eval --correction-only`` uses it to compare ``[correction]`` settings.
+
+The cache file is ``<front end stem>-mapper-<digest>.mcap`` next to the front end; the digest covers the front-end
+file, the configuration without ``[correction]`` (and the other sections the mapper does not read) and the source of
+every loaded module the mapper's output depends on except the correction's own, so a changed mapper never hits a
+stale entry.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from onboard.bus.recording import RecordingReader, RecordingWriter
+from onboard.config import OasisConfig, asdict
+from onboard.harness.eval import pipeline
+from onboard.harness.eval.collect import SCORED_STREAMS, Collector
+from onboard.harness.eval.metrics import Trajectory
+from onboard.harness.eval.score import correction_events, trajectory_errors
+
+CORRECTION_INPUTS = ("nav/odometry", "nav/map_correction")
+KEPT = (*CORRECTION_INPUTS, "nav/map_estimate")
+MAPPER_MODULES = ("onboard.mapping", "onboard.bus", "onboard.frames", "onboard.runtime", "onboard.state",
+                  "onboard.harness.eval.pipeline", "onboard.harness.eval.correction_replay")
+_NOT_MAPPER = ("onboard.mapping.correction",)
+
+
+def _mapper_digest(frontend: Path, config: OasisConfig) -> str:
+    data = asdict(config)
+    for k in ("correction", "output", "eval", "zenoh", "run", "service"):
+        data.pop(k, None)
+    h = hashlib.sha256()
+    st = frontend.stat()
+    h.update(f"{frontend.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+    h.update(json.dumps(data, sort_keys=True).encode())
+    pipeline.component_module("mapper")
+    # the loaded modules, as pipeline.module_digest does, minus the correction's own source
+    for name in sorted(sys.modules):
+        if name in _NOT_MAPPER or not any(name == p or name.startswith(p + ".") for p in MAPPER_MODULES):
+            continue
+        path = getattr(sys.modules[name], "__file__", None)
+        if path and path.endswith(".py") and Path(path).is_file():
+            h.update(name.encode())
+            h.update(Path(path).read_bytes())
+    return h.hexdigest()[:12]
+
+
+def mapper_output(frontend: Path, config: OasisConfig) -> Path:
+    """The cached mapper output of a front-end MCAP under ``config`` (made on the first call)."""
+    out = frontend.with_name(f"{frontend.stem}-mapper-{_mapper_digest(frontend, config)}.mcap")
+    if out.is_file():
+        return out
+    tmp = out.with_suffix(".partial")
+    writer = RecordingWriter(tmp, metadata={"oasis_eval": {"stage": "mapper", "source": frontend.name}})
+
+    def keep(stream: str, stamp_ns: int, msg: Any) -> None:
+        if stream in KEPT:
+            writer.write(stream, msg, log_time_ns=stamp_ns)   # dispatch stamp: replays in the same order
+
+    try:
+        mapper = pipeline.make_component("mapper", config)
+        with RecordingReader(frontend) as reader:
+            t0, t1 = reader.time_range_ns()
+            # the mapper's own tick rate, as in the full back end (nav/map_estimate comes from its tick)
+            pipeline.run_stage([mapper], reader.decoded(), taps=[keep], start_ns=t0, end_ns=t1)
+    finally:
+        writer.close()
+    tmp.replace(out)
+    return out
+
+
+@dataclass
+class Replay:
+    """What the correction sent over a cached mapper output, and the map's estimate beside it."""
+
+    sent: Trajectory
+    map_estimate: Trajectory
+    odometry: Trajectory
+    collector: Collector
+    cpu_s: float
+
+
+def replay(mapper_file: Path, config: OasisConfig) -> Replay:
+    """Run the correction component alone (lockstep) over a :func:`mapper_output` file."""
+    comp = pipeline.make_component("correction", config)
+    col = Collector()
+    with RecordingReader(mapper_file) as reader:
+        t0, t1 = reader.time_range_ns()
+        stats = pipeline.run_stage([comp], reader.decoded(), taps=[col.tap], start_ns=t0, end_ns=t1, tick_hz=10.0)
+    return Replay(col.trajectory(SCORED_STREAMS["sent"]), col.trajectory(SCORED_STREAMS["map"]),
+                  col.trajectory(SCORED_STREAMS["odometry"]), col, stats.cpu_s)
+
+
+def score_replay(rep: Replay, truth: Trajectory, config: OasisConfig) -> dict[str, Any]:
+    """The streams' APE/RPE and the correction's events, as ``oasis eval`` reports them for a method."""
+    settings = config.eval
+    streams = {k: trajectory_errors(truth, rep.collector.trajectory(s), settings) for k, s in SCORED_STREAMS.items()}
+    dive_s = (truth.stamps_ns[-1] - truth.stamps_ns[0]) * 1e-9
+    return {"streams": streams,
+            "correction": correction_events(rep.collector.correction_statuses, dive_s, settings.gate_flip_flop_s)}
