@@ -514,9 +514,16 @@ class CorrectionConfig:
                                     "well-determined gap (the drift found when the map is first trusted, a loop closure) "
                                     "closes in about this long instead of over hundreds of metres, while a gap within the map's "
                                     "noise is followed only at the slow budgets. 0 = off (budgets only)", "s", min=0.0, max=3600.0)
-    convergence_deadband_sigma: float = opt(1.0, "the part of the gap within this many 1-sigma of the map's estimate (its "
-                                            "keyframe covariance: position trace, heading) closes only at the slow budgets",
-                                            min=0.0, max=100.0)
+    convergence_deadband_m: float = opt(0.2, "the part of the gap within this distance closes only at the slow budgets: "
+                                        "default ArduSub's VISO_POS_M_NSE, the least position noise EKF3 assumes for what it "
+                                        "is sent (a gap below it is within the noise the autopilot already allows)", "m",
+                                        min=0.0, max=100.0)
+    convergence_deadband_deg: float = opt(1.0, "the same for the heading gap", "deg", min=0.0, max=180.0)
+    convergence_deadband_sigma: float = opt(1.0, "and within this many 1-sigma of the map's estimate (its keyframe "
+                                            "covariance: root of the position trace, heading), if larger: a map that says it "
+                                            "is uncertain is not chased (on the simulated Run 1, whose map correction jumps "
+                                            "by 0.5 m at 1-2 m 1-sigma, 0 raised the sent RPE from 1.4x to 1.9x the "
+                                            "odometry's for no APE gain)", min=0.0, max=100.0)
     max_yaw_rate_deg_s: float = opt(0.5, "its heading moves by at most this much per second", "deg/s", min=0.001, max=90.0)
     yaw_per_metre_deg: float = opt(0.3, "and by at most this much per metre travelled (plus hold_yaw_rate_deg_s): a heading "
                                    "change bends the path, 1 deg per metre is 1.7 cm of drift per metre", "deg/m", min=0.0, max=90.0)

@@ -19,7 +19,14 @@ translation ``t`` (world NED, m) and a rotation ``yaw`` about world down (rad): 
   rate, measured at the vehicle's position (so a heading correction far from the origin does not swing the position
   through its lever arm): per step at most ``hold_translation_rate_mps * dt + translation_per_metre * travelled``,
   capped at ``max_translation_rate_mps * dt`` (the heading likewise, ``*_yaw_*``). Spread over the vehicle's own
-  motion, a correction adds at most ``translation_per_metre`` to the drift per metre travelled. While the map is not trusted the applied
+  motion, a correction adds at most ``translation_per_metre`` to the drift per metre travelled. Those slow budgets
+  alone leave a large gap open for hundreds of metres (a 0.5 m drift found when the map is first trusted closes at
+  ~1-3 cm per metre), so the step may instead be ``(gap - deadband) * dt / convergence_time_s``, if larger: a first-
+  order convergence of the part of the gap beyond ``convergence_deadband_m`` (ArduSub's least assumed position noise)
+  and beyond ``convergence_deadband_sigma`` of the map's own 1-sigma at that keyframe (a map that says it is uncertain
+  is not chased), still never faster than the maximum rates. The maximum rate is the innovation bound: EKF3 fuses the
+  sent position with at least ``VISO_POS_M_NSE`` (0.2 m) of noise, and at 5 cm/s a 5 Hz output moves 1 cm per message,
+  a twentieth of that, which it takes as slow motion (a position hold creeps after it), never as a jump. While the map is not trusted the applied
   correction is held (not dropped back to the odometry): a gate switch is continuous. A gap larger than
   ``reset_gap_m`` / ``reset_gap_deg`` for ``reset_confirm_s`` on end (a map that jumped for a few keyframes is not
   followed by a step) is closed at once as a *declared reset*, at most one per ``reset_min_interval_s``; ``reset_count`` counts them and the MAVLink output bumps its ``reset_counter`` on each
@@ -305,18 +312,20 @@ class AppliedCorrection:
         ``yaw_sigma_growth`` rad).
 
         The slow budget: the hold rate, plus the per-metre share, plus ``odometry_growth_factor`` times the odometry's
-        own uncertainty growth. The convergence term: ``(gap - convergence_deadband_sigma * map_sigma) * dt /
-        convergence_time_s`` for a gap of ``gap_m`` / ``gap_yaw`` (rad) to an estimate of 1-sigma ``map_sigma`` (m,
-        rad). The larger of the two, capped by the maximum rate."""
+        own uncertainty growth. The convergence term: ``(gap - deadband) * dt / convergence_time_s`` for a gap of
+        ``gap_m`` / ``gap_yaw`` (rad) to an estimate of 1-sigma ``map_sigma`` (m, rad), the deadband the larger of
+        ``convergence_deadband_m`` (``_deg``) and ``convergence_deadband_sigma * map_sigma``. The larger of the two, capped by the maximum rate."""
         c = self.cfg
         k = c.odometry_growth_factor
         pos = c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m + k * sigma_growth_m
         yaw = (math.radians(c.hold_yaw_rate_deg_s) * dt + math.radians(c.yaw_per_metre_deg) * travelled_m
                + k * yaw_sigma_growth)
         if c.convergence_time_s > 0.0:
-            band = c.convergence_deadband_sigma
-            pos = max(pos, max(gap_m - band * map_sigma[0], 0.0) * dt / c.convergence_time_s)
-            yaw = max(yaw, max(gap_yaw - band * map_sigma[1], 0.0) * dt / c.convergence_time_s)
+            k = c.convergence_deadband_sigma
+            band_m = max(c.convergence_deadband_m, k * map_sigma[0])
+            band_yaw = max(math.radians(c.convergence_deadband_deg), k * map_sigma[1])
+            pos = max(pos, max(gap_m - band_m, 0.0) * dt / c.convergence_time_s)
+            yaw = max(yaw, max(gap_yaw - band_yaw, 0.0) * dt / c.convergence_time_s)
         return min(c.max_translation_rate_mps * dt, pos), min(math.radians(c.max_yaw_rate_deg_s) * dt, yaw)
 
     def _toward(self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float,

@@ -33,7 +33,8 @@ def _cfg(**kw) -> CorrectionConfig:
     """A stationary vehicle in most tests: the hold rates are the rates (the per-metre share is tested on its own)."""
     base = {"max_translation_rate_mps": 0.1, "max_yaw_rate_deg_s": 1.0, "reset_gap_m": 3.0, "reset_gap_deg": 20.0,
             "reset_min_interval_s": 100.0, "gate_floor_m": 0.5, "gate_min_dwell_s": 30.0, "translation_per_metre": 0.0,
-            "yaw_per_metre_deg": 0.0, "reset_confirm_s": 0.0, "convergence_time_s": 0.0}   # the budgets alone
+            "yaw_per_metre_deg": 0.0, "reset_confirm_s": 0.0, "convergence_time_s": 0.0,   # the budgets alone
+            "convergence_deadband_m": 0.0, "convergence_deadband_deg": 0.0}
     base.update(kw)
     base.setdefault("hold_translation_rate_mps", base["max_translation_rate_mps"])
     base.setdefault("hold_yaw_rate_deg_s", base["max_yaw_rate_deg_s"])
@@ -130,6 +131,12 @@ def test_a_large_gap_converges_at_the_capped_rate_and_a_gap_within_the_deadband_
     assert np.allclose(np.diff(xs), 0.0002)
     assert g.step_limits(0.1, 0.0, gap_m=0.3, map_sigma=(0.173, 0.0))[0] == pytest.approx(0.0002)
     assert g.step_limits(0.1, 0.0, gap_m=0.746, map_sigma=(0.173, 0.0))[0] == pytest.approx(0.004)
+    # a fixed deadband (ArduSub's VISO_POS_M_NSE) when it is the larger: 0.5 m gap, 0.2 m band, 10 s -> 3 mm per step
+    h = AppliedCorrection(_cfg(max_translation_rate_mps=0.05, hold_translation_rate_mps=0.0, convergence_time_s=10.0,
+                               convergence_deadband_m=0.2, convergence_deadband_sigma=1.0))
+    assert h.step_limits(0.1, 0.0, gap_m=0.5, map_sigma=(0.1, 0.0))[0] == pytest.approx(0.003)
+    assert h.step_limits(0.1, 0.0, gap_m=0.5, map_sigma=(0.4, 0.0))[0] == pytest.approx(0.001)
+    assert h.step_limits(0.1, 0.0, gap_m=0.15, map_sigma=(0.1, 0.0))[0] == 0.0
 
 
 def test_a_significant_heading_gap_closes_with_the_time_constant_without_swinging_the_position():
