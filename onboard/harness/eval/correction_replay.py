@@ -6,7 +6,8 @@ in the order the lockstep pipeline dispatched them, exactly what the correction 
 ``nav/map_correction``) plus the map's own estimate (``nav/map_estimate``, for the score). :func:`replay` then runs
 the real :class:`~onboard.mapping.correction.CorrectionComponent` over that file in lockstep (a few seconds for a
 whole run) and :func:`score_replay` scores what it sends exactly as ``oasis eval`` does (``trajectory_errors``,
-``correction_events``). ``oasis eval --correction-only`` uses it to compare ``[correction]`` settings.
+``correction_events``): ``[correction]`` settings compare in seconds per run instead of a back end per setting. Not
+a command yet: call it from Python (tests/onboard/harness/eval/test_correction_replay.py shows the use).
 
 The cache file is ``<front end stem>-mapper-<digest>.mcap`` next to the front end; the digest covers the front-end
 file, the configuration without ``[correction]`` (and the other sections the mapper does not read) and the source of
@@ -63,7 +64,7 @@ def mapper_output(frontend: Path, config: OasisConfig) -> Path:
     if out.is_file():
         return out
     tmp = out.with_suffix(".partial")
-    writer = RecordingWriter(tmp, metadata={"oasis_eval": {"stage": "mapper", "source": frontend.name}})
+    writer = RecordingWriter(tmp, metadata={"stage": "mapper", "source": frontend.name})
 
     def keep(stream: str, stamp_ns: int, msg: Any) -> None:
         if stream in KEPT:
