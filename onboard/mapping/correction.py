@@ -26,7 +26,10 @@ translation ``t`` (world NED, m) and a rotation ``yaw`` about world down (rad): 
   and beyond ``convergence_deadband_sigma`` of the map's own 1-sigma at that keyframe (a map that says it is uncertain
   is not chased), still never faster than the maximum rates. The maximum rate is the innovation bound: EKF3 fuses the
   sent position with at least ``VISO_POS_M_NSE`` (0.2 m) of noise, and at 5 cm/s a 5 Hz output moves 1 cm per message,
-  a twentieth of that, which it takes as slow motion (a position hold creeps after it), never as a jump. While the map is not trusted the applied
+  a twentieth of that, which it takes as slow motion (a position hold creeps after it), never as a jump.
+  Measured trade-off (simulated Run 4, the correction re-run alone by onboard/harness/eval/correction_replay.py): the
+  sent APE approaches the map's only as fast as it inherits the map's jumps (the map estimate's RPE is ~3x the
+  odometry's); with no deadband, 20 s gave +14 % APE over the map's at 1.4x the odometry's RPE, 5 s +3 % at 1.8x. While the map is not trusted the applied
   correction is held (not dropped back to the odometry): a gate switch is continuous. A gap larger than
   ``reset_gap_m`` / ``reset_gap_deg`` for ``reset_confirm_s`` on end (a map that jumped for a few keyframes is not
   followed by a step) is closed at once as a *declared reset*, at most one per ``reset_min_interval_s``; ``reset_count`` counts them and the MAVLink output bumps its ``reset_counter`` on each
