@@ -19,7 +19,17 @@ translation ``t`` (world NED, m) and a rotation ``yaw`` about world down (rad): 
   rate, measured at the vehicle's position (so a heading correction far from the origin does not swing the position
   through its lever arm): per step at most ``hold_translation_rate_mps * dt + translation_per_metre * travelled``,
   capped at ``max_translation_rate_mps * dt`` (the heading likewise, ``*_yaw_*``). Spread over the vehicle's own
-  motion, a correction adds at most ``translation_per_metre`` to the drift per metre travelled. While the map is not trusted the applied
+  motion, a correction adds at most ``translation_per_metre`` to the drift per metre travelled. Those slow budgets
+  alone leave a large gap open for hundreds of metres (a 0.5 m drift found when the map is first trusted closes at
+  ~1-3 cm per metre), so the step may instead be ``(gap - deadband) * dt / convergence_time_s``, if larger: a first-
+  order convergence of the part of the gap beyond ``convergence_deadband_m`` (ArduSub's least assumed position noise)
+  and beyond ``convergence_deadband_sigma`` of the map's own 1-sigma at that keyframe (a map that says it is uncertain
+  is not chased), still never faster than the maximum rates. The maximum rate is the innovation bound: EKF3 fuses the
+  sent position with at least ``VISO_POS_M_NSE`` (0.2 m) of noise, and at 5 cm/s a 5 Hz output moves 1 cm per message,
+  a twentieth of that, which it takes as slow motion (a position hold creeps after it), never as a jump.
+  Measured trade-off (simulated Run 4, the correction re-run alone by onboard/harness/eval/correction_replay.py): the
+  sent APE approaches the map's only as fast as it inherits the map's jumps (the map estimate's RPE is ~3x the
+  odometry's); with no deadband, 20 s gave +14 % APE over the map's at 1.4x the odometry's RPE, 5 s +3 % at 1.8x. While the map is not trusted the applied
   correction is held (not dropped back to the odometry): a gate switch is continuous. A gap larger than
   ``reset_gap_m`` / ``reset_gap_deg`` for ``reset_confirm_s`` on end (a map that jumped for a few keyframes is not
   followed by a step) is closed at once as a *declared reset*, at most one per ``reset_min_interval_s``; ``reset_count`` counts them and the MAVLink output bumps its ``reset_counter`` on each
@@ -119,6 +129,10 @@ class CorrectionEstimate:
             raise ValueError("non-finite map correction")
         return CorrectionEstimate(msgs.stamp_ns(msg), bool(msg.valid), PlanarCorrection(t, wrap(float(msg.yaw))),
                                   _sym(mc.reshape(4, 4)), p, _sym(oc.reshape(4, 4)), int(msg.landmarks))
+
+    def position_sigma(self) -> tuple[float, float]:
+        """The map's 1-sigma at the keyframe: position (m, root of the position covariance's trace) and heading (rad)."""
+        return (math.sqrt(max(float(np.trace(self.map_cov[:3, :3])), 0.0)), math.sqrt(max(float(self.map_cov[3, 3]), 0.0)))
 
     def consistency_statistic(self, floor_m: float) -> float:
         """Squared Mahalanobis distance between the map's and the odometry's position at the keyframe, in their
@@ -283,7 +297,10 @@ class AppliedCorrection:
                 log.warning("declared reset %d: applied correction off by %.2f m / %.1f deg, closed at once",
                             self.reset_count, float(np.linalg.norm(gap)), math.degrees(gap_yaw))
             elif dt > 0.0:
-                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, self.step_limits(dt, travelled, *growth))
+                ref = self.trusted_estimate
+                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, self.step_limits(
+                    dt, travelled, *growth, gap_m=float(np.linalg.norm(gap)), gap_yaw=abs(gap_yaw),
+                    map_sigma=ref.position_sigma() if ref is not None else (0.0, 0.0)))
             p_app = self.applied.position(p_odom)
             self.gap_m = float(np.linalg.norm(p_tgt - p_app))
             self.gap_yaw = wrap(target.yaw - self.applied.yaw)
@@ -291,19 +308,28 @@ class AppliedCorrection:
         return SentPose(stamp_ns, p_app, R_sent, self._covariance(p_odom, R_odom, p_app, cov_odom_ros), self.state, reset)
 
     def step_limits(self, dt: float, travelled_m: float, sigma_growth_m: float = 0.0,
-                    yaw_sigma_growth: float = 0.0) -> tuple[float, float]:
+                    yaw_sigma_growth: float = 0.0, *, gap_m: float = 0.0, gap_yaw: float = 0.0,
+                    map_sigma: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
         """Largest position (m) and heading (rad) change of the applied correction over one step of ``dt`` seconds in
         which the odometry moved ``travelled_m`` and its position 1-sigma grew by ``sigma_growth_m`` (heading by
-        ``yaw_sigma_growth`` rad): the hold rate, plus the per-metre share, plus ``odometry_growth_factor`` times the
-        odometry's own uncertainty growth (the correction may follow the drift as fast as the odometry can drift),
-        capped by the maximum rate."""
+        ``yaw_sigma_growth`` rad).
+
+        The slow budget: the hold rate, plus the per-metre share, plus ``odometry_growth_factor`` times the odometry's
+        own uncertainty growth. The convergence term: ``(gap - deadband) * dt / convergence_time_s`` for a gap of
+        ``gap_m`` / ``gap_yaw`` (rad) to an estimate of 1-sigma ``map_sigma`` (m, rad), the deadband the larger of
+        ``convergence_deadband_m`` (``_deg``) and ``convergence_deadband_sigma * map_sigma``. The larger of the two, capped by the maximum rate."""
         c = self.cfg
         k = c.odometry_growth_factor
-        pos = min(c.max_translation_rate_mps * dt,
-                  c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m + k * sigma_growth_m)
-        yaw = min(math.radians(c.max_yaw_rate_deg_s) * dt, math.radians(c.hold_yaw_rate_deg_s) * dt
-                  + math.radians(c.yaw_per_metre_deg) * travelled_m + k * yaw_sigma_growth)
-        return pos, yaw
+        pos = c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m + k * sigma_growth_m
+        yaw = (math.radians(c.hold_yaw_rate_deg_s) * dt + math.radians(c.yaw_per_metre_deg) * travelled_m
+               + k * yaw_sigma_growth)
+        if c.convergence_time_s > 0.0:
+            k = c.convergence_deadband_sigma
+            band_m = max(c.convergence_deadband_m, k * map_sigma[0])
+            band_yaw = max(math.radians(c.convergence_deadband_deg), k * map_sigma[1])
+            pos = max(pos, max(gap_m - band_m, 0.0) * dt / c.convergence_time_s)
+            yaw = max(yaw, max(gap_yaw - band_yaw, 0.0) * dt / c.convergence_time_s)
+        return min(c.max_translation_rate_mps * dt, pos), min(math.radians(c.max_yaw_rate_deg_s) * dt, yaw)
 
     def _toward(self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float,
                 limits: tuple[float, float]) -> PlanarCorrection:
