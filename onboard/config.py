@@ -328,6 +328,16 @@ class FusionConfig:
     max_pending_frames: int = opt(8, "object frames held while waiting for a later ping; oldest resolved first", min=1, max=1000)
     check_vertical_aperture: bool = opt(True, "search returns only where the camera ray lies inside the sonar's vertical aperture")
     default_vertical_aperture_deg: float = opt(20.0, "vertical aperture used when a ping does not state one", "deg", min=0.1, max=180.0)
+    consensus_samples: int = opt(24, "range an object on this many rays through its mask (spread evenly over it) besides "
+                                 "the centroid ray, and take the median range: one ray may catch the seabed or a wall "
+                                 "behind the object or, through a net, its far side; the object's own pixels agree (0 = "
+                                 "off: the centroid ray, then extent_samples when it misses the fan)", min=0, max=1000)
+    consensus_min_rays: int = opt(3, "consensus_samples: fewer rays with a return than this give no measurement", min=1,
+                                  max=1000)
+    consensus_max_spread_m: float = opt(0.5, "consensus_samples: a robust spread (1.4826 x median absolute deviation) of "
+                                        "the rays' ranges above this gives no measurement (the rays disagree: not one "
+                                        "object); the spread squared is added to the measurement's variance", "m",
+                                        min=0.0, max=20.0)
     extent_samples: int = opt(24, "when an object's centroid ray misses the sonar's fan (the M1200d's 12 deg vertical "
                               "aperture misses half of what the camera sees), up to this many pixels of its mask, nearest "
                               "the centroid first, are tried for a return; the range found is put on the centroid ray with "

@@ -36,8 +36,8 @@ from onboard.bus import types as msgs
 from onboard.bus.masks import MaskError, rle_decode
 from onboard.config import OasisConfig
 from onboard.frames import RigidTransform
-from onboard.nav.optiacoustic import (CameraModel, camera_angles, camera_ray, measurement_covariance, pick_return,
-                                      point_and_jacobian, ray_at_ranges, row_background)
+from onboard.nav.optiacoustic import (CameraModel, SonarReturn, camera_angles, camera_ray, measurement_covariance,
+                                      pick_return, point_and_jacobian, ray_at_ranges, row_background)
 from onboard.nav.sonar_image import SonarImage, SonarImageError
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
 
@@ -61,6 +61,7 @@ class FusionStats:
     resolved_early: int = 0
     below_seabed: int = 0      # objects whose whole ray in the sonar fan lies below the seabed (DVL altitude)
     ranged_by_extent: int = 0  # centroid ray outside the fan, another part of the object's mask ranged
+    inconsistent_range: int = 0  # the rays through the object's mask disagree on its range (fusion.consensus_*)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -272,9 +273,16 @@ class FusionComponent:
             return None
         ret, reason, below = self._return_on_ray(theta, phi, rows, image, ping, seabed_z)
         extent_var = 0.0
-        if ret is None and reason.startswith("outside") and not below and c.extent_samples > 0:
+        if c.consensus_samples > 0 and not below:
+            ret, extent_var, why = self._consensus_return(obs, camera, ret, rows, image, ping, seabed_z)
+            if ret is None and why:
+                reason = why
+        elif ret is None and reason.startswith("outside") and not below and c.extent_samples > 0:
             ret, extent_var = self._return_on_mask(obs, camera, theta, phi, rows, image, ping, seabed_z)
         if ret is None:
+            if reason.startswith("inconsistent"):
+                s.inconsistent_range += 1
+                return None
             if reason.startswith("outside"):
                 if below:
                     s.below_seabed += 1
@@ -295,6 +303,47 @@ class FusionComponent:
             bearing_rad=theta, elevation_rad=phi, range_m=ret.range_m, point_body=msgs.point(p_body),
             covariance_body=msgs.f64(C, 9), embedding_kind=obs.embedding_kind, embedding_rows=int(obs.embedding_rows),
             embedding=msgs.f32(obs.embedding))
+
+    def _consensus_return(self, obs: Any, camera: CameraModel, centre_ret: Any | None, rows: np.ndarray,
+                          image: SonarImage, ping: _Ping | None, seabed_z: float | None) -> tuple[Any | None, float, str]:
+        """The object's range as the median of the returns on up to ``fusion.consensus_samples`` rays through its
+        mask (spread evenly over it) and the centroid ray: one ray may catch the seabed or a wall behind the object
+        (or, through a net, the object's far side), the object's own pixels agree. Returns (return at the median
+        range, extra isotropic variance m^2 = the robust spread of the ranges squared, reason when rejected): fewer
+        than ``fusion.consensus_min_rays`` rays with a return, or a spread over ``fusion.consensus_max_spread_m``
+        (the rays do not agree on one object), gives no return."""
+        c = self.cfg
+        ranges = [] if centre_ret is None else [centre_ret.range_m]
+        rets = [] if centre_ret is None else [centre_ret]
+        try:
+            mask = rle_decode(obs.mask_rle, int(obs.mask_height), int(obs.mask_width))
+            ys, xs = np.nonzero(mask)
+        except (MaskError, ValueError):
+            xs = np.zeros(0, dtype=int)
+        if xs.size == 0:      # no mask to sample (a point detection): the centroid ray alone
+            return centre_ret, 0.0, ""
+        n = min(int(c.consensus_samples), xs.size)
+        pick = np.unique(np.linspace(0, xs.size - 1, n).round().astype(int))
+        us = (xs[pick] + 0.5) * camera.width / mask.shape[1]
+        vs = (ys[pick] + 0.5) * camera.height / mask.shape[0]
+        for x_n, y_n in camera.undistort(us, vs):
+            th, ph = camera_angles(float(x_n), float(y_n))
+            ret, _reason, _below = self._return_on_ray(th, ph, rows, image, ping, seabed_z)
+            if ret is not None:
+                ranges.append(ret.range_m)
+                rets.append(ret)
+        if len(ranges) < max(1, int(c.consensus_min_rays)):
+            return None, 0.0, ""
+        r = np.asarray(ranges)
+        med = float(np.median(r))
+        spread = 1.4826 * float(np.median(np.abs(r - med)))
+        if spread > c.consensus_max_spread_m:
+            return None, 0.0, "inconsistent ranges across the mask"
+        k = int(np.argmin(np.abs(r - med)))
+        best = rets[k]
+        if centre_ret is None:
+            self.stats.ranged_by_extent += 1
+        return SonarReturn(best.row, best.beam, med, best.intensity), spread ** 2, ""
 
     def _return_on_mask(self, obs: Any, camera: CameraModel, theta: float, phi: float, rows: np.ndarray,
                         image: SonarImage, ping: _Ping | None, seabed_z: float | None) -> tuple[Any | None, float]:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from onboard.bus import types as msgs
+from onboard.bus.masks import rle_encode
 from onboard.config import OasisConfig, from_dict
 from onboard.frames import RigidTransform
 from onboard.nav.fusion import FusionComponent
@@ -18,12 +19,16 @@ from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, LockstepPipeline
 S = 1_000_000_000
 
 
-def observation(u: float, v: float, index: int = 0, truth_id: int = 7, class_id: int = 2) -> object:
+def observation(u: float, v: float, index: int = 0, truth_id: int = 7, class_id: int = 2,
+                bbox: tuple[int, int, int, int] | None = None) -> object:
+    """An observation at pixel (u, v); without ``bbox`` a point target (zero-width box: nothing between its near face
+    and its centre, as the synthetic ping's point targets)."""
     emb = np.linspace(-1, 1, 8).astype(np.float32)
     emb /= np.linalg.norm(emb)
+    x, y, w, h = bbox if bbox is not None else (int(u), int(v), 0, 0)
     return msgs.ObjectObservation(
         index=index, truth_id=truth_id, class_id=class_id, class_name="tyre", centroid_u=u, centroid_v=v,
-        bbox_x=int(u) - 10, bbox_y=int(v) - 10, bbox_width=20, bbox_height=20, area_px=400, score=0.9,
+        bbox_x=x, bbox_y=y, bbox_width=w, bbox_height=h, area_px=400, score=0.9,
         mask_width=0, mask_height=0, mask_rle=msgs.u32([]), embedding_kind="pa", embedding_rows=1, embedding=emb)
 
 
@@ -230,3 +235,67 @@ def test_returns_that_would_put_the_object_below_the_seabed_are_ignored():
     np.testing.assert_allclose(measured(None), ghost, atol=0.02)
     np.testing.assert_allclose(measured(10 * S - 100_000_000), obj, atol=0.02)
     np.testing.assert_allclose(measured(10 * S - 3 * S), ghost, atol=0.02)      # stale altitude: no seabed check
+
+
+
+def sphere_view(cfg: OasisConfig, centre: np.ndarray, radius: float) -> tuple[object, list[np.ndarray]]:
+    """The camera's view of a sphere at body ``centre``: an observation whose mask is every pixel whose ray meets the
+    sphere (centroid = the mask's), and the body-frame points where those rays first meet it (what the sonar sees)."""
+    c = cfg.camera
+    b_T_c = RigidTransform.from_config(cfg.frames.body_T_camera)
+    o = b_T_c.inverse().apply(centre)
+    us, vs = np.meshgrid(np.arange(c.width) + 0.5, np.arange(c.height) + 0.5)
+    pts = np.stack([us.ravel(), vs.ravel()], axis=-1).reshape(-1, 1, 2)
+    K = np.array([[c.fx, 0, c.cx], [0, c.fy, c.cy], [0, 0, 1.0]])
+    xy = cv2.undistortPoints(pts, K, np.asarray(c.distortion)).reshape(-1, 2)
+    d = np.column_stack([xy, np.ones(len(xy))])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    b = d @ o
+    disc = b * b - o @ o + radius ** 2
+    hit = disc > 0
+    mask = hit.reshape(c.height, c.width)
+    t = b[hit] - np.sqrt(disc[hit])
+    surface = [b_T_c.apply(p) for p in (d[hit] * t[:, None])[:: max(1, int(hit.sum()) // 400)]]
+    ys, xs = np.nonzero(mask)
+    obs = observation(float(xs.mean() + 0.5), float(ys.mean() + 0.5))
+    obs = msgs.ObjectObservation(**{**{f: getattr(obs, f) for f in obs.__dataclass_fields__},
+                                    "mask_width": c.width, "mask_height": c.height, "mask_rle": msgs.u32(rle_encode(mask)),
+                                    "bbox_x": int(xs.min()), "bbox_y": int(ys.min()), "area_px": int(mask.sum()),
+                                    "bbox_width": int(xs.max() - xs.min() + 1), "bbox_height": int(ys.max() - ys.min() + 1)})
+    return obs, surface
+
+
+def test_the_median_range_over_the_mask_ignores_a_stronger_echo_behind_the_object():
+    """A sphere of radius 0.3 m centred 4 m ahead; on the centroid's beam a wall 2.5 m behind it echoes stronger than
+    the sphere. The centroid ray alone ranges the wall (the old pick: 2.5 m long); the median over the rays through
+    the mask ranges the sphere's surface, whose points lie between d - R and d from the sensors: the fused point is
+    within R of the centre."""
+    centre, radius = np.array([4.0, 0.3, 0.15]), 0.3
+    s0 = RigidTransform.from_config(OasisConfig().frames.body_T_sonar).t
+    wall = s0 + (centre - s0) * (1.0 + 2.5 / np.linalg.norm(centre - s0))      # on the centre's beam, 2.5 m behind
+    results = {}
+    for samples in (0, 24):
+        cfg = from_dict({"fusion": {"consensus_samples": samples}})
+        obs, surface = sphere_view(cfg, centre, radius)
+        targets = [(*sonar_polar(cfg, p), 0.7) for p in surface] + [(*sonar_polar(cfg, wall), 1.0)]
+        fusion = FusionComponent(cfg)
+        fusion.handle("sonar/ping", synthetic_ping(10 * S, n_ranges=1500, range_resolution_m=0.01, targets=tuple(targets)))
+        (_, m), = fusion.handle("perception/objects", frame(10 * S, obs))
+        meas, = m.measurements
+        p = np.array([meas.point_body.x, meas.point_body.y, meas.point_body.z])
+        results[samples] = (float(np.linalg.norm(p - centre)),)
+    assert results[0][0] > 2.0                      # the wall behind, put on the centroid ray
+    assert results[24][0] < radius
+
+
+def test_rays_that_disagree_on_the_range_give_no_measurement():
+    """Returns scattered over 2-8 m across the object's beams (clutter, not one object): no measurement, counted."""
+    cfg = from_dict({"fusion": {"consensus_samples": 24}})
+    obs, surface = sphere_view(cfg, np.array([4.0, 0.0, 0.15]), 0.6)
+    rng = np.random.default_rng(3)
+    targets = tuple((float(rng.uniform(2.0, 8.0)), sonar_polar(cfg, p)[1], float(rng.uniform(0.5, 1.0))) for p in surface)
+    fusion = FusionComponent(cfg)
+    fusion.handle("sonar/ping", synthetic_ping(10 * S, n_ranges=1500, range_resolution_m=0.01, targets=targets))
+    (_, m), = fusion.handle("perception/objects", frame(10 * S, obs))
+    assert m.measurements == [] and m.unranged_count == 1
+    assert fusion.stats.inconsistent_range == 1
