@@ -13,7 +13,13 @@ For every camera frame of objects (the paper's Algorithm 1, made sound; the geom
    inside the vertical aperture), take the first, the strongest, or the most contrasted (above the median of its
    range row across beams: the seabed fills whole rows) return above ``fusion.intensity_threshold`` within
    [``range_min_m``, ``range_max_m``], excluding ranges that would put the object more than ``fusion.seabed_margin_m``
-   below the seabed (``dvl/velocity`` altitude, ``fusion.seabed_check``; the vehicle taken as level);
+   below the seabed (``dvl/velocity`` altitude, ``fusion.seabed_check``; the vehicle taken as level). With
+   ``fusion.consensus_samples`` > 0 (the default) the same is done on that many rays spread over the object's mask
+   besides the centroid's, and the median of their ranges is put on the centroid ray: a single ray (above all the
+   centroid's, or a mask pixel's when the centroid lies outside a narrow vertical fan) often ranges the seabed or a
+   wall behind the object, or a net's far side; rays that disagree (robust spread over
+   ``fusion.consensus_max_spread_m``) or too few returns (``fusion.consensus_min_rays``) give no measurement, and the
+   spread squared is added to the covariance;
 3. 3-D point in body FRD via ``frames.body_T_camera`` and ``frames.body_T_sonar``, covariance from
    (sigma_bearing, sigma_elevation, sigma_range) through the Jacobian. No range -> no measurement, counted in
    ``unranged_count``.
