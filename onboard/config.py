@@ -457,7 +457,7 @@ class MapperConfig:
                                     "lower than 1 with the same APE on `oasis bench mapper`)", min=1)
     partial_relinearization_check: bool = opt(True, "iSAM2 checks the relinearization threshold only in the cliques an update "
                                               "touches (lowers the p95 keyframe update on `oasis bench mapper`, same APE)")
-    object_extent_sigma_m: float = opt(0.4, "isotropic 1-sigma added to every object measurement: the sonar return and the mask "
+    object_extent_sigma_m: float = opt(0.2, "isotropic 1-sigma added to every object measurement: the sonar return and the mask "
                                        "centroid are not one fixed point of an extended object (the paper's objects are "
                                        "0.3-2 m across, and a narrow sonar fan ranges whichever part it crosses; 0 = trust "
                                        "the fusion covariance). Measured on the quick subset of Run 3 with the M1200d "
@@ -465,7 +465,14 @@ class MapperConfig:
                                        "+Semantics precision / recall): 0 -> 0.58 / 0.58 and 0.54 / 0.58 (objects split "
                                        "into duplicates and misplaced landmarks); 0.2 -> 0.80 / 0.67 and 0.70 / 0.58; 0.3 -> "
                                        "0.90 / 0.75 and 0.70 / 0.58; 0.4 -> 0.90 / 0.75 on both; APE 0.24-0.30 m throughout "
-                                       "(odometry 0.37 m)",
+                                       "(odometry 0.37 m). That was with the centroid-ray range (error rms 0.71 m given the "
+                                       "true pose). With fusion.consensus_samples the fusion covariance alone holds 97 % "
+                                       "of the errors inside the 95 % gate on Run 3 and 93 % on the held-out Run 4; the "
+                                       "smallest value reaching 95 % on both is 0.2 (Run 4: 0 -> 0.93, 0.1 -> 0.94, 0.2 "
+                                       "-> 0.98, 0.4 -> 0.99). Full Runs 3 / 4, +Semantics (PA) APE and precision / "
+                                       "recall: 0.4 -> 0.35 m 1.00 / 0.58, 0.36 m 0.90 / 0.75; 0.2 -> 0.33 m 0.89 / "
+                                       "0.67, 0.30 m 0.90 / 0.75 (odometry 0.33, 0.55 m); +Uncertainty is worse than "
+                                       "odometry at both (wrong-object merges without appearance)",
                                        "m", min=0.0, max=5.0)
     depth_prior_sigma_m: float = opt(0.05, "unary depth factor 1-sigma at each keyframe", "m", min=1e-4)
     absolute_prior: str = opt("auto", "with absolute odometry (position fixes and a compass: ekf.mode = absolute, the "
