@@ -202,4 +202,3 @@ def test_contrast_pick_prefers_the_object_over_a_stronger_seabed_row():
     ret, reason = pick_return(img, ray, rows, threshold=0.35, mode="max", vertical_aperture_rad=None,
                               allowed=np.zeros(rows.size, bool))
     assert ret is None and reason == "outside the sonar field of view"
-
