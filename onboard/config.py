@@ -333,6 +333,21 @@ class FusionConfig:
     max_pending_frames: int = opt(8, "object frames held while waiting for a later ping; oldest resolved first", min=1, max=1000)
     check_vertical_aperture: bool = opt(True, "search returns only where the camera ray lies inside the sonar's vertical aperture")
     default_vertical_aperture_deg: float = opt(20.0, "vertical aperture used when a ping does not state one", "deg", min=0.1, max=180.0)
+    consensus_samples: int = opt(24, "range an object on this many rays through its mask (spread evenly over it) besides "
+                                 "the centroid ray, and take the median range: one ray may catch the seabed or a wall "
+                                 "behind the object or, through a net, its far side; the object's own pixels agree (0 = "
+                                 "off: the centroid ray, then extent_samples when it misses the fan). Measured on the simulated Run 3 (M1200d, "
+                                 "error of the fused point given the true pose, truth-labelled observations): 0 -> "
+                                 "152 measurements, error rms 0.71 m, median 0.26 m, 23 % beyond 1 m (range error mean "
+                                 "+0.34 m: the first ranged mask pixel of the extent fallback caught the seabed behind "
+                                 "the object); 24 -> 124, rms 0.28 m, median 0.10 m, 2 % beyond 1 m; 12 -> 102, rms "
+                                 "0.24 m", min=0, max=1000)
+    consensus_min_rays: int = opt(3, "consensus_samples: fewer rays with a return than this give no measurement", min=1,
+                                  max=1000)
+    consensus_max_spread_m: float = opt(0.5, "consensus_samples: a robust spread (1.4826 x median absolute deviation) of "
+                                        "the rays' ranges above this gives no measurement (the rays disagree: not one "
+                                        "object); the spread squared is added to the measurement's variance", "m",
+                                        min=0.0, max=20.0)
     extent_samples: int = opt(24, "when an object's centroid ray misses the sonar's fan (the M1200d's 12 deg vertical "
                               "aperture misses half of what the camera sees), up to this many pixels of its mask, nearest "
                               "the centroid first, are tried for a return; the range found is put on the centroid ray with "
@@ -447,7 +462,7 @@ class MapperConfig:
                                     "lower than 1 with the same APE on `oasis bench mapper`)", min=1)
     partial_relinearization_check: bool = opt(True, "iSAM2 checks the relinearization threshold only in the cliques an update "
                                               "touches (lowers the p95 keyframe update on `oasis bench mapper`, same APE)")
-    object_extent_sigma_m: float = opt(0.4, "isotropic 1-sigma added to every object measurement: the sonar return and the mask "
+    object_extent_sigma_m: float = opt(0.2, "isotropic 1-sigma added to every object measurement: the sonar return and the mask "
                                        "centroid are not one fixed point of an extended object (the paper's objects are "
                                        "0.3-2 m across, and a narrow sonar fan ranges whichever part it crosses; 0 = trust "
                                        "the fusion covariance). Measured on the quick subset of Run 3 with the M1200d "
@@ -455,7 +470,14 @@ class MapperConfig:
                                        "+Semantics precision / recall): 0 -> 0.58 / 0.58 and 0.54 / 0.58 (objects split "
                                        "into duplicates and misplaced landmarks); 0.2 -> 0.80 / 0.67 and 0.70 / 0.58; 0.3 -> "
                                        "0.90 / 0.75 and 0.70 / 0.58; 0.4 -> 0.90 / 0.75 on both; APE 0.24-0.30 m throughout "
-                                       "(odometry 0.37 m)",
+                                       "(odometry 0.37 m). That was with the centroid-ray range (error rms 0.71 m given the "
+                                       "true pose). With fusion.consensus_samples the fusion covariance alone holds 97 % "
+                                       "of the errors inside the 95 % gate on Run 3 and 93 % on the held-out Run 4; the "
+                                       "smallest value reaching 95 % on both is 0.2 (Run 4: 0 -> 0.93, 0.1 -> 0.94, 0.2 "
+                                       "-> 0.98, 0.4 -> 0.99). Full Runs 3 / 4, +Semantics (PA) APE and precision / "
+                                       "recall: 0.4 -> 0.35 m 1.00 / 0.58, 0.36 m 0.90 / 0.75; 0.2 -> 0.33 m 0.89 / "
+                                       "0.67, 0.30 m 0.90 / 0.75 (odometry 0.33, 0.55 m); +Uncertainty is worse than "
+                                       "odometry at both (wrong-object merges without appearance)",
                                        "m", min=0.0, max=5.0)
     depth_prior_sigma_m: float = opt(0.05, "unary depth factor 1-sigma at each keyframe", "m", min=1e-4)
     absolute_prior: str = opt("auto", "with absolute odometry (position fixes and a compass: ekf.mode = absolute, the "
