@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, str] = {
     "ekf": "onboard.harness.bench.ekf",
     "fusion": "onboard.harness.bench.fusion",
     "sim": "onboard.harness.bench.sim",
+    "sim-realism": "onboard.harness.bench.sim_realism",
     "mapper": "onboard.harness.bench.mapper",
     "mavlink": "onboard.harness.bench.ardusub",
     "record": "onboard.harness.bench.record",

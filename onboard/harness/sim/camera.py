@@ -20,8 +20,11 @@ Rendering, per frame:
 
 Shading: downwelling ambient light (with moving caustics on up-facing surfaces and scheduled
 lighting changes) plus the vehicle lamps (cone, 1/r^2); then per-channel attenuation
-``J exp(-c r) + B (1 - exp(-c r))`` (red is lost first, a blue-green veil with distance), optical
-blur, signal-dependent sensor noise, vignetting and a display gamma. Ground truth: a per-pixel
+``J exp(-c r) + B (1 - exp(-c r))`` (red is lost first, a blue-green veil with distance), forward
+scatter (a share ``1 - exp(-k r)`` of the light from range r arrives as a blurred copy), optical
+blur, signal-dependent sensor noise, vignetting and a display gamma. The water and camera values
+are chosen from measured statistics of real pool frames (``oasis bench sim-realism``;
+docs/sim/README.md says which value comes from which measurement). Ground truth: a per-pixel
 object-index map; instance masks are object silhouettes with enclosed holes filled.
 """
 
@@ -142,8 +145,8 @@ class Renderer:
         self.rays = np.ascontiguousarray(m.rays.transpose(2, 0, 1))  # (3, H, W) camera frame
         self.rays_flat = self.rays.reshape(3, -1)
         self.cone = np.exp(-(1.0 - m.rays[..., 2]) / 0.16).astype(np.float32).reshape(-1)  # lamp beam pattern
-        vignette = (m.rays[..., 2] ** 3).astype(np.float32)
-        self.gain = (self.lighting.exposure * (0.55 + 0.45 * vignette)).astype(np.float32)[..., None]
+        vignette = 1.0 - self.spec.vignetting * (1.0 - m.rays[..., 2] ** 3)
+        self.gain = (self.lighting.exposure * vignette).astype(np.float32)[..., None]
         self.max_angle = float(np.arccos(np.clip(m.rays[..., 2].min(), -1.0, 1.0)))
         # background grid: sample j sits at full-resolution coordinate (j + 0.5) * W / w_lo - 0.5,
         # which is where cv2.resize's bilinear upsampling expects it
@@ -231,6 +234,7 @@ class Renderer:
                 if fp is not None:
                     self._draw(prim, fp, tgt, mesh=True, zmask=zmask.reshape(-1))
         ids = tgt.ids.reshape(h, w)
+        self._forward_scatter(img, zbuf)
         bgr = self._sensor(img, frame_index)
         return Frame(bgr=bgr, ids=fill_holes(ids, tgt.boxes), depth=zbuf, boxes=tgt.boxes)
 
@@ -445,6 +449,23 @@ class Renderer:
             lit += (F32(0.5) * spec)[:, None]
         tr = self._transmittance(t)
         return lit * tr + tgt.veil[None, :] * (F32(1.0) - tr), u, v, cos_v
+
+    def _forward_scatter(self, img: np.ndarray, depth: np.ndarray) -> None:
+        """Blur the light from far surfaces (in place): a share 1 - exp(-k r) of it arrives scattered
+        through small angles (the forward-scatter term of Jaffe-McGlamery image formation, as a blurred copy)."""
+        k = self.water.forward_scatter_per_m * self.water.turbidity
+        if k <= 0:
+            return
+        h, w = self.model.height, self.model.width
+        small = cv2.resize(img, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        small = cv2.GaussianBlur(small, (0, 0), self.water.forward_scatter_sigma_px / 2)
+        blurred = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+        share = np.minimum(depth, F32(50.0))
+        share *= F32(-k)
+        share = cv2.exp(share)
+        share = F32(1.0) - share
+        cv2.subtract(blurred, img, dst=blurred)
+        img += blurred * share[..., None]
 
     def _sensor(self, img: np.ndarray, frame_index: int) -> np.ndarray:
         """Exposure, vignetting, blur, noise, gamma: linear RGB (H, W, 3) -> 8-bit BGR (H, W, 3)."""

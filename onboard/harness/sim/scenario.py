@@ -109,9 +109,17 @@ class WaterSpec:
     salinity_ppt: float = opt(0.0, "salinity (0 fresh, 35 sea)", "ppt", min=0.0, max=50.0)
     density_kgm3: float = opt(997.0, "density used for pressure", "kg/m^3", min=900, max=1100)
     temperature_c: float = opt(26.0, "water temperature (speed of sound)", "degC", min=-2, max=40)
-    attenuation_rgb: list[float] = opt([0.42, 0.09, 0.07], "light attenuation coefficient per channel (R, G, B)", "1/m", length=3)
-    backscatter_rgb: list[float] = opt([0.06, 0.33, 0.42], "veiling light colour (R, G, B), linear 0..1", length=3)
+    attenuation_rgb: list[float] = opt([0.30, 0.085, 0.07], "light attenuation coefficient per channel (R, G, B); red: pure "
+                                 "water's absorption over a camera's red band (~0.22-0.34 /m at 600-650 nm)", "1/m",
+                                 length=3)
+    backscatter_rgb: list[float] = opt([0.05, 0.48, 0.70], "veiling light colour (R, G, B), linear 0..1 (the far "
+                                 "water colour of real pool frames, docs/sim/README.md)", length=3)
     turbidity: float = opt(1.0, "scale on attenuation and backscatter", min=0.0, max=10.0)
+    forward_scatter_per_m: float = opt(
+        0.12, "forward-scatter coefficient: the share of the light from a surface at range r that reaches the camera "
+        "blurred is 1 - exp(-k r) (scaled by turbidity; docs/sim/README.md: measured sharpness of real pool frames)",
+        "1/m", min=0.0, max=5.0)
+    forward_scatter_sigma_px: float = opt(3.0, "width (1-sigma) of the forward-scatter blur", "px", min=0.5, max=30.0)
     atmospheric_pressure_pa: float = opt(101325.0, "pressure at the surface", "Pa", min=50000, max=120000)
 
 
@@ -174,6 +182,8 @@ class CameraSpec:
     jpeg_quality: int = opt(88, "JPEG quality", min=10, max=100)
     noise_sigma: float = opt(0.012, "sensor noise 1-sigma, fraction of full scale", min=0.0, max=0.5)
     blur_sigma_px: float = opt(0.7, "optical blur 1-sigma", "px", min=0.0, max=10)
+    vignetting: float = opt(0.12, "light lost in the image corners (0 = none): gain 1 - v (1 - cos^3) of the ray angle "
+                            "(real pool frames: corners as bright as the centre, docs/sim/README.md)", min=0.0, max=1.0)
     mount: MountSpec = field(default_factory=_camera_mount, metadata={"doc": "camera centre and tilt in body FRD", "section": True})
 
 

@@ -49,7 +49,10 @@ def _fill(shape: tuple[int, int], colour: tuple[float, float, float]) -> np.ndar
 
 @cache
 def pool_tiles(lane_lines: bool) -> tuple[np.ndarray, float]:
-    """Light cyan pool tiles (0.25 m) with grout and, optionally, a dark lane line; 2.5 m period."""
+    """Pale blue-white pool tiles (0.25 m) with grout and, optionally, a dark lane line; 2.5 m period.
+
+    Near the camera real pool floors look almost white (docs/sim/README.md): the blue-green of a pool
+    is the water's, not the tiles'."""
     n = 256  # a power of two keeps the lookups on remap's fast path
     texel = 2.5 / n
     y, x = np.mgrid[0:n, 0:n].astype(np.float32) * texel
@@ -58,7 +61,7 @@ def pool_tiles(lane_lines: bool) -> tuple[np.ndarray, float]:
     gy = np.abs(((y / tile) % 1.0) - 0.5) * tile
     grout = ((gx > tile / 2 - 0.006) | (gy > tile / 2 - 0.006)).astype(np.float32)
     tid = (np.floor(x / tile) * 13 + np.floor(y / tile) * 7) % 5
-    base = _fill((n, n), (170, 214, 222))
+    base = _fill((n, n), (208, 224, 228))
     base *= (0.93 + 0.035 * tid)[..., None]
     base *= (0.92 + 0.16 * tileable_noise((n, n), 6, "tiles-noise"))[..., None]
     img = _mix(base, _rgb((120, 140, 150)), grout * 0.8)

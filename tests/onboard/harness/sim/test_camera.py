@@ -3,13 +3,14 @@ rendered, deterministic frames, underwater look."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from onboard.harness.sim.camera import fill_holes
 from onboard.harness.sim.core import Simulation
 from onboard.harness.sim.scenario import load_scenario
-from tests.onboard.harness.sim.conftest import TINY_CAMERA
+from tests.onboard.harness.sim.conftest import SMALL_CAMERA, TINY_CAMERA
 
 
 @pytest.fixture(scope="module")
@@ -126,5 +127,38 @@ def test_underwater_colour_balance(name):
     fr = sim.render_frame(0.4 * sim.duration_s, 0)
     b, g, r = (fr.bgr[..., c].astype(float).mean() for c in range(3))
     assert g > r and b > r  # red is absorbed first
-    far = fr.bgr[:40].astype(float).std()
-    assert far < fr.bgr[-200:].astype(float).std()  # the distance washes out into the veil
+    # the distance washes out into the veil: less spatial contrast in every channel far up the image
+    far = fr.bgr[:40].reshape(-1, 3).astype(float).std(axis=0)
+    near = fr.bgr[-200:].reshape(-1, 3).astype(float).std(axis=0)
+    assert far.mean() < near.mean()
+
+
+def _laplacian_energy(bgr: np.ndarray, where: np.ndarray) -> float:
+    lap = cv2.Laplacian(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32), cv2.CV_32F)
+    return float(np.mean(lap[where] ** 2))
+
+
+def test_forward_scatter_blurs_far_more_than_near():
+    plain = ["camera.noise_sigma=0", *SMALL_CAMERA]
+    a = Simulation(load_scenario("run3", [*plain, "water.forward_scatter_per_m=0"]))
+    b = Simulation(load_scenario("run3", [*plain, "water.forward_scatter_per_m=0.4"]))
+    t = 0.3 * a.duration_s
+    fa, fb = a.render_frame(t, 0), b.render_frame(t, 0)
+    near, far = fa.depth < 3.0, (fa.depth > 6.0) & (fa.depth < 100.0)
+    assert near.sum() > 500 and far.sum() > 500
+    kept_near = _laplacian_energy(fb.bgr, near) / _laplacian_energy(fa.bgr, near)
+    kept_far = _laplacian_energy(fb.bgr, far) / _laplacian_energy(fa.bgr, far)
+    assert kept_far < 0.8 * kept_near < 0.8
+
+
+def test_vignetting_darkens_the_corners_only_as_set():
+    flat = ["camera.noise_sigma=0", "water.forward_scatter_per_m=0", *SMALL_CAMERA]
+    a = Simulation(load_scenario("run3", [*flat, "camera.vignetting=0"]))
+    b = Simulation(load_scenario("run3", [*flat, "camera.vignetting=0.5"]))
+    t = 0.3 * a.duration_s
+    fa, fb = a.render_frame(t, 0).bgr.astype(float), b.render_frame(t, 0).bgr.astype(float)
+    h, w = fa.shape[:2]
+    centre = (slice(h // 2 - 10, h // 2 + 10), slice(w // 2 - 10, w // 2 + 10))
+    corner = (slice(0, 20), slice(0, 20))
+    assert np.abs(fa[centre] - fb[centre]).mean() < 1.0
+    assert fb[corner].mean() < 0.9 * fa[corner].mean()
