@@ -371,10 +371,10 @@ def run(args: argparse.Namespace) -> int:
             "render_cpu_ms": [float(np.median(cpu)), float(np.percentile(cpu, 95))]}, indent=1))
     if args.write_docs:
         cmd = (f"oasis bench sim-realism --every {args.every} --frames {args.frames}"
-               + (" --baseline FILE" if args.baseline else ""))
+               + (f" --baseline {args.baseline}" if args.baseline else ""))
         text = (f"## Simulator camera vs real water\n\nWritten by `{cmd}` "
                 f"(onboard/harness/bench/sim_realism.py defines every statistic). Medians over images (object rows: "
-                f"over objects) with the inter-quartile range. RoboSub without the picture-in-picture clips, split by "
+                f"over objects) with the inter-quartile range; '(before)' columns: the baseline file's renders. RoboSub without the picture-in-picture clips, split by "
                 f"clip id; SUIM: 4 sea images. Object contrast: real boxes use the inner 60 % of the box; 'sim' uses "
                 f"the instance masks, 'sim, box-based objects' the boxes as for RoboSub.\n\n{md}\n\n{render}.\n")
         results_doc.write_section(Path("docs/RESULTS.md"), SECTION, text)
