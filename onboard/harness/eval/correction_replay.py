@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,15 +45,7 @@ def _mapper_digest(frontend: Path, config: OasisConfig) -> str:
     st = frontend.stat()
     h.update(f"{frontend.name}:{st.st_size}:{st.st_mtime_ns}".encode())
     h.update(json.dumps(data, sort_keys=True).encode())
-    pipeline.component_module("mapper")
-    # the loaded modules, as pipeline.module_digest does, minus the correction's own source
-    for name in sorted(sys.modules):
-        if name in _NOT_MAPPER or not any(name == p or name.startswith(p + ".") for p in MAPPER_MODULES):
-            continue
-        path = getattr(sys.modules[name], "__file__", None)
-        if path and path.endswith(".py") and Path(path).is_file():
-            h.update(name.encode())
-            h.update(Path(path).read_bytes())
+    h.update(pipeline.module_digest(MAPPER_MODULES, exclude=_NOT_MAPPER).encode())  # minus the correction's own source
     return h.hexdigest()[:12]
 
 

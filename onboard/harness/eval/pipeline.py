@@ -11,9 +11,8 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import importlib.util
 import json
-import os
-import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -137,18 +136,38 @@ class Timed:
             self.cpu_seconds += time.process_time() - c0
 
 
-def module_digest(prefixes: Iterable[str]) -> str:
-    """Digest of the source of every loaded module under ``prefixes`` (``onboard.nav`` covers
-    ``onboard.nav.ekf``): exactly the code a cached stage ran, not the whole tree."""
-    h = hashlib.sha256()
-    prefixes = tuple(prefixes)
-    for name in sorted(sys.modules):
-        if not any(name == p or name.startswith(p + ".") for p in prefixes):
+def module_sources(prefixes: Iterable[str], exclude: Iterable[str] = ()) -> list[tuple[str, Path]]:
+    """(module name, source file) of every module under ``prefixes`` found on disk (``onboard.nav`` covers every
+    ``.py`` file in its folder, imported or not), sorted; modules in ``exclude`` (or under them) are left out."""
+    exclude = tuple(exclude)
+    found: dict[str, Path] = {}
+    for prefix in prefixes:
+        try:
+            spec = importlib.util.find_spec(prefix)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None:
             continue
-        path = getattr(sys.modules[name], "__file__", None)
-        if path and path.endswith(".py") and os.path.isfile(path):
-            h.update(name.encode())
-            h.update(Path(path).read_bytes())
+        if spec.submodule_search_locations:  # a package: every source file below it
+            for folder in spec.submodule_search_locations:
+                root = Path(folder)
+                for f in root.rglob("*.py"):
+                    rel = f.relative_to(root).with_suffix("")
+                    parts = [p for p in rel.parts if p != "__init__"]
+                    found[".".join([prefix, *parts])] = f
+        elif spec.origin and spec.origin.endswith(".py"):
+            found[prefix] = Path(spec.origin)
+    return sorted((name, path) for name, path in found.items()
+                  if not any(name == e or name.startswith(e + ".") for e in exclude))
+
+
+def module_digest(prefixes: Iterable[str], exclude: Iterable[str] = ()) -> str:
+    """Digest of the source of every module under ``prefixes`` (``onboard.nav`` covers ``onboard.nav.ekf``):
+    the files on disk, so the key is the same in every process whatever it happened to import before."""
+    h = hashlib.sha256()
+    for name, path in module_sources(prefixes, exclude):
+        h.update(name.encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -165,11 +184,6 @@ def files_digest(folder: Path, suffixes: tuple[str, ...] = (".onnx", ".json")) -
 
 def frontend_code_digest(root: Path) -> str:
     """What the front end's output depends on besides data and configuration."""
-    for name in FRONTEND_MODULES:  # the same set whatever happened to be imported before
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            pass
     return module_digest(FRONTEND_MODULES) + files_digest(root / MODEL_DIR)
 
 
