@@ -20,8 +20,11 @@ image as given (distorted, as captured; x right, y down). Steps:
 4b. With ``refine_masks``: each kept mask is refined at pixel level by a colour graph cut in a window
    around it (:mod:`onboard.perception.refine`, MaskCut's CRF step); a refined mask lying more than
    ``duplicate_cover`` in earlier objects is a part of one of them and is dropped. With
-   ``min_colour_contrast`` > 0, a mask whose mean a*b* colour is that close to its surroundings' is
-   dropped (a patch of water or floor has no colour of its own).
+   ``min_colour_contrast`` > 0, a mask whose mean colour is that close to its surroundings' is
+   dropped (a patch of water or floor has no colour of its own; lightness counts with weight
+   ``colour_contrast_lightness``). With ``min_feature_contrast`` > 0, a mask whose mean DINO token is
+   that close (1 - cosine) to the ring around it is dropped (:func:`feature_contrast`: the same stuff
+   as its surroundings). Both are what lets the adaptive tau's extra cuts through on real water.
 5. Embedding of each kept object (``perception.embedding``: pa, umap or crop).
 
 Score in [0, 1]: the cut's eigenvalue (how separated the component is from the rest of the graph,
@@ -40,7 +43,7 @@ import numpy as np
 
 from onboard.perception import artefacts, embeddings, refine
 from onboard.perception.backbone import DinoBackbone, PatchFeatures
-from onboard.perception.maskcut import MaskCutParams, PatchCut, maskcut
+from onboard.perception.maskcut import MaskCutParams, PatchCut, l2_normalise, maskcut
 from onboard.perception.threads import single_threaded_blas
 
 log = logging.getLogger("oasis.perception.discovery")
@@ -72,6 +75,8 @@ class DiscoveryTiming:
     cuts: int = 0
     artefacts: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    # with ObjectDiscoverer.record_candidates: every cut's (pixel mask, reason or "kept", eigenvalue)
+    candidates: list[tuple[np.ndarray, str, float]] = field(default_factory=list)
 
 
 def upsample_mask(patch_mask: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
@@ -120,6 +125,25 @@ def spans_frame(mask: np.ndarray, max_fraction: float) -> bool:
     return (cols[-1] - cols[0] + 1) > max_fraction * w or (rows[-1] - rows[0] + 1) > max_fraction * h
 
 
+def feature_contrast(unit_tokens: np.ndarray, grid: tuple[int, int], mask: np.ndarray, patch_px: float) -> float:
+    """How unlike its surroundings a mask is in DINO features: 1 - cosine between the mean
+    L2-normalised token under the mask and under the ring one patch wide around it (each token
+    weighted by the share of its patch the mask or ring covers). 0 = the same stuff as around it (a
+    piece of water or floor the cut split off), up to 2. ``unit_tokens`` [rows*cols, D] normalised,
+    ``mask`` bool [h, w] image pixels."""
+    rows, cols = grid
+    k = max(3, int(np.ceil(patch_px)) | 1)
+    m8 = mask.astype(np.uint8)
+    ring = cv2.dilate(m8, np.ones((k, k), np.uint8)) & ~mask
+    inside = cv2.resize(m8.astype(np.float32), (cols, rows), interpolation=cv2.INTER_AREA).reshape(-1)
+    around = cv2.resize(ring.astype(np.float32), (cols, rows), interpolation=cv2.INTER_AREA).reshape(-1)
+    if inside.sum() <= 0 or around.sum() <= 0:
+        return 0.0
+    a = inside @ unit_tokens
+    b = around @ unit_tokens
+    return float(1.0 - a @ b / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-12))
+
+
 class ObjectDiscoverer:
     """MaskCut object discovery with per-object embeddings, configured by ``[perception]``."""
 
@@ -138,6 +162,7 @@ class ObjectDiscoverer:
             raise RuntimeError("perception.embedding = 'umap' needs the optional umap-learn package "
                                "(pip install 'oasis-slam[umap]')")
         self.timing = DiscoveryTiming()
+        self.record_candidates = False  # diagnostics (the real-imagery bench's miss analysis)
 
     def warm_up(self) -> None:
         """One forward pass (and the UMAP JIT when configured) so the first frame is not slow."""
@@ -192,9 +217,10 @@ class ObjectDiscoverer:
         ring = int(np.ceil(patch_px))
 
         lab: np.ndarray | None = None  # CIE Lab of the image, computed on first use
+        unit_tokens: np.ndarray | None = None  # L2-normalised tokens, on first use
 
         def accept(pc: PatchCut) -> bool:
-            nonlocal n_cuts, lab
+            nonlocal n_cuts, lab, unit_tokens
             n_cuts += 1
             mask = upsample_mask(pc.mask, (width, height))
             n = np.count_nonzero(mask)
@@ -215,6 +241,8 @@ class ObjectDiscoverer:
                 reason = "duplicate"
             if reason:
                 rejected[reason] = rejected.get(reason, 0) + 1
+                if self.record_candidates:
+                    timing.candidates.append((mask, reason, pc.eigenvalue))
                 return False
             if cfg.refine_masks:
                 mask = refine.refine_mask(image_bgr, mask, patch_px, iterations=cfg.refine_iterations)
@@ -224,8 +252,15 @@ class ObjectDiscoverer:
             if reason is None and cfg.min_colour_contrast > 0:
                 if lab is None:
                     lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
-                if refine.colour_contrast(lab, mask, patch_px) < cfg.min_colour_contrast:
+                if refine.colour_contrast(lab, mask, patch_px, cfg.colour_contrast_lightness) < cfg.min_colour_contrast:
                     reason = "low_contrast"
+            if reason is None and cfg.min_feature_contrast > 0:
+                if unit_tokens is None:
+                    unit_tokens = l2_normalise(tokens.astype(np.float32))
+                if feature_contrast(unit_tokens, feats.grid, mask, patch_px) < cfg.min_feature_contrast:
+                    reason = "like_surroundings"
+            if self.record_candidates:
+                timing.candidates.append((mask, reason or "kept", pc.eigenvalue))
             if reason:
                 rejected[reason] = rejected.get(reason, 0) + 1
                 return False

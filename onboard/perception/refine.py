@@ -77,17 +77,21 @@ def refine_mask(image_bgr: np.ndarray, mask: np.ndarray, patch_px: float, *, ite
     return out
 
 
-def colour_contrast(lab: np.ndarray, mask: np.ndarray, patch_px: float) -> float:
-    """Chromatic contrast of a mask against its surroundings: the distance between the mean CIE
-    a*b* of the mask's pixels and of the ring one patch wide around it (OpenCV 8-bit Lab, a*b*
-    offset by 128; the units are those of CIE a*b*). Lightness is left out: in water it varies
-    with depth, light falloff and caustics over the background itself, while an object differs
-    from the water column in hue (the water absorbs red first; props and most objects are not the
-    water's blue-green). ``lab`` is the image in Lab (uint8), ``mask`` bool [h, w]."""
+def colour_contrast(lab: np.ndarray, mask: np.ndarray, patch_px: float, lightness_weight: float = 0.0) -> float:
+    """Colour contrast of a mask against its surroundings: the distance between the mean CIE Lab of
+    the mask's pixels and of the ring one patch wide around it, with the lightness difference scaled
+    by ``lightness_weight`` (OpenCV 8-bit Lab, a*b* offset by 128; the units are those of CIE a*b*).
+    Chroma counts fully: an object differs from the water column in hue (the water absorbs red
+    first; props and most objects are not the water's blue-green). Lightness is down-weighted (0 =
+    left out): in water it varies with depth, light falloff and caustics over the background itself,
+    yet a grey object on a grey floor differs from it only in lightness. ``lab`` is the image in Lab
+    (uint8), ``mask`` bool [h, w]."""
     mask = np.asarray(mask, dtype=bool)
     k = max(3, int(np.ceil(patch_px)) | 1)
     ring = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool) & ~mask
     if not mask.any() or not ring.any():
         return 0.0
-    ab = lab[..., 1:].astype(np.float32)
-    return float(np.linalg.norm(ab[mask].mean(axis=0) - ab[ring].mean(axis=0)))
+    weights = np.array([lightness_weight, 1.0, 1.0], np.float32)
+    lab_f = lab.astype(np.float32)
+    diff = (lab_f[mask].mean(axis=0) - lab_f[ring].mean(axis=0)) * weights
+    return float(np.linalg.norm(diff))

@@ -23,14 +23,16 @@ from onboard.harness.bench.perception_real import run_frames, score_frames
 from onboard.harness.realdata import load_image_set
 
 
-# measured 2026-12-19 (default config, int8 model, 448x336, 52 frames): recall 0.17 / 0.10, 0.54 objects per
-# image, 36 % on a labelled box, re-ID AUC 0.84 (21 same-track / 24 other pairs; 0.81 at >= 8 frames);
-# SUIM mean mask IoU 0.27
-RECALL_03_MIN = 0.08
-RECALL_05_MIN = 0.04
+# measured 2026-12-20 (default config: adaptive tau, 6 objects / 12 cuts, colour and feature contrast filters;
+# int8 model, 448x336, 52 frames): recall 0.45 / 0.25, 1.69 objects per image, 31 % on a labelled box (these frames'
+# labels are sparse: one box per frame on much of the red-buoy span), re-ID AUC at >= 8 frames 0.99 (170 same-track /
+# 97 other pairs). Before (3 objects, fixed tau): recall 0.17 / 0.10, 0.54 objects per image, 36 % on a box
+RECALL_03_MIN = 0.3
+RECALL_05_MIN = 0.15
 ON_BOX_MIN = 0.2
-OBJECTS_PER_IMAGE = (0.2, 1.5)  # far fewer: discovery broke; far more: the filters let background through
-REID_AUC_MIN = 0.6  # few pairs: only a collapse of the embeddings is caught here (the bench has 300+)
+OBJECTS_PER_IMAGE = (0.8, 3.0)  # far fewer: discovery broke; far more: the filters let background through
+REID_AUC_MIN = 0.6  # all pairs: only a collapse of the embeddings is caught here (the bench has 300+)
+REID_AUC_GAP_MIN = 0.8
 SUIM_MASK_IOU_MIN = 0.15
 
 
@@ -63,6 +65,7 @@ def test_pool_frames_reidentification(robosub_score):
     s = robosub_score
     assert s.reid_pairs[0] >= 5 and s.reid_auc is not None
     assert s.reid_auc >= REID_AUC_MIN
+    assert s.reid_auc_gap is not None and s.reid_auc_gap >= REID_AUC_GAP_MIN
 
 
 def test_suim_photos_mask_iou(model_dir, shared_data):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from onboard.perception import quality
 from onboard.perception.refine import colour_contrast, refine_mask
@@ -56,3 +57,18 @@ def test_colour_contrast_is_high_for_a_coloured_object_and_low_for_water():
     assert colour_contrast(lab, truth, PATCH_PX) > 30.0
     assert colour_contrast(lab, water, PATCH_PX) < 3.0
     assert colour_contrast(lab, np.zeros_like(truth), PATCH_PX) == 0.0
+
+
+def test_colour_contrast_counts_lightness_only_with_its_weight():
+    # a grey object on a grey floor (the simulator's look): no chroma difference, 60 levels of lightness
+    img = np.full((120, 160, 3), 90, np.uint8)
+    obj = np.zeros((120, 160), bool)
+    obj[50:70, 70:90] = True
+    img[obj] = 150
+    lab = cv2.cvtColor(img, cv2.COLOR_BGR2LAB)
+    chroma_only = colour_contrast(lab, obj, PATCH_PX)
+    weighted = colour_contrast(lab, obj, PATCH_PX, lightness_weight=0.25)
+    full = colour_contrast(lab, obj, PATCH_PX, lightness_weight=1.0)
+    assert chroma_only < 1.0
+    assert full > 40.0
+    assert weighted == pytest.approx(0.25 * full, rel=0.05)
