@@ -237,7 +237,9 @@ class PerceptionConfig:
                                choices=("tensorrt", "cuda", "openvino", "dnnl", "xnnpack", "acl", "cpu"))
     affinity_tau: float = opt(0.4, "MaskCut affinity threshold on patch cosine similarity (0.4 for DINOv2 final tokens, "
                               "whose cosines within a frame are high; MaskCut's 0.15 is for DINO v1 keys)", min=-1.0, max=1.0)
-    max_objects: int = opt(6, "objects discovered per frame at most (accepted MaskCut components N; real pool frames hold up to 6 labelled props, 3 capped them)", min=1, max=20)
+    max_objects: int = opt(3, "objects discovered per frame at most (accepted MaskCut components N; real pool "
+                           "frames hold up to 6 labelled props: 6 in the real-water settings, see "
+                           "affinity_tau_quantile)", min=1, max=20)
     min_area_fraction: float = opt(0.0015, "masks smaller than this fraction of the image are dropped (0.0015 of "
                                    "640x480 = 460 px: one 14 px patch at 448x336 is 400 px, so 2 patches are needed)",
                                    min=0.0, max=1.0)
@@ -268,7 +270,8 @@ class PerceptionConfig:
                                    "height are dropped: a band across the frame is structure (the floor/wall boundary, "
                                    "the far wall, a lane line), not a discrete object; an object that big is cut by the "
                                    "border anyway (1 = off)", min=0.0, max=1.0)
-    max_cuts: int = opt(12, "Normalized Cuts per frame at most (rejected masks, e.g. background, also use one; each cut is one 768-node ARPACK eigensolve at 448x336)", min=1, max=50)
+    max_cuts: int = opt(6, "Normalized Cuts per frame at most (rejected masks, e.g. background, also use one; each "
+                        "cut is one 768-node ARPACK eigensolve at 448x336)", min=1, max=50)
     saliency_prior: bool = opt(True, "use the model's saliency output (if it has one) to pick the foreground side of a cut")
     min_saliency: float = opt(0.0, "masks whose mean saliency is below this are dropped (0 = off; needs a saliency model)",
                               min=0.0, max=1.0)
@@ -279,13 +282,19 @@ class PerceptionConfig:
     crop_margin: float = opt(0.15, "crop embedding: margin added around the bounding box on each side, fraction of its size",
                              min=0.0, max=2.0)
     umap_random_state: int = opt(42, "UMAP embedding random_state (fixed for repeatable embeddings)", min=0)
-    affinity_tau_quantile: float = opt(0.5, "per-frame adaptive MaskCut threshold: tau = max(affinity_tau, this quantile "
+    affinity_tau_quantile: float = opt(0.0, "per-frame adaptive MaskCut threshold: tau = max(affinity_tau, this quantile "
                                        "of the frame's pairwise patch cosines) (0 = fixed affinity_tau). With the fixed tau "
                                        "on real pool frames most cuts split the frame into water/floor regions that hold "
                                        "the objects (tuning clips 1/5/8 of robosub_transdec: of 517 labelled boxes 198 were "
                                        "inside such a too-loose, no-cluster cut, 144 never cut, 71 found); 0.5 keeps the "
                                        "same share of strong edges in every frame, so cuts isolate props. Its extra "
-                                       "background pieces are what min_colour_contrast and min_feature_contrast drop",
+                                       "background pieces are what min_colour_contrast and min_feature_contrast drop. "
+                                       "Real-water settings (affinity_tau_quantile 0.5, max_objects 6, max_cuts 12, "
+                                       "min_colour_contrast 8, min_feature_contrast 0.05; chosen on clips 1/5/8): "
+                                       "robosub_transdec held-out clips 2/11/12 recall @0.3 0.34 -> 0.51, on a labelled "
+                                       "box 64 % -> 38 %, re-ID AUC >= 10 frames 0.87 -> 0.81; simulator Run 3 on a true "
+                                       "object 92 % -> 89 % (362 objects, 231 ranged, vs 286 / 153), and oasis eval --quick "
+                                       "fails its map floors (precision 0.54, recall 0.58): off by default",
                                        min=0.0, max=0.999)
     refine_masks: bool = opt(True, "refine each kept mask at pixel level with a colour graph cut (GrabCut) in a window "
                              "around it (onboard/perception/refine.py): patch masks are 20 px squares at 448x336. "
@@ -296,22 +305,23 @@ class PerceptionConfig:
     refine_iterations: int = opt(3, "GrabCut iterations of the mask refinement", min=1, max=10)
     duplicate_cover: float = opt(0.5, "with refine_masks: a refined mask whose pixels lie more than this fraction in "
                                  "earlier objects' masks is a part of one of them and is dropped", min=0.0, max=1.0)
-    min_colour_contrast: float = opt(8.0, "masks whose mean colour differs from the ring one patch wide around them by "
+    min_colour_contrast: float = opt(0.0, "masks whose mean colour differs from the ring one patch wide around them by "
                                      "less than this are dropped (a piece of water or floor has no colour of its own; 0 = "
                                      "off); distance in CIE Lab with lightness weighted by colour_contrast_lightness. "
                                      "Chosen with min_feature_contrast on tuning clips 1/5/8 of robosub_transdec and "
                                      "simulator Run 3 frames: kept components on a labelled box / on a true object, "
                                      "chroma only at 6 dropped 4 of 19 true simulator objects (their hue is the water's); "
-                                     "with lightness 0.25 at 8 none",
+                                     "with lightness 0.25 at 8 none (8 in the real-water settings, see affinity_tau_quantile)",
                                      "CIE Lab", min=0.0, max=100.0)
     colour_contrast_lightness: float = opt(0.25, "weight of the lightness difference in the colour contrast of "
                                            "min_colour_contrast (0 = chroma a*b* only, 1 = full CIE Lab distance)",
                                            min=0.0, max=1.0)
-    min_feature_contrast: float = opt(0.05, "masks whose mean DINO token differs from the ring one patch wide around them by "
+    min_feature_contrast: float = opt(0.0, "masks whose mean DINO token differs from the ring one patch wide around them by "
                                       "less than this (1 - cosine of the mean normalised tokens) are dropped: a piece of "
                                       "water or floor the cut split off is the same stuff as around it (0 = off). Tuning "
                                       "clips 1/5/8 (every 2nd frame): 0.03 / 0.05 / 0.08 give recall @0.3 0.21 / 0.20 / "
-                                      "0.17 and on a labelled box 64 / 69 / 70 %; ~1 ms per component",
+                                      "0.17 and on a labelled box 64 / 69 / 70 %; ~1 ms per component (0.05 in the real-water "
+                                      "settings, see affinity_tau_quantile)",
                                       min=0.0, max=2.0)
 
 

@@ -172,5 +172,4 @@ def test_suim_real_photos(shared_data, model_dir):
     print("\nSUIM sample (border masks kept):\n" + "\n".join(lines))
     print("  median best IoU per class:", {k: round(float(np.median(v)), 2) for k, v in per_class.items()})
     objects = [v for k, vs in per_class.items() if k in SUIM_OBJECTS for v in vs]
-    # mean 0.26 with the default contrast filters (>= 0.3 before them: they drop the diver and wreck of n_l_12)
-    assert objects and float(np.mean(objects)) >= 0.2
+    assert objects and float(np.mean(objects)) >= 0.3

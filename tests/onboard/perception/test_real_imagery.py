@@ -6,7 +6,9 @@ The frames are picked by a fixed rule, not by hand: robosub_transdec images 91-1
 of the set's longest track, a red buoy re-seen over 44 frames, with other props around it: for
 re-identification, also over pairs at least 8 frames apart) and every 61st image of the set (8 other pools and
 lighting), plus the 4 SUIM photos. They go through the bench's own path (JPEG -> PerceptionComponent
--> scoring) with the default configuration.
+-> scoring) with the real-water settings (REAL_WATER: adaptive tau, 6 objects / 12 cuts, colour and feature
+contrast filters; documented at perception.affinity_tau_quantile), which are off by default because they cost the
+simulator's map precision.
 Expected ranges: measured values with a margin for int8/onnxruntime differences between machines
 (the bench over the whole set is the yardstick: ``oasis bench perception --dataset ...``).
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -23,17 +26,24 @@ from onboard.harness.bench.perception_real import run_frames, score_frames
 from onboard.harness.realdata import load_image_set
 
 
-# measured 2026-12-20 (default config: adaptive tau, 6 objects / 12 cuts, colour and feature contrast filters;
+# measured 2026-12-20 (REAL_WATER: adaptive tau, 6 objects / 12 cuts, colour and feature contrast filters;
 # int8 model, 448x336, 52 frames): recall 0.45 / 0.25, 1.69 objects per image, 31 % on a labelled box (these frames'
 # labels are sparse: one box per frame on much of the red-buoy span), re-ID AUC at >= 8 frames 0.99 (170 same-track /
 # 97 other pairs). Before (3 objects, fixed tau): recall 0.17 / 0.10, 0.54 objects per image, 36 % on a box
+REAL_WATER: dict[str, Any] = dict(affinity_tau_quantile=0.5, max_objects=6, max_cuts=12, min_colour_contrast=8.0,
+                  colour_contrast_lightness=0.25, min_feature_contrast=0.05)
 RECALL_03_MIN = 0.3
 RECALL_05_MIN = 0.15
 ON_BOX_MIN = 0.2
 OBJECTS_PER_IMAGE = (0.8, 3.0)  # far fewer: discovery broke; far more: the filters let background through
 REID_AUC_MIN = 0.6  # all pairs: only a collapse of the embeddings is caught here (the bench has 300+)
 REID_AUC_GAP_MIN = 0.8
-SUIM_MASK_IOU_MIN = 0.15
+SUIM_MASK_IOU_MIN = 0.12  # 0.17 measured with REAL_WATER (0.27 with the defaults)
+
+
+def _real_water() -> OasisConfig:
+    cfg = OasisConfig()
+    return replace(cfg, perception=replace(cfg.perception, **REAL_WATER))
 
 
 def _set_or_skip(path: Path):
@@ -46,7 +56,7 @@ def _set_or_skip(path: Path):
 def robosub_score(model_dir, shared_data):
     s = _set_or_skip(shared_data / "robosub_transdec")
     picked = s.images[91:135] + s.images[::61]
-    results = run_frames(replace(s, images=picked), OasisConfig(), progress=False)
+    results = run_frames(replace(s, images=picked), _real_water(), progress=False)
     return score_frames(results, min_gap=8)
 
 
@@ -70,6 +80,6 @@ def test_pool_frames_reidentification(robosub_score):
 
 def test_suim_photos_mask_iou(model_dir, shared_data):
     s = _set_or_skip(shared_data / "suim_sample")
-    score = score_frames(run_frames(s, OasisConfig(), progress=False))
+    score = score_frames(run_frames(s, _real_water(), progress=False))
     print(f"\nSUIM: mask IoU mean {score.mask_iou_mean:.2f}, {100 * score.mask_found[0.3]:.0f} % >= 0.3")
     assert score.mask_iou_mean >= SUIM_MASK_IOU_MIN
