@@ -48,8 +48,8 @@ log = logging.getLogger("oasis.driver")
 Publish = Callable[[str, Any], None]
 
 BACKOFF_START_S = 0.5
-JITTER_FRACTION = 0.25   # random extra wait, as a fraction of the backoff delay (capped at the maximum)
-LOG_EVERY_S = 5.0        # a repeating warning is logged at most this often; the counters count every one
+JITTER_FRACTION = 0.25  # random extra wait, as a fraction of the backoff delay (capped at the maximum)
+LOG_EVERY_S = 5.0  # a repeating warning is logged at most this often; the counters count every one
 
 
 class StreamEnded(ConnectionError):
@@ -73,7 +73,7 @@ class Link(Protocol):
 class Device(Protocol):
     """What a driver knows about its device; :class:`DriverLoop` does the rest."""
 
-    target: str   # where it connects, for messages
+    target: str  # where it connects, for messages
 
     def connect(self, stop: threading.Event) -> Link:
         """Open the link (raises on failure: refused, absent device, bad URL ...); may wait for ``stop``."""
@@ -101,12 +101,12 @@ class LoopCounters:
     """Link counts of a driver (monotonic). Drivers extend it with their own fields."""
 
     bytes_received: int = 0
-    messages: int = 0          # published
-    errors: int = 0            # reads or items that could not be decoded: counted and skipped
+    messages: int = 0  # published
+    errors: int = 0  # reads or items that could not be decoded: counted and skipped
     publish_failures: int = 0
     connects: int = 0
     connect_failures: int = 0
-    disconnects: int = 0       # sessions that ended without a stop request (each one is followed by a reconnect)
+    disconnects: int = 0  # sessions that ended without a stop request (each one is followed by a reconnect)
     data_timeouts: int = 0
     last_error: str = ""
 
@@ -119,8 +119,9 @@ class LoopCounters:
 class Backoff:
     """Exponential backoff with jitter: ``start_s``, doubled per :meth:`next`, never above ``max_s``."""
 
-    def __init__(self, start_s: float, max_s: float, *, jitter: float = JITTER_FRACTION,
-                 rng: random.Random | None = None) -> None:
+    def __init__(
+        self, start_s: float, max_s: float, *, jitter: float = JITTER_FRACTION, rng: random.Random | None = None
+    ) -> None:
         if not 0 < start_s <= max_s:
             raise ValueError(f"backoff needs 0 < start_s <= max_s (got {start_s}, {max_s})")
         self.start_s = start_s
@@ -142,8 +143,16 @@ class Backoff:
 class TcpLink:
     """A TCP client connection as a :class:`Link`: chunks of the stream, None on a poll timeout."""
 
-    def __init__(self, host: str, port: int, *, connect_timeout_s: float, poll_s: float,
-                 recv_bytes: int = 65536, peer: str = "the device") -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        *,
+        connect_timeout_s: float,
+        poll_s: float,
+        recv_bytes: int = 65536,
+        peer: str = "the device",
+    ) -> None:
         self.sock = socket.create_connection((host, port), timeout=connect_timeout_s)
         self.sock.settimeout(poll_s)
         self.name = f"{host}:{port}"
@@ -171,7 +180,7 @@ class TcpLink:
 
 
 def _size(item: Any) -> int:
-    nbytes = getattr(item, "nbytes", None)   # a numpy frame
+    nbytes = getattr(item, "nbytes", None)  # a numpy frame
     if isinstance(nbytes, int):
         return nbytes
     try:
@@ -183,10 +192,21 @@ def _size(item: Any) -> int:
 class DriverLoop:
     """Runs one :class:`Device` until stopped (see the module docstring)."""
 
-    def __init__(self, name: str, device: Device, publish: Publish, clock: Clock, *, reconnect_max_s: float,
-                 data_timeout_s: float | None, counters: LoopCounters | None = None,
-                 health: HealthTracker | None = None, backoff_start_s: float = BACKOFF_START_S, logger: logging.Logger | None = None,
-                 rng: random.Random | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        device: Device,
+        publish: Publish,
+        clock: Clock,
+        *,
+        reconnect_max_s: float,
+        data_timeout_s: float | None,
+        counters: LoopCounters | None = None,
+        health: HealthTracker | None = None,
+        backoff_start_s: float = BACKOFF_START_S,
+        logger: logging.Logger | None = None,
+        rng: random.Random | None = None,
+    ) -> None:
         self.name = name
         self.device = device
         self._publish = publish
@@ -198,7 +218,7 @@ class DriverLoop:
         self.log = logger or log
         self.connected = False
         self.link: Link | None = None
-        self.last_data_s: float | None = None      # time.monotonic() of the newest read that carried data
+        self.last_data_s: float | None = None  # time.monotonic() of the newest read that carried data
         self.beat: Callable[[], None] = lambda: None  # progress signal (serve() wires the health publisher's)
         self._last_log = 0.0
 
@@ -240,7 +260,7 @@ class DriverLoop:
             if got_data:
                 self.backoff.reset()
                 if ended:
-                    continue   # a file that played to its end loops at once
+                    continue  # a file that played to its end loops at once
             delay = self.backoff.next()
             self.log.info("%s: reconnecting in %.1f s", self.name, delay)
             self._wait(stop, delay)
@@ -351,8 +371,8 @@ class DriverLoop:
 class Driver(Protocol):
     """The shape every device driver has (constructed as ``XDriver(config, publish, clock)``)."""
 
-    component: str            # publishes health/<component>
-    health: HealthTracker     # input rates, counts, state; reported at 1 Hz by serve()
+    component: str  # publishes health/<component>
+    health: HealthTracker  # input rates, counts, state; reported at 1 Hz by serve()
     loop: DriverLoop
 
     def run(self, stop: threading.Event) -> None: ...
@@ -387,15 +407,22 @@ def bus_publish(bus: Any, streams: Iterable[str]) -> Publish:
     return publish
 
 
-def serve(driver: Driver, bus: Any, stop: threading.Event, *, status_line: Callable[[Any], str] | None = None,
-          stall_after_s: float = 5.0) -> int:
+def serve(
+    driver: Driver,
+    bus: Any,
+    stop: threading.Event,
+    *,
+    status_line: Callable[[Any], str] | None = None,
+    stall_after_s: float = 5.0,
+) -> int:
     """Run ``driver`` on its own thread until ``stop``, publishing ``health/<component>`` at 1 Hz.
 
     Returns 0 after a stop, 1 when the driver's thread ended by itself. ``status_line`` (the CLI's
     ``--status``) formats a line printed after every health report.
     """
-    with HealthPublisher(bus, driver.component, tracker=driver.health, status=lambda: refresh_health(driver),
-                         stall_after_s=stall_after_s) as health:
+    with HealthPublisher(
+        bus, driver.component, tracker=driver.health, status=lambda: refresh_health(driver), stall_after_s=stall_after_s
+    ) as health:
         driver.loop.beat = health.beat
         worker = threading.Thread(target=driver.run, args=(stop,), name=f"oasis-{driver.component}", daemon=True)
         worker.start()
@@ -408,5 +435,18 @@ def serve(driver: Driver, bus: Any, stop: threading.Event, *, status_line: Calla
     return 0
 
 
-__all__ = ["Backoff", "Device", "Driver", "DriverLoop", "Link", "LoopCounters", "Publish", "StreamEnded", "TcpLink",
-           "bus_publish", "health_message", "refresh_health", "serve"]
+__all__ = [
+    "Backoff",
+    "Device",
+    "Driver",
+    "DriverLoop",
+    "Link",
+    "LoopCounters",
+    "Publish",
+    "StreamEnded",
+    "TcpLink",
+    "bus_publish",
+    "health_message",
+    "refresh_health",
+    "serve",
+]

@@ -60,7 +60,7 @@ def load_state_dict(path: Path) -> dict:
     for k, v in ckpt.items():
         for prefix in ("module.", "backbone."):
             if k.startswith(prefix):
-                k = k[len(prefix):]
+                k = k[len(prefix) :]
         if k.startswith("head."):
             continue
         out[k] = v
@@ -160,14 +160,22 @@ def build_model(state: dict, heads: int):
     model = DinoViT()
     result = model.load_state_dict(state, strict=False)
     if result.missing_keys or result.unexpected_keys:
-        raise SystemExit(f"checkpoint does not fit the ViT: missing {result.missing_keys}, "
-                         f"unexpected {result.unexpected_keys}")
+        raise SystemExit(
+            f"checkpoint does not fit the ViT: missing {result.missing_keys}, unexpected {result.unexpected_keys}"
+        )
     model.eval()
     return model, {"dim": dim, "patch": patch, "depth": depth, "heads": heads, "pos_grid": grid0}
 
 
-def export(checkpoint: Path, out: Path, *, heads: int = 6, opset: int = 17, int8: bool = False,
-           check_sizes: tuple[tuple[int, int], ...] = ((224, 224), (448, 336))) -> dict:
+def export(
+    checkpoint: Path,
+    out: Path,
+    *,
+    heads: int = 6,
+    opset: int = 17,
+    int8: bool = False,
+    check_sizes: tuple[tuple[int, int], ...] = ((224, 224), (448, 336)),
+) -> dict:
     """Export ``checkpoint`` to ``out`` (and ``out`` with ``_int8`` when asked); returns the report."""
     torch = _torch()
     import onnx
@@ -180,17 +188,34 @@ def export(checkpoint: Path, out: Path, *, heads: int = 6, opset: int = 17, int8
     example = torch.rand(1, 3, 28 * p // 2, 40 * p // 2) * 255
     out.parent.mkdir(parents=True, exist_ok=True)
     names = ["tokens", "keys", "token_norms", "saliency"]
-    dyn = {"image": {2: "height", 3: "width"}, "tokens": {1: "tokens"}, "keys": {1: "tokens"},
-           "token_norms": {1: "tokens"}, "saliency": {2: "patch_rows", 3: "patch_cols"}}
+    dyn = {
+        "image": {2: "height", 3: "width"},
+        "tokens": {1: "tokens"},
+        "keys": {1: "tokens"},
+        "token_norms": {1: "tokens"},
+        "saliency": {2: "patch_rows", 3: "patch_cols"},
+    }
     kwargs = {"dynamo": False} if "dynamo" in torch.onnx.export.__code__.co_varnames else {}
     with torch.no_grad():
-        torch.onnx.export(model, (example,), str(out), input_names=["image"], output_names=names,
-                          dynamic_axes=dyn, opset_version=opset, do_constant_folding=True, **kwargs)
+        torch.onnx.export(
+            model,
+            (example,),
+            str(out),
+            input_names=["image"],
+            output_names=names,
+            dynamic_axes=dyn,
+            opset_version=opset,
+            do_constant_folding=True,
+            **kwargs,
+        )
     m = onnx.load(str(out))
     size = {384: "s", 768: "b"}.get(arch["dim"], f"-{arch['dim']}d-p")
     family = f"dino_vit{size}{p}"
     meta = {
-        "oasis.interface": "1", "oasis.family": family, "oasis.patch_size": str(p), "oasis.embed_dim": str(arch["dim"]),
+        "oasis.interface": "1",
+        "oasis.family": family,
+        "oasis.patch_size": str(p),
+        "oasis.embed_dim": str(arch["dim"]),
         "oasis.input": "RGB float32 0..255 [1,3,H,W], H and W multiples of the patch size; ImageNet normalisation in graph",
         "oasis.saliency": "last-block CLS attention, mean over heads, divided by its maximum",
         "oasis.source": f"{checkpoint.name} sha256 {_sha256(checkpoint)}",
@@ -218,14 +243,21 @@ def export(checkpoint: Path, out: Path, *, heads: int = 6, opset: int = 17, int8
         checks.append({"input": [w, h], "max_abs_diff": err, "shapes_ok": bool(shapes_ok)})
         if not shapes_ok or err > 1e-2:
             raise SystemExit(f"exported model disagrees with torch at {w}x{h}: max |diff| {err}, shapes ok {shapes_ok}")
-    report = {"checkpoint": str(checkpoint), "architecture": arch, "family": family,
-              "models": {"fp32": {"file": out.name, "sha256": _sha256(out), "bytes": out.stat().st_size}},
-              "torch_vs_onnxruntime": checks}
+    report = {
+        "checkpoint": str(checkpoint),
+        "architecture": arch,
+        "family": family,
+        "models": {"fp32": {"file": out.name, "sha256": _sha256(out), "bytes": out.stat().st_size}},
+        "torch_vs_onnxruntime": checks,
+    }
     if int8:
         from onboard.perception.model_setup import agreement, quantize_int8
 
-        q = out.with_name(out.stem.replace("_fp32", "") + "_int8.onnx") if "_fp32" in out.stem else \
-            out.with_name(out.stem + "_int8.onnx")
+        q = (
+            out.with_name(out.stem.replace("_fp32", "") + "_int8.onnx")
+            if "_fp32" in out.stem
+            else out.with_name(out.stem + "_int8.onnx")
+        )
         quantize_int8(out, q)
         report["models"]["int8"] = {"file": q.name, "sha256": _sha256(q), "bytes": q.stat().st_size}
         report["agreement_int8_vs_fp32"] = agreement(out, q, ((448 // p) * p, (336 // p) * p))

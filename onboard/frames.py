@@ -73,11 +73,13 @@ def quat_from_rot(R: np.ndarray) -> np.ndarray:
 def rot_from_quat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix from a quaternion (w, x, y, z); normalises first."""
     w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def quat_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -109,11 +111,13 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
     a = math.sqrt(a2)
     s, c = math.sin(a) / a, (1.0 - math.cos(a)) / a2
     xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
-    return np.array([
-        [1.0 - c * (yy + zz), c * xy - s * z, c * xz + s * y],
-        [c * xy + s * z, 1.0 - c * (xx + zz), c * yz - s * x],
-        [c * xz - s * y, c * yz + s * x, 1.0 - c * (xx + yy)],
-    ])
+    return np.array(
+        [
+            [1.0 - c * (yy + zz), c * xy - s * z, c * xz + s * y],
+            [c * xy + s * z, 1.0 - c * (xx + zz), c * yz - s * x],
+            [c * xz - s * y, c * yz + s * x, 1.0 - c * (xx + yy)],
+        ]
+    )
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -146,8 +150,11 @@ def so3_log_batch(R: np.ndarray) -> np.ndarray:
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """An angle (radians, or an array of them) wrapped to [-pi, pi)."""
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi if isinstance(a, np.ndarray) \
+    return (
+        (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
+        if isinstance(a, np.ndarray)
         else (a + math.pi) % (2.0 * math.pi) - math.pi
+    )
 
 
 def rot_from_rpy_batch(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -174,11 +181,14 @@ def rot_from_quats(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float).reshape(-1, 4)
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=1)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=1,
+    )
 
 
 def quats_from_rot(R: np.ndarray) -> np.ndarray:

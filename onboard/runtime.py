@@ -123,10 +123,18 @@ class HealthTracker:
     def message(self, stamp_ns: int, now_s: float) -> Any:
         lat = float(np.median(self._latencies)) * 1e3 if self._latencies else 0.0
         return msgs.Health(
-            header=msgs.header(stamp_ns), component=self.component, state=self.state, status=self.status,
-            input_names=list(self.inputs), input_rates_hz=msgs.f32([self.rate(s, now_s) for s in self.inputs]),
-            latency_ms=lat, processed=self.processed, dropped=self.dropped, failed=self.failed,
-            last_error=self.last_error)
+            header=msgs.header(stamp_ns),
+            component=self.component,
+            state=self.state,
+            status=self.status,
+            input_names=list(self.inputs),
+            input_rates_hz=msgs.f32([self.rate(s, now_s) for s in self.inputs]),
+            latency_ms=lat,
+            processed=self.processed,
+            dropped=self.dropped,
+            failed=self.failed,
+            last_error=self.last_error,
+        )
 
 
 def _resolve(stream_name: str) -> str:
@@ -148,8 +156,16 @@ class BusNode:
     acknowledged to ``oasis replay --lockstep``, and ``tick``/health run on the replay clock.
     """
 
-    def __init__(self, bus: Any, component: Any, *, queue_size: int = 32, tick_hz: float = 0.0,
-                 health_hz: float = 1.0, lockstep: bool = False) -> None:
+    def __init__(
+        self,
+        bus: Any,
+        component: Any,
+        *,
+        queue_size: int = 32,
+        tick_hz: float = 0.0,
+        health_hz: float = 1.0,
+        lockstep: bool = False,
+    ) -> None:
         self.bus = bus
         self.component = component
         self.health = HealthTracker(component.name, tuple(component.inputs))
@@ -197,6 +213,7 @@ class BusNode:
                         self.health.dropped += 1
                     except queue.Empty:
                         pass
+
         return enqueue
 
     def publish(self, outputs: Iterable[Output]) -> None:
@@ -316,9 +333,17 @@ class HealthPublisher:
     :meth:`stop` a final ``STOPPED`` report is sent.
     """
 
-    def __init__(self, bus: Any, name: str, inputs: tuple[str, ...] = (), *, hz: float = 1.0,
-                 stall_after_s: float = 5.0, status: Callable[[], tuple[int, str]] | None = None,
-                 tracker: HealthTracker | None = None) -> None:
+    def __init__(
+        self,
+        bus: Any,
+        name: str,
+        inputs: tuple[str, ...] = (),
+        *,
+        hz: float = 1.0,
+        stall_after_s: float = 5.0,
+        status: Callable[[], tuple[int, str]] | None = None,
+        tracker: HealthTracker | None = None,
+    ) -> None:
         self.bus = bus
         if tracker is None:
             tracker = HealthTracker(name, tuple(inputs))
@@ -418,7 +443,9 @@ class LockstepPipeline:
         self._tick_ns = int(1e9 / tick_hz) if tick_hz > 0 else 0
         self.health = {c.name: HealthTracker(c.name, tuple(c.inputs)) for c in components}
 
-    def _dispatch(self, stream_name: str, stamp_ns: int, msg: Any, pending: list[_Queued], counter: Iterator[int]) -> None:
+    def _dispatch(
+        self, stream_name: str, stamp_ns: int, msg: Any, pending: list[_Queued], counter: Iterator[int]
+    ) -> None:
         for tap in self.taps:
             tap(stream_name, stamp_ns, msg)
         for comp in self._routes.get(stream_name, ()):

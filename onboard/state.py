@@ -180,8 +180,13 @@ class DiveFile:
         return data if isinstance(data, dict) and isinstance(data.get("dive_id"), str) else None
 
     def write(self, dive_id: str, epoch_offset_ns: int) -> None:
-        rec = {"dive_id": dive_id, "boot_id": boot_id(), "epoch_offset_ns": int(epoch_offset_ns),
-               "alive_unix_s": time.time(), "alive_monotonic_ns": time.monotonic_ns()}
+        rec = {
+            "dive_id": dive_id,
+            "boot_id": boot_id(),
+            "epoch_offset_ns": int(epoch_offset_ns),
+            "alive_unix_s": time.time(),
+            "alive_monotonic_ns": time.monotonic_ns(),
+        }
         atomic_write_bytes(self.path, json.dumps(rec).encode())
 
 
@@ -264,8 +269,9 @@ class CheckpointStore:
     :meth:`load_for_resume` returns nothing, saying so.
     """
 
-    def __init__(self, directory: Path, name: str, dive_id: str | None, *, interval_s: float = 2.0,
-                 max_age_s: float = 30.0) -> None:
+    def __init__(
+        self, directory: Path, name: str, dive_id: str | None, *, interval_s: float = 2.0, max_age_s: float = 30.0
+    ) -> None:
         self.directory = Path(directory)
         self.name = name
         self.dive_id = dive_id
@@ -275,11 +281,11 @@ class CheckpointStore:
         self.saved = 0
         self.failures = 0
         self.last_error = ""
-        self.last_save_s = 0.0         # time.perf_counter() duration of the last save
-        self.skipped = 0               # background saves skipped because the previous one was still writing
+        self.last_save_s = 0.0  # time.perf_counter() duration of the last save
+        self.skipped = 0  # background saves skipped because the previous one was still writing
         self._last_mono: float | None = None
         self._writer: threading.Thread | None = None
-        if self.enabled:               # temp files of writes a kill -9 interrupted
+        if self.enabled:  # temp files of writes a kill -9 interrupted
             for stale in self.directory.glob(f".{self.path.name}.*.tmp"):
                 try:
                     stale.unlink()
@@ -310,17 +316,26 @@ class CheckpointStore:
         if not self.enabled:
             return False
         self._last_mono = time.monotonic()
-        tree = {"format": FORMAT, "component": self.name, "dive_id": self.dive_id, "stamp_ns": int(stamp_ns),
-                "written_unix_s": time.time(), "boot_id": boot_id(), "written_monotonic_ns": time.monotonic_ns(),
-                "state": state}
+        tree = {
+            "format": FORMAT,
+            "component": self.name,
+            "dive_id": self.dive_id,
+            "stamp_ns": int(stamp_ns),
+            "written_unix_s": time.time(),
+            "boot_id": boot_id(),
+            "written_monotonic_ns": time.monotonic_ns(),
+            "state": state,
+        }
         if background:
             if self._writer is not None and self._writer.is_alive():
                 self.skipped += 1
                 return False
-            self._writer = threading.Thread(target=self._write, args=(tree,), name=f"oasis-ckpt-{self.name}", daemon=True)
+            self._writer = threading.Thread(
+                target=self._write, args=(tree,), name=f"oasis-ckpt-{self.name}", daemon=True
+            )
             self._writer.start()
             return True
-        self.flush()          # a background write still running must not land after (and over) this one
+        self.flush()  # a background write still running must not land after (and over) this one
         return self._write(tree)
 
     def flush(self, timeout_s: float = 10.0) -> None:
@@ -367,8 +382,9 @@ class CheckpointStore:
         else:
             age = time.time() - float(tree.get("written_unix_s", 0.0))
         if not 0.0 <= age <= self.max_age_s:
-            return Resume(None, f"fresh start: the checkpoint is {age:.0f} s old (run.resume_max_age_s "
-                                f"{self.max_age_s:g} s)")
+            return Resume(
+                None, f"fresh start: the checkpoint is {age:.0f} s old (run.resume_max_age_s {self.max_age_s:g} s)"
+            )
         state = tree.get("state")
         if not isinstance(state, dict):
             return Resume(None, "fresh start: the checkpoint holds no state")
@@ -376,5 +392,19 @@ class CheckpointStore:
         return Resume(state, f"resumed from a checkpoint {age:.1f} s old")
 
 
-__all__ = ["CheckpointStore", "Dive", "DiveFile", "Resume", "DIVE_ENV", "NEW_DIVE_ENV", "atomic_write_bytes",
-           "current_dive_id", "decode_tree", "encode_tree", "establish_run", "new_dive_id", "resolve_dive", "state_dir"]
+__all__ = [
+    "CheckpointStore",
+    "Dive",
+    "DiveFile",
+    "Resume",
+    "DIVE_ENV",
+    "NEW_DIVE_ENV",
+    "atomic_write_bytes",
+    "current_dive_id",
+    "decode_tree",
+    "encode_tree",
+    "establish_run",
+    "new_dive_id",
+    "resolve_dive",
+    "state_dir",
+]

@@ -22,8 +22,9 @@ LINT = "import sys; from importlinter.cli import lint_imports_command; sys.exit(
 def lint_imports(cwd: Path) -> subprocess.CompletedProcess[str]:
     """``lint-imports`` on the pyproject.toml in ``cwd``, importing packages from ``cwd`` only."""
     env = {"PYTHONPATH": str(cwd), "PATH": "/usr/bin:/bin", "PYTHONDONTWRITEBYTECODE": "1"}
-    return subprocess.run([sys.executable, "-c", LINT, "--no-cache"], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", LINT, "--no-cache"], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
 
 
 def layer_modules() -> list[str]:
@@ -72,15 +73,19 @@ def make_tree(root: Path, modules: list[str], extra: dict[str, str]) -> None:
         root.joinpath(*name.split(".")).with_suffix(".py").write_text(source)
 
 
-@pytest.mark.parametrize(("importer", "source", "forbidden"), [
-    ("onboard.nav.bad", "import onboard.harness.sim\n", "onboard.harness"),
-    ("onboard.config_bad", "", None),  # control: a clean tree passes
-    ("drivers.dvl.bad", "def f():\n    from onboard.cli import main  # in a function body\n", "onboard.cli"),
-    ("onboard.bus.bad", "from onboard.nav import ekf\n", "onboard.nav"),
-    ("onboard.nav.bad", "import onboard.mapping\n", "onboard.mapping"),  # processing siblings are independent
-])
-def test_the_contract_rejects_an_import_across_the_layers(tmp_path: Path, importer: str, source: str,
-                                                          forbidden: str | None) -> None:
+@pytest.mark.parametrize(
+    ("importer", "source", "forbidden"),
+    [
+        ("onboard.nav.bad", "import onboard.harness.sim\n", "onboard.harness"),
+        ("onboard.config_bad", "", None),  # control: a clean tree passes
+        ("drivers.dvl.bad", "def f():\n    from onboard.cli import main  # in a function body\n", "onboard.cli"),
+        ("onboard.bus.bad", "from onboard.nav import ekf\n", "onboard.nav"),
+        ("onboard.nav.bad", "import onboard.mapping\n", "onboard.mapping"),  # processing siblings are independent
+    ],
+)
+def test_the_contract_rejects_an_import_across_the_layers(
+    tmp_path: Path, importer: str, source: str, forbidden: str | None
+) -> None:
     """The same contract on a skeleton of the tree: an upward import breaks it, naming the importer."""
     shutil.copy(PROJECT_ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     extra = {importer: source} if source else {}

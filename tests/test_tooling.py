@@ -1,4 +1,4 @@
-"""Lint and type checks run in CI: ruff on the whole tree and mypy on the core and processing layers, as configured
+"""Lint, format and type checks run in CI: ruff (lint and format) on the whole tree and mypy on the core and processing layers, as configured
 in pyproject.toml ([tool.ruff], [tool.mypy]). A finding fails the test with the tool's own report."""
 
 from __future__ import annotations
@@ -28,6 +28,12 @@ def tool(name: str) -> str:
 
 def test_ruff_finds_nothing() -> None:
     result = run_tool(tool("ruff"), "check", "--no-cache", ".", timeout_s=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_the_tree_is_formatted_as_ruff_format_writes_it() -> None:
+    # a failure lists the files: `ruff format .` rewrites them (behaviour unchanged; ruff checks the AST)
+    result = run_tool(tool("ruff"), "format", "--check", "--no-cache", ".", timeout_s=120)
     assert result.returncode == 0, result.stdout + result.stderr
 
 

@@ -17,9 +17,17 @@ import pyte
 from PIL import Image, ImageDraw, ImageFont
 
 PALETTE = {  # xterm-like colours on a dark background
-    "black": (30, 30, 30), "red": (224, 82, 82), "green": (115, 201, 94), "brown": (222, 186, 72),
-    "yellow": (222, 186, 72), "blue": (96, 140, 230), "magenta": (200, 110, 210), "cyan": (86, 190, 200),
-    "white": (215, 215, 215), "brightwhite": (255, 255, 255), "brightred": (255, 110, 110),
+    "black": (30, 30, 30),
+    "red": (224, 82, 82),
+    "green": (115, 201, 94),
+    "brown": (222, 186, 72),
+    "yellow": (222, 186, 72),
+    "blue": (96, 140, 230),
+    "magenta": (200, 110, 210),
+    "cyan": (86, 190, 200),
+    "white": (215, 215, 215),
+    "brightwhite": (255, 255, 255),
+    "brightred": (255, 110, 110),
 }
 BG = (18, 20, 24)
 FG = (205, 205, 205)
@@ -38,7 +46,7 @@ def _color(name: str, default: tuple[int, int, int]) -> tuple[int, int, int]:
     if name == "default":
         return default
     if len(name) == 6 and all(c in "0123456789abcdef" for c in name.lower()):
-        return tuple(int(name[i:i + 2], 16) for i in (0, 2, 4))  # type: ignore[return-value]
+        return tuple(int(name[i : i + 2], 16) for i in (0, 2, 4))  # type: ignore[return-value]
     return PALETTE.get(name, default)
 
 
@@ -76,11 +84,16 @@ def main() -> int:
     ap.add_argument("--out", required=True, help="PNG to write")
     ap.add_argument("--ansi-out", default=None, help="also keep the raw capture here")
     args = ap.parse_args()
-    size = subprocess.run(["tmux", "display", "-p", "-t", args.session, "#{pane_width} #{pane_height}"],
-                          capture_output=True, text=True, check=True).stdout.split()
+    size = subprocess.run(
+        ["tmux", "display", "-p", "-t", args.session, "#{pane_width} #{pane_height}"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
     cols, rows = int(size[0]), int(size[1])
-    text = subprocess.run(["tmux", "capture-pane", "-e", "-p", "-t", args.session], capture_output=True, text=True,
-                          check=True).stdout
+    text = subprocess.run(
+        ["tmux", "capture-pane", "-e", "-p", "-t", args.session], capture_output=True, text=True, check=True
+    ).stdout
     if args.ansi_out:
         Path(args.ansi_out).write_text(text)
     render_ansi(text, cols, rows).save(args.out)

@@ -45,10 +45,10 @@ class TelemetryPublisher:
         self.imu_choice = ap.imu_message
         self.pressure_choice = ap.pressure_message
         self.published: Counter = Counter()
-        self.rejected: Counter = Counter()     # implausible / unstamped samples per message type
-        self.absent: Counter = Counter()       # all-zero samples of an IMU the vehicle does not have (SCALED_IMU3)
-        self.imu_ignored = 0                   # valid samples of a non-selected IMU message
-        self.unsynced = 0                      # stamped with the arrival time (no clock offset yet)
+        self.rejected: Counter = Counter()  # implausible / unstamped samples per message type
+        self.absent: Counter = Counter()  # all-zero samples of an IMU the vehicle does not have (SCALED_IMU3)
+        self.imu_ignored = 0  # valid samples of a non-selected IMU message
+        self.unsynced = 0  # stamped with the arrival time (no clock offset yet)
         self.imu_source: str | None = None
         self.stamps = MonotonicStamps()
         self._imu_seen: dict[str, int] = {}
@@ -80,13 +80,23 @@ class TelemetryPublisher:
             if sample is None:
                 self.rejected[kind] += 1
                 return
-            self._emit("autopilot/attitude", kind, tm.attitude_message(sample, self._stamp("autopilot/attitude", msg, recv_ns)), recv_ns)
+            self._emit(
+                "autopilot/attitude",
+                kind,
+                tm.attitude_message(sample, self._stamp("autopilot/attitude", msg, recv_ns)),
+                recv_ns,
+            )
         elif kind == self.pressure_choice:
             sample = tm.pressure_sample(msg)
             if sample is None:
                 self.rejected[kind] += 1
                 return
-            self._emit("autopilot/pressure", kind, tm.pressure_message(sample, self._stamp("autopilot/pressure", msg, recv_ns)), recv_ns)
+            self._emit(
+                "autopilot/pressure",
+                kind,
+                tm.pressure_message(sample, self._stamp("autopilot/pressure", msg, recv_ns)),
+                recv_ns,
+            )
 
     def _on_imu(self, msg: Any, kind: str, recv_ns: int) -> None:
         ap = self.config.autopilot
@@ -95,14 +105,17 @@ class TelemetryPublisher:
         sample = tm.imu_sample(msg, ap.raw_imu_accel_scale_mps2, ap.raw_imu_gyro_scale_rps)
         if sample is None:
             if tm.is_absent_imu(msg):
-                self.absent[kind] += 1      # an IMU the autopilot does not have (all zeros): not a failure
+                self.absent[kind] += 1  # an IMU the autopilot does not have (all zeros): not a failure
             else:
                 self.rejected[kind] += 1
             return
         self._imu_seen[kind] = recv_ns
         if self.imu_choice == "auto":
-            best = next(k for k in tm.IMU_PREFERENCE
-                        if k in self._imu_seen and recv_ns - self._imu_seen[k] <= IMU_SOURCE_TIMEOUT_NS)
+            best = next(
+                k
+                for k in tm.IMU_PREFERENCE
+                if k in self._imu_seen and recv_ns - self._imu_seen[k] <= IMU_SOURCE_TIMEOUT_NS
+            )
             if best != kind:
                 self.imu_ignored += 1
                 return
@@ -118,7 +131,7 @@ class TelemetryPublisher:
         return self.stamps.fix(stream, stamp, tm.autopilot_time_ns(msg), recv_ns)
 
     def _emit(self, stream: str, kind: str, out: Any, recv_ns: int) -> None:
-        self.health.arrived(f"mavlink/{kind}", time.monotonic())   # rates on the clock HealthPublisher reports on
+        self.health.arrived(f"mavlink/{kind}", time.monotonic())  # rates on the clock HealthPublisher reports on
         self._publish(stream, out)
         self.published[stream] += 1
         self.health.done(max(0.0, (recv_ns - _stamp_of(out)) * 1e-9))
@@ -138,9 +151,11 @@ class TelemetryPublisher:
         unc = f" +-{sync.uncertainty_ns / 1e6:.1f} ms" if sync.uncertainty_ns is not None else ""
         signed = signing.counters(link._conn) if link._conn is not None else {}  # {} when signing is off
         self.health.dropped = self.imu_ignored
-        return state, (f"{link.state}, {fw}, imu {self.imu_source or '-'}, clock {sync.source}{unc}, "
-                       f"bad {c.bad_data} unknown {c.unknown}"
-                       + (f", signing {signed['good']} good {signed['rejected']} rejected" if signed else ""))
+        return state, (
+            f"{link.state}, {fw}, imu {self.imu_source or '-'}, clock {sync.source}{unc}, "
+            f"bad {c.bad_data} unknown {c.unknown}"
+            + (f", signing {signed['good']} good {signed['rejected']} rejected" if signed else "")
+        )
 
     def failed_count(self) -> int:
         c = self.link.counters
@@ -194,13 +209,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _status_line(health: Any) -> str:
-    rates = ", ".join(f"{n.split('/', 1)[1]} {r:.0f} Hz" for n, r in zip(health.input_names, health.input_rates_hz)
-                      if r > 0)
+    rates = ", ".join(
+        f"{n.split('/', 1)[1]} {r:.0f} Hz" for n, r in zip(health.input_names, health.input_rates_hz) if r > 0
+    )
     return f"[ardusub] {health.status}; {rates}"
 
 
 def run_driver(config: OasisConfig, bus: Any, stop: threading.Event, args: argparse.Namespace | None = None) -> int:
     """Run until ``stop`` is set, on the process's shared link (drivers.ardusub.link.acquire)."""
-    driver = ArduSubDriver(config, bus_publish(bus, ("autopilot/imu", "autopilot/attitude", "autopilot/pressure")),
-                           bus.clock)
+    driver = ArduSubDriver(
+        config, bus_publish(bus, ("autopilot/imu", "autopilot/attitude", "autopilot/pressure")), bus.clock
+    )
     return serve(driver, bus, stop, status_line=_status_line if getattr(args, "status", False) else None)

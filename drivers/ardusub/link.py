@@ -50,12 +50,17 @@ ml = mavmod.mavlink
 MessageCallback = Callable[[Any, int], None]
 
 WAITING, CONNECTED, LOST = "waiting", "connected", "lost"
-_NOT_AUTOPILOT_TYPES = {ml.MAV_TYPE_GCS, ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_TYPE_GIMBAL,
-                        ml.MAV_TYPE_ADSB, getattr(ml, "MAV_TYPE_CAMERA", 30)}
+_NOT_AUTOPILOT_TYPES = {
+    ml.MAV_TYPE_GCS,
+    ml.MAV_TYPE_ONBOARD_CONTROLLER,
+    ml.MAV_TYPE_GIMBAL,
+    ml.MAV_TYPE_ADSB,
+    getattr(ml, "MAV_TYPE_CAMERA", 30),
+}
 _VERSION_RETRY_S = 5.0
 _MAX_PENDING_TIMESYNC = 16
 _MAX_DRAIN = 2000
-VERSION_WAIT_S = 10.0   # how long a new session waits for AUTOPILOT_VERSION before the output picks a message anyway
+VERSION_WAIT_S = 10.0  # how long a new session waits for AUTOPILOT_VERSION before the output picks a message anyway
 
 
 @dataclass(frozen=True, order=True)
@@ -171,10 +176,17 @@ class ArduSubLink:
         self.capabilities: int | None = None
         self.last_heartbeat_ns: int | None = None
         self._conn = connection
-        self._injected = connection is not None   # the first session uses it instead of opening the endpoint
-        self.loop = DriverLoop("ardusub link", self, lambda _stream, _msg: None, clock,
-                               reconnect_max_s=config.reconnect_max_s, data_timeout_s=None,
-                               counters=self.counters, logger=log)
+        self._injected = connection is not None  # the first session uses it instead of opening the endpoint
+        self.loop = DriverLoop(
+            "ardusub link",
+            self,
+            lambda _stream, _msg: None,
+            clock,
+            reconnect_max_s=config.reconnect_max_s,
+            data_timeout_s=None,
+            counters=self.counters,
+            logger=log,
+        )
         self._kind = mavmod.scheme_of(config.endpoint)
         self._send_lock = threading.RLock()
         self._cb_lock = threading.Lock()
@@ -188,9 +200,9 @@ class ArduSubLink:
         self._intervals_due = True
         self._last_reboot_count = 0
         self._lost_since_ns: int | None = None
-        self.session = 0                   # see :meth:`_new_session`
+        self.session = 0  # see :meth:`_new_session`
         self._session_started_ns = clock.now_ns()
-        self._clock_confirmed = False      # an autopilot clock stamp arrived since the session began
+        self._clock_confirmed = False  # an autopilot clock stamp arrived since the session began
         self._statustext_id = 0
         for msg_id, hz in self._default_intervals():
             self._intervals[msg_id] = hz
@@ -199,8 +211,12 @@ class ArduSubLink:
     def _default_intervals(self) -> list[tuple[int, float]]:
         c = self.config
         imu = "RAW_IMU" if c.imu_message == "auto" else c.imu_message
-        return [(_msg_id(imu), c.imu_rate_hz), (ml.MAVLINK_MSG_ID_ATTITUDE, c.attitude_rate_hz),
-                (_msg_id(c.pressure_message), c.pressure_rate_hz), (ml.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0)]
+        return [
+            (_msg_id(imu), c.imu_rate_hz),
+            (ml.MAVLINK_MSG_ID_ATTITUDE, c.attitude_rate_hz),
+            (_msg_id(c.pressure_message), c.pressure_rate_hz),
+            (ml.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0),
+        ]
 
     def request_interval(self, message: str | int, rate_hz: float) -> None:
         """Ask for ``message`` at ``rate_hz`` (0 = the autopilot's default, <0 = off); re-asserted periodically."""
@@ -250,10 +266,13 @@ class ArduSubLink:
             return "no autopilot heartbeat"
         if not self._clock_confirmed or self.timesync.offset_ns is None:
             return "waiting for the autopilot clock"
-        if need_version and self.firmware is None and \
-                self.clock.now_ns() - self._session_started_ns < int(VERSION_WAIT_S * 1e9):
+        if (
+            need_version
+            and self.firmware is None
+            and self.clock.now_ns() - self._session_started_ns < int(VERSION_WAIT_S * 1e9)
+        ):
             return "waiting for the autopilot firmware version"
-        return None   # (an autopilot that never tells its version gets VISION_POSITION_ESTIMATE after VERSION_WAIT_S)
+        return None  # (an autopilot that never tells its version gets VISION_POSITION_ESTIMATE after VERSION_WAIT_S)
 
     def statustext(self, severity: int, text: str) -> bool:
         """STATUSTEXT ``text``: one message when it fits 50 characters, else MAVLink 2 chunks (one ``id``,
@@ -407,8 +426,11 @@ class ArduSubLink:
 
     def _track(self, msg: Any, kind: str, src: int, comp: int, recv_ns: int) -> None:
         if kind == "HEARTBEAT":
-            if src == self.config.target_system and msg.autopilot != ml.MAV_AUTOPILOT_INVALID \
-                    and msg.type not in _NOT_AUTOPILOT_TYPES:
+            if (
+                src == self.config.target_system
+                and msg.autopilot != ml.MAV_AUTOPILOT_INVALID
+                and msg.type not in _NOT_AUTOPILOT_TYPES
+            ):
                 if self.autopilot is None or (self.autopilot.system, self.autopilot.component) != (src, comp):
                     self.autopilot = Autopilot(src, comp, int(msg.type), int(msg.autopilot))
                     log.info("autopilot sysid %d compid %d type %d", src, comp, msg.type)
@@ -468,8 +490,10 @@ class ArduSubLink:
         if self._threads:
             return self
         self._stop.clear()
-        self._threads = [threading.Thread(target=self._reader, name="oasis-mavlink-rx", daemon=True),
-                         threading.Thread(target=self._housekeeping, name="oasis-mavlink-hk", daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._reader, name="oasis-mavlink-rx", daemon=True),
+            threading.Thread(target=self._housekeeping, name="oasis-mavlink-hk", daemon=True),
+        ]
         for t in self._threads:
             t.start()
         return self
@@ -527,8 +551,10 @@ class ArduSubLink:
     def on_connect(self, transport: _Transport) -> None:
         self._reopen.clear()
         self._intervals_due = True
-        self._new_session(f"transport {self.config.endpoint} opened ({self.counters.connects}) as "
-                          f"{self.config.source_system}/{self.config.source_component}")
+        self._new_session(
+            f"transport {self.config.endpoint} opened ({self.counters.connects}) as "
+            f"{self.config.source_system}/{self.config.source_component}"
+        )
 
     def feed(self, batch: list[tuple[Any, int]], rx_ns: int) -> list:
         for msg, recv_ns in batch:
@@ -650,5 +676,14 @@ def release(link: ArduSubLink) -> None:
     link.stop()
 
 
-__all__ = ["ArduSubLink", "FirmwareVersion", "LinkCounters", "Autopilot", "acquire", "release",
-           "CONNECTED", "LOST", "WAITING"]
+__all__ = [
+    "ArduSubLink",
+    "FirmwareVersion",
+    "LinkCounters",
+    "Autopilot",
+    "acquire",
+    "release",
+    "CONNECTED",
+    "LOST",
+    "WAITING",
+]

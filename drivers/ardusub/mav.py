@@ -50,11 +50,22 @@ def open_connection(endpoint: str, source_system: int, source_component: int) ->
     kind = scheme_of(endpoint)
     if kind == "serial":
         device, _, baud = endpoint.partition(",")
-        conn = mavutil.mavlink_connection(device, baud=int(baud or 115200), source_system=source_system,
-                                          source_component=source_component, dialect=DIALECT)
+        conn = mavutil.mavlink_connection(
+            device,
+            baud=int(baud or 115200),
+            source_system=source_system,
+            source_component=source_component,
+            dialect=DIALECT,
+        )
     else:
-        conn = mavutil.mavlink_connection(endpoint, source_system=source_system, source_component=source_component,
-                                          dialect=DIALECT, retries=0, reconnect_delay=0.2)
+        conn = mavutil.mavlink_connection(
+            endpoint,
+            source_system=source_system,
+            source_component=source_component,
+            dialect=DIALECT,
+            retries=0,
+            reconnect_delay=0.2,
+        )
     if kind == "udpout":
         host = endpoint.split(":")[1]
         if _is_loopback(host):
@@ -64,6 +75,7 @@ def open_connection(endpoint: str, source_system: int, source_component: int) ->
         # we want to see it and reopen with our own backoff.
         def closed(*_: object) -> None:
             raise ConnectionError(f"{endpoint}: connection closed by peer")
+
         conn.handle_eof = closed
         conn.handle_disconnect = closed
     return conn
@@ -85,12 +97,12 @@ def capability_names(capabilities: int) -> list[str]:
         if name.startswith("MAV_PROTOCOL_CAPABILITY_") and not name.endswith("ENUM_END"):
             bit = getattr(mavlink, name)
             if isinstance(bit, int) and bit and capabilities & bit:
-                out.append(name[len("MAV_PROTOCOL_CAPABILITY_"):])
+                out.append(name[len("MAV_PROTOCOL_CAPABILITY_") :])
     return sorted(out)
 
 
-STATUSTEXT_LEN = 50           # characters in one STATUSTEXT.text
-STATUSTEXT_MAX_CHUNKS = 4     # longer texts are cut (with a "~") after this many chunks
+STATUSTEXT_LEN = 50  # characters in one STATUSTEXT.text
+STATUSTEXT_MAX_CHUNKS = 4  # longer texts are cut (with a "~") after this many chunks
 
 
 def statustext_messages(severity: int, text: str, text_id: int) -> list:
@@ -108,7 +120,7 @@ def statustext_messages(severity: int, text: str, text_id: int) -> list:
     limit = STATUSTEXT_LEN * STATUSTEXT_MAX_CHUNKS - 1
     if len(flat) > limit:
         flat = flat[: limit - 1] + b"~"
-    chunks = [flat[i:i + STATUSTEXT_LEN] for i in range(0, len(flat), STATUSTEXT_LEN)]
+    chunks = [flat[i : i + STATUSTEXT_LEN] for i in range(0, len(flat), STATUSTEXT_LEN)]
     if len(chunks[-1]) == STATUSTEXT_LEN:
         chunks.append(b"")
     tid = (int(text_id) - 1) % 0xFFFF + 1

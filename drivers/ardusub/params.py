@@ -58,18 +58,29 @@ def required_params(config: OasisConfig) -> list[ParamRequirement]:
         ParamRequirement("EK3_ENABLE", 1, "EKF3 on", reboot=True),
         ParamRequirement("VISO_TYPE", 1, "MAVLink external navigation (OASIS)", reboot=True),
         ParamRequirement("EK3_SRC1_POSXY", 6, "horizontal position from ExternalNav (OASIS)"),
-        ParamRequirement("EK3_SRC1_VELXY", 6 if velocity else 0,
-                         "horizontal velocity from ExternalNav (ODOMETRY or VISION_POSITION_DELTA)" if velocity
-                         else "no velocity source: VISION_POSITION_ESTIMATE alone carries none"),
+        ParamRequirement(
+            "EK3_SRC1_VELXY",
+            6 if velocity else 0,
+            "horizontal velocity from ExternalNav (ODOMETRY or VISION_POSITION_DELTA)"
+            if velocity
+            else "no velocity source: VISION_POSITION_ESTIMATE alone carries none",
+        ),
         ParamRequirement("EK3_SRC1_POSZ", 1, "depth from the barometer (the Bar30)"),
         ParamRequirement("EK3_SRC1_YAW", 1, "heading from the compass"),
-        ParamRequirement("EK3_VIS_VERR_MIN", out.vis_verr_min_mps, "output.vis_verr_min_mps: maps VISION_POSITION_DELTA confidence",
-                         REAL32),
+        ParamRequirement(
+            "EK3_VIS_VERR_MIN",
+            out.vis_verr_min_mps,
+            "output.vis_verr_min_mps: maps VISION_POSITION_DELTA confidence",
+            REAL32,
+        ),
         ParamRequirement("EK3_VIS_VERR_MAX", out.vis_verr_max_mps, "output.vis_verr_max_mps", REAL32),
     ]
     if config.rangefinder.distance_sensor != "off":
-        params.append(ParamRequirement("RNGFND1_TYPE", 10, "MAVLink rangefinder: the DVL altitude as DISTANCE_SENSOR",
-                                       reboot=True))
+        params.append(
+            ParamRequirement(
+                "RNGFND1_TYPE", 10, "MAVLink rangefinder: the DVL altitude as DISTANCE_SENSOR", reboot=True
+            )
+        )
     return params
 
 
@@ -87,10 +98,12 @@ def qgc_params_file(params: Iterable[ParamRequirement], system: int = 1, compone
     QGroundControl's format: ``#`` comment lines, then tab-separated
     ``vehicle-id component-id name value type`` (type = MAV_PARAM_TYPE).
     """
-    lines = ["# OASIS: ArduSub parameters for the external-navigation output (oasis autopilot params --write)",
-             "# Load in QGroundControl: Vehicle Setup -> Parameters -> Tools -> Load from file; then reboot the vehicle.",
-             "#",
-             "# Vehicle-Id\tComponent-Id\tName\tValue\tType"]
+    lines = [
+        "# OASIS: ArduSub parameters for the external-navigation output (oasis autopilot params --write)",
+        "# Load in QGroundControl: Vehicle Setup -> Parameters -> Tools -> Load from file; then reboot the vehicle.",
+        "#",
+        "# Vehicle-Id\tComponent-Id\tName\tValue\tType",
+    ]
     for p in params:
         lines.append(f"{system}\t{component}\t{p.name}\t{p.text()}\t{p.param_type}")
     return "\n".join(lines) + "\n"
@@ -123,7 +136,9 @@ class ParamClient:
     def _await_value(self, name: str, timeout_s: float) -> float | None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            msg = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=max(0.05, deadline - time.monotonic()))
+            msg = self.conn.recv_match(
+                type="PARAM_VALUE", blocking=True, timeout=max(0.05, deadline - time.monotonic())
+            )
             if msg is None:
                 continue
             pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
@@ -143,8 +158,9 @@ class ParamClient:
     def set(self, p: ParamRequirement, *, timeout_s: float = 1.5, attempts: int = 3) -> float | None:
         """PARAM_SET and wait for the echo; the value now in effect (None: no answer)."""
         for _ in range(attempts):
-            self.conn.mav.param_set_send(self.target_system, self.target_component, p.name.encode("ascii"),
-                                         float(p.value), p.param_type)
+            self.conn.mav.param_set_send(
+                self.target_system, self.target_component, p.name.encode("ascii"), float(p.value), p.param_type
+            )
             value = self._await_value(p.name, timeout_s)
             if value is not None and p.matches(value):
                 return value
@@ -156,7 +172,7 @@ class ParamCheck:
     """The result of comparing one requirement with the vehicle."""
 
     param: ParamRequirement
-    actual: float | None           # None: the firmware has no such parameter (or did not answer)
+    actual: float | None  # None: the firmware has no such parameter (or did not answer)
 
     @property
     def status(self) -> str:
@@ -169,8 +185,9 @@ def check(client: ParamClient, params: Iterable[ParamRequirement]) -> list[Param
     return [ParamCheck(p, client.read(p.name)) for p in params]
 
 
-def apply(client: ParamClient, checks: Iterable[ParamCheck],
-          confirm: Callable[[ParamCheck], bool]) -> list[tuple[ParamCheck, float | None]]:
+def apply(
+    client: ParamClient, checks: Iterable[ParamCheck], confirm: Callable[[ParamCheck], bool]
+) -> list[tuple[ParamCheck, float | None]]:
     """PARAM_SET every differing parameter ``confirm`` agrees to; [(check, value now in effect)]."""
     done = []
     for c in checks:

@@ -65,11 +65,11 @@ def load_key(path: str | os.PathLike) -> bytes:
         st = p.stat()
         data = p.read_bytes()
     except OSError as exc:
-        raise SigningKeyError(f"signing key {p}: {exc.strerror or exc} (create one: oasis autopilot signing "
-                              "--generate)") from None
+        raise SigningKeyError(
+            f"signing key {p}: {exc.strerror or exc} (create one: oasis autopilot signing --generate)"
+        ) from None
     if stat.S_IMODE(st.st_mode) & 0o077:
-        raise SigningKeyError(f"signing key {p} has mode {stat.S_IMODE(st.st_mode):o}; it must be 0600 "
-                              f"(chmod 600 {p})")
+        raise SigningKeyError(f"signing key {p} has mode {stat.S_IMODE(st.st_mode):o}; it must be 0600 (chmod 600 {p})")
     if len(data) != KEY_BYTES:
         raise SigningKeyError(f"signing key {p} holds {len(data)} bytes; a MAVLink 2 key is {KEY_BYTES}")
     return data
@@ -92,8 +92,13 @@ def enable(conn: Any, key: bytes, *, accept_unsigned: bool = False, link_id: int
     def allow_unsigned(_mav: Any, msg_id: int) -> bool:
         return accept_unsigned or msg_id in names
 
-    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned,
-                       initial_timestamp=signing_timestamp(), link_id=link_id)
+    conn.setup_signing(
+        key,
+        sign_outgoing=True,
+        allow_unsigned_callback=allow_unsigned,
+        initial_timestamp=signing_timestamp(),
+        link_id=link_id,
+    )
 
 
 def counters(conn: Any) -> dict[str, int]:
@@ -101,8 +106,12 @@ def counters(conn: Any) -> dict[str, int]:
     s = getattr(getattr(conn, "mav", None), "signing", None)
     if s is None or getattr(s, "secret_key", None) is None:
         return {}
-    return {"good": int(s.goodsig_count), "bad": int(s.badsig_count), "unsigned": int(s.unsigned_count),
-            "rejected": int(s.reject_count)}
+    return {
+        "good": int(s.goodsig_count),
+        "bad": int(s.badsig_count),
+        "unsigned": int(s.unsigned_count),
+        "rejected": int(s.reject_count),
+    }
 
 
 def configure(conn: Any, key_file: str, accept_unsigned: bool) -> bool:

@@ -32,8 +32,8 @@ from onboard.bus import types as msgs
 from onboard.frames import quat_from_rpy
 
 G0 = 9.80665
-MG = G0 * 1e-3                  # m/s^2 per milli-g
-MRAD = 1e-3                     # rad/s per mrad/s
+MG = G0 * 1e-3  # m/s^2 per milli-g
+MRAD = 1e-3  # rad/s per mrad/s
 MAX_ACCEL_MPS2 = 50 * G0
 MAX_GYRO_RPS = 50.0
 
@@ -76,11 +76,24 @@ class PressureSample:
 #: messages whose stamp is the autopilot boot clock at (about) measurement/send time: the clock
 #: offset evidence. Not every stamped message qualifies: GPS_RAW_INT.time_usec, for one, is the
 #: (possibly stale) time of the last GPS fix.
-CLOCK_MESSAGES = frozenset({
-    "SYSTEM_TIME", "ATTITUDE", "ATTITUDE_QUATERNION", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3",
-    "HIGHRES_IMU", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3", "GLOBAL_POSITION_INT",
-    "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT",
-})
+CLOCK_MESSAGES = frozenset(
+    {
+        "SYSTEM_TIME",
+        "ATTITUDE",
+        "ATTITUDE_QUATERNION",
+        "RAW_IMU",
+        "SCALED_IMU",
+        "SCALED_IMU2",
+        "SCALED_IMU3",
+        "HIGHRES_IMU",
+        "SCALED_PRESSURE",
+        "SCALED_PRESSURE2",
+        "SCALED_PRESSURE3",
+        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
+        "NAMED_VALUE_FLOAT",
+    }
+)
 
 
 def autopilot_time_ns(msg: object) -> int | None:
@@ -179,8 +192,9 @@ def imu_message(sample: ImuSample, stamp_ns: int) -> object:
 
 def attitude_message(sample: AttitudeSample, stamp_ns: int) -> object:
     """geometry_msgs/QuaternionStamped: body FRD relative to world NED (header frame ``world``)."""
-    return msgs.QuaternionStamped(header=msgs.header(stamp_ns, "world"),
-                                  quaternion=msgs.quaternion(sample.quaternion_wxyz))
+    return msgs.QuaternionStamped(
+        header=msgs.header(stamp_ns, "world"), quaternion=msgs.quaternion(sample.quaternion_wxyz)
+    )
 
 
 def pressure_message(sample: PressureSample, stamp_ns: int) -> object:

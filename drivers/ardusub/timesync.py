@@ -66,19 +66,26 @@ class SyncState:
     """What the estimator believes now (for health and tests)."""
 
     offset_ns: int | None
-    source: str              # "timesync", "receipt" or "none"
-    round_trips: int         # accepted round trips in the window
-    rejected: int            # round trips discarded as too slow, since start
+    source: str  # "timesync", "receipt" or "none"
+    round_trips: int  # accepted round trips in the window
+    rejected: int  # round trips discarded as too slow, since start
     min_rtt_ns: int | None
     uncertainty_ns: int | None  # half the fastest round trip (timesync) or None
-    resets: int              # autopilot reboots detected
+    resets: int  # autopilot reboots detected
 
 
 class TimeSync:
     """Robust estimate of ``t_run - t_autopilot`` (see module docstring). Thread-safe."""
 
-    def __init__(self, *, window_s: float = 60.0, max_rtt_s: float = 0.25, reboot_jump_s: float = 1.0,
-                 consistency_s: float = 1.0, max_samples: int = 256) -> None:
+    def __init__(
+        self,
+        *,
+        window_s: float = 60.0,
+        max_rtt_s: float = 0.25,
+        reboot_jump_s: float = 1.0,
+        consistency_s: float = 1.0,
+        max_samples: int = 256,
+    ) -> None:
         self.consistency_ns = int(consistency_s * NS)
         self.window_ns = int(window_s * NS)
         self.max_rtt_ns = int(max_rtt_s * NS)
@@ -185,9 +192,15 @@ class TimeSync:
             off, source = self._estimate()
             fast = self._fast_trips()
             min_rtt = min((t.rtt_ns for t in self._trips), default=None)
-            return SyncState(off, source, len(self._trips), self.rejected, min_rtt,
-                             (min_rtt // 2) if (source == "timesync" and fast and min_rtt is not None) else None,
-                             self.resets)
+            return SyncState(
+                off,
+                source,
+                len(self._trips),
+                self.rejected,
+                min_rtt,
+                (min_rtt // 2) if (source == "timesync" and fast and min_rtt is not None) else None,
+                self.resets,
+            )
 
 
 def _median_int(values: list[int]) -> int:

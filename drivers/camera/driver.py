@@ -47,10 +47,10 @@ log = logging.getLogger("oasis.camera")
 class CameraCounters(LoopCounters):
     """Link counts (drivers.loop: a connect is an open of the source, a disconnect a reopen) plus the camera's own."""
 
-    captured: int = 0        # frames read from the source
-    decimated: int = 0       # skipped to meet rate_hz
+    captured: int = 0  # frames read from the source
+    decimated: int = 0  # skipped to meet rate_hz
     queued: int = 0
-    dropped: int = 0         # queue full: oldest frame discarded
+    dropped: int = 0  # queue full: oldest frame discarded
     published: int = 0
     info_published: int = 0
     resized: int = 0
@@ -111,9 +111,17 @@ class CameraDriver:
         self.source: CameraSource = parse_source(c.source)
         self.counters = CameraCounters()
         self.health = HealthTracker(COMPONENT, ("camera/source",))
-        self.loop = DriverLoop("camera", self, publish, clock, reconnect_max_s=c.reconnect_max_s,
-                               data_timeout_s=c.timeout_s, counters=self.counters, health=self.health,
-                               logger=log)
+        self.loop = DriverLoop(
+            "camera",
+            self,
+            publish,
+            clock,
+            reconnect_max_s=c.reconnect_max_s,
+            data_timeout_s=c.timeout_s,
+            counters=self.counters,
+            health=self.health,
+            logger=log,
+        )
         self._queue: queue.Queue[tuple[int, np.ndarray]] = queue.Queue(maxsize=c.queue_size)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -127,8 +135,7 @@ class CameraDriver:
     # lifecycle ---------------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
         """Capture on this thread and publish on a second one until ``stop`` is set."""
-        publisher = threading.Thread(target=self._publish_loop, args=(stop,), name="oasis-camera-publish",
-                                     daemon=True)
+        publisher = threading.Thread(target=self._publish_loop, args=(stop,), name="oasis-camera-publish", daemon=True)
         publisher.start()
         try:
             self.loop.run(stop)
@@ -138,8 +145,7 @@ class CameraDriver:
     def start(self) -> CameraDriver:
         """Run on a background thread (tests, benches); :meth:`stop` ends it."""
         self._stop.clear()
-        self._thread = threading.Thread(target=self.run, args=(self._stop,), name="oasis-camera-capture",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self.run, args=(self._stop,), name="oasis-camera-capture", daemon=True)
         self._thread.start()
         return self
 
@@ -233,8 +239,10 @@ class CameraDriver:
             state = HEALTH_DEGRADED
         else:
             state = HEALTH_STARTING if not k.connect_failures else HEALTH_DEGRADED
-        return state, (f"{'streaming' if self._streaming else 'no frames'} from {self.source}; "
-                       f"published {k.published}, dropped {k.dropped}, reopens {k.disconnects}")
+        return state, (
+            f"{'streaming' if self._streaming else 'no frames'} from {self.source}; "
+            f"published {k.published}, dropped {k.dropped}, reopens {k.disconnects}"
+        )
 
     def failed_count(self) -> int:
         k = self.counters

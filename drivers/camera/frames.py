@@ -63,7 +63,15 @@ def camera_info(cfg: CameraConfig, stamp_ns: int) -> object:
     k = np.array([cfg.fx, 0.0, cfg.cx, 0.0, cfg.fy, cfg.cy, 0.0, 0.0, 1.0])
     p = np.array([cfg.fx, 0.0, cfg.cx, 0.0, 0.0, cfg.fy, cfg.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
     return msgs.CameraInfo(
-        header=msgs.header(stamp_ns, CAMERA_FRAME), height=cfg.height, width=cfg.width,
-        distortion_model="plumb_bob", d=msgs.f64(cfg.distortion, 5), k=msgs.f64(k, 9),
-        r=msgs.f64(np.eye(3).reshape(-1), 9), p=msgs.f64(p, 12), binning_x=0, binning_y=0,
-        roi=msgs.RegionOfInterest(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+        header=msgs.header(stamp_ns, CAMERA_FRAME),
+        height=cfg.height,
+        width=cfg.width,
+        distortion_model="plumb_bob",
+        d=msgs.f64(cfg.distortion, 5),
+        k=msgs.f64(k, 9),
+        r=msgs.f64(np.eye(3).reshape(-1), 9),
+        p=msgs.f64(p, 12),
+        binning_x=0,
+        binning_y=0,
+        roi=msgs.RegionOfInterest(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+    )

@@ -40,7 +40,7 @@ class SourceError(RuntimeError):
 
 @dataclass(frozen=True)
 class CameraSource:
-    kind: str        # "device", "file", "sdp", "rtsp", "http", "gstreamer"
+    kind: str  # "device", "file", "sdp", "rtsp", "http", "gstreamer"
     target: str | int
 
     @property
@@ -76,14 +76,27 @@ def parse_source(text: str) -> CameraSource:
     return CameraSource("file", s)
 
 
-def write_sdp(path: str | os.PathLike, port: int = 5600, payload: int = 96, address: str = "0.0.0.0",
-              sources: list[str] | None = None) -> Path:
+def write_sdp(
+    path: str | os.PathLike,
+    port: int = 5600,
+    payload: int = 96,
+    address: str = "0.0.0.0",
+    sources: list[str] | None = None,
+) -> Path:
     """Write the SDP description of an RTP/H.264 stream arriving on UDP ``port`` (BlueOS default 5600),
     accepting packets only from ``sources`` when given (see :func:`with_source_filter`)."""
-    text = "\n".join([
-        "v=0", f"o=- 0 0 IN IP4 {address}", "s=BlueROV2 camera", f"c=IN IP4 {address}", "t=0 0",
-        f"m=video {port} RTP/AVP {payload}", f"a=rtpmap:{payload} H264/90000", "",
-    ])
+    text = "\n".join(
+        [
+            "v=0",
+            f"o=- 0 0 IN IP4 {address}",
+            "s=BlueROV2 camera",
+            f"c=IN IP4 {address}",
+            "t=0 0",
+            f"m=video {port} RTP/AVP {payload}",
+            f"a=rtpmap:{payload} H264/90000",
+            "",
+        ]
+    )
     if sources:
         text = with_source_filter(text, sources)
     p = Path(path)

@@ -31,12 +31,31 @@ import numpy as np
 from drivers.dvl.lines import LineFramer
 
 #: Commands of the json_v3.x API (docs/protocols.md 2.1). Others are sent as given.
-COMMANDS = frozenset({
-    "reset_dead_reckoning", "calibrate_gyro", "trigger_ping", "get_config", "set_config", "get_version_info",
-    "set_time_ntp", "get_time_ntp", "set_time_manual", "get_time_status", "force_sync_ntp",
-})
-CONFIG_KEYS = frozenset({"speed_of_sound", "acoustic_enabled", "dark_mode_enabled", "mounting_rotation_offset",
-                         "range_mode", "periodic_cycling_enabled"})
+COMMANDS = frozenset(
+    {
+        "reset_dead_reckoning",
+        "calibrate_gyro",
+        "trigger_ping",
+        "get_config",
+        "set_config",
+        "get_version_info",
+        "set_time_ntp",
+        "get_time_ntp",
+        "set_time_manual",
+        "get_time_status",
+        "force_sync_ntp",
+    }
+)
+CONFIG_KEYS = frozenset(
+    {
+        "speed_of_sound",
+        "acoustic_enabled",
+        "dark_mode_enabled",
+        "mounting_rotation_offset",
+        "range_mode",
+        "periodic_cycling_enabled",
+    }
+)
 MAX_LINE = 16384  # a velocity report is ~1.3 kB
 
 
@@ -199,9 +218,16 @@ def _transducers(v: Any) -> tuple[Transducer, ...]:
         if not isinstance(t, dict):
             continue
         try:
-            out.append(Transducer(int(_integer(t, "id", required=True) or 0), _number(t, "velocity"),
-                                  _number(t, "distance"), _number(t, "rssi", required=False),
-                                  _number(t, "nsd", required=False), _boolean(t, "beam_valid", required=False)))
+            out.append(
+                Transducer(
+                    int(_integer(t, "id", required=True) or 0),
+                    _number(t, "velocity"),
+                    _number(t, "distance"),
+                    _number(t, "rssi", required=False),
+                    _number(t, "nsd", required=False),
+                    _boolean(t, "beam_valid", required=False),
+                )
+            )
         except A50Error:
             continue
     return tuple(out)
@@ -214,29 +240,46 @@ def parse_velocity(obj: dict) -> VelocityReport:
     valid = _boolean(obj, "velocity_valid")
     vx, vy, vz = (_number(obj, k, finite=valid) for k in ("vx", "vy", "vz"))
     return VelocityReport(
-        vx=vx, vy=vy, vz=vz, velocity_valid=valid, fom=_number(obj, "fom", required=False),
-        covariance=_covariance(obj.get("covariance")), altitude_m=_number(obj, "altitude", required=False),
-        status=_integer(obj, "status") or 0, time_of_validity_us=_integer(obj, "time_of_validity"),
+        vx=vx,
+        vy=vy,
+        vz=vz,
+        velocity_valid=valid,
+        fom=_number(obj, "fom", required=False),
+        covariance=_covariance(obj.get("covariance")),
+        altitude_m=_number(obj, "altitude", required=False),
+        status=_integer(obj, "status") or 0,
+        time_of_validity_us=_integer(obj, "time_of_validity"),
         time_of_transmission_us=_integer(obj, "time_of_transmission"),
-        time_since_last_ms=_number(obj, "time", required=False), transducers=_transducers(obj.get("transducers")),
-        tracking_mode=_string(obj, "tracking_mode"), report_type=_string(obj, "type") or "velocity",
-        format=_string(obj, "format"))
+        time_since_last_ms=_number(obj, "time", required=False),
+        transducers=_transducers(obj.get("transducers")),
+        tracking_mode=_string(obj, "tracking_mode"),
+        report_type=_string(obj, "type") or "velocity",
+        format=_string(obj, "format"),
+    )
 
 
 def parse_dead_reckoning(obj: dict) -> DeadReckoningReport:
     return DeadReckoningReport(
-        ts_s=_number(obj, "ts", finite=True), x=_number(obj, "x", finite=True), y=_number(obj, "y", finite=True),
-        z=_number(obj, "z", finite=True), std_m=_number(obj, "std", required=False),
-        roll_deg=_number(obj, "roll", finite=True), pitch_deg=_number(obj, "pitch", finite=True),
-        yaw_deg=_number(obj, "yaw", finite=True), status=_integer(obj, "status") or 0, format=_string(obj, "format"))
+        ts_s=_number(obj, "ts", finite=True),
+        x=_number(obj, "x", finite=True),
+        y=_number(obj, "y", finite=True),
+        z=_number(obj, "z", finite=True),
+        std_m=_number(obj, "std", required=False),
+        roll_deg=_number(obj, "roll", finite=True),
+        pitch_deg=_number(obj, "pitch", finite=True),
+        yaw_deg=_number(obj, "yaw", finite=True),
+        status=_integer(obj, "status") or 0,
+        format=_string(obj, "format"),
+    )
 
 
 def parse_response(obj: dict) -> Response:
     name = obj.get("response_to")
     if not isinstance(name, str):
         raise A50Error("response without a 'response_to' string")
-    return Response(name, _boolean(obj, "success"), _string(obj, "error_message"), obj.get("result"),
-                    _string(obj, "format"))
+    return Response(
+        name, _boolean(obj, "success"), _string(obj, "error_message"), obj.get("result"), _string(obj, "format")
+    )
 
 
 def parse_message(obj: Any) -> Message:
@@ -325,8 +368,12 @@ class A50Stream:
             try:
                 msg = parse_message(obj)
             except A50Error as exc:
-                if isinstance(obj, dict) and obj.get("type") not in ("velocity", "velocity_water", "position_local",
-                                                                      "response"):
+                if isinstance(obj, dict) and obj.get("type") not in (
+                    "velocity",
+                    "velocity_water",
+                    "position_local",
+                    "response",
+                ):
                     c.unknown_type += 1
                 else:
                     c.invalid += 1

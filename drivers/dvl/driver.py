@@ -123,8 +123,14 @@ class _Handler:
 
     def velocity(self, sol: Solution, stamp_ns: int) -> tuple[str, Any]:
         d = self.d
-        msg = dvl_velocity_msg(sol, stamp_ns, self.source, d.body_R_dvl, default_sigma_mps=d.cfg.velocity_sigma_mps,
-                               lost_sigma_mps=d.cfg.lost_sigma_mps)
+        msg = dvl_velocity_msg(
+            sol,
+            stamp_ns,
+            self.source,
+            d.body_R_dvl,
+            default_sigma_mps=d.cfg.velocity_sigma_mps,
+            lost_sigma_mps=d.cfg.lost_sigma_mps,
+        )
         return "dvl/velocity", msg
 
     def failed_count(self) -> int:
@@ -158,16 +164,23 @@ class _A50Handler(_Handler):
                         log.warning("A50 is water tracking (range_mode wt): not bottom-track, not published")
                     continue
                 stamp = a50.velocity_stamp_ns(m, rx_ns, self.clock)
-                out.append(self.velocity(Solution(m.velocity, m.velocity_valid, m.covariance_matrix(), m.fom,
-                                                  m.altitude_m), stamp))
+                out.append(
+                    self.velocity(
+                        Solution(m.velocity, m.velocity_valid, m.covariance_matrix(), m.fom, m.altitude_m), stamp
+                    )
+                )
             elif isinstance(m, a50.DeadReckoningReport):
                 # ts is on the DVL clock, mapped with the offset learnt from the velocity reports; a ts on
                 # another time base (firmware without time sync reports seconds since boot) -> reception
                 stamp = self.clock.to_bus_ns(int(m.ts_s * 1e9), rx_ns)
                 if not rx_ns - DR_MAX_AGE_NS <= stamp <= rx_ns:
                     stamp = rx_ns
-                out.append(("dvl/dead_reckoning", dead_reckoning_msg(m.x, m.y, m.z, m.roll_deg, m.pitch_deg, m.yaw_deg,
-                                                                     m.std_m, stamp)))
+                out.append(
+                    (
+                        "dvl/dead_reckoning",
+                        dead_reckoning_msg(m.x, m.y, m.z, m.roll_deg, m.pitch_deg, m.yaw_deg, m.std_m, stamp),
+                    )
+                )
             else:
                 c.responses += 1
                 self.d.tracker.resolve(m)
@@ -209,8 +222,10 @@ class _Pd0Handler(_Handler):
                 why = "no bottom-track block" if sol is None else sol.reason
                 if why not in self._warned:
                     self._warned.add(why)
-                    log.warning("PD0 ensembles not usable: %s (configure bottom tracking in beam/instrument/ship "
-                                "coordinates)", why)
+                    log.warning(
+                        "PD0 ensembles not usable: %s (configure bottom tracking in beam/instrument/ship coordinates)",
+                        why,
+                    )
                 continue
             fom = abs(sol.error_mps) if np.isfinite(sol.error_mps) else float("nan")
             out.append(self.velocity(Solution(sol.velocity, sol.valid, None, fom, sol.altitude_m), t_ns))
@@ -258,8 +273,16 @@ class DvlDriver:
 
     component = COMPONENT
 
-    def __init__(self, config: OasisConfig, publish: Publish, clock: Clock, *, connect_timeout_s: float = 3.0,
-                 poll_s: float = 0.1, startup_commands: list[tuple[str, dict | None]] | None = None) -> None:
+    def __init__(
+        self,
+        config: OasisConfig,
+        publish: Publish,
+        clock: Clock,
+        *,
+        connect_timeout_s: float = 3.0,
+        poll_s: float = 0.1,
+        startup_commands: list[tuple[str, dict | None]] | None = None,
+    ) -> None:
         self.cfg = cfg = config.dvl
         if cfg.kind not in _HANDLERS:
             raise ValueError(f"dvl.kind {cfg.kind!r} has no driver (expected one of {sorted(_HANDLERS)})")
@@ -270,9 +293,17 @@ class DvlDriver:
         self.counters = DvlCounters()
         inputs = ("dvl/velocity", "dvl/dead_reckoning") if cfg.kind == "a50" else ("dvl/velocity",)
         self.health = HealthTracker(COMPONENT, inputs)
-        self.loop = DriverLoop("dvl", self, self._published(publish), clock, reconnect_max_s=cfg.reconnect_max_s,
-                               data_timeout_s=cfg.data_timeout_s, counters=self.counters, health=self.health,
-                               logger=log)
+        self.loop = DriverLoop(
+            "dvl",
+            self,
+            self._published(publish),
+            clock,
+            reconnect_max_s=cfg.reconnect_max_s,
+            data_timeout_s=cfg.data_timeout_s,
+            counters=self.counters,
+            health=self.health,
+            logger=log,
+        )
         self.tracker = a50.CommandTracker()
         self.handler = _HANDLERS[cfg.kind](self)
         self.startup_commands = list(startup_commands or [])
@@ -288,7 +319,6 @@ class DvlDriver:
     @property
     def target(self) -> str:
         return f"{self.cfg.address}:{self.cfg.port}" if self.cfg.kind == "a50" else self.cfg.serial_port
-
 
     # commands (A50) ------------------------------------------------------------------------
     def send_command(self, name: str, parameters: dict | None = None) -> a50.PendingCommand:
@@ -320,8 +350,14 @@ class DvlDriver:
     # the Device of drivers.loop ------------------------------------------------------------
     def connect(self, stop: threading.Event) -> TcpLink | _SerialLink:
         if self.cfg.kind == "a50":
-            return TcpLink(self.cfg.address, self.cfg.port, connect_timeout_s=self.connect_timeout_s, poll_s=self.poll_s,
-                           recv_bytes=RECV_BYTES, peer="the DVL")
+            return TcpLink(
+                self.cfg.address,
+                self.cfg.port,
+                connect_timeout_s=self.connect_timeout_s,
+                poll_s=self.poll_s,
+                recv_bytes=RECV_BYTES,
+                peer="the DVL",
+            )
         return _SerialLink(self.cfg.serial_port, self.cfg.baudrate, self.poll_s)
 
     def on_connect(self, link: TcpLink | _SerialLink) -> None:
@@ -343,6 +379,7 @@ class DvlDriver:
 
     def _published(self, publish: Publish) -> Publish:
         """``publish`` that also keeps the velocity counts and ages health needs."""
+
         def publish_and_count(stream_name: str, msg: Any) -> None:
             publish(stream_name, msg)
             now = time.monotonic()
@@ -355,6 +392,7 @@ class DvlDriver:
                     self.counters.lock_lost += 1
             else:
                 self.counters.dead_reckoning += 1
+
         return publish_and_count
 
     # health --------------------------------------------------------------------------------
@@ -387,9 +425,15 @@ def _parse_send(text: str) -> tuple[str, dict | None]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--send", action="append", default=[], metavar="COMMAND[=JSON]", type=_parse_send,
-                   help="A50 command sent after every connect, e.g. --send reset_dead_reckoning or "
-                        "--send 'set_config={\"dark_mode_enabled\": true}' (repeatable)")
+    p.add_argument(
+        "--send",
+        action="append",
+        default=[],
+        metavar="COMMAND[=JSON]",
+        type=_parse_send,
+        help="A50 command sent after every connect, e.g. --send reset_dead_reckoning or "
+        "--send 'set_config={\"dark_mode_enabled\": true}' (repeatable)",
+    )
 
 
 def run_driver(config: Any, bus: Any, stop: threading.Event, args: argparse.Namespace | None = None) -> int:
@@ -397,6 +441,10 @@ def run_driver(config: Any, bus: Any, stop: threading.Event, args: argparse.Name
     if config.dvl.kind == "none":
         log.error("dvl.kind is 'none': nothing to run")
         return 2
-    driver = DvlDriver(config, bus_publish(bus, ("dvl/velocity", "dvl/dead_reckoning")), bus.clock,
-                       startup_commands=list(getattr(args, "send", []) or []))
+    driver = DvlDriver(
+        config,
+        bus_publish(bus, ("dvl/velocity", "dvl/dead_reckoning")),
+        bus.clock,
+        startup_commands=list(getattr(args, "send", []) or []),
+    )
     return serve(driver, bus, stop)

@@ -47,7 +47,7 @@ class LineFramer:
         start = 0
         view = bytes(data)
         for m in _TERMINATOR.finditer(view):
-            piece = view[start:m.start()]
+            piece = view[start : m.start()]
             start = m.end()
             if self._discarding:
                 c.bytes_discarded += len(piece)

@@ -106,7 +106,7 @@ class FixedLeader:
 
     @property
     def coordinate_frame(self) -> str:
-        """"beam", "instrument", "ship" or "earth" (EX bits 4-3)."""
+        """ "beam", "instrument", "ship" or "earth" (EX bits 4-3)."""
         return COORDINATE_FRAMES[(self.coord_transform >> 3) & 0x03]
 
     @property
@@ -174,8 +174,20 @@ def _fixed_leader(b: memoryview) -> FixedLeader:
     n_beams, n_cells = b[8], b[9]
     if not 1 <= n_beams <= 8:
         raise Pd0Error(f"fixed leader says {n_beams} beams")
-    return FixedLeader(b[2], b[3], SystemConfig(u16(4)), n_beams, n_cells, u16(10), u16(12) * 0.01, u16(14) * 0.01,
-                       b[25], i16(26) * 0.01, i16(28) * 0.01, u16(32) * 0.01)
+    return FixedLeader(
+        b[2],
+        b[3],
+        SystemConfig(u16(4)),
+        n_beams,
+        n_cells,
+        u16(10),
+        u16(12) * 0.01,
+        u16(14) * 0.01,
+        b[25],
+        i16(26) * 0.01,
+        i16(28) * 0.01,
+        u16(32) * 0.01,
+    )
 
 
 def _variable_leader(b: memoryview) -> VariableLeader:
@@ -184,8 +196,19 @@ def _variable_leader(b: memoryview) -> VariableLeader:
     u16 = lambda o: struct.unpack_from("<H", b, o)[0]  # noqa: E731
     i16 = lambda o: struct.unpack_from("<h", b, o)[0]  # noqa: E731
     pressure = struct.unpack_from("<I", b, 48)[0] * 10.0 if len(b) >= 52 else None
-    return VariableLeader(u16(2) + 65536 * b[11], tuple(b[4:11]), u16(12), float(u16(14)), u16(16) * 0.1,
-                          u16(18) * 0.01, i16(20) * 0.01, i16(22) * 0.01, float(i16(24)), i16(26) * 0.01, pressure)
+    return VariableLeader(
+        u16(2) + 65536 * b[11],
+        tuple(b[4:11]),
+        u16(12),
+        float(u16(14)),
+        u16(16) * 0.1,
+        u16(18) * 0.01,
+        i16(20) * 0.01,
+        i16(22) * 0.01,
+        float(i16(24)),
+        i16(26) * 0.01,
+        pressure,
+    )
 
 
 def _profile(b: memoryview, n_cells: int, n_beams: int, dtype: str, what: str) -> np.ndarray:
@@ -212,8 +235,15 @@ def _bottom_track(b: memoryview) -> BottomTrack:
     ranges[ranges_cm == 0] = np.nan
     vel = _velocities(np.array(struct.unpack_from("<4h", b, 24), dtype=np.int16))
     rssi = np.array(b[72:76], dtype=np.uint8) if len(b) >= 76 else None
-    return BottomTrack(struct.unpack_from("<H", b, 2)[0], ranges, vel, np.array(b[32:36], dtype=np.uint8),
-                       np.array(b[36:40], dtype=np.uint8), np.array(b[40:44], dtype=np.uint8), rssi)
+    return BottomTrack(
+        struct.unpack_from("<H", b, 2)[0],
+        ranges,
+        vel,
+        np.array(b[32:36], dtype=np.uint8),
+        np.array(b[36:40], dtype=np.uint8),
+        np.array(b[40:44], dtype=np.uint8),
+        rssi,
+    )
 
 
 def parse_ensemble(raw: bytes | bytearray | memoryview, verify_checksum: bool = True) -> Ensemble:
@@ -243,8 +273,15 @@ def parse_ensemble(raw: bytes | bytearray | memoryview, verify_checksum: bool = 
     fixed = _fixed_leader(blocks[ID_FIXED_LEADER])
     ens = Ensemble(size + 2, tuple(ids), fixed)
     nc, nb = fixed.n_cells, fixed.n_beams
-    known = {ID_FIXED_LEADER, ID_VARIABLE_LEADER, ID_VELOCITY, ID_CORRELATION, ID_ECHO_INTENSITY, ID_PERCENT_GOOD,
-             ID_BOTTOM_TRACK}
+    known = {
+        ID_FIXED_LEADER,
+        ID_VARIABLE_LEADER,
+        ID_VELOCITY,
+        ID_CORRELATION,
+        ID_ECHO_INTENSITY,
+        ID_PERCENT_GOOD,
+        ID_BOTTOM_TRACK,
+    }
     if ID_VARIABLE_LEADER in blocks:
         ens.variable = _variable_leader(blocks[ID_VARIABLE_LEADER])
     if ID_VELOCITY in blocks:
@@ -409,7 +446,7 @@ class Pd0Framer:
             if n - pos < table_end + 2:
                 break
             try:
-                offsets = _offsets(bytes(buf[pos:pos + table_end]), size, n_types)
+                offsets = _offsets(bytes(buf[pos : pos + table_end]), size, n_types)
             except Pd0Error:
                 self._reject("header")
                 pos += 1
@@ -424,11 +461,11 @@ class Pd0Framer:
             if n - pos < size + 2:
                 break
             want = buf[pos + size] | (buf[pos + size + 1] << 8)
-            if checksum(bytes(buf[pos:pos + size])) != want:
+            if checksum(bytes(buf[pos : pos + size])) != want:
                 self._reject("checksum")
                 pos += 1
                 continue
-            out.append((bytes(buf[pos:pos + size + 2]), self._time_at(self._base + pos)))
+            out.append((bytes(buf[pos : pos + size + 2]), self._time_at(self._base + pos)))
             self.counters.ensembles += 1
             self._skipping = False
             pos += size + 2

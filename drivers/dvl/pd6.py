@@ -235,7 +235,9 @@ class Pd6Stream:
                 c.last_error = str(exc)
                 continue
             c.sentences += 1
-            kind = s.kind if isinstance(s, (VelocityLine, DistanceLine)) else "SA" if isinstance(s, AttitudeLine) else "TS"
+            kind = (
+                s.kind if isinstance(s, (VelocityLine, DistanceLine)) else "SA" if isinstance(s, AttitudeLine) else "TS"
+            )
             cur = self._current.sentences
             if kind in self._STARTERS and (any(k in cur for k in self._BOTTOM) or kind in cur):
                 out.append(self._emit())

@@ -45,8 +45,9 @@ def _usable_covariance(c: np.ndarray | None) -> np.ndarray | None:
     return c
 
 
-def body_velocity(sol: Solution, body_R_dvl: np.ndarray, *, default_sigma_mps: float,
-                  lost_sigma_mps: float) -> tuple[np.ndarray, np.ndarray, bool]:
+def body_velocity(
+    sol: Solution, body_R_dvl: np.ndarray, *, default_sigma_mps: float, lost_sigma_mps: float
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """(velocity (3,), covariance (3, 3), valid) in the body frame."""
     v = np.asarray(sol.velocity, dtype=float).reshape(3)
     if not sol.valid or not np.all(np.isfinite(v)):
@@ -58,19 +59,41 @@ def body_velocity(sol: Solution, body_R_dvl: np.ndarray, *, default_sigma_mps: f
     return R @ v, R @ c @ R.T, True
 
 
-def dvl_velocity_msg(sol: Solution, stamp_ns: int, source: str, body_R_dvl: np.ndarray, *,
-                     default_sigma_mps: float, lost_sigma_mps: float) -> Any:
+def dvl_velocity_msg(
+    sol: Solution,
+    stamp_ns: int,
+    source: str,
+    body_R_dvl: np.ndarray,
+    *,
+    default_sigma_mps: float,
+    lost_sigma_mps: float,
+) -> Any:
     """The bus ``DvlVelocity`` (frame_id "body")."""
     v, c, valid = body_velocity(sol, body_R_dvl, default_sigma_mps=default_sigma_mps, lost_sigma_mps=lost_sigma_mps)
     fom = sol.fom_mps if valid and math.isfinite(sol.fom_mps) and sol.fom_mps >= 0 else -1.0
     alt = sol.altitude_m if valid and math.isfinite(sol.altitude_m) and sol.altitude_m >= 0 else -1.0
-    return msgs.DvlVelocity(header=msgs.header(stamp_ns, "body"), velocity=msgs.vector3(v),
-                            covariance=msgs.f64(c, 9), valid=valid, figure_of_merit_mps=float(fom),
-                            altitude_m=float(alt), source=source)
+    return msgs.DvlVelocity(
+        header=msgs.header(stamp_ns, "body"),
+        velocity=msgs.vector3(v),
+        covariance=msgs.f64(c, 9),
+        valid=valid,
+        figure_of_merit_mps=float(fom),
+        altitude_m=float(alt),
+        source=source,
+    )
 
 
-def dead_reckoning_msg(x: float, y: float, z: float, roll_deg: float, pitch_deg: float, yaw_deg: float,
-                       std_m: float, stamp_ns: int, frame_id: str = "dvl_odom") -> Any:
+def dead_reckoning_msg(
+    x: float,
+    y: float,
+    z: float,
+    roll_deg: float,
+    pitch_deg: float,
+    yaw_deg: float,
+    std_m: float,
+    stamp_ns: int,
+    frame_id: str = "dvl_odom",
+) -> Any:
     """``PoseWithCovarianceStamped`` of the DVL's own dead reckoning.
 
     Position (m, z down) in the frame fixed at the last reset; orientation from ZYX roll,
@@ -84,5 +107,6 @@ def dead_reckoning_msg(x: float, y: float, z: float, roll_deg: float, pitch_deg:
     cov[[0, 7, 14]] = var
     cov[[21, 28, 35]] = -1.0
     pose = msgs.Pose(position=msgs.point((x, y, z)), orientation=msgs.quaternion(q))
-    return msgs.PoseWithCovarianceStamped(header=msgs.header(stamp_ns, frame_id),
-                                          pose=msgs.PoseWithCovariance(pose=pose, covariance=msgs.f64(cov, 36)))
+    return msgs.PoseWithCovarianceStamped(
+        header=msgs.header(stamp_ns, frame_id), pose=msgs.PoseWithCovariance(pose=pose, covariance=msgs.f64(cov, 36))
+    )

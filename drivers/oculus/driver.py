@@ -72,8 +72,9 @@ class StatusListener:
     addresses is counted and ignored.
     """
 
-    def __init__(self, port: int, bind_host: str = "", expect_address: str = "",
-                 counters: OculusCounters | None = None) -> None:
+    def __init__(
+        self, port: int, bind_host: str = "", expect_address: str = "", counters: OculusCounters | None = None
+    ) -> None:
         self.port = port
         self.bind_host = bind_host
         self.expect_address = expect_address
@@ -136,8 +137,11 @@ class StatusListener:
             self.counters.status_ignored += 1
             if addr not in self.other_sonars:  # a second sonar (or a spoofer) answers: say so once per address
                 self.other_sonars.add(addr)
-                log.warning("a second sonar answers from %s; ignoring it and using %s (sonar.address pins one)",
-                            addr, self.expect_address)
+                log.warning(
+                    "a second sonar answers from %s; ignoring it and using %s (sonar.address pins one)",
+                    addr,
+                    self.expect_address,
+                )
             return None
         if not self.expect_address:
             self.expect_address = addr
@@ -173,9 +177,17 @@ class OculusDriver:
 
     component = COMPONENT
 
-    def __init__(self, config: OasisConfig, publish: Publish, clock: Clock, *,
-                 status_bind: str = "", connect_timeout_s: float = 3.0, poll_s: float = 0.1,
-                 max_payload: int = proto.DEFAULT_MAX_PAYLOAD) -> None:
+    def __init__(
+        self,
+        config: OasisConfig,
+        publish: Publish,
+        clock: Clock,
+        *,
+        status_bind: str = "",
+        connect_timeout_s: float = 3.0,
+        poll_s: float = 0.1,
+        max_payload: int = proto.DEFAULT_MAX_PAYLOAD,
+    ) -> None:
         self.cfg = cfg = config.sonar
         self.clock = clock
         self.status_bind = status_bind
@@ -183,9 +195,17 @@ class OculusDriver:
         self.poll_s = poll_s
         self.counters = OculusCounters()
         self.health = HealthTracker(COMPONENT, ("sonar/ping",))
-        self.loop = DriverLoop("oculus", self, publish, clock, reconnect_max_s=cfg.reconnect_max_s,
-                               data_timeout_s=cfg.data_timeout_s, counters=self.counters, health=self.health,
-                               logger=log)
+        self.loop = DriverLoop(
+            "oculus",
+            self,
+            publish,
+            clock,
+            reconnect_max_s=cfg.reconnect_max_s,
+            data_timeout_s=cfg.data_timeout_s,
+            counters=self.counters,
+            health=self.health,
+            logger=log,
+        )
         self.framer = proto.OculusFramer(max_payload)
         self.listener = StatusListener(cfg.status_port, status_bind, cfg.address, self.counters)
         self.address = cfg.address
@@ -220,8 +240,13 @@ class OculusDriver:
     def _check_range(self) -> None:
         geo = proto.geometry(self.cfg.model, self.cfg.frequency_mode)
         if geo is not None and self.cfg.range_m > geo.max_range_m:
-            log.warning("sonar.range_m %.1f m exceeds the %s maximum of %.0f m in mode %d; the sonar will clamp it",
-                        self.cfg.range_m, self.cfg.model, geo.max_range_m, self.cfg.frequency_mode)
+            log.warning(
+                "sonar.range_m %.1f m exceeds the %s maximum of %.0f m in mode %d; the sonar will clamp it",
+                self.cfg.range_m,
+                self.cfg.model,
+                geo.max_range_m,
+                self.cfg.frequency_mode,
+            )
 
     @property
     def model(self) -> str:
@@ -232,8 +257,13 @@ class OculusDriver:
             return self.cfg.model
         if family != self.cfg.model and not self._warned_model:
             self._warned_model = True
-            log.warning("sonar reports part number %d (%s) but sonar.model is %s; using %s",
-                        status.part_number, status.model, self.cfg.model, family)
+            log.warning(
+                "sonar reports part number %d (%s) but sonar.model is %s; using %s",
+                status.part_number,
+                status.model,
+                self.cfg.model,
+                family,
+            )
         return family
 
     # main loop -----------------------------------------------------------------------------
@@ -256,8 +286,14 @@ class OculusDriver:
         host = self._target(stop)
         if host is None:
             raise ConnectionError("stopped while discovering the sonar")
-        return TcpLink(host, self.cfg.tcp_port, connect_timeout_s=self.connect_timeout_s, poll_s=self.poll_s,
-                       recv_bytes=RECV_BYTES, peer="the sonar")
+        return TcpLink(
+            host,
+            self.cfg.tcp_port,
+            connect_timeout_s=self.connect_timeout_s,
+            poll_s=self.poll_s,
+            recv_bytes=RECV_BYTES,
+            peer="the sonar",
+        )
 
     def _target(self, stop: threading.Event) -> str | None:
         if self.cfg.address:
@@ -338,20 +374,24 @@ class OculusDriver:
 
     def failed_count(self) -> int:
         f = self.framer.counters
-        return (self.counters.errors + self.counters.status_invalid + f.bad_headers + f.oversize
-                + f.invalid)
+        return self.counters.errors + self.counters.status_invalid + f.bad_headers + f.oversize + f.invalid
 
 
 # --- `oasis driver oculus` ---------------------------------------------------------------------
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--status-bind", default="", metavar="HOST",
-                   help="address to listen on for the UDP status broadcast (default: every interface)")
+    p.add_argument(
+        "--status-bind",
+        default="",
+        metavar="HOST",
+        help="address to listen on for the UDP status broadcast (default: every interface)",
+    )
 
 
 def run_driver(config: Any, bus: Any, stop: threading.Event, args: argparse.Namespace | None = None) -> int:
     """Run the driver on ``bus`` until ``stop``; publishes ``sonar/ping`` and health at 1 Hz."""
-    driver = OculusDriver(config, bus_publish(bus, ("sonar/ping",)), bus.clock,
-                          status_bind=getattr(args, "status_bind", "") or "")
+    driver = OculusDriver(
+        config, bus_publish(bus, ("sonar/ping",)), bus.clock, status_bind=getattr(args, "status_bind", "") or ""
+    )
     return serve(driver, bus, stop)

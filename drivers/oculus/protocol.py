@@ -112,9 +112,18 @@ MODEL_GEOMETRY: dict[tuple[str, int], ModeGeometry] = {
 
 #: Status-message part numbers (docs/protocols.md 1.9).
 PART_NUMBERS: dict[int, str] = {
-    1032: "M750d", 1134: "M750d_Fusion", 1135: "M750d_Artemis", 1042: "M1200d", 1219: "M1200d_Deep",
-    1228: "M1200d_Artemis", 1041: "M370s", 2203: "M3000d", 1434: "MD750d", 2419: "MT750d",
-    1435: "MD1200d", 2420: "MT1200d",
+    1032: "M750d",
+    1134: "M750d_Fusion",
+    1135: "M750d_Artemis",
+    1042: "M1200d",
+    1219: "M1200d_Deep",
+    1228: "M1200d_Artemis",
+    1041: "M370s",
+    2203: "M3000d",
+    1434: "MD750d",
+    2419: "MT750d",
+    1435: "MD1200d",
+    2420: "MT1200d",
 }
 
 
@@ -156,8 +165,15 @@ class MessageHeader:
         return MessageHeader(*HEADER.unpack_from(buf, offset))
 
     def pack(self) -> bytes:
-        return HEADER.pack(self.oculus_id, self.src_device_id, self.dst_device_id, self.msg_id,
-                           self.msg_version, self.payload_size, self.spare)
+        return HEADER.pack(
+            self.oculus_id,
+            self.src_device_id,
+            self.dst_device_id,
+            self.msg_id,
+            self.msg_version,
+            self.payload_size,
+            self.spare,
+        )
 
     @property
     def message_size(self) -> int:
@@ -204,10 +220,17 @@ class FireConfig:
             flags |= FireFlags.GAIN_ASSIST
         if cfg.beams == 512:
             flags |= FireFlags.BEAMS_512
-        return FireConfig(master_mode=cfg.frequency_mode, ping_rate=cfg.ping_rate, gamma=cfg.gamma,
-                          flags=int(flags), range_m=float(cfg.range_m), gain_percent=float(cfg.gain_percent),
-                          speed_of_sound_mps=float(cfg.speed_of_sound_mps), salinity_ppt=float(cfg.salinity_ppt),
-                          version=cfg.fire_version)
+        return FireConfig(
+            master_mode=cfg.frequency_mode,
+            ping_rate=cfg.ping_rate,
+            gamma=cfg.gamma,
+            flags=int(flags),
+            range_m=float(cfg.range_m),
+            gain_percent=float(cfg.gain_percent),
+            speed_of_sound_mps=float(cfg.speed_of_sound_mps),
+            salinity_ppt=float(cfg.salinity_ppt),
+            version=cfg.fire_version,
+        )
 
     @property
     def bits(self) -> int:
@@ -228,14 +251,28 @@ class FireConfig:
 
 def encode_fire(fire: FireConfig, dst_device_id: int = 0) -> bytes:
     """The simple-fire message (v1: 53 bytes, v2: 89 bytes) with a correct ``payloadSize``."""
-    for name, value in (("master_mode", fire.master_mode), ("ping_rate", fire.ping_rate),
-                        ("network_speed", fire.network_speed), ("gamma", fire.gamma), ("flags", fire.flags)):
+    for name, value in (
+        ("master_mode", fire.master_mode),
+        ("ping_rate", fire.ping_rate),
+        ("network_speed", fire.network_speed),
+        ("gamma", fire.gamma),
+        ("flags", fire.flags),
+    ):
         if not 0 <= int(value) <= 255:
             raise ValueError(f"fire {name}={value} does not fit a byte")
     if fire.version not in (1, 2):
         raise ValueError(f"fire version {fire.version}: expected 1 or 2")
-    body = FIRE_BODY.pack(fire.master_mode, fire.ping_rate, fire.network_speed, fire.gamma, fire.flags,
-                          fire.range_m, fire.gain_percent, fire.speed_of_sound_mps, fire.salinity_ppt)
+    body = FIRE_BODY.pack(
+        fire.master_mode,
+        fire.ping_rate,
+        fire.network_speed,
+        fire.gamma,
+        fire.flags,
+        fire.range_m,
+        fire.gain_percent,
+        fire.speed_of_sound_mps,
+        fire.salinity_ppt,
+    )
     if fire.version == 2:
         body += FIRE_V2_TAIL.pack(fire.ext_flags, *([0] * 8))
     head = MessageHeader(MAGIC, 0, dst_device_id & 0xFFFF, MessageId.SIMPLE_FIRE, fire.version, len(body))
@@ -440,8 +477,24 @@ def decode_simple_ping(message: bytes | bytearray | memoryview) -> SimplePing:
     else:  # 24-bit little-endian, widened
         b3 = rows.reshape(n_r, n_b, 3).astype(np.uint32)
         image = b3[..., 0] | (b3[..., 1] << 8) | (b3[..., 2] << 16)
-    return SimplePing(head, fire, ping_id, status, freq, temp, press, hdg, pitch, roll, sos, float(start),
-                      layout, bearings_rad, image.reshape(n_r, n_b), gains)
+    return SimplePing(
+        head,
+        fire,
+        ping_id,
+        status,
+        freq,
+        temp,
+        press,
+        hdg,
+        pitch,
+        roll,
+        sos,
+        float(start),
+        layout,
+        bearings_rad,
+        image.reshape(n_r, n_b),
+        gains,
+    )
 
 
 # --- status message ---------------------------------------------------------------------------
@@ -504,18 +557,50 @@ def decode_status(datagram: bytes | bytearray | memoryview) -> StatusMessage:
     versions = tuple(f[4:10])
     ip, mask, connected, mac = f[10], f[11], f[12], f[13]
     temps = tuple(float(x) for x in f[14:22])
-    return StatusMessage(head, dev_id, dev_type, part, status, versions, socket.inet_ntoa(ip), socket.inet_ntoa(mask),
-                         socket.inet_ntoa(connected), ":".join(f"{b:02x}" for b in mac), temps, float(f[22]))
+    return StatusMessage(
+        head,
+        dev_id,
+        dev_type,
+        part,
+        status,
+        versions,
+        socket.inet_ntoa(ip),
+        socket.inet_ntoa(mask),
+        socket.inet_ntoa(connected),
+        ":".join(f"{b:02x}" for b in mac),
+        temps,
+        float(f[22]),
+    )
 
 
-def encode_status(*, device_id: int, part_number: int, ip_address: str, status: int = 3, device_type: int = 1,
-                  ip_mask: str = "255.255.255.0", connected_ip: str = "0.0.0.0", mac: bytes = b"\x00" * 6,
-                  temperatures_c: tuple[float, ...] = (20.0,) * 8, pressure_bar: float = 1.0,
-                  src_device_id: int | None = None) -> bytes:
+def encode_status(
+    *,
+    device_id: int,
+    part_number: int,
+    ip_address: str,
+    status: int = 3,
+    device_type: int = 1,
+    ip_mask: str = "255.255.255.0",
+    connected_ip: str = "0.0.0.0",
+    mac: bytes = b"\x00" * 6,
+    temperatures_c: tuple[float, ...] = (20.0,) * 8,
+    pressure_bar: float = 1.0,
+    src_device_id: int | None = None,
+) -> bytes:
     """A status datagram (used by test stand-ins; the sonar is the real producer)."""
-    body = STATUS_BODY.pack(device_id, device_type, part_number, status, *([0] * 6), socket.inet_aton(ip_address),
-                            socket.inet_aton(ip_mask), socket.inet_aton(connected_ip), bytes(mac)[:6].ljust(6, b"\0"),
-                            *[float(t) for t in temperatures_c[:8]], float(pressure_bar))
+    body = STATUS_BODY.pack(
+        device_id,
+        device_type,
+        part_number,
+        status,
+        *([0] * 6),
+        socket.inet_aton(ip_address),
+        socket.inet_aton(ip_mask),
+        socket.inet_aton(connected_ip),
+        bytes(mac)[:6].ljust(6, b"\0"),
+        *[float(t) for t in temperatures_c[:8]],
+        float(pressure_bar),
+    )
     head = MessageHeader(MAGIC, device_id & 0xFFFF if src_device_id is None else src_device_id, 0, 0, 0, len(body))
     return head.pack() + body
 
@@ -633,7 +718,7 @@ class OculusFramer:
                 if n - pos < min(fixed, total):
                     break
                 try:
-                    ping_layout(bytes(buf[pos:pos + min(fixed, total)]))
+                    ping_layout(bytes(buf[pos : pos + min(fixed, total)]))
                 except ProtocolError:
                     self.counters.invalid += 1
                     self._skip(1)
@@ -642,7 +727,7 @@ class OculusFramer:
             if n - pos < total:
                 self._validated = (head, total)
                 break
-            frames.append(Frame(head, bytes(buf[pos:pos + total]), self._time_at(self._base + pos)))
+            frames.append(Frame(head, bytes(buf[pos : pos + total]), self._time_at(self._base + pos)))
             self.counters.frames += 1
             self._skipping = False
             pos += total
@@ -695,20 +780,56 @@ def to_sonar_ping(ping: SimplePing, stamp_ns: int, model: str = "", frame_id: st
     raw = np.ascontiguousarray(image, dtype=image.dtype.newbyteorder("<")).view(np.uint8).reshape(-1)
     gains = ping.row_gains if ping.row_gains is not None else np.zeros(0, np.float32)
     return msgs.SonarPing(
-        header=msgs.header(stamp_ns, frame_id), device_model=model, device_id=ping.header.src_device_id & 0xFFFF,
-        ping_id=ping.ping_id & 0xFFFFFFFF, master_mode=ping.fire.master_mode & 0xFF,
-        frequency_hz=float(ping.frequency_hz), speed_of_sound_mps=float(ping.speed_of_sound_mps),
-        range_m=float(ping.range_m), range_resolution_m=float(ping.range_resolution_m),
-        gain_percent=float(ping.fire.gain_percent), horizontal_aperture_rad=float(h_ap),
-        vertical_aperture_rad=float(v_ap), n_ranges=ping.n_ranges, n_beams=ping.n_beams,
-        bearings_rad=msgs.f32(ping.bearings_rad), bytes_per_sample=bps, image=raw,
-        row_gains=msgs.f32(gains))
+        header=msgs.header(stamp_ns, frame_id),
+        device_model=model,
+        device_id=ping.header.src_device_id & 0xFFFF,
+        ping_id=ping.ping_id & 0xFFFFFFFF,
+        master_mode=ping.fire.master_mode & 0xFF,
+        frequency_hz=float(ping.frequency_hz),
+        speed_of_sound_mps=float(ping.speed_of_sound_mps),
+        range_m=float(ping.range_m),
+        range_resolution_m=float(ping.range_resolution_m),
+        gain_percent=float(ping.fire.gain_percent),
+        horizontal_aperture_rad=float(h_ap),
+        vertical_aperture_rad=float(v_ap),
+        n_ranges=ping.n_ranges,
+        n_beams=ping.n_beams,
+        bearings_rad=msgs.f32(ping.bearings_rad),
+        bytes_per_sample=bps,
+        image=raw,
+        row_gains=msgs.f32(gains),
+    )
 
 
 __all__ = [
-    "DEFAULT_MAX_PAYLOAD", "FIRE_V1_SIZE", "FIRE_V2_SIZE", "FireConfig", "FireFlags", "Frame", "FramerCounters",
-    "HEADER", "MAGIC", "MODEL_GEOMETRY", "MessageHeader", "MessageId", "ModeGeometry", "OculusFramer",
-    "PING_V1_FIXED", "PING_V2_FIXED", "PingLayout", "ProtocolError", "STATUS_SIZE", "SimplePing", "StatusMessage",
-    "decode_fire", "decode_simple_ping", "decode_status", "encode_fire", "encode_status", "geometry",
-    "model_family", "ping_layout", "to_sonar_ping",
+    "DEFAULT_MAX_PAYLOAD",
+    "FIRE_V1_SIZE",
+    "FIRE_V2_SIZE",
+    "FireConfig",
+    "FireFlags",
+    "Frame",
+    "FramerCounters",
+    "HEADER",
+    "MAGIC",
+    "MODEL_GEOMETRY",
+    "MessageHeader",
+    "MessageId",
+    "ModeGeometry",
+    "OculusFramer",
+    "PING_V1_FIXED",
+    "PING_V2_FIXED",
+    "PingLayout",
+    "ProtocolError",
+    "STATUS_SIZE",
+    "SimplePing",
+    "StatusMessage",
+    "decode_fire",
+    "decode_simple_ping",
+    "decode_status",
+    "encode_fire",
+    "encode_status",
+    "geometry",
+    "model_family",
+    "ping_layout",
+    "to_sonar_ping",
 ]

@@ -42,8 +42,8 @@ class Context:
     """What converters need besides the message: config, frame convention, the stamp to use."""
 
     config: OasisConfig
-    frames: str = "ros"           # "ros" (REP 103 ENU/FLU) or "oasis" (already NED/FRD)
-    stamp_ns: int = 0             # the stamp the output gets (header stamp or bag time)
+    frames: str = "ros"  # "ros" (REP 103 ENU/FLU) or "oasis" (already NED/FRD)
+    stamp_ns: int = 0  # the stamp the output gets (header stamp or bag time)
 
     @property
     def ros(self) -> bool:
@@ -103,8 +103,12 @@ def _block(M: np.ndarray) -> np.ndarray:
 
 # --- camera --------------------------------------------------------------------------------------
 
-_BAYER = {"bayer_rggb8": cv2.COLOR_BayerRG2BGR, "bayer_bggr8": cv2.COLOR_BayerBG2BGR,
-          "bayer_gbrg8": cv2.COLOR_BayerGB2BGR, "bayer_grbg8": cv2.COLOR_BayerGR2BGR}
+_BAYER = {
+    "bayer_rggb8": cv2.COLOR_BayerRG2BGR,
+    "bayer_bggr8": cv2.COLOR_BayerBG2BGR,
+    "bayer_gbrg8": cv2.COLOR_BayerGB2BGR,
+    "bayer_grbg8": cv2.COLOR_BayerGR2BGR,
+}
 
 
 def image_to_bgr(msg: Any) -> np.ndarray:
@@ -167,12 +171,24 @@ def from_camera_info(msg: Any, ctx: Context) -> Any:
     d = np.asarray(_field(msg, "d", "D"), dtype=float)
     roi = msg.roi
     return msgs.CameraInfo(
-        header=_header(ctx, "camera"), height=int(msg.height), width=int(msg.width),
-        distortion_model=str(msg.distortion_model or "plumb_bob"), d=msgs.f64(d),
-        k=msgs.f64(_field(msg, "k", "K"), 9), r=msgs.f64(_field(msg, "r", "R"), 9), p=msgs.f64(_field(msg, "p", "P"), 12),
-        binning_x=int(msg.binning_x), binning_y=int(msg.binning_y),
-        roi=msgs.RegionOfInterest(x_offset=int(roi.x_offset), y_offset=int(roi.y_offset), height=int(roi.height),
-                                  width=int(roi.width), do_rectify=bool(roi.do_rectify)))
+        header=_header(ctx, "camera"),
+        height=int(msg.height),
+        width=int(msg.width),
+        distortion_model=str(msg.distortion_model or "plumb_bob"),
+        d=msgs.f64(d),
+        k=msgs.f64(_field(msg, "k", "K"), 9),
+        r=msgs.f64(_field(msg, "r", "R"), 9),
+        p=msgs.f64(_field(msg, "p", "P"), 12),
+        binning_x=int(msg.binning_x),
+        binning_y=int(msg.binning_y),
+        roi=msgs.RegionOfInterest(
+            x_offset=int(roi.x_offset),
+            y_offset=int(roi.y_offset),
+            height=int(roi.height),
+            width=int(roi.width),
+            do_rectify=bool(roi.do_rectify),
+        ),
+    )
 
 
 # --- navigation ------------------------------------------------------------------------------------
@@ -195,9 +211,15 @@ def from_imu(msg: Any, ctx: Context) -> Any:
         q = np.array([1.0, 0.0, 0.0, 0.0])
         ocov = np.zeros(9)
         ocov[0] = -1.0
-    return msgs.Imu(header=_header(ctx, "body"), orientation=msgs.quaternion(q), orientation_covariance=msgs.f64(ocov, 9),
-                    angular_velocity=msgs.vector3(gyro), angular_velocity_covariance=msgs.f64(gcov, 9),
-                    linear_acceleration=msgs.vector3(acc), linear_acceleration_covariance=msgs.f64(acov, 9))
+    return msgs.Imu(
+        header=_header(ctx, "body"),
+        orientation=msgs.quaternion(q),
+        orientation_covariance=msgs.f64(ocov, 9),
+        angular_velocity=msgs.vector3(gyro),
+        angular_velocity_covariance=msgs.f64(gcov, 9),
+        linear_acceleration=msgs.vector3(acc),
+        linear_acceleration_covariance=msgs.f64(acov, 9),
+    )
 
 
 def from_fluid_pressure(msg: Any, ctx: Context) -> Any:
@@ -216,10 +238,14 @@ def from_odometry(msg: Any, ctx: Context) -> Any:
         pcov = _rotate_cov(pcov, _block(A_NED_ENU))
         lin, ang = B_FLU_FRD @ lin, B_FLU_FRD @ ang
         tcov = _rotate_cov(tcov, _block(B_FLU_FRD))
-    return msgs.Odometry(header=_header(ctx, "world"), child_frame_id="body",
-                         pose=msgs.PoseWithCovariance(pose=_pose_msg(p, q), covariance=msgs.f64(pcov, 36)),
-                         twist=msgs.TwistWithCovariance(twist=msgs.Twist(linear=msgs.vector3(lin), angular=msgs.vector3(ang)),
-                                                        covariance=msgs.f64(tcov, 36)))
+    return msgs.Odometry(
+        header=_header(ctx, "world"),
+        child_frame_id="body",
+        pose=msgs.PoseWithCovariance(pose=_pose_msg(p, q), covariance=msgs.f64(pcov, 36)),
+        twist=msgs.TwistWithCovariance(
+            twist=msgs.Twist(linear=msgs.vector3(lin), angular=msgs.vector3(ang)), covariance=msgs.f64(tcov, 36)
+        ),
+    )
 
 
 def _pose_with_cov(ctx: Context, pose: Any, cov: np.ndarray | None) -> Any:
@@ -229,8 +255,9 @@ def _pose_with_cov(ctx: Context, pose: Any, cov: np.ndarray | None) -> Any:
         cov[21] = cov[28] = cov[35] = -1.0  # orientation unknown (nav/fix convention)
     elif ctx.ros:
         cov = _rotate_cov(cov, _block(A_NED_ENU))
-    return msgs.PoseWithCovarianceStamped(header=_header(ctx, "world"),
-                                          pose=msgs.PoseWithCovariance(pose=_pose_msg(p, q), covariance=msgs.f64(cov, 36)))
+    return msgs.PoseWithCovarianceStamped(
+        header=_header(ctx, "world"), pose=msgs.PoseWithCovariance(pose=_pose_msg(p, q), covariance=msgs.f64(cov, 36))
+    )
 
 
 def from_pose_with_covariance_stamped(msg: Any, ctx: Context) -> Any:
@@ -283,8 +310,12 @@ def from_projected_sonar_image(msg: Any, ctx: Context) -> Any:
         raise ValueError(f"{len(dirs)} beam directions for {n_beams} beams, {ranges.size} ranges")
     bearings = np.arctan2(-dirs[:, 1], dirs[:, 2])
     res = float(np.median(np.diff(ranges))) if ranges.size > 1 else float(ranges[0]) * 2
-    image, bps = _image_to_u8_or_u16(np.asarray(msg.image.data, dtype=np.uint8), int(msg.image.dtype),
-                                     bool(msg.image.is_bigendian), ranges.size * n_beams)
+    image, bps = _image_to_u8_or_u16(
+        np.asarray(msg.image.data, dtype=np.uint8),
+        int(msg.image.dtype),
+        bool(msg.image.is_bigendian),
+        ranges.size * n_beams,
+    )
     info = msg.ping_info
     freq = float(info.frequency)
     model = ctx.config.sonar.model
@@ -293,12 +324,25 @@ def from_projected_sonar_image(msg: Any, ctx: Context) -> Any:
         vert = float(np.asarray(info.tx_beamwidths)[0])
     spacing = float(np.median(np.abs(np.diff(bearings)))) if n_beams > 1 else 0.0
     return msgs.SonarPing(
-        header=_header(ctx, "sonar"), device_model="", device_id=0, ping_id=int(info.ping_no) & 0xFFFFFFFF,
-        master_mode=mode, frequency_hz=freq, speed_of_sound_mps=float(info.sound_speed),
-        range_m=float(ranges[-1] + res / 2), range_resolution_m=res, gain_percent=NAN,
-        horizontal_aperture_rad=float(bearings.max() - bearings.min() + spacing), vertical_aperture_rad=vert,
-        n_ranges=int(ranges.size), n_beams=n_beams, bearings_rad=msgs.f32(bearings), bytes_per_sample=bps,
-        image=msgs.u8(image), row_gains=msgs.f32([]))
+        header=_header(ctx, "sonar"),
+        device_model="",
+        device_id=0,
+        ping_id=int(info.ping_no) & 0xFFFFFFFF,
+        master_mode=mode,
+        frequency_hz=freq,
+        speed_of_sound_mps=float(info.sound_speed),
+        range_m=float(ranges[-1] + res / 2),
+        range_resolution_m=res,
+        gain_percent=NAN,
+        horizontal_aperture_rad=float(bearings.max() - bearings.min() + spacing),
+        vertical_aperture_rad=vert,
+        n_ranges=int(ranges.size),
+        n_beams=n_beams,
+        bearings_rad=msgs.f32(bearings),
+        bytes_per_sample=bps,
+        image=msgs.u8(image),
+        row_gains=msgs.f32([]),
+    )
 
 
 def _decode_ping_image(ping: Any) -> np.ndarray:
@@ -306,7 +350,7 @@ def _decode_ping_image(ping: Any) -> np.ndarray:
         img = cv2.imdecode(np.asarray(ping.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise ValueError(f"cannot decode the ping image ({ping.format!r})")
-    else:                        # sensor_msgs/Image (OculusPingUncompressed)
+    else:  # sensor_msgs/Image (OculusPingUncompressed)
         h, w = int(ping.height), int(ping.width)
         data = np.asarray(ping.data, dtype=np.uint8)
         if data.size < h * w:
@@ -334,18 +378,33 @@ def from_oculus_ping(msg: Any, ctx: Context) -> Any:
     model = ctx.config.sonar.model
     freq = float(_field(msg, "frequency", default=0.0) or 0.0)
     if not freq:  # the older message has no frequency: the mode's nominal one
-        freq = {("M750d", 1): 750e3, ("M750d", 2): 1.2e6, ("M1200d", 1): 1.2e6, ("M1200d", 2): 2.1e6}.get((model, mode), 0.0)
+        freq = {("M750d", 1): 750e3, ("M750d", 2): 1.2e6, ("M1200d", 1): 1.2e6, ("M1200d", 2): 2.1e6}.get(
+            (model, mode), 0.0
+        )
     vert, _ = _vertical_aperture_and_mode(freq, model)
     sos = float(_field(msg, "speed_of_sound", default=0.0) or 0.0) or float(fire.speed_of_sound)
     res = float(msg.range_resolution)
     spacing = float(np.median(np.abs(np.diff(bearings)))) if n_beams > 1 else 0.0
     return msgs.SonarPing(
-        header=_header(ctx, "sonar"), device_model="", device_id=0, ping_id=int(msg.ping_id), master_mode=mode,
-        frequency_hz=freq, speed_of_sound_mps=sos, range_m=float(fire.range) or n_ranges * res,
-        range_resolution_m=res, gain_percent=float(fire.gain),
-        horizontal_aperture_rad=float(bearings.max() - bearings.min() + spacing), vertical_aperture_rad=vert,
-        n_ranges=n_ranges, n_beams=n_beams, bearings_rad=msgs.f32(bearings), bytes_per_sample=bps,
-        image=msgs.u8(data), row_gains=msgs.f32([]))
+        header=_header(ctx, "sonar"),
+        device_model="",
+        device_id=0,
+        ping_id=int(msg.ping_id),
+        master_mode=mode,
+        frequency_hz=freq,
+        speed_of_sound_mps=sos,
+        range_m=float(fire.range) or n_ranges * res,
+        range_resolution_m=res,
+        gain_percent=float(fire.gain),
+        horizontal_aperture_rad=float(bearings.max() - bearings.min() + spacing),
+        vertical_aperture_rad=vert,
+        n_ranges=n_ranges,
+        n_beams=n_beams,
+        bearings_rad=msgs.f32(bearings),
+        bytes_per_sample=bps,
+        image=msgs.u8(data),
+        row_gains=msgs.f32([]),
+    )
 
 
 # --- DVL -------------------------------------------------------------------------------------------
@@ -366,14 +425,20 @@ def from_dvl(msg: Any, ctx: Context) -> Any:
     valid = bool(valid) and bool(np.all(np.isfinite(v)))
     if cov.size != 9 or not np.all(np.isfinite(cov)) or cov[0] <= 0:
         sigma = cfg.velocity_sigma_mps if valid else cfg.lost_sigma_mps
-        cov = np.eye(3).reshape(-1) * sigma ** 2
+        cov = np.eye(3).reshape(-1) * sigma**2
     if not valid:
         v = np.zeros(3)
-        cov = np.eye(3).reshape(-1) * cfg.lost_sigma_mps ** 2
+        cov = np.eye(3).reshape(-1) * cfg.lost_sigma_mps**2
     R = RigidTransform.from_config(ctx.config.frames.body_T_dvl).R
     altitude = float(_field(msg, "altitude", default=-1.0))
     msgtype = getattr(msg, "__msgtype__", "")
     source = "a50" if msgtype.startswith(("waterlinked_a50_ros_driver/", "dvl_msgs/")) else "bag"
-    return msgs.DvlVelocity(header=_header(ctx, "body"), velocity=msgs.vector3(R @ v),
-                            covariance=msgs.f64(_rotate_cov(cov, R), 9), valid=valid,
-                            figure_of_merit_mps=fom, altitude_m=altitude if altitude > 0 else -1.0, source=source)
+    return msgs.DvlVelocity(
+        header=_header(ctx, "body"),
+        velocity=msgs.vector3(R @ v),
+        covariance=msgs.f64(_rotate_cov(cov, R), 9),
+        valid=valid,
+        figure_of_merit_mps=fom,
+        altitude_m=altitude if altitude > 0 else -1.0,
+        source=source,
+    )

@@ -53,16 +53,27 @@ class Conversion:
 
 _BY_TYPE: dict[str, Conversion] = {
     "sensor_msgs/msg/Image": Conversion("camera/image", bc.from_image, "sensor_msgs/msg/CompressedImage"),
-    "sensor_msgs/msg/CompressedImage": Conversion("camera/image", bc.from_compressed_image, "sensor_msgs/msg/CompressedImage"),
+    "sensor_msgs/msg/CompressedImage": Conversion(
+        "camera/image", bc.from_compressed_image, "sensor_msgs/msg/CompressedImage"
+    ),
     "sensor_msgs/msg/CameraInfo": Conversion("camera/info", bc.from_camera_info, "sensor_msgs/msg/CameraInfo"),
     "sensor_msgs/msg/Imu": Conversion("autopilot/imu", bc.from_imu, "sensor_msgs/msg/Imu"),
-    "sensor_msgs/msg/FluidPressure": Conversion("autopilot/pressure", bc.from_fluid_pressure, "sensor_msgs/msg/FluidPressure"),
+    "sensor_msgs/msg/FluidPressure": Conversion(
+        "autopilot/pressure", bc.from_fluid_pressure, "sensor_msgs/msg/FluidPressure"
+    ),
     "nav_msgs/msg/Odometry": Conversion("nav/odometry", bc.from_odometry, "nav_msgs/msg/Odometry"),
-    "geometry_msgs/msg/PoseWithCovarianceStamped": Conversion("nav/fix", bc.from_pose_with_covariance_stamped,
-                                                              "geometry_msgs/msg/PoseWithCovarianceStamped"),
-    "geometry_msgs/msg/PoseStamped": Conversion("nav/fix", bc.from_pose_stamped, "geometry_msgs/msg/PoseWithCovarianceStamped"),
-    "marine_acoustic_msgs/msg/ProjectedSonarImage": Conversion("sonar/ping", bc.from_projected_sonar_image, "oasis_msgs/msg/SonarPing"),
-    "acoustic_msgs/msg/ProjectedSonarImage": Conversion("sonar/ping", bc.from_projected_sonar_image, "oasis_msgs/msg/SonarPing"),
+    "geometry_msgs/msg/PoseWithCovarianceStamped": Conversion(
+        "nav/fix", bc.from_pose_with_covariance_stamped, "geometry_msgs/msg/PoseWithCovarianceStamped"
+    ),
+    "geometry_msgs/msg/PoseStamped": Conversion(
+        "nav/fix", bc.from_pose_stamped, "geometry_msgs/msg/PoseWithCovarianceStamped"
+    ),
+    "marine_acoustic_msgs/msg/ProjectedSonarImage": Conversion(
+        "sonar/ping", bc.from_projected_sonar_image, "oasis_msgs/msg/SonarPing"
+    ),
+    "acoustic_msgs/msg/ProjectedSonarImage": Conversion(
+        "sonar/ping", bc.from_projected_sonar_image, "oasis_msgs/msg/SonarPing"
+    ),
     "marine_acoustic_msgs/msg/Dvl": Conversion("dvl/velocity", bc.from_dvl, "oasis_msgs/msg/DvlVelocity"),
     "acoustic_msgs/msg/Dvl": Conversion("dvl/velocity", bc.from_dvl, "oasis_msgs/msg/DvlVelocity"),
 }
@@ -157,7 +168,9 @@ def plan_topics(connections: Iterable[Any], mapping: dict[str, str | None]) -> l
                 p.note = f"no converter for {p.msgtype}"
                 continue
             if registry_stream(stream).msgtype != p.conversion.output_type:
-                p.note = f"{stream} carries {registry_stream(stream).msgtype}, this converts to {p.conversion.output_type}"
+                p.note = (
+                    f"{stream} carries {registry_stream(stream).msgtype}, this converts to {p.conversion.output_type}"
+                )
                 continue
             p.stream = stream
             taken[stream] = p.topic
@@ -184,9 +197,16 @@ def plan_topics(connections: Iterable[Any], mapping: dict[str, str | None]) -> l
     return list(by_topic.values())
 
 
-def import_bag(bags: Sequence[str | Path], output: str | Path, *, mapping: dict[str, str | None] | None = None,
-               frames: str = "ros", stamp: str = "header", config: OasisConfig | None = None,
-               vehicle: str | None = None) -> ImportReport:
+def import_bag(
+    bags: Sequence[str | Path],
+    output: str | Path,
+    *,
+    mapping: dict[str, str | None] | None = None,
+    frames: str = "ros",
+    stamp: str = "header",
+    config: OasisConfig | None = None,
+    vehicle: str | None = None,
+) -> ImportReport:
     """Convert ``bags`` into the OASIS recording ``output`` (see module docstring)."""
     from rosbags.highlevel import AnyReader
 
@@ -201,8 +221,12 @@ def import_bag(bags: Sequence[str | Path], output: str | Path, *, mapping: dict[
         report.topics = plan_topics(reader.connections, mapping or {})
         plans = {p.topic: p for p in report.topics if p.stream}
         conns = [c for c in reader.connections if c.topic in plans]
-        meta = {"source": ", ".join(str(p) for p in paths), "frames": frames, "stamp": stamp,
-                "topics": "; ".join(f"{p.topic}={p.stream}" for p in plans.values())}
+        meta = {
+            "source": ", ".join(str(p) for p in paths),
+            "frames": frames,
+            "stamp": stamp,
+            "topics": "; ".join(f"{p.topic}={p.stream}" for p in plans.values()),
+        }
         with RecordingWriter(output, vehicle=vehicle or cfg.vehicle.id, metadata={"import": meta}) as writer:
             ctx = bc.Context(cfg, frames)
             for conn, bag_ns, raw in reader.messages(connections=conns):

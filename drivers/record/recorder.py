@@ -107,13 +107,23 @@ def _human_bytes(n: float) -> str:
 class Recorder:
     """Records ``bus``'s vehicle to ``path`` until :meth:`stop` (see module docstring)."""
 
-    def __init__(self, bus: Any, path: str | Path, *, metadata: dict[str, str] | None = None,
-                 compression: str = "zstd", chunk_size: int = 1024 * 1024, fsync_interval_s: float = 1.0,
-                 max_queue: int = 20_000, max_queue_bytes: int = 256 * 1024 * 1024) -> None:
+    def __init__(
+        self,
+        bus: Any,
+        path: str | Path,
+        *,
+        metadata: dict[str, str] | None = None,
+        compression: str = "zstd",
+        chunk_size: int = 1024 * 1024,
+        fsync_interval_s: float = 1.0,
+        max_queue: int = 20_000,
+        max_queue_bytes: int = 256 * 1024 * 1024,
+    ) -> None:
         self.bus = bus
         self.path = Path(path)
-        self.writer = RecordingWriter(self.path, vehicle=bus.vehicle, metadata=metadata,
-                                      compression=compression, chunk_size=chunk_size)
+        self.writer = RecordingWriter(
+            self.path, vehicle=bus.vehicle, metadata=metadata, compression=compression, chunk_size=chunk_size
+        )
         self.fsync_interval_s = fsync_interval_s
         self.synced = 0  # messages known to be on disk (fsynced)
         self.stats: dict[str, StreamStats] = {}
@@ -233,8 +243,16 @@ _RESYNC_OPCODES = (0x06, 0x0C, 0x09)  # chunk, metadata, attachment: what the wr
 def _record_reader(opcode: int) -> Any:
     from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
 
-    return {0x03: Schema.read, 0x04: Channel.read, 0x05: Message.read, 0x06: Chunk.read, 0x09: Attachment.read,
-            0x0C: Metadata.read, 0x0F: DataEnd.read, 0x02: Footer.read}.get(opcode)
+    return {
+        0x03: Schema.read,
+        0x04: Channel.read,
+        0x05: Message.read,
+        0x06: Chunk.read,
+        0x09: Attachment.read,
+        0x0C: Metadata.read,
+        0x0F: DataEnd.read,
+        0x02: Footer.read,
+    }.get(opcode)
 
 
 def _parse_record(buf: Any, pos: int, *, strict: bool) -> tuple[list[Any], int] | None:
@@ -254,14 +272,14 @@ def _parse_record(buf: Any, pos: int, *, strict: bool) -> tuple[list[Any], int] 
     if pos + 9 > size:
         return None
     opcode = buf[pos]
-    length = int.from_bytes(buf[pos + 1:pos + 9], "little")
+    length = int.from_bytes(buf[pos + 1 : pos + 9], "little")
     end = pos + 9 + length
     if end > size or not 0x01 <= opcode <= 0x0F:
         return None
     read = _record_reader(opcode)
     if read is None:
         return ([], end) if not strict else None
-    stream = ReadDataStream(io.BytesIO(buf[pos + 9:end]))
+    stream = ReadDataStream(io.BytesIO(buf[pos + 9 : end]))
     try:
         rec = read(stream, length) if opcode == 0x05 else read(stream)
         if strict and stream.count != length:
@@ -288,7 +306,7 @@ def _resync(buf: Any, start: int) -> int | None:
         if not hits:
             return None
         cand = min(hits)
-        length = int.from_bytes(buf[cand + 1:cand + 9], "little") if cand + 9 <= size else size
+        length = int.from_bytes(buf[cand + 1 : cand + 9], "little") if cand + 9 <= size else size
         if cand + 9 + length <= size and _parse_record(buf, cand, strict=True) is not None:
             return cand
         pos = cand + 1
@@ -308,7 +326,6 @@ def recover(broken: str | Path, out: str | Path) -> tuple[int, str]:
 
     from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
     from mcap.writer import CompressionType, Writer
-
 
     n = 0
     skipped: list[tuple[int, int]] = []
@@ -339,7 +356,7 @@ def recover(broken: str | Path, out: str | Path) -> tuple[int, str]:
 
         buf: Any = mmap.mmap(fin.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
         try:
-            pos = len(_MAGIC) if buf[:len(_MAGIC)] == _MAGIC else 0
+            pos = len(_MAGIC) if buf[: len(_MAGIC)] == _MAGIC else 0
             done = False
             while pos < size and not done:
                 parsed = _parse_record(buf, pos, strict=False)
@@ -358,16 +375,17 @@ def recover(broken: str | Path, out: str | Path) -> tuple[int, str]:
                         schema_by_name.setdefault(rec.name, schema_map[rec.id])
                     elif isinstance(rec, Channel):
                         if rec.id not in channel_map:
-                            channel_map[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
-                                                                     schema_map.get(rec.schema_id, 0), dict(rec.metadata))
+                            channel_map[rec.id] = w.register_channel(
+                                rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0), dict(rec.metadata)
+                            )
                     elif isinstance(rec, Message):
                         ch = channel_for(rec.channel_id)
                         if ch is not None:
                             w.add_message(ch, rec.log_time, rec.data, rec.publish_time, rec.sequence)
                             n += 1
                     elif isinstance(rec, Metadata):
-                        if rec.name.startswith(CHANNEL_METADATA) and rec.name[len(CHANNEL_METADATA):].isdigit():
-                            described[int(rec.name[len(CHANNEL_METADATA):])] = dict(rec.metadata)
+                        if rec.name.startswith(CHANNEL_METADATA) and rec.name[len(CHANNEL_METADATA) :].isdigit():
+                            described[int(rec.name[len(CHANNEL_METADATA) :])] = dict(rec.metadata)
                         w.add_metadata(rec.name, dict(rec.metadata))
                     elif isinstance(rec, Attachment):
                         w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
@@ -380,8 +398,11 @@ def recover(broken: str | Path, out: str | Path) -> tuple[int, str]:
     parts = [end_reason if not skipped or end_reason != "end of file" else "end of file"]
     if skipped:
         lost = sum(b - a for a, b in skipped)
-        parts.append(f"skipped {len(skipped)} damaged region(s), {lost} bytes: "
-                     + ", ".join(f"{a}-{b}" for a, b in skipped[:5]) + (" ..." if len(skipped) > 5 else ""))
+        parts.append(
+            f"skipped {len(skipped)} damaged region(s), {lost} bytes: "
+            + ", ".join(f"{a}-{b}" for a, b in skipped[:5])
+            + (" ..." if len(skipped) > 5 else "")
+        )
     return n, "; ".join(parts)
 
 

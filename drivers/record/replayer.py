@@ -37,7 +37,7 @@ NS = 1_000_000_000
 @dataclass
 class ReplayStats:
     published: Counter = field(default_factory=Counter)
-    skipped: Counter = field(default_factory=Counter)   # not registry streams / filtered out
+    skipped: Counter = field(default_factory=Counter)  # not registry streams / filtered out
     first_ns: int = 0
     last_ns: int = 0
     wall_s: float = 0.0
@@ -58,10 +58,20 @@ def _selected(name: str, include: list[str] | None, exclude: list[str] | None) -
 class Replayer:
     """Replays ``path`` on ``bus`` (see module docstring)."""
 
-    def __init__(self, bus: Any, path: str | Path, *, rate: float = 1.0, start_s: float = 0.0,
-                 duration_s: float | None = None, streams: list[str] | None = None,
-                 exclude: list[str] | None = None, lockstep: Any = None, clock_step_s: float = 0.01,
-                 warmup_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        bus: Any,
+        path: str | Path,
+        *,
+        rate: float = 1.0,
+        start_s: float = 0.0,
+        duration_s: float | None = None,
+        streams: list[str] | None = None,
+        exclude: list[str] | None = None,
+        lockstep: Any = None,
+        clock_step_s: float = 0.01,
+        warmup_s: float = 1.0,
+    ) -> None:
         self.bus = bus
         self.path = Path(path)
         self.rate = rate
@@ -77,8 +87,11 @@ class Replayer:
         self.reader = RecordingReader(self.path)
         t0, t1 = self.reader.time_range_ns()
         self.recording_start_ns, self.recording_end_ns = t0, t1
-        self._clock_pub = bus.session.declare_publisher(admin_key(bus.vehicle, "lockstep/clock"), express=True) \
-            if lockstep is None else None
+        self._clock_pub = (
+            bus.session.declare_publisher(admin_key(bus.vehicle, "lockstep/clock"), express=True)
+            if lockstep is None
+            else None
+        )
         self.position_ns = t0
 
     @property
@@ -164,7 +177,7 @@ class Replayer:
             self.stats.published[m.stream] += 1
             self.stats.last_ns = self.position_ns = m.log_time_ns
         if self.lockstep is not None and not stop.is_set():
-            self.lockstep.wait_quiescent()   # let the consumers finish the last message
+            self.lockstep.wait_quiescent()  # let the consumers finish the last message
             self.stats.lockstep_waits = self.lockstep.waits
             self.stats.lockstep_timeouts = self.lockstep.timeouts
         self.stats.wall_s = time.monotonic() - t_wall_start

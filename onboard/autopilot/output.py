@@ -101,7 +101,7 @@ def upper_triangle(M: np.ndarray) -> list[float]:
 
 def ardupilot_entry(sigma: float) -> float:
     """Diagonal value c with cbrt(3 c^2) = sigma: ArduPilot's cube-root rule recovers sigma."""
-    return math.sqrt(sigma ** 3 / 3.0)
+    return math.sqrt(sigma**3 / 3.0)
 
 
 def ardupilot_sigma(c0: float, c1: float, c2: float) -> float:
@@ -137,8 +137,14 @@ class AutopilotOutput:
     name = "autopilot_output"
     inputs = ("nav/corrected", "dvl/velocity", "nav/correction_status")
 
-    def __init__(self, config: OasisConfig, link: ArduSubLink, clock: Clock | None = None, *,
-                 rangefinder: DistanceSensorOutput | None = None) -> None:
+    def __init__(
+        self,
+        config: OasisConfig,
+        link: ArduSubLink,
+        clock: Clock | None = None,
+        *,
+        rangefinder: DistanceSensorOutput | None = None,
+    ) -> None:
         self.config = config
         self.cfg = config.output
         self.link = link
@@ -156,7 +162,7 @@ class AutopilotOutput:
         self._last_sent: dict | None = None
         self._last_status_ns: int | None = None
         self._now_ns = 0
-        self._usec_offset_ns: int | None = None      # run - autopilot, fixed at the first send
+        self._usec_offset_ns: int | None = None  # run - autopilot, fixed at the first send
         self._usec_domain: str | None = None
         self._dvl_last_ns: int | None = None
         self._origin_state = "off" if not self.cfg.set_origin else "start"
@@ -164,10 +170,10 @@ class AutopilotOutput:
         self._origin_asked_ns = 0
         self._origin_seen = threading.Event()
         self._body_R_dvl = RigidTransform.from_config(config.frames.body_T_dvl).R
-        self._declared_resets: int | None = None     # reset_count of the newest nav/correction_status
-        self._reset_due_ns: int | None = None        # bump reset_counter on the first fix stamped at or after this
+        self._declared_resets: int | None = None  # reset_count of the newest nav/correction_status
+        self._reset_due_ns: int | None = None  # bump reset_counter on the first fix stamped at or after this
         self.tick_hz = max(self.cfg.rate_hz, 1.0)
-        self._session: int | None = None             # the link's session (reconnect / reboot detection)
+        self._session: int | None = None  # the link's session (reconnect / reboot detection)
         self._origin_listening = False
         self._store = CheckpointStore.for_component(config, self.name)
         self.resume_note = self._restore(self._store.load_for_resume())
@@ -248,10 +254,16 @@ class AutopilotOutput:
         fw = self.link.firmware
         age = (now_ns - self._last_sent["stamp"]) * 1e-9 if self._last_sent else -1.0
         return msgs.NavOutputStatus(
-            header=msgs.header(now_ns), state=self.state, message_type=self.message_type,
-            sent_count=int(self.sent_count), suppressed_count=int(self.suppressed_count),
-            reset_counter=int(self.reset_counter), last_sent_age_s=float(age),
-            autopilot_version=str(fw) if fw is not None else "", last_reason=self.last_reason)
+            header=msgs.header(now_ns),
+            state=self.state,
+            message_type=self.message_type,
+            sent_count=int(self.sent_count),
+            suppressed_count=int(self.suppressed_count),
+            reset_counter=int(self.reset_counter),
+            last_sent_age_s=float(age),
+            autopilot_version=str(fw) if fw is not None else "",
+            last_reason=self.last_reason,
+        )
 
     # --- position -------------------------------------------------------------------------------
 
@@ -271,7 +283,10 @@ class AutopilotOutput:
         quat = np.array([q.w, q.x, q.y, q.z], dtype=float)
         vel = np.array([tw.linear.x, tw.linear.y, tw.linear.z], dtype=float)
         rate = np.array([tw.angular.x, tw.angular.y, tw.angular.z], dtype=float)
-        if not (np.isfinite(pos).all() and np.isfinite(quat).all() and np.isfinite(cov).all()) or np.linalg.norm(quat) < 0.5:
+        if (
+            not (np.isfinite(pos).all() and np.isfinite(quat).all() and np.isfinite(cov).all())
+            or np.linalg.norm(quat) < 0.5
+        ):
             self._suppress("non-finite estimate")
             self._set_health(False, "non-finite estimate")
             return
@@ -280,8 +295,16 @@ class AutopilotOutput:
         if not np.isfinite(tcov).all():
             tcov = np.zeros((6, 6))
         R = rot_from_quat(quat)
-        sample = {"stamp": stamp, "pos": pos, "R": R, "quat": quat / np.linalg.norm(quat), "vel": vel, "rate": rate,
-                  "cov": cov, "tcov": tcov}
+        sample = {
+            "stamp": stamp,
+            "pos": pos,
+            "R": R,
+            "quat": quat / np.linalg.norm(quat),
+            "vel": vel,
+            "rate": rate,
+            "cov": cov,
+            "tcov": tcov,
+        }
         if self._latest is not None and stamp <= self._latest["stamp"]:
             self.counters["out_of_order"] += 1
             return
@@ -296,7 +319,11 @@ class AutopilotOutput:
             self._set_health(False, self.last_reason)
             return
         period = int(1e9 / self.cfg.rate_hz)
-        if self._last_sent is not None and self.state == SENDING and stamp - self._last_sent["stamp"] < period - period // 10:
+        if (
+            self._last_sent is not None
+            and self.state == SENDING
+            and stamp - self._last_sent["stamp"] < period - period // 10
+        ):
             return  # rate limit (not a suppression)
         if not self.cfg.enabled:
             self._suppress("disabled: output.enabled = false")
@@ -328,21 +355,37 @@ class AutopilotOutput:
         x, y, z = (float(v) for v in s["pos"])
         if use_odom:
             quality = int(max(1, min(100, round(100 * (1 - sigma / self.cfg.max_sigma_m)))))
-            vcov = upper_triangle(np.block([[s["tcov"][:3, :3], np.zeros((3, 3))], [np.zeros((3, 3)), s["tcov"][3:, 3:]]]))
+            vcov = upper_triangle(
+                np.block([[s["tcov"][:3, :3], np.zeros((3, 3))], [np.zeros((3, 3)), s["tcov"][3:, 3:]]])
+            )
             fields = [x, y, z, *s["quat"], *s["vel"], *s["rate"], *cov21, *vcov]
             if not _finite32([float(v) for v in fields]):
                 self._suppress("non-finite message")
                 return
             msg = mavlink2.MAVLink_odometry_message(
-                usec, mavlink2.MAV_FRAME_LOCAL_FRD, mavlink2.MAV_FRAME_BODY_FRD, x, y, z,
-                [float(v) for v in s["quat"]], *(float(v) for v in s["vel"]), *(float(v) for v in s["rate"]),
-                cov21, vcov, self.reset_counter, mavlink2.MAV_ESTIMATOR_TYPE_VIO, quality)
+                usec,
+                mavlink2.MAV_FRAME_LOCAL_FRD,
+                mavlink2.MAV_FRAME_BODY_FRD,
+                x,
+                y,
+                z,
+                [float(v) for v in s["quat"]],
+                *(float(v) for v in s["vel"]),
+                *(float(v) for v in s["rate"]),
+                cov21,
+                vcov,
+                self.reset_counter,
+                mavlink2.MAV_ESTIMATOR_TYPE_VIO,
+                quality,
+            )
             self.message_type = ODOM
         else:
             if not _finite32([x, y, z, roll, pitch, yaw, *cov21]):
                 self._suppress("non-finite message")
                 return
-            msg = mavlink2.MAVLink_vision_position_estimate_message(usec, x, y, z, roll, pitch, yaw, cov21, self.reset_counter)
+            msg = mavlink2.MAVLink_vision_position_estimate_message(
+                usec, x, y, z, roll, pitch, yaw, cov21, self.reset_counter
+            )
             self.message_type = VPE
         if self._send(msg):
             self.sent_count += 1
@@ -374,7 +417,7 @@ class AutopilotOutput:
             self.last_reason = ""
         else:
             self.state = HOLDING
-            self._statustext(mavlink2.MAV_SEVERITY_WARNING, f"OASIS hold: {reason}")   # fits 50 chars mostly
+            self._statustext(mavlink2.MAV_SEVERITY_WARNING, f"OASIS hold: {reason}")  # fits 50 chars mostly
 
     def _statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT through the link (chunked there when longer than 50 characters)."""
@@ -407,9 +450,11 @@ class AutopilotOutput:
 
     def checkpoint_state(self) -> dict:
         """What a restarted output continues from: the MAVLink reset_counter and the declared-reset base."""
-        return {"reset_counter": int(self.reset_counter),
-                "declared_resets": -1 if self._declared_resets is None else int(self._declared_resets),
-                "reset_due_ns": -1 if self._reset_due_ns is None else int(self._reset_due_ns)}
+        return {
+            "reset_counter": int(self.reset_counter),
+            "declared_resets": -1 if self._declared_resets is None else int(self._declared_resets),
+            "reset_due_ns": -1 if self._reset_due_ns is None else int(self._reset_due_ns),
+        }
 
     def _restore(self, resume: Any) -> str:
         state = resume.state
@@ -455,7 +500,9 @@ class AutopilotOutput:
             return
         if not self.link.connected or self._link_blocker():
             return
-        m = mavlink2.MAVLink_vision_position_delta_message(self._usec(stamp), int(round(dt * 1e6)), ang_delta, pos_delta, confidence)
+        m = mavlink2.MAVLink_vision_position_delta_message(
+            self._usec(stamp), int(round(dt * 1e6)), ang_delta, pos_delta, confidence
+        )
         if self._send(m):
             self.counters["velocity_delta"] += 1
 
@@ -492,7 +539,11 @@ class AutopilotOutput:
     def _send_origin(self, now: int) -> None:
         target = int(self.link.target_system)
         m = mavlink2.MAVLink_set_gps_global_origin_message(
-            target, int(round(self.cfg.origin_lat_deg * 1e7)), int(round(self.cfg.origin_lon_deg * 1e7)),
-            int(round(self.cfg.origin_alt_m * 1000)), self._usec(now))
+            target,
+            int(round(self.cfg.origin_lat_deg * 1e7)),
+            int(round(self.cfg.origin_lon_deg * 1e7)),
+            int(round(self.cfg.origin_alt_m * 1000)),
+            self._usec(now),
+        )
         if self._send(m):
             self.counters["origin_sent"] += 1

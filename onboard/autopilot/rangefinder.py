@@ -42,7 +42,11 @@ def water_linked_extension_running(url: str, timeout_s: float = 0.5) -> bool:
             info = json.loads(resp.read(65536).decode("utf-8", "replace"))
     except (urllib.error.URLError, OSError, ValueError):
         return False
-    text = " ".join(str(info.get(k, "")) for k in ("name", "description", "company")).lower() if isinstance(info, dict) else ""
+    text = (
+        " ".join(str(info.get(k, "")) for k in ("name", "description", "company")).lower()
+        if isinstance(info, dict)
+        else ""
+    )
     return "dvl" in text or "water linked" in text
 
 
@@ -67,8 +71,8 @@ class DistanceSensorOutput:
         self._t0 = monotonic()
         self._last_sent: float | None = None
         self.sent = 0
-        self.skipped = 0       # no lock, non-finite or out of range
-        self.thinned = 0       # above rate_hz
+        self.skipped = 0  # no lock, non-finite or out of range
+        self.thinned = 0  # above rate_hz
         self.failed = 0
 
     def message(self, altitude_m: float) -> Any:
@@ -76,14 +80,24 @@ class DistanceSensorOutput:
         cm = int(round(altitude_m * 100.0))
         return mavlink2.MAVLink_distance_sensor_message(
             int((self._monotonic() - self._t0) * 1000) & 0xFFFFFFFF,
-            int(round(self.cfg.min_distance_m * 100.0)), int(round(self.cfg.max_distance_m * 100.0)), cm,
-            mavlink2.MAV_DISTANCE_SENSOR_ULTRASOUND, SENSOR_ID, mavlink2.MAV_SENSOR_ROTATION_PITCH_270,
-            COVARIANCE_UNKNOWN)
+            int(round(self.cfg.min_distance_m * 100.0)),
+            int(round(self.cfg.max_distance_m * 100.0)),
+            cm,
+            mavlink2.MAV_DISTANCE_SENSOR_ULTRASOUND,
+            SENSOR_ID,
+            mavlink2.MAV_SENSOR_ROTATION_PITCH_270,
+            COVARIANCE_UNKNOWN,
+        )
 
     def handle(self, msg: Any) -> bool:
         """One ``dvl/velocity`` message; True when a DISTANCE_SENSOR went out."""
         alt = float(getattr(msg, "altitude_m", float("nan")))
-        if not bool(msg.valid) or not math.isfinite(alt) or alt <= self.cfg.min_distance_m or alt > self.cfg.max_distance_m:
+        if (
+            not bool(msg.valid)
+            or not math.isfinite(alt)
+            or alt <= self.cfg.min_distance_m
+            or alt > self.cfg.max_distance_m
+        ):
             self.skipped += 1
             return False
         now = self._monotonic()

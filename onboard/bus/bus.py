@@ -65,8 +65,12 @@ class Publisher:
         self._encoding = zenoh.Encoding.APPLICATION_CDR.with_schema(spec.msgtype)
         congestion = "block" if lossless else spec.congestion
         self._pub = bus.session.declare_publisher(
-            key, encoding=self._encoding, congestion_control=_CONGESTION[congestion],
-            priority=_PRIORITY[spec.priority], express=spec.express)
+            key,
+            encoding=self._encoding,
+            congestion_control=_CONGESTION[congestion],
+            priority=_PRIORITY[spec.priority],
+            express=spec.express,
+        )
         self._seq = 0
         self._lock = threading.Lock()
         self.published = 0
@@ -96,9 +100,17 @@ class Publisher:
 class Subscription:
     """A subscription to one stream, either with a callback or as a bounded queue."""
 
-    def __init__(self, bus: Bus, spec: Stream | None, key: str,
-                 callback: Callable[..., None] | None, *, decode: bool, queue_size: int,
-                 with_stream: bool) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        spec: Stream | None,
+        key: str,
+        callback: Callable[..., None] | None,
+        *,
+        decode: bool,
+        queue_size: int,
+        with_stream: bool,
+    ) -> None:
         self.stream = spec
         self.key = key
         self.counters = StreamCounters()
@@ -170,8 +182,13 @@ class Subscription:
         now = time.monotonic()
         if now - c._last_log >= _LOG_EVERY_S:
             c._last_log = now
-            log.warning("stream %s: %s (decode failures %d, callback failures %d)",
-                        name, message, c.decode_failures, c.callback_failures)
+            log.warning(
+                "stream %s: %s (decode failures %d, callback failures %d)",
+                name,
+                message,
+                c.decode_failures,
+                c.callback_failures,
+            )
 
     # consumer side --------------------------------------------------------------------------
     def recv(self, timeout: float | None = None) -> Any:
@@ -228,25 +245,47 @@ class Bus:
             self._entities.append(pub)
         return pub
 
-    def subscribe(self, name: str, callback: Callable[[Any], None] | None = None, *,
-                  decode: bool = True, queue_size: int = 64, **params: str) -> Subscription:
+    def subscribe(
+        self,
+        name: str,
+        callback: Callable[[Any], None] | None = None,
+        *,
+        decode: bool = True,
+        queue_size: int = 64,
+        **params: str,
+    ) -> Subscription:
         """Subscribe to one stream. ``callback(msg)`` runs on Zenoh's thread: keep it short.
 
         Without a callback the subscription is a bounded queue (oldest dropped, counted).
         For parameterised streams pass the parameter (``component="*"`` for all).
         """
         spec = stream(name)
-        sub = Subscription(self, spec, spec.key(self.vehicle, **params), callback,
-                           decode=decode, queue_size=queue_size, with_stream=False)
+        sub = Subscription(
+            self,
+            spec,
+            spec.key(self.vehicle, **params),
+            callback,
+            decode=decode,
+            queue_size=queue_size,
+            with_stream=False,
+        )
         with self._lock:
             self._entities.append(sub)
         return sub
 
-    def subscribe_all(self, callback: Callable[[Stream, str, Any], None] | None = None, *,
-                      decode: bool = True, queue_size: int = 1024) -> Subscription:
+    def subscribe_all(
+        self, callback: Callable[[Stream, str, Any], None] | None = None, *, decode: bool = True, queue_size: int = 1024
+    ) -> Subscription:
         """Every registered stream of this vehicle: ``callback(stream, concrete_name, msg_or_bytes)``."""
-        sub = Subscription(self, None, f"{KEY_ROOT}/{self.vehicle}/**", callback,
-                           decode=decode, queue_size=queue_size, with_stream=True)
+        sub = Subscription(
+            self,
+            None,
+            f"{KEY_ROOT}/{self.vehicle}/**",
+            callback,
+            decode=decode,
+            queue_size=queue_size,
+            with_stream=True,
+        )
         with self._lock:
             self._entities.append(sub)
         return sub

@@ -73,8 +73,11 @@ class LockstepAgent:
         self._seq = 0
         v = bus.vehicle
         s = bus.session
-        self._ack = s.declare_publisher(admin_key(v, "lockstep/ack/{node}", node=node),
-                                        congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        self._ack = s.declare_publisher(
+            admin_key(v, "lockstep/ack/{node}", node=node),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            express=True,
+        )
         self._probe = s.declare_subscriber(admin_key(v, "lockstep/probe"), lambda _s: self.send_ack())
         self._clock = s.declare_subscriber(admin_key(v, "lockstep/clock"), self._clock_sample)
         # declared last: a replayer that sees the token can rely on the subscriptions above
@@ -99,8 +102,13 @@ class LockstepAgent:
     def snapshot(self) -> dict:
         with self._lock:
             self._seq += 1
-            return {"node": self.node, "seq": self._seq, "inputs": list(self.inputs),
-                    "handled": dict(self.handled), "published": dict(self.published)}
+            return {
+                "node": self.node,
+                "seq": self._seq,
+                "inputs": list(self.inputs),
+                "handled": dict(self.handled),
+                "published": dict(self.published),
+            }
 
     def send_ack(self) -> None:
         try:
@@ -128,7 +136,7 @@ class NodeView:
     published: dict[str, int] = field(default_factory=dict)
     base_handled: dict[str, int] | None = None
     base_published: dict[str, int] = field(default_factory=dict)
-    expected_base: dict[str, int] = field(default_factory=dict)   # expectations at join time
+    expected_base: dict[str, int] = field(default_factory=dict)  # expectations at join time
     forgiven: Counter = field(default_factory=Counter)
 
     def handled_delta(self, s: str) -> int:
@@ -153,11 +161,13 @@ class LockstepCoordinator:
         self._cond = threading.Condition()
         v, s = bus.vehicle, bus.session
         self._probe = s.declare_publisher(admin_key(v, "lockstep/probe"), express=True)
-        self._clock = s.declare_publisher(admin_key(v, "lockstep/clock"),
-                                          congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        self._clock = s.declare_publisher(
+            admin_key(v, "lockstep/clock"), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
         self._acks = s.declare_subscriber(admin_key(v, "lockstep/ack/{node}", node="*"), self._on_ack)
-        self._live = s.liveliness().declare_subscriber(admin_key(v, "lockstep/node/{node}", node="*"),
-                                                       self._on_token, history=True)
+        self._live = s.liveliness().declare_subscriber(
+            admin_key(v, "lockstep/node/{node}", node="*"), self._on_token, history=True
+        )
         self._started = False
 
     # Zenoh callbacks ------------------------------------------------------------------------
@@ -194,8 +204,9 @@ class LockstepCoordinator:
 
     # baseline ---------------------------------------------------------------------------------
     def _expected(self, stream: str) -> int:
-        return self.sent.get(stream, 0) + sum(m.published_delta(stream) for m in self.nodes.values()
-                                              if m.base_handled is not None)
+        return self.sent.get(stream, 0) + sum(
+            m.published_delta(stream) for m in self.nodes.values() if m.base_handled is not None
+        )
 
     def _set_baseline(self, n: NodeView) -> None:
         n.base_handled = dict(n.handled)
@@ -280,8 +291,11 @@ class LockstepCoordinator:
                     self.timeouts += 1
                     for name, s, have, want in behind:
                         self.nodes[name].forgiven[s] += want - have
-                    log.warning("lockstep: timed out after %.1f s waiting for %s", self.timeout_s,
-                                "; ".join(f"{n} {s} {h}/{w}" for n, s, h, w in behind))
+                    log.warning(
+                        "lockstep: timed out after %.1f s waiting for %s",
+                        self.timeout_s,
+                        "; ".join(f"{n} {s} {h}/{w}" for n, s, h, w in behind),
+                    )
                     return False
                 if now >= next_probe:
                     next_probe = now + self.probe_interval_s
@@ -306,8 +320,10 @@ def follow_replay_clock(bus: Any, clock: Any) -> Any:
     For processes that are not lockstep nodes but want recording time (monitors, tools).
     Returns the subscriber; undeclare it (or close the bus) to stop following.
     """
+
     def on_clock(sample: zenoh.Sample) -> None:
         t = decode_clock(sample.payload.to_bytes())
         if t is not None:
             clock.set(t)
+
     return bus.session.declare_subscriber(admin_key(bus.vehicle, "lockstep/clock"), on_clock)

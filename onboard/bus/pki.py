@@ -64,8 +64,9 @@ def _write(path: Path, data: bytes, mode: int) -> None:
 
 
 def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                             serialization.NoEncryption())
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
 
 
 def _san(addresses: list[str]) -> x509.SubjectAlternativeName:
@@ -78,28 +79,51 @@ def _san(addresses: list[str]) -> x509.SubjectAlternativeName:
     return x509.SubjectAlternativeName(names)
 
 
-def _leaf(cn: str, addresses: list[str], ca_key: ec.EllipticCurvePrivateKey, ca_name: x509.Name,
-          days: int, now: dt.datetime) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+def _leaf(
+    cn: str, addresses: list[str], ca_key: ec.EllipticCurvePrivateKey, ca_name: x509.Name, days: int, now: dt.datetime
+) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     key = ec.generate_private_key(ec.SECP256R1())
-    cert = (x509.CertificateBuilder()
-            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)]))
-            .issuer_name(ca_name).public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False, content_commitment=False,
-                                         data_encipherment=False, key_agreement=True, key_cert_sign=False,
-                                         crl_sign=False, encipher_only=False, decipher_only=False), critical=True)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                           critical=False)
-            .add_extension(_san(addresses), critical=False)
-            .sign(ca_key, hashes.SHA256()))
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)]))
+        .issuer_name(ca_name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
+        .not_valid_after(now + dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_encipherment=False,
+                content_commitment=False,
+                data_encipherment=False,
+                key_agreement=True,
+                key_cert_sign=False,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(
+            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False
+        )
+        .add_extension(_san(addresses), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
     return key, cert
 
 
-def create_pki(directory: str | os.PathLike, *, vehicle_addresses: list[str] | None = None,
-               days: int = 3650, force: bool = False, vehicle_name: str = VEHICLE_NAME,
-               topside_name: str = TOPSIDE_NAME) -> PkiFiles:
+def create_pki(
+    directory: str | os.PathLike,
+    *,
+    vehicle_addresses: list[str] | None = None,
+    days: int = 3650,
+    force: bool = False,
+    vehicle_name: str = VEHICLE_NAME,
+    topside_name: str = TOPSIDE_NAME,
+) -> PkiFiles:
     """Generate ca/vehicle/topside ``.pem`` + ``.key`` in ``directory`` (created 0700).
 
     ``vehicle_addresses``: IPs and DNS names the vehicle is dialled at (subjectAltName).
@@ -108,20 +132,39 @@ def create_pki(directory: str | os.PathLike, *, vehicle_addresses: list[str] | N
     files = PkiFiles(Path(directory))
     existing = [p for p in files.all() if p.exists()]
     if existing and not force:
-        raise FileExistsError(f"{', '.join(map(str, existing))} already exist (use --force to replace the whole set; "
-                              "every topside then needs the new files)")
+        raise FileExistsError(
+            f"{', '.join(map(str, existing))} already exist (use --force to replace the whole set; "
+            "every topside then needs the new files)"
+        )
     files.directory.mkdir(parents=True, exist_ok=True, mode=0o700)
     now = dt.datetime.now(dt.UTC)
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA_NAME)])
-    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
-          .serial_number(x509.random_serial_number())
-          .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
-          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=False, key_encipherment=False, content_commitment=False,
-                                       data_encipherment=False, key_agreement=False, key_cert_sign=True,
-                                       crl_sign=True, encipher_only=False, decipher_only=False), critical=True)
-          .sign(ca_key, hashes.SHA256()))
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
+        .not_valid_after(now + dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=False,
+                key_encipherment=False,
+                content_commitment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
     addresses = list(dict.fromkeys([*(vehicle_addresses or []), *DEFAULT_ADDRESSES]))
     vkey, vcert = _leaf(vehicle_name, addresses, ca_key, ca_name, days, now)
     tkey, tcert = _leaf(topside_name, ["localhost"], ca_key, ca_name, days, now)

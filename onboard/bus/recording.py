@@ -61,9 +61,15 @@ def _registry_entry(stream_name: str) -> Stream:
 class RecordingWriter:
     """Writes bus messages (typed or raw CDR) to an MCAP file."""
 
-    def __init__(self, path: str | os.PathLike, *, vehicle: str = "bluerov2",
-                 metadata: dict[str, str] | None = None, compression: str = "zstd",
-                 chunk_size: int = 1024 * 1024) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        vehicle: str = "bluerov2",
+        metadata: dict[str, str] | None = None,
+        compression: str = "zstd",
+        chunk_size: int = 1024 * 1024,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = open(self.path, "wb")
@@ -83,9 +89,12 @@ class RecordingWriter:
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, {k: str(v) for k, v in data.items()})
 
-    def add_attachment(self, name: str, data: bytes, media_type: str = "application/octet-stream", log_time_ns: int = 0) -> None:
-        self._writer.add_attachment(create_time=log_time_ns, log_time=log_time_ns, name=name,
-                                    media_type=media_type, data=data)
+    def add_attachment(
+        self, name: str, data: bytes, media_type: str = "application/octet-stream", log_time_ns: int = 0
+    ) -> None:
+        self._writer.add_attachment(
+            create_time=log_time_ns, log_time=log_time_ns, name=name, media_type=media_type, data=data
+        )
 
     def _channel(self, stream_name: str) -> int:
         ch = self._channels.get(stream_name)
@@ -98,8 +107,9 @@ class RecordingWriter:
             self._schemas[msgtype] = sid
         # the ros2 profile's required channel metadata: what `ros2 bag play` offers (the map latched)
         qos = {"offered_qos_profiles": offered_qos_profiles_yaml(stream_qos(stream_name))}
-        ch = self._writer.register_channel(topic=topic_of(stream_name), message_encoding="cdr", schema_id=sid,
-                                           metadata=qos)
+        ch = self._writer.register_channel(
+            topic=topic_of(stream_name), message_encoding="cdr", schema_id=sid, metadata=qos
+        )
         self._channels[stream_name] = ch
         self._writer.add_metadata(f"{CHANNEL_METADATA}{ch}", {"topic": topic_of(stream_name), "schema": msgtype})
         return ch
@@ -117,9 +127,13 @@ class RecordingWriter:
         ch = self._channel(stream_name)
         seq = self._seq.get(stream_name, 0) + 1
         self._seq[stream_name] = seq
-        self._writer.add_message(channel_id=ch, log_time=int(log_time_ns), data=bytes(payload),
-                                 publish_time=int(publish_time_ns if publish_time_ns is not None else log_time_ns),
-                                 sequence=seq)
+        self._writer.add_message(
+            channel_id=ch,
+            log_time=int(log_time_ns),
+            data=bytes(payload),
+            publish_time=int(publish_time_ns if publish_time_ns is not None else log_time_ns),
+            sequence=seq,
+        )
         self.count += 1
         self.bytes += len(payload)
 
@@ -149,7 +163,7 @@ class RecordingWriter:
 
 @dataclass(frozen=True)
 class RecordedMessage:
-    stream: str          # concrete stream name, e.g. "health/mapper"
+    stream: str  # concrete stream name, e.g. "health/mapper"
     msgtype: str
     log_time_ns: int
     publish_time_ns: int
@@ -173,11 +187,13 @@ class RecordingReader:
             raise RecordingIncomplete(
                 f"{self.path} has no valid summary/footer ({exc.__class__.__name__}: {exc}): the recorder was "
                 f"killed or lost power. Recover it with: oasis record {self.path.with_suffix('.recovered.mcap')} "
-                f"--recover {self.path}") from None
+                f"--recover {self.path}"
+            ) from None
 
     def metadata(self) -> dict[str, dict[str, str]]:
-        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()
-                if not m.name.startswith(CHANNEL_METADATA)}
+        return {
+            m.name: dict(m.metadata) for m in self._reader.iter_metadata() if not m.name.startswith(CHANNEL_METADATA)
+        }
 
     def attachments(self) -> dict[str, bytes]:
         return {a.name: bytes(a.data) for a in self._reader.iter_attachments()}
@@ -200,17 +216,25 @@ class RecordingReader:
             return (0, 0)
         return (summary.statistics.message_start_time, summary.statistics.message_end_time)
 
-    def messages(self, streams: list[str] | None = None, start_ns: int | None = None,
-                 end_ns: int | None = None) -> Iterator[RecordedMessage]:
+    def messages(
+        self, streams: list[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[RecordedMessage]:
         """Messages in log-time order, from ``start_ns`` (inclusive) to ``end_ns`` (exclusive)."""
         topics = [topic_of(s) for s in streams] if streams else None
         for schema, channel, message in self._reader.iter_messages(
-                topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True):
-            yield RecordedMessage(stream_of_topic(channel.topic), schema.name if schema else "",
-                                  message.log_time, message.publish_time, bytes(message.data))
+            topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True
+        ):
+            yield RecordedMessage(
+                stream_of_topic(channel.topic),
+                schema.name if schema else "",
+                message.log_time,
+                message.publish_time,
+                bytes(message.data),
+            )
 
-    def decoded(self, streams: list[str] | None = None, start_ns: int | None = None,
-                end_ns: int | None = None) -> Iterator[tuple[str, int, Any]]:
+    def decoded(
+        self, streams: list[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[str, int, Any]]:
         """``(stream, log_time_ns, typed message)`` in order: what LockstepPipeline.run takes."""
         for m in self.messages(streams, start_ns, end_ns):
             yield m.stream, m.log_time_ns, m.decode()

@@ -79,9 +79,11 @@ def offered_qos_profiles_yaml(qos: Qos) -> str:
     reliability = {RELIABLE: "reliable", BEST_EFFORT: "best_effort"}[qos.reliability]
     durability = {TRANSIENT_LOCAL: "transient_local", VOLATILE: "volatile"}[qos.durability]
     infinite = f"\n    sec: {INFINITE_S}\n    nsec: {INFINITE_NS}"
-    return (f"- history: {history}\n  depth: {qos.depth}\n  reliability: {reliability}\n  durability: {durability}\n"
-            f"  deadline:{infinite}\n  lifespan:{infinite}\n  liveliness: automatic\n"
-            f"  liveliness_lease_duration:{infinite}\n  avoid_ros_namespace_conventions: false\n")
+    return (
+        f"- history: {history}\n  depth: {qos.depth}\n  reliability: {reliability}\n  durability: {durability}\n"
+        f"  deadline:{infinite}\n  lifespan:{infinite}\n  liveliness: automatic\n"
+        f"  liveliness_lease_duration:{infinite}\n  avoid_ros_namespace_conventions: false\n"
+    )
 
 
 def dds_type_name(msgtype: str) -> str:
@@ -129,24 +131,61 @@ def qos_field(qos: Qos) -> str:
     def v(x: int, default: int) -> str:
         return "" if x == default else str(x)
 
-    return (f"{v(qos.reliability, d.reliability)}:{v(qos.durability, d.durability)}:"
-            f"{v(qos.history, d.history)},{v(qos.depth, d.depth)}:,:,:,,")
+    return (
+        f"{v(qos.reliability, d.reliability)}:{v(qos.durability, d.durability)}:"
+        f"{v(qos.history, d.history)},{v(qos.depth, d.depth)}:,:,:,,"
+    )
 
 
 def node_token(domain_id: int, zid: str, node_id: int, namespace: str, node: str, enclave: str = "/") -> str:
     """The ``NN`` token of a node (its entity id repeats the node id)."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else "/"
-    return "/".join([ADMIN_SPACE, str(int(domain_id)), zid, str(node_id), str(node_id), "NN",
-                     mangle(enclave), mangle(ns), mangle(node)])
+    return "/".join(
+        [
+            ADMIN_SPACE,
+            str(int(domain_id)),
+            zid,
+            str(node_id),
+            str(node_id),
+            "NN",
+            mangle(enclave),
+            mangle(ns),
+            mangle(node),
+        ]
+    )
 
 
-def publisher_token(domain_id: int, zid: str, node_id: int, entity_id: int, namespace: str, node: str,
-                    topic: str, msgtype: str, qos: Qos, enclave: str = "/") -> str:
+def publisher_token(
+    domain_id: int,
+    zid: str,
+    node_id: int,
+    entity_id: int,
+    namespace: str,
+    node: str,
+    topic: str,
+    msgtype: str,
+    qos: Qos,
+    enclave: str = "/",
+) -> str:
     """The ``MP`` token of a publisher of ``topic``."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else "/"
-    return "/".join([ADMIN_SPACE, str(int(domain_id)), zid, str(node_id), str(entity_id), "MP",
-                     mangle(enclave), mangle(ns), mangle(node), mangle(topic), mangle(dds_type_name(msgtype)),
-                     mangle(type_hash(msgtype)), qos_field(qos)])
+    return "/".join(
+        [
+            ADMIN_SPACE,
+            str(int(domain_id)),
+            zid,
+            str(node_id),
+            str(entity_id),
+            "MP",
+            mangle(enclave),
+            mangle(ns),
+            mangle(node),
+            mangle(topic),
+            mangle(dds_type_name(msgtype)),
+            mangle(type_hash(msgtype)),
+            qos_field(qos),
+        ]
+    )
 
 
 def gid_of(token: str) -> bytes:

@@ -30,9 +30,21 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     # Zenoh's default is 2 batches per priority: a burst of small express messages (or one large
     # fragmented frame) then overflows in a millisecond and DROP streams drop (streams.py).
     n = int(cfg.tx_queue_batches)
-    zc.insert_json5("transport/link/tx/queue/size", json.dumps(
-        {"control": 2, "real_time": n, "interactive_high": n, "interactive_low": n, "data_high": n, "data": n,
-         "data_low": n, "background": 2}))
+    zc.insert_json5(
+        "transport/link/tx/queue/size",
+        json.dumps(
+            {
+                "control": 2,
+                "real_time": n,
+                "interactive_high": n,
+                "interactive_low": n,
+                "data_high": n,
+                "data": n,
+                "data_low": n,
+                "background": 2,
+            }
+        ),
+    )
     if cfg.mode == "client":
         # A client's listen list must be empty; it only dials.
         zc.insert_json5("listen/endpoints", "[]")
@@ -42,8 +54,17 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
 
 
 # Every message kind the Zenoh ACL knows (security-ecosystem.md 2).
-_ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+_ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
 # Vehicle certificates may use any key: OASIS streams, the ROS 2 bridge's rmw_zenoh keys
 # (``<domain>/...``) and, because ``**`` never matches a verbatim ``@`` chunk, the admin keys
 # (streams.ADMIN_KEYS) and rmw_zenoh's liveliness tokens are named too. Topside certificates may
@@ -57,8 +78,10 @@ def _check_tls_endpoints(cfg: ZenohConfig) -> None:
     if cfg.mode == "client":
         plain = [ep for ep in cfg.connect if not ep.strip().startswith("tls/")]
     if plain:
-        raise ConfigError(f"[zenoh] tls = true but endpoint(s) {plain} are not tls/HOST:PORT; "
-                          "a plain tcp/ or udp/ endpoint would bypass the certificates")
+        raise ConfigError(
+            f"[zenoh] tls = true but endpoint(s) {plain} are not tls/HOST:PORT; "
+            "a plain tcp/ or udp/ endpoint would bypass the certificates"
+        )
     for key in ("ca_certificate", "certificate", "private_key"):
         path = getattr(cfg, key)
         if not os.path.isfile(path):
@@ -76,18 +99,36 @@ def access_control(cfg: ZenohConfig) -> dict:
         "enabled": True,
         "default_permission": "deny",
         "rules": [
-            {"id": "vehicle_all", "messages": _ALL_MESSAGES, "flows": ["ingress", "egress"],
-             "permission": "allow", "key_exprs": _VEHICLE_KEYS},
-            {"id": "topside_subscribe", "messages": ["declare_subscriber", "declare_liveliness_subscriber",
-                                                     "liveliness_query"],
-             "flows": ["ingress"], "permission": "allow", "key_exprs": _TOPSIDE_KEYS},
-            {"id": "topside_receive", "messages": ["put", "delete", "liveliness_token", "reply"],
-             "flows": ["egress"], "permission": "allow", "key_exprs": _TOPSIDE_KEYS},
+            {
+                "id": "vehicle_all",
+                "messages": _ALL_MESSAGES,
+                "flows": ["ingress", "egress"],
+                "permission": "allow",
+                "key_exprs": _VEHICLE_KEYS,
+            },
+            {
+                "id": "topside_subscribe",
+                "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": _TOPSIDE_KEYS,
+            },
+            {
+                "id": "topside_receive",
+                "messages": ["put", "delete", "liveliness_token", "reply"],
+                "flows": ["egress"],
+                "permission": "allow",
+                "key_exprs": _TOPSIDE_KEYS,
+            },
         ],
-        "subjects": [{"id": "vehicle", "cert_common_names": list(cfg.vehicle_names)},
-                     {"id": "topside", "cert_common_names": list(cfg.topside_names)}],
-        "policies": [{"rules": ["vehicle_all"], "subjects": ["vehicle"]},
-                     {"rules": ["topside_subscribe", "topside_receive"], "subjects": ["topside"]}],
+        "subjects": [
+            {"id": "vehicle", "cert_common_names": list(cfg.vehicle_names)},
+            {"id": "topside", "cert_common_names": list(cfg.topside_names)},
+        ],
+        "policies": [
+            {"rules": ["vehicle_all"], "subjects": ["vehicle"]},
+            {"rules": ["topside_subscribe", "topside_receive"], "subjects": ["topside"]},
+        ],
     }
 
 
@@ -98,9 +139,13 @@ def apply_tls(zc: zenoh.Config, cfg: ZenohConfig) -> None:
     configured on sessions that accept connections (router, peer), the only place it is enforced.
     """
     _check_tls_endpoints(cfg)
-    tls = {"root_ca_certificate": cfg.ca_certificate, "enable_mtls": True,
-           "verify_name_on_connect": bool(cfg.verify_name),
-           "connect_certificate": cfg.certificate, "connect_private_key": cfg.private_key}
+    tls = {
+        "root_ca_certificate": cfg.ca_certificate,
+        "enable_mtls": True,
+        "verify_name_on_connect": bool(cfg.verify_name),
+        "connect_certificate": cfg.certificate,
+        "connect_private_key": cfg.private_key,
+    }
     if cfg.mode != "client":
         tls.update(listen_certificate=cfg.certificate, listen_private_key=cfg.private_key)
     zc.insert_json5("transport/link/tls", json.dumps(tls))
@@ -122,5 +167,11 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 def loopback(listen_port: int | None = None, connect_ports: Sequence[int] = (), mode: str = "peer") -> ZenohConfig:
     """A ``[zenoh]`` section for loopback-only use: 127.0.0.1, no multicast, no gossip."""
     listen = [f"tcp/127.0.0.1:{listen_port if listen_port is not None else free_tcp_port()}"]
-    return ZenohConfig(mode=mode, listen=listen, connect=[f"tcp/127.0.0.1:{p}" for p in connect_ports],
-                       multicast_scouting=False, gossip_scouting=False, shared_memory=False)
+    return ZenohConfig(
+        mode=mode,
+        listen=listen,
+        connect=[f"tcp/127.0.0.1:{p}" for p in connect_ports],
+        multicast_scouting=False,
+        gossip_scouting=False,
+        shared_memory=False,
+    )

@@ -25,8 +25,10 @@ from onboard.cli.common import add_action, give_to_user
 # Commands import their implementation inside the functions: `oasis --help` imports every command module,
 # so a top-level import here would slow every oasis command (start-up time).
 
-HELP = ("ArduSub parameters the output needs (check, apply, write a QGroundControl .params file); "
-        "MAVLink 2 signing key (generate, provision)")
+HELP = (
+    "ArduSub parameters the output needs (check, apply, write a QGroundControl .params file); "
+    "MAVLink 2 signing key (generate, provision)"
+)
 EXIT_OK, EXIT_DIFFERS, EXIT_CONFIG, EXIT_UNREACHABLE = 0, 1, 2, 3
 
 
@@ -44,12 +46,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sign = add_action(sub, "signing", "MAVLink 2 signing: generate the key file, provision it to ArduSub")
     do = sign.add_mutually_exclusive_group(required=True)
     do.add_argument("--generate", action="store_true", help="write 32 random bytes to the key file (mode 0600)")
-    do.add_argument("--provision", action="store_true",
-                    help="send the key to ArduSub (SETUP_SIGNING) and wait for a HEARTBEAT signed with it")
+    do.add_argument(
+        "--provision",
+        action="store_true",
+        help="send the key to ArduSub (SETUP_SIGNING) and wait for a HEARTBEAT signed with it",
+    )
     sign.add_argument("--key-file", help="the key file (default autopilot.signing_key_file)")
     sign.add_argument("--force", action="store_true", help="with --generate: replace an existing key file")
-    sign.add_argument("--owner", default="oasis", help="with --generate as root: give the key file to this user, the "
-                      "service's (default oasis, if it exists)")
+    sign.add_argument(
+        "--owner",
+        default="oasis",
+        help="with --generate as root: give the key file to this user, the service's (default oasis, if it exists)",
+    )
     sign.add_argument("--endpoint", help="pymavlink connection string (default autopilot.endpoint)")
     sign.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the autopilot")
 
@@ -90,8 +98,11 @@ def run(args: argparse.Namespace) -> int:
     endpoint = args.endpoint or cfg.autopilot.endpoint
     conn = _connect(cfg, endpoint, args.timeout)
     if conn is None:
-        print(f"oasis autopilot: no heartbeat from system {cfg.autopilot.target_system} on {endpoint} within "
-              f"{args.timeout:g} s", file=sys.stderr)
+        print(
+            f"oasis autopilot: no heartbeat from system {cfg.autopilot.target_system} on {endpoint} within "
+            f"{args.timeout:g} s",
+            file=sys.stderr,
+        )
         return EXIT_UNREACHABLE
     try:
         client = ap.ParamClient(conn, cfg.autopilot.target_system)
@@ -104,8 +115,11 @@ def run(args: argparse.Namespace) -> int:
         if missing:
             print(f"{len(missing)} parameter(s) not on this firmware: {', '.join(c.param.name for c in missing)}")
         if args.check:
-            print("all parameters as OASIS needs them" if not differ and not missing
-                  else f"{len(differ)} parameter(s) differ: oasis autopilot params --apply")
+            print(
+                "all parameters as OASIS needs them"
+                if not differ and not missing
+                else f"{len(differ)} parameter(s) differ: oasis autopilot params --apply"
+            )
             return EXIT_OK if not differ and not missing else EXIT_DIFFERS
 
         def confirm(c) -> bool:
@@ -117,17 +131,20 @@ def run(args: argparse.Namespace) -> int:
         done = ap.apply(client, differ, confirm)
         failed = [c for c, value in done if value is None or not c.param.matches(value)]
         for c, value in done:
-            print(f"{'set' if c not in failed else 'FAILED'} {c.param.name} = "
-                  f"{'-' if value is None else c.param.text(value)}")
+            print(
+                f"{'set' if c not in failed else 'FAILED'} {c.param.name} = "
+                f"{'-' if value is None else c.param.text(value)}"
+            )
         reboot = [c.param.name for c, _ in done if c.param.reboot and c not in failed]
         if reboot:
-            print(f"reboot the autopilot for {', '.join(reboot)} to take effect "
-                  "(QGroundControl: Vehicle Setup -> Parameters -> Tools -> Reboot Vehicle; BlueOS: Autopilot Firmware -> Reboot)")
+            print(
+                f"reboot the autopilot for {', '.join(reboot)} to take effect "
+                "(QGroundControl: Vehicle Setup -> Parameters -> Tools -> Reboot Vehicle; BlueOS: Autopilot Firmware -> Reboot)"
+            )
         left = len(differ) - len(done) + len(failed)
         return EXIT_OK if not left and not missing else EXIT_DIFFERS
     finally:
         conn.close()
-
 
 
 def _signing(cfg, args: argparse.Namespace) -> int:
@@ -136,8 +153,11 @@ def _signing(cfg, args: argparse.Namespace) -> int:
 
     key_file = args.key_file or cfg.autopilot.signing_key_file
     if not key_file:
-        print("oasis autopilot signing: no key file: set autopilot.signing_key_file (e.g. /var/lib/oasis/mavlink.key) "
-              "or pass --key-file", file=sys.stderr)
+        print(
+            "oasis autopilot signing: no key file: set autopilot.signing_key_file (e.g. /var/lib/oasis/mavlink.key) "
+            "or pass --key-file",
+            file=sys.stderr,
+        )
         return EXIT_CONFIG
     if args.generate:
         try:
@@ -146,9 +166,11 @@ def _signing(cfg, args: argparse.Namespace) -> int:
             print(f"oasis autopilot signing: {exc}", file=sys.stderr)
             return EXIT_CONFIG
         owner = give_to_user([Path(key_file)], args.owner)
-        print(f"wrote {key_file} (32 bytes, mode 0600{', owner ' + owner if owner else ''}). "
-              "Next: oasis autopilot signing --provision, then set "
-              f"autopilot.signing_key_file = \"{key_file}\"")
+        print(
+            f"wrote {key_file} (32 bytes, mode 0600{', owner ' + owner if owner else ''}). "
+            "Next: oasis autopilot signing --provision, then set "
+            f'autopilot.signing_key_file = "{key_file}"'
+        )
         return EXIT_OK
     try:
         key = signing.load_key(key_file)
@@ -158,8 +180,10 @@ def _signing(cfg, args: argparse.Namespace) -> int:
     endpoint = args.endpoint or cfg.autopilot.endpoint
     conn = _connect(cfg, endpoint, args.timeout)  # without a key: signed or not, its heartbeats are read
     if conn is None:
-        print(f"oasis autopilot signing: no heartbeat from system {cfg.autopilot.target_system} on {endpoint}",
-              file=sys.stderr)
+        print(
+            f"oasis autopilot signing: no heartbeat from system {cfg.autopilot.target_system} on {endpoint}",
+            file=sys.stderr,
+        )
         return EXIT_UNREACHABLE
     try:
         signing.provision(conn, key, cfg.autopilot.target_system)
@@ -169,15 +193,20 @@ def _signing(cfg, args: argparse.Namespace) -> int:
         while time.monotonic() < deadline:
             conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
             if signing.counters(conn).get("good", 0) > 0:
-                print(f"ArduSub (system {cfg.autopilot.target_system}) signs with the key in {key_file}. "
-                      "It keeps the key across reboots; set autopilot.signing_key_file to use it.")
+                print(
+                    f"ArduSub (system {cfg.autopilot.target_system}) signs with the key in {key_file}. "
+                    "It keeps the key across reboots; set autopilot.signing_key_file to use it."
+                )
                 return EXIT_OK
             if time.monotonic() >= next_send:  # a lost datagram: send it again (signed now, as a keyed link wants)
                 signing.provision(conn, key, cfg.autopilot.target_system)
                 next_send = time.monotonic() + 1.0
-        print(f"oasis autopilot signing: no HEARTBEAT signed with the new key within {args.timeout:g} s "
-              f"(counters {signing.counters(conn)}); ArduSub may hold another key: provision over channel 0 "
-              "(BlueOS' router or USB), which accepts unsigned SETUP_SIGNING", file=sys.stderr)
+        print(
+            f"oasis autopilot signing: no HEARTBEAT signed with the new key within {args.timeout:g} s "
+            f"(counters {signing.counters(conn)}); ArduSub may hold another key: provision over channel 0 "
+            "(BlueOS' router or USB), which accepts unsigned SETUP_SIGNING",
+            file=sys.stderr,
+        )
         return EXIT_DIFFERS
     finally:
         conn.close()

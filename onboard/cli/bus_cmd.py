@@ -39,8 +39,16 @@ def run(args: argparse.Namespace) -> int:
 def _list(vehicle: str) -> int:
     from onboard.bus.streams import STREAMS
 
-    rows = [(s.name, s.key(vehicle, **{p: "*" for p in s.params}), s.msgtype,
-             "on change" if s.rate_hz == 0 else f"{s.rate_hz:g} Hz", s.description) for s in STREAMS.values()]
+    rows = [
+        (
+            s.name,
+            s.key(vehicle, **{p: "*" for p in s.params}),
+            s.msgtype,
+            "on change" if s.rate_hz == 0 else f"{s.rate_hz:g} Hz",
+            s.description,
+        )
+        for s in STREAMS.values()
+    ]
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
     head = ("STREAM", "KEY", "TYPE", "RATE")
     widths = [max(w, len(h)) for w, h in zip(widths, head)]
@@ -55,13 +63,16 @@ def summarize(value: Any, full: bool = False, depth: int = 0) -> str:
     pad = "  " * depth
     if isinstance(value, np.ndarray):
         if full or value.size <= 9:
-            return np.array2string(value, precision=4, separator=", ", max_line_width=200, threshold=10**9 if full else 20)
+            return np.array2string(
+                value, precision=4, separator=", ", max_line_width=200, threshold=10**9 if full else 20
+            )
         return f"<{value.dtype} array, {value.size} values>"
     if isinstance(value, list):
         if not value:
             return "[]"
         return f"[{len(value)} items]\n" + "\n".join(
-            f"{pad}  - {summarize(v, full, depth + 2).lstrip()}" for v in (value if full else value[:5]))
+            f"{pad}  - {summarize(v, full, depth + 2).lstrip()}" for v in (value if full else value[:5])
+        )
     if hasattr(value, "__dataclass_fields__"):
         lines = []
         for name in value.__dataclass_fields__:

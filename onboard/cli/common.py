@@ -14,10 +14,21 @@ def common_options(nested: bool = False) -> argparse.ArgumentParser:
     so that an option given before the action is not reset by the action's defaults."""
     common = argparse.ArgumentParser(add_help=False)
     d = (lambda v: argparse.SUPPRESS) if nested else (lambda v: v)
-    common.add_argument("--config", "-c", metavar="FILE", default=d(None),
-                        help="config file (default: $OASIS_CONFIG, else /etc/oasis/oasis.toml if present, else built-in defaults)")
-    common.add_argument("--set", dest="overrides", action="append", default=d([]), metavar="KEY=VALUE",
-                        help="override one config key, e.g. --set sonar.range_m=20 (repeatable)")
+    common.add_argument(
+        "--config",
+        "-c",
+        metavar="FILE",
+        default=d(None),
+        help="config file (default: $OASIS_CONFIG, else /etc/oasis/oasis.toml if present, else built-in defaults)",
+    )
+    common.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=d([]),
+        metavar="KEY=VALUE",
+        help="override one config key, e.g. --set sonar.range_m=20 (repeatable)",
+    )
     common.add_argument("--verbose", "-v", action="count", default=d(0), help="more log output (-vv for debug)")
     return common
 

@@ -17,13 +17,28 @@ HELP = "convert a ROS 1/ROS 2 bag (camera, IMU, pressure, odometry, Oculus/marin
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", metavar="BAG", help="ROS 1 .bag file or ROS 2 bag folder/.db3/.mcap")
     p.add_argument("output", nargs="?", metavar="OUT.mcap", help="OASIS recording to write (not with --list)")
-    p.add_argument("--also", action="append", default=[], metavar="BAG", help="more bags merged into the same recording")
-    p.add_argument("--map", action="append", default=[], metavar="TOPIC=STREAM",
-                   help="put TOPIC on STREAM (e.g. /oculus/ping=sonar/ping); TOPIC=none drops it (repeatable)")
-    p.add_argument("--frames", choices=("ros", "oasis"), default="ros",
-                   help="ros: the bag follows REP 103 (ENU/FLU), converted to NED/FRD; oasis: already NED/FRD")
-    p.add_argument("--stamp", choices=("header", "bag"), default="header",
-                   help="stamp messages with their header stamp, or the bag's record time")
+    p.add_argument(
+        "--also", action="append", default=[], metavar="BAG", help="more bags merged into the same recording"
+    )
+    p.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        metavar="TOPIC=STREAM",
+        help="put TOPIC on STREAM (e.g. /oculus/ping=sonar/ping); TOPIC=none drops it (repeatable)",
+    )
+    p.add_argument(
+        "--frames",
+        choices=("ros", "oasis"),
+        default="ros",
+        help="ros: the bag follows REP 103 (ENU/FLU), converted to NED/FRD; oasis: already NED/FRD",
+    )
+    p.add_argument(
+        "--stamp",
+        choices=("header", "bag"),
+        default="header",
+        help="stamp messages with their header stamp, or the bag's record time",
+    )
     p.add_argument("--list", action="store_true", help="only print each topic, its type and the stream it would go to")
 
 
@@ -48,5 +63,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = config.load(args.config, args.overrides)
     report = import_bag(bags, args.output, mapping=mapping, frames=args.frames, stamp=args.stamp, config=cfg)
     print("\n".join(report.lines()))
-    print(f"wrote {report.written} messages to {report.output}" + (f" ({report.failed} failed)" if report.failed else ""))
+    print(
+        f"wrote {report.written} messages to {report.output}" + (f" ({report.failed} failed)" if report.failed else "")
+    )
     return 0 if report.written else 1

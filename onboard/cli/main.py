@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="oasis",
         description="OASIS: opti-acoustic semantic SLAM for the BlueROV2 (camera + multibeam sonar, "
-                    "unknown objects, iSAM2, position back to ArduSub).")
+        "unknown objects, iSAM2, position back to ArduSub).",
+    )
     parser.add_argument("--version", action="version", version=f"oasis {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
     common = common_options()

@@ -18,10 +18,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     save = add_action(sub, "save", "write the landmarks of the mapper's newest checkpoint (run.state_dir) to FILE")
     save.add_argument("file", metavar="FILE", help="map file to write (npz)")
-    save.add_argument("--checkpoint", metavar="FILE", help="a mapper checkpoint to read instead of the state "
-                                                           "directory's mapper.ckpt.npz")
-    load = add_action(sub, "load", "check FILE and install it as the prior map of the next dive that starts fresh "
-                                   "(same as --set mapper.prior_map=FILE on that run)")
+    save.add_argument(
+        "--checkpoint",
+        metavar="FILE",
+        help="a mapper checkpoint to read instead of the state directory's mapper.ckpt.npz",
+    )
+    load = add_action(
+        sub,
+        "load",
+        "check FILE and install it as the prior map of the next dive that starts fresh "
+        "(same as --set mapper.prior_map=FILE on that run)",
+    )
     load.add_argument("file", metavar="FILE", help="map file written by `oasis map save`")
     show = add_action(sub, "show", "print the landmarks of a map file")
     show.add_argument("file", metavar="FILE")
@@ -39,8 +46,10 @@ def run(args: argparse.Namespace) -> int:
             try:
                 tree = decode_tree(ckpt.read_bytes())
             except FileNotFoundError:
-                print(f"oasis map save: no mapper checkpoint at {ckpt} (is `oasis run` running, with run.persist?)",
-                      file=sys.stderr)
+                print(
+                    f"oasis map save: no mapper checkpoint at {ckpt} (is `oasis run` running, with run.persist?)",
+                    file=sys.stderr,
+                )
                 return 1
             landmarks = prior_map.landmarks_of_checkpoint(tree)
             prior_map.save_map(Path(args.file), landmarks, source=f"dive {tree.get('dive_id', '?')}")
@@ -54,8 +63,10 @@ def run(args: argparse.Namespace) -> int:
             p = r["position"]
             sig = float(max(r["cov"].diagonal()) ** 0.5)
             emb = r.get("embedding")
-            print(f"L{r['id']:<4} N {p[0]:8.2f}  E {p[1]:8.2f}  D {p[2]:7.2f}  sigma {sig:.2f} m  "
-                  f"seen {r.get('count', 0)}  embedding {'-' if emb is None else 'x'.join(map(str, emb.shape))}")
+            print(
+                f"L{r['id']:<4} N {p[0]:8.2f}  E {p[1]:8.2f}  D {p[2]:7.2f}  sigma {sig:.2f} m  "
+                f"seen {r.get('count', 0)}  embedding {'-' if emb is None else 'x'.join(map(str, emb.shape))}"
+            )
         return 0
     except ValueError as exc:
         print(f"oasis map {args.action}: {exc}", file=sys.stderr)

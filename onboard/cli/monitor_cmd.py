@@ -15,21 +15,39 @@ HELP = "topside dashboard of the vehicle over Zenoh; --foxglove serves a Foxglov
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="vehicle endpoint, e.g. tcp/192.168.2.2:7448 (repeatable; default [monitor] connect)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="vehicle endpoint, e.g. tcp/192.168.2.2:7448 (repeatable; default [monitor] connect)",
+    )
     p.add_argument("--mode", choices=("client", "peer"), default=None, help="Zenoh mode (default [monitor] mode)")
-    p.add_argument("--foxglove", action="store_true",
-                   help="also serve a Foxglove WebSocket (subprotocol foxglove.sdk.v1); open it in Foxglove with "
-                        "docs/monitor/oasis-foxglove-layout.json")
-    p.add_argument("--foxglove-host", default=None, metavar="HOST", help="interface to bind (default [monitor] foxglove_host)")
-    p.add_argument("--foxglove-port", type=int, default=None, metavar="PORT", help="port (default [monitor] foxglove_port)")
+    p.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="also serve a Foxglove WebSocket (subprotocol foxglove.sdk.v1); open it in Foxglove with "
+        "docs/monitor/oasis-foxglove-layout.json",
+    )
+    p.add_argument(
+        "--foxglove-host", default=None, metavar="HOST", help="interface to bind (default [monitor] foxglove_host)"
+    )
+    p.add_argument(
+        "--foxglove-port", type=int, default=None, metavar="PORT", help="port (default [monitor] foxglove_port)"
+    )
     p.add_argument("--record", default=None, metavar="OUT.mcap", help="record everything received to an MCAP file")
-    p.add_argument("--once", action="store_true", help="print one frame once data arrived (or after --duration) and exit")
+    p.add_argument(
+        "--once", action="store_true", help="print one frame once data arrived (or after --duration) and exit"
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="exit after S seconds")
     p.add_argument("--no-color", action="store_true", help="no ANSI colours")
     p.add_argument("--headless", action="store_true", help="no dashboard (with --foxglove/--record on a server)")
-    p.add_argument("--write-layout", default=None, metavar="FILE",
-                   help="write the Foxglove layout JSON to FILE ('-' for stdout) and exit")
+    p.add_argument(
+        "--write-layout",
+        default=None,
+        metavar="FILE",
+        help="write the Foxglove layout JSON to FILE ('-' for stdout) and exit",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,8 +66,15 @@ def run(args: argparse.Namespace) -> int:
     from onboard.monitor.app import MonitorApp
 
     try:
-        app = MonitorApp(cfg, connect=args.connect, mode=args.mode, foxglove=args.foxglove,
-                         foxglove_host=args.foxglove_host, foxglove_port=args.foxglove_port, record=args.record)
+        app = MonitorApp(
+            cfg,
+            connect=args.connect,
+            mode=args.mode,
+            foxglove=args.foxglove,
+            foxglove_host=args.foxglove_host,
+            foxglove_port=args.foxglove_port,
+            record=args.record,
+        )
     except Exception as exc:  # e.g. the Foxglove port is taken
         print(f"oasis monitor: {exc}", file=sys.stderr)
         return 2

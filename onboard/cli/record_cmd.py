@@ -26,13 +26,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0 = until Ctrl-C)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="chunk compression")
     p.add_argument("--chunk-size", type=int, default=1024 * 1024, metavar="BYTES", help="MCAP chunk size")
-    p.add_argument("--fsync-interval", "--flush-interval", dest="fsync_interval", type=float, default=None, metavar="S",
-                   help="close the open chunk, flush and fsync this often: a kill -9 or power cut loses at most "
-                        "this much (default [record] fsync_interval_s, 1 s)")
+    p.add_argument(
+        "--fsync-interval",
+        "--flush-interval",
+        dest="fsync_interval",
+        type=float,
+        default=None,
+        metavar="S",
+        help="close the open chunk, flush and fsync this often: a kill -9 or power cut loses at most "
+        "this much (default [record] fsync_interval_s, 1 s)",
+    )
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", help="metadata stored in the file")
     p.add_argument("--quiet", "-q", action="store_true", help="no status line")
-    p.add_argument("--recover", metavar="BROKEN.mcap",
-                   help="do not record: copy the complete records of a cut-off recording into OUT.mcap")
+    p.add_argument(
+        "--recover",
+        metavar="BROKEN.mcap",
+        help="do not record: copy the complete records of a cut-off recording into OUT.mcap",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,10 +65,14 @@ def run(args: argparse.Namespace) -> int:
     bus = Bus.open(cfg)
     tty = sys.stdout.isatty()
     try:
-        rec = Recorder(bus, args.output, metadata={"recorder": meta} if meta else None, compression=args.compression,
-                       chunk_size=args.chunk_size,
-                       fsync_interval_s=args.fsync_interval if args.fsync_interval is not None
-                       else cfg.record.fsync_interval_s).start()
+        rec = Recorder(
+            bus,
+            args.output,
+            metadata={"recorder": meta} if meta else None,
+            compression=args.compression,
+            chunk_size=args.chunk_size,
+            fsync_interval_s=args.fsync_interval if args.fsync_interval is not None else cfg.record.fsync_interval_s,
+        ).start()
         t_end = time.monotonic() + args.duration if args.duration > 0 else None
         next_plain = time.monotonic() + 5.0
         try:
@@ -78,8 +92,11 @@ def run(args: argparse.Namespace) -> int:
             rec.stop()
         if tty and not args.quiet:
             sys.stdout.write("\n")
-        print(f"{rec.status_line(400)}\nwrote {rec.written} messages to {args.output}"
-              + (f" ({rec.dropped} dropped)" if rec.dropped else ""), flush=True)
+        print(
+            f"{rec.status_line(400)}\nwrote {rec.written} messages to {args.output}"
+            + (f" ({rec.dropped} dropped)" if rec.dropped else ""),
+            flush=True,
+        )
     finally:
         bus.close()
     return 0

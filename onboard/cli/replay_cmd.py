@@ -30,21 +30,45 @@ def _list(text: str | None) -> list[str] | None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="IN.mcap", help="recording to replay")
-    p.add_argument("--rate", type=float, default=None, metavar="X",
-                   help="speed factor (default 1; 0 = as fast as possible; with --lockstep default 0)")
-    p.add_argument("--start", "--seek", dest="start", type=float, default=0.0, metavar="SECONDS",
-                   help="skip this many seconds from the start of the recording")
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        metavar="X",
+        help="speed factor (default 1; 0 = as fast as possible; with --lockstep default 0)",
+    )
+    p.add_argument(
+        "--start",
+        "--seek",
+        dest="start",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="skip this many seconds from the start of the recording",
+    )
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="replay only this much")
     p.add_argument("--streams", metavar="A,B", help="only these streams (shell patterns, e.g. 'camera/*,sonar/ping')")
     p.add_argument("--exclude", metavar="A,B", help="not these streams (e.g. 'nav/*,map/*' to recompute them live)")
     p.add_argument("--lockstep", action="store_true", help="wait for lockstep consumers before every message")
     p.add_argument("--nodes", metavar="A,B", help="lockstep: wait for these nodes before starting")
     p.add_argument("--wait-nodes", type=int, default=0, metavar="N", help="lockstep: wait for at least N nodes")
-    p.add_argument("--lockstep-timeout", type=float, default=10.0, metavar="S",
-                   help="lockstep: give up waiting for a node after S seconds (it is reported)")
-    p.add_argument("--warmup", type=float, default=1.0, metavar="S",
-                   help="wait after declaring publishers so subscribers connect before the first message")
-    p.add_argument("--info", action="store_true", help="print the recording's streams, time range and metadata, and exit")
+    p.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="lockstep: give up waiting for a node after S seconds (it is reported)",
+    )
+    p.add_argument(
+        "--warmup",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="wait after declaring publishers so subscribers connect before the first message",
+    )
+    p.add_argument(
+        "--info", action="store_true", help="print the recording's streams, time range and metadata, and exit"
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no status line")
 
 
@@ -84,8 +108,11 @@ def usable_recording(path: str) -> str | None:
     if out.is_file() and out.stat().st_mtime >= src.stat().st_mtime and is_complete(out):
         print(f"oasis replay: {path} is incomplete (no footer); using the recovered copy {out}", file=sys.stderr)
         return str(out)
-    print(f"oasis replay: {path} is incomplete (no footer: the recorder was killed or lost power); "
-          f"recovering it into {out} (same as `oasis record {out} --recover {path}`)", file=sys.stderr)
+    print(
+        f"oasis replay: {path} is incomplete (no footer: the recorder was killed or lost power); "
+        f"recovering it into {out} (same as `oasis record {out} --recover {path}`)",
+        file=sys.stderr,
+    )
     n, reason = recover(src, out)
     print(f"oasis replay: recovered {n} messages ({reason})", file=sys.stderr)
     return str(out) if n else None
@@ -117,17 +144,27 @@ def run(args: argparse.Namespace) -> int:
             names = _list(args.nodes)
             if names or args.wait_nodes:
                 if not coordinator.wait_for_nodes(names, args.wait_nodes, timeout_s=60.0):
-                    print(f"oasis replay: lockstep nodes not found (have: {', '.join(coordinator.nodes) or 'none'})",
-                          file=sys.stderr)
+                    print(
+                        f"oasis replay: lockstep nodes not found (have: {', '.join(coordinator.nodes) or 'none'})",
+                        file=sys.stderr,
+                    )
                     return 1
             else:
                 time.sleep(min(1.0, args.warmup))  # tokens of running nodes arrive with history
             coordinator.begin()
             print(f"lockstep with {len(coordinator.nodes)} node(s): {', '.join(sorted(coordinator.nodes)) or '-'}")
         rate = args.rate if args.rate is not None else (0.0 if args.lockstep else 1.0)
-        rp = Replayer(bus, args.input, rate=rate, start_s=args.start, duration_s=args.duration,
-                      streams=_list(args.streams), exclude=_list(args.exclude), lockstep=coordinator,
-                      warmup_s=args.warmup)
+        rp = Replayer(
+            bus,
+            args.input,
+            rate=rate,
+            start_s=args.start,
+            duration_s=args.duration,
+            streams=_list(args.streams),
+            exclude=_list(args.exclude),
+            lockstep=coordinator,
+            warmup_s=args.warmup,
+        )
         done = threading.Event()
         status = threading.Thread(target=_status_loop, args=(rp, done, args.quiet), daemon=True)
         status.start()
@@ -137,8 +174,10 @@ def run(args: argparse.Namespace) -> int:
             done.set()
             status.join(2.0)
             rp.close()
-        print(f"\nreplayed {stats.total} messages in {stats.wall_s:.1f} s"
-              + (f"; lockstep waits {stats.lockstep_waits}, timeouts {stats.lockstep_timeouts}" if coordinator else ""))
+        print(
+            f"\nreplayed {stats.total} messages in {stats.wall_s:.1f} s"
+            + (f"; lockstep waits {stats.lockstep_waits}, timeouts {stats.lockstep_timeouts}" if coordinator else "")
+        )
         return 0
     finally:
         if coordinator is not None:

@@ -21,21 +21,40 @@ HELP = "run the onboard stack (drivers and components from [run]), supervised, w
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--no-drivers", action="store_true",
-                   help="components only, against `oasis replay` (same as --set 'run.drivers=[]')")
-    p.add_argument("--replay", action="store_true",
-                   help="against `oasis replay`: no drivers, and the workers follow the replay clock "
-                        "(--set run.drivers=[] --set run.clock=replay)")
-    p.add_argument("--only", metavar="UNITS", default="",
-                   help="run these comma-separated units in this process, unsupervised (what the workers run)")
-    p.add_argument("--in-process", action="store_true",
-                   help="run every unit in this one process (threads, no restarts; for development)")
-    p.add_argument("--skip-missing", action="store_true",
-                   help="start without the units whose code is not installed (default: refuse to start)")
+    p.add_argument(
+        "--no-drivers",
+        action="store_true",
+        help="components only, against `oasis replay` (same as --set 'run.drivers=[]')",
+    )
+    p.add_argument(
+        "--replay",
+        action="store_true",
+        help="against `oasis replay`: no drivers, and the workers follow the replay clock "
+        "(--set run.drivers=[] --set run.clock=replay)",
+    )
+    p.add_argument(
+        "--only",
+        metavar="UNITS",
+        default="",
+        help="run these comma-separated units in this process, unsupervised (what the workers run)",
+    )
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="run every unit in this one process (threads, no restarts; for development)",
+    )
+    p.add_argument(
+        "--skip-missing",
+        action="store_true",
+        help="start without the units whose code is not installed (default: refuse to start)",
+    )
     p.add_argument("--list", action="store_true", help="print the units and process groups, then exit")
-    p.add_argument("--new-dive", action="store_true",
-                   help="start a new dive: do not resume the state of the last one even if it is recent "
-                        "(same as OASIS_NEW_DIVE=1; see run.state_dir, run.resume_max_age_s)")
+    p.add_argument(
+        "--new-dive",
+        action="store_true",
+        help="start a new dive: do not resume the state of the last one even if it is recent "
+        "(same as OASIS_NEW_DIVE=1; see run.state_dir, run.resume_max_age_s)",
+    )
     p.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
 
 
@@ -84,9 +103,11 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         lines = "\n".join(f"  {name}: {reason}" for name, reason in missing.items())
         if not args.skip_missing:
-            print(f"oasis run: these units cannot be started:\n{lines}\n"
-                  "Fix the installation, remove them from [run] drivers/components, or pass --skip-missing.",
-                  file=sys.stderr)
+            print(
+                f"oasis run: these units cannot be started:\n{lines}\n"
+                "Fix the installation, remove them from [run] drivers/components, or pass --skip-missing.",
+                file=sys.stderr,
+            )
             return 2
         print(f"oasis run: starting without:\n{lines}", file=sys.stderr)
         plan = plan.without(set(missing))
@@ -95,12 +116,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
 
     stop = _install_stop_handlers()
-    if getattr(args, "new_dive", False) or args.replay:   # a replay is not the continuation of a dive
-        os.environ["OASIS_NEW_DIVE"] = "1"   # read by onboard.state.establish_run (supervisor or this process)
+    if getattr(args, "new_dive", False) or args.replay:  # a replay is not the continuation of a dive
+        os.environ["OASIS_NEW_DIVE"] = "1"  # read by onboard.state.establish_run (supervisor or this process)
     if args.only or args.in_process:
         from onboard.state import establish_run
 
-        establish_run(cfg)   # a worker keeps the supervisor's dive and epoch; a standalone process resolves its own
+        establish_run(cfg)  # a worker keeps the supervisor's dive and epoch; a standalone process resolves its own
     if args.only:
         return _run_worker(cfg, plan, args, stop, journal)
     if args.in_process:
@@ -111,8 +132,14 @@ def run(args: argparse.Namespace) -> int:
     journal.configure("supervisor")
     notifier = SystemdNotifier.from_env(unset=True)
     path = config.resolve_path(args.config)
-    sup = Supervisor(cfg, plan, config_path=str(path) if path else None, overrides=overrides,
-                     verbosity=args.verbose, notifier=notifier)
+    sup = Supervisor(
+        cfg,
+        plan,
+        config_path=str(path) if path else None,
+        overrides=overrides,
+        verbosity=args.verbose,
+        notifier=notifier,
+    )
     try:
         return sup.run(stop)
     except ValueError as exc:  # e.g. a router endpoint the workers cannot dial

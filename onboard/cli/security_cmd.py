@@ -18,14 +18,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     init = add_action(sub, "init", "generate a CA, a vehicle and a topside certificate (keys mode 0600)")
     init.add_argument("--dir", default=DEFAULT_DIR, metavar="DIR", help=f"where to write them (default {DEFAULT_DIR})")
-    init.add_argument("--address", action="append", default=[], metavar="IP_OR_NAME",
-                      help="an address topside dials the vehicle at (repeatable; 127.0.0.1, ::1, localhost and "
-                           "192.168.2.2 are always included)")
+    init.add_argument(
+        "--address",
+        action="append",
+        default=[],
+        metavar="IP_OR_NAME",
+        help="an address topside dials the vehicle at (repeatable; 127.0.0.1, ::1, localhost and "
+        "192.168.2.2 are always included)",
+    )
     init.add_argument("--days", type=int, default=3650, help="validity in days (default 3650)")
-    init.add_argument("--force", action="store_true", help="replace an existing set (every topside needs the new files)")
-    init.add_argument("--owner", default="oasis", help="run as root: give the files to this user, the service's "
-                      "(default oasis, if it exists)")
-
+    init.add_argument(
+        "--force", action="store_true", help="replace an existing set (every topside needs the new files)"
+    )
+    init.add_argument(
+        "--owner",
+        default="oasis",
+        help="run as root: give the files to this user, the service's (default oasis, if it exists)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,8 +50,10 @@ def run(args: argparse.Namespace) -> int:
         return 1
     d = files.directory
     owner = give_to_user([d, *d.iterdir()], args.owner)
-    print(f"wrote {d}/ca.pem ca.key vehicle.pem vehicle.key topside.pem topside.key (keys mode 0600"
-          + (f", owner {owner})" if owner else ")"))
+    print(
+        f"wrote {d}/ca.pem ca.key vehicle.pem vehicle.key topside.pem topside.key (keys mode 0600"
+        + (f", owner {owner})" if owner else ")")
+    )
     print(f"vehicle CN {VEHICLE_NAME}, topside CN {TOPSIDE_NAME}. Keep ca.key off the vehicle if you can: it")
     print("signs new identities." + ("" if owner else f" The service reads them as its user: chown -R oasis:oasis {d}"))
     print()

@@ -22,19 +22,37 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     inst = add_action(sub, "install", "write /etc/systemd/system/oasis.service and /etc/oasis/oasis.toml")
     inst.add_argument("--dry-run", action="store_true", help="print what would be written, write nothing")
     inst.add_argument("--prefix", default="/", metavar="DIR", help="install under DIR instead of / (packaging, tests)")
-    inst.add_argument("--exec", dest="exec_path", default=None, metavar="PATH",
-                      help="the oasis program the unit runs (default: this installation's)")
-    inst.add_argument("--user", default="oasis", help="the service's system user (default oasis; created if missing, "
-                      "in groups dialout and video)")
-    inst.add_argument("--allow-user-writable", action="store_true",
-                      help="install even if a non-root user can modify the program or its venv (root would run it)")
+    inst.add_argument(
+        "--exec",
+        dest="exec_path",
+        default=None,
+        metavar="PATH",
+        help="the oasis program the unit runs (default: this installation's)",
+    )
+    inst.add_argument(
+        "--user",
+        default="oasis",
+        help="the service's system user (default oasis; created if missing, in groups dialout and video)",
+    )
+    inst.add_argument(
+        "--allow-user-writable",
+        action="store_true",
+        help="install even if a non-root user can modify the program or its venv (root would run it)",
+    )
     inst.add_argument("--watchdog", type=int, default=10, metavar="S", help="WatchdogSec= in seconds (default 10)")
     inst.add_argument("--force", action="store_true", help="overwrite an existing /etc/oasis/oasis.toml")
     inst.add_argument("--enable", action="store_true", help="then `systemctl enable --now oasis` (prefix / only)")
     st = add_action(sub, "status", "summarise every unit's health as published on the bus")
-    st.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                    help="vehicle endpoint, e.g. tcp/192.168.2.2:7448 (default: this host's supervisor)")
-    st.add_argument("--wait", type=float, default=2.5, metavar="S", help="listen this long (default 2.5 s; health is 1 Hz)")
+    st.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="vehicle endpoint, e.g. tcp/192.168.2.2:7448 (default: this host's supervisor)",
+    )
+    st.add_argument(
+        "--wait", type=float, default=2.5, metavar="S", help="listen this long (default 2.5 s; health is 1 Hz)"
+    )
     st.add_argument("--json", action="store_true", help="print the health messages as JSON")
 
 
@@ -50,17 +68,24 @@ def run(args: argparse.Namespace) -> int:
 def _install(cfg, args: argparse.Namespace) -> int:
     from onboard.service import units
 
-    opts = units.UnitOptions(exec_path=args.exec_path or units.default_exec_path(), user=args.user,
-                             watchdog_s=max(1, int(args.watchdog)))
+    opts = units.UnitOptions(
+        exec_path=args.exec_path or units.default_exec_path(), user=args.user, watchdog_s=max(1, int(args.watchdog))
+    )
     prefix = Path(args.prefix)
     real = prefix.resolve() == Path("/")
     unsafe = units.unsafe_exec_paths(opts.exec_path)
     if unsafe:
-        head = (f"ExecStart={opts.exec_path}: code a non-root user can modify (systemd starts it; install OASIS "
-                "root-owned, e.g. `sudo python3 -m venv /opt/oasis/.venv && sudo /opt/oasis/.venv/bin/pip install .` "
-                "and pass --exec /opt/oasis/.venv/bin/oasis):")
-        print(("oasis service install: " if real and not args.allow_user_writable else "warning: ") + head
-              + "".join(f"\n  {u}" for u in unsafe), file=sys.stderr)
+        head = (
+            f"ExecStart={opts.exec_path}: code a non-root user can modify (systemd starts it; install OASIS "
+            "root-owned, e.g. `sudo python3 -m venv /opt/oasis/.venv && sudo /opt/oasis/.venv/bin/pip install .` "
+            "and pass --exec /opt/oasis/.venv/bin/oasis):"
+        )
+        print(
+            ("oasis service install: " if real and not args.allow_user_writable else "warning: ")
+            + head
+            + "".join(f"\n  {u}" for u in unsafe),
+            file=sys.stderr,
+        )
         if real and not args.allow_user_writable and not args.dry_run:
             print("refusing (--allow-user-writable overrides)", file=sys.stderr)
             return 1
@@ -115,8 +140,10 @@ def _status(cfg, args: argparse.Namespace) -> int:
     try:
         bus = Bus.open(cfg, zenoh_cfg=zcfg)
     except Exception as exc:  # zenoh.ZError: nothing listens there
-        print(f"oasis service status: cannot reach the vehicle at {', '.join(zcfg.connect) or zcfg.listen}: {exc}",
-              file=sys.stderr)
+        print(
+            f"oasis service status: cannot reach the vehicle at {', '.join(zcfg.connect) or zcfg.listen}: {exc}",
+            file=sys.stderr,
+        )
         return 3
     try:
         snap = status.collect(bus, args.wait)
@@ -128,8 +155,9 @@ def _status(cfg, args: argparse.Namespace) -> int:
     if not args.json:
         print("\n".join(lines))
         if os.path.exists("/run/systemd/system"):
-            rc, out = units.systemctl("show", units.UNIT_NAME, "-p", "ActiveState", "-p", "SubState",
-                                      "-p", "NRestarts", "-p", "StatusText")
+            rc, out = units.systemctl(
+                "show", units.UNIT_NAME, "-p", "ActiveState", "-p", "SubState", "-p", "NRestarts", "-p", "StatusText"
+            )
             if rc == 0 and out:
                 print("systemd: " + ", ".join(out.splitlines()))
     return code

@@ -1,10 +1,10 @@
 """``oasis sim SCENARIO``: a simulated dive, live (wire-level device emulators) or offline (MCAP).
 
-    oasis sim run3                           # live: Oculus, A50, ArduSub MAVLink, MJPEG camera on 127.0.0.1
-    oasis sim run3 --rate 2                  # twice real time
-    oasis sim run3 --at-end loop             # repeat the dive forever (default: stop when it ends)
-    oasis sim run3 --offline dive.mcap       # the whole dive into a recording, with ground truth
-    oasis sim --list                         # the built-in scenarios
+oasis sim run3                           # live: Oculus, A50, ArduSub MAVLink, MJPEG camera on 127.0.0.1
+oasis sim run3 --rate 2                  # twice real time
+oasis sim run3 --at-end loop             # repeat the dive forever (default: stop when it ends)
+oasis sim run3 --offline dive.mcap       # the whole dive into a recording, with ground truth
+oasis sim --list                         # the built-in scenarios
 """
 
 from __future__ import annotations
@@ -28,23 +28,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--offline", metavar="OUT.mcap", help="write the dive to an MCAP recording instead of running live")
     p.add_argument("--truth-files", action="store_true", help="offline: also write <stem>.tum and <stem>.objects.json")
     p.add_argument("--rate", type=float, default=1.0, help="live: real-time factor (2 = twice as fast)")
-    p.add_argument("--at-end", choices=("stop", "loop", "hold"), default="stop",
-                   help="live: when the dive's trajectory ends, stop the emulators (default), repeat the dive "
-                        "(the vehicle glides back to its start pose and flies the laps again) or hold the last pose")
-    p.add_argument("--camera-rate", type=float, default=None, metavar="HZ",
-                   help="offline: camera frames per second written (default: camera.offline_rate_hz, else rate_hz)")
+    p.add_argument(
+        "--at-end",
+        choices=("stop", "loop", "hold"),
+        default="stop",
+        help="live: when the dive's trajectory ends, stop the emulators (default), repeat the dive "
+        "(the vehicle glides back to its start pose and flies the laps again) or hold the last pose",
+    )
+    p.add_argument(
+        "--camera-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="offline: camera frames per second written (default: camera.offline_rate_hz, else rate_hz)",
+    )
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--scenario-set", dest="scenario_overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario key, e.g. --scenario-set camera.rate_hz=2 (repeatable)")
+    p.add_argument(
+        "--scenario-set",
+        dest="scenario_overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. --scenario-set camera.rate_hz=2 (repeatable)",
+    )
     p.add_argument("--only", default="oculus,dvl,mavlink,camera", help="live: emulators to run (comma separated)")
     p.add_argument("--host", default="127.0.0.1", help="live: address the servers bind to")
     p.add_argument("--oculus-port", type=int, default=52100, help="Oculus TCP port")
-    p.add_argument("--oculus-status", default="127.0.0.1:52102", metavar="HOST:PORT",
-                   help="where the Oculus status datagrams go")
+    p.add_argument(
+        "--oculus-status", default="127.0.0.1:52102", metavar="HOST:PORT", help="where the Oculus status datagrams go"
+    )
     p.add_argument("--dvl-port", type=int, default=16171, help="A50 JSON TCP port")
     p.add_argument("--camera-port", type=int, default=8080, help="MJPEG HTTP port")
-    p.add_argument("--mavlink", default="udpout:127.0.0.1:14770",
-                   help="pymavlink connection of the ArduSub endpoint (udpout:HOST:PORT or tcpin:HOST:PORT)")
+    p.add_argument(
+        "--mavlink",
+        default="udpout:127.0.0.1:14770",
+        help="pymavlink connection of the ArduSub endpoint (udpout:HOST:PORT or tcpin:HOST:PORT)",
+    )
     p.add_argument("--no-bus", action="store_true", help="live: do not publish ground truth on the bus")
 
 
@@ -79,8 +98,9 @@ def _offline(scenario, args: argparse.Namespace) -> int:
             last[0] = time.monotonic()
             print(f"  {t:7.1f} / {total:.1f} s simulated", file=sys.stderr)
 
-    summary = write_recording(scenario, args.offline, progress=progress, truth_files=args.truth_files,
-                              camera_rate_hz=args.camera_rate)
+    summary = write_recording(
+        scenario, args.offline, progress=progress, truth_files=args.truth_files, camera_rate_hz=args.camera_rate
+    )
     print(json.dumps(summary.as_dict(), indent=2))
     return 0
 
@@ -89,9 +109,15 @@ def _live(scenario, args: argparse.Namespace) -> int:
     from onboard.harness.sim.runner import Ports, SimulationRunner
 
     host, _, port = args.oculus_status.rpartition(":")
-    ports = Ports(host=args.host, oculus_tcp=args.oculus_port, oculus_status_host=host or "127.0.0.1",
-                  oculus_status_port=int(port), dvl_tcp=args.dvl_port, camera_http=args.camera_port,
-                  mavlink=args.mavlink)
+    ports = Ports(
+        host=args.host,
+        oculus_tcp=args.oculus_port,
+        oculus_status_host=host or "127.0.0.1",
+        oculus_status_port=int(port),
+        dvl_tcp=args.dvl_port,
+        camera_http=args.camera_port,
+        mavlink=args.mavlink,
+    )
     bus = None
     if not args.no_bus:
         from onboard import config
@@ -109,8 +135,11 @@ def _live(scenario, args: argparse.Namespace) -> int:
         plan = f"stops at {end:.0f} s simulated"
     else:
         plan = "repeated without end" if args.at_end == "loop" else "then the vehicle holds its last pose"
-    print(f"oasis sim: {scenario.name} live at x{args.rate:g}, dive {runner.dive_s:.0f} s simulated, {plan}; "
-          "Ctrl-C to stop", file=sys.stderr)
+    print(
+        f"oasis sim: {scenario.name} live at x{args.rate:g}, dive {runner.dive_s:.0f} s simulated, {plan}; "
+        "Ctrl-C to stop",
+        file=sys.stderr,
+    )
     for name, emu in runner.emulators.items():
         where = getattr(emu, "url", None) or getattr(emu, "endpoint", None) or f"{args.host}:{getattr(emu, 'port', '')}"
         print(f"  {name}: {where}", file=sys.stderr)
@@ -121,8 +150,11 @@ def _live(scenario, args: argparse.Namespace) -> int:
                 next_status += 5.0
                 print(json.dumps(runner.status()), file=sys.stderr)
             if end is not None and runner.clock.now_s() >= end:
-                print(f"oasis sim: {scenario.name}: the dive ended at {end:.0f} s simulated; stopping the emulators "
-                      "(--at-end loop repeats the dive, --at-end hold keeps the vehicle hovering)", file=sys.stderr)
+                print(
+                    f"oasis sim: {scenario.name}: the dive ended at {end:.0f} s simulated; stopping the emulators "
+                    "(--at-end loop repeats the dive, --at-end hold keeps the vehicle hovering)",
+                    file=sys.stderr,
+                )
                 break
     finally:
         runner.stop()

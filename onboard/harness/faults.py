@@ -50,6 +50,7 @@ def dropout(streams: Iterable[str], start_ns: int, duration_s: float) -> Fault:
             if item[0] in names and start_ns <= item[1] < end_ns:
                 continue
             yield item
+
     return apply
 
 
@@ -75,11 +76,17 @@ def wrong_range(at_ns: int, range_factor: float = 3.0, stream: str = "perception
                 done[0] = True
                 msg = _with_points(msg, lambda i, m, p: p * range_factor if i == 0 else None)
             yield name, stamp, msg
+
     return apply
 
 
-def moved_object(truth_id: int, offset_world: np.ndarray, from_ns: int, world_R_body_at: Callable[[int], np.ndarray],
-                 stream: str = "perception/measurements") -> Fault:
+def moved_object(
+    truth_id: int,
+    offset_world: np.ndarray,
+    from_ns: int,
+    world_R_body_at: Callable[[int], np.ndarray],
+    stream: str = "perception/measurements",
+) -> Fault:
     """Object ``truth_id`` is displaced by ``offset_world`` (m, world NED) from ``from_ns`` on: its measurements
     (body FRD points) move by ``R^T offset`` with the vehicle's true attitude ``world_R_body_at(stamp)``."""
     off = np.asarray(offset_world, dtype=float)
@@ -90,11 +97,13 @@ def moved_object(truth_id: int, offset_world: np.ndarray, from_ns: int, world_R_
                 shift = world_R_body_at(stamp).T @ off
                 msg = _with_points(msg, lambda i, m, p, d=shift: p + d if int(m.truth_id) == truth_id else None)
             yield name, stamp, msg
+
     return apply
 
 
-def odometry_drift(start_ns: int, duration_s: float, velocity_error_mps: np.ndarray, sigma_mps: float,
-                   stream: str = "nav/odometry") -> Fault:
+def odometry_drift(
+    start_ns: int, duration_s: float, velocity_error_mps: np.ndarray, sigma_mps: float, stream: str = "nav/odometry"
+) -> Fault:
     """An unaided velocity error ``velocity_error_mps`` (world NED) integrated over the window, the position
     covariance growing by ``(sigma_mps * elapsed)^2`` per axis; after the window the offset and the variance stay."""
     v = np.asarray(velocity_error_mps, dtype=float)
@@ -112,6 +121,7 @@ def odometry_drift(start_ns: int, duration_s: float, velocity_error_mps: np.ndar
                 cov[:3, :3] += np.eye(3) * (sigma_mps * elapsed) ** 2
                 msg.pose.covariance = msgs.f64(cov, 36)
             yield name, stamp, msg
+
     return apply
 
 
@@ -171,24 +181,26 @@ class SentStreamReport:
     """What was sent, against the truth and the odometry (module docstring). Positions world NED, metres."""
 
     samples: int
-    max_step_excess_m: float            # largest |sent step - odometry step| beyond the allowed correction motion
-    steps_over_bound: int               # steps beyond it that were not declared resets
+    max_step_excess_m: float  # largest |sent step - odometry step| beyond the allowed correction motion
+    steps_over_bound: int  # steps beyond it that were not declared resets
     declared_resets: int
-    nees_mean: float                    # mean NEES of the sent position (3 dof)
-    nees_share_over_99: float           # share of samples beyond the chi-square(3) 99 % quantile
+    nees_mean: float  # mean NEES of the sent position (3 dof)
+    nees_share_over_99: float  # share of samples beyond the chi-square(3) 99 % quantile
     max_error_m: float
     max_error_odometry_m: float
-    max_excess_over_odometry_m: float   # max over time of |e_sent| - |e_odom|
+    max_excess_over_odometry_m: float  # max over time of |e_sent| - |e_odom|
     rmse_m: float
     rmse_odometry_m: float
     notes: list[str] = field(default_factory=list)
 
     def text(self) -> str:
-        return (f"{self.samples} sent, step excess max {100 * self.max_step_excess_m:.1f} cm ({self.steps_over_bound} over), "
-                f"{self.declared_resets} resets, NEES mean {self.nees_mean:.2f} ({100 * self.nees_share_over_99:.1f} % > "
-                f"chi2 99 %), error max {self.max_error_m:.2f} m (odometry {self.max_error_odometry_m:.2f}), "
-                f"excess over odometry max {self.max_excess_over_odometry_m:.2f} m, RMSE {self.rmse_m:.3f} "
-                f"(odometry {self.rmse_odometry_m:.3f}) m")
+        return (
+            f"{self.samples} sent, step excess max {100 * self.max_step_excess_m:.1f} cm ({self.steps_over_bound} over), "
+            f"{self.declared_resets} resets, NEES mean {self.nees_mean:.2f} ({100 * self.nees_share_over_99:.1f} % > "
+            f"chi2 99 %), error max {self.max_error_m:.2f} m (odometry {self.max_error_odometry_m:.2f}), "
+            f"excess over odometry max {self.max_excess_over_odometry_m:.2f} m, RMSE {self.rmse_m:.3f} "
+            f"(odometry {self.rmse_odometry_m:.3f}) m"
+        )
 
 
 def _position(msg: Any) -> np.ndarray:
@@ -196,8 +208,14 @@ def _position(msg: Any) -> np.ndarray:
     return np.array([p.x, p.y, p.z], dtype=float)
 
 
-def sent_stream_report(sent: list[tuple[int, Any]], odometry: dict[int, Any], truth_at: Callable[[int], np.ndarray],
-                       reset_stamps: set[int], rate_mps: float, step_bound_m: float = 0.01) -> SentStreamReport:
+def sent_stream_report(
+    sent: list[tuple[int, Any]],
+    odometry: dict[int, Any],
+    truth_at: Callable[[int], np.ndarray],
+    reset_stamps: set[int],
+    rate_mps: float,
+    step_bound_m: float = 0.01,
+) -> SentStreamReport:
     """Check the sent stream (nav/corrected, stamp order) against the odometry it was made from (by stamp) and the
     truth position ``truth_at(stamp)``. A step may exceed the odometry's own by ``rate_mps * dt`` (the correction's
     bounded rate) plus ``step_bound_m``; a sent pose stamped in ``reset_stamps`` is a declared reset."""
@@ -225,12 +243,18 @@ def sent_stream_report(sent: list[tuple[int, Any]], odometry: dict[int, Any], tr
     nees_a = np.array(nees)
     err_a, err_o_a = np.array(err), np.array(err_o)
     return SentStreamReport(
-        samples=len(sent), max_step_excess_m=excess_max, steps_over_bound=int(over), declared_resets=len(reset_stamps),
+        samples=len(sent),
+        max_step_excess_m=excess_max,
+        steps_over_bound=int(over),
+        declared_resets=len(reset_stamps),
         nees_mean=float(nees_a.mean()) if nees else math.nan,
         nees_share_over_99=float(np.mean(nees_a > q99)) if nees else math.nan,
-        max_error_m=float(err_a.max()), max_error_odometry_m=float(err_o_a.max()),
+        max_error_m=float(err_a.max()),
+        max_error_odometry_m=float(err_o_a.max()),
         max_excess_over_odometry_m=float(np.max(err_a - err_o_a)),
-        rmse_m=float(np.sqrt(np.mean(err_a ** 2))), rmse_odometry_m=float(np.sqrt(np.mean(err_o_a ** 2))))
+        rmse_m=float(np.sqrt(np.mean(err_a**2))),
+        rmse_odometry_m=float(np.sqrt(np.mean(err_o_a**2))),
+    )
 
 
 @dataclass
@@ -251,7 +275,9 @@ class ClosedLoopRun:
         return out
 
 
-def run_back_end(items: Iterable[Item], config: Any, *, mapper_hook: Callable[[Any], Any] | None = None) -> ClosedLoopRun:
+def run_back_end(
+    items: Iterable[Item], config: Any, *, mapper_hook: Callable[[Any], Any] | None = None
+) -> ClosedLoopRun:
     """The mapper and the correction over odometry + measurement items in lockstep (the evaluation's back end,
     :data:`onboard.harness.eval.pipeline.BACKEND`), with every output and the inputs they consumed recorded."""
     mapper, correction = Mapper(config), CorrectionComponent(config)

@@ -96,7 +96,7 @@ class ImageSet:
 
     def subset(self, step: int = 1, offset: int = 0, limit: int | None = None) -> ImageSet:
         """Every ``step``-th image starting at ``offset`` (at most ``limit``)."""
-        picked = self.images[offset::max(1, step)]
+        picked = self.images[offset :: max(1, step)]
         return ImageSet(self.name, self.kind, self.root, picked[:limit] if limit else picked)
 
 
@@ -115,7 +115,7 @@ def _coco_mask(seg: object, width: int, height: int) -> np.ndarray | None:
         flat = np.zeros(h * w, bool)
         pos, val = 0, False
         for run in seg["counts"]:
-            flat[pos:pos + int(run)] = val
+            flat[pos : pos + int(run)] = val
             pos += int(run)
             val = not val
         return flat.reshape(w, h).T.copy()
@@ -137,15 +137,26 @@ def load_coco(root: Path, annotation_file: Path | None = None) -> ImageSet:
             im = images[int(a["image_id"])]
             x, y, w, h = (float(v) for v in a["bbox"])
             track = a.get("track_id")
-            per_image.setdefault(int(a["image_id"]), []).append(LabelledObject(
-                bbox=(x, y, w, h), label=cats.get(int(a.get("category_id", -1)), str(a.get("category_id"))),
-                track_id=None if track is None else int(track),
-                mask=_coco_mask(a.get("segmentation"), int(im["width"]), int(im["height"]))))
+            per_image.setdefault(int(a["image_id"]), []).append(
+                LabelledObject(
+                    bbox=(x, y, w, h),
+                    label=cats.get(int(a.get("category_id", -1)), str(a.get("category_id"))),
+                    track_id=None if track is None else int(track),
+                    mask=_coco_mask(a.get("segmentation"), int(im["width"]), int(im["height"])),
+                )
+            )
         out = []
         for order, (iid, im) in enumerate(sorted(images.items(), key=lambda kv: kv[0])):
-            out.append(LabelledImage(path=root / str(im["file_name"]), width=int(im["width"]), height=int(im["height"]),
-                                     sequence=int(im.get("clip_id", 0)), frame=int(im.get("upstream_index", order)),
-                                     objects=tuple(per_image.get(iid, ()))))
+            out.append(
+                LabelledImage(
+                    path=root / str(im["file_name"]),
+                    width=int(im["width"]),
+                    height=int(im["height"]),
+                    sequence=int(im.get("clip_id", 0)),
+                    frame=int(im.get("upstream_index", order)),
+                    objects=tuple(per_image.get(iid, ())),
+                )
+            )
     except (KeyError, TypeError, ValueError) as exc:
         raise DatasetError(f"{ann_path}: not a COCO detection file (bad or missing {exc})") from exc
     for im in out:
@@ -164,8 +175,7 @@ def suim_objects(mask_rgb: np.ndarray, min_region_px: int = 500) -> list[Labelle
         for k in range(1, n):
             x, y, w, h, area = (int(v) for v in stats[k])
             if area >= min_region_px:
-                out.append(LabelledObject(bbox=(float(x), float(y), float(w), float(h)), label=name,
-                                          mask=labels == k))
+                out.append(LabelledObject(bbox=(float(x), float(y), float(w), float(h)), label=name, mask=labels == k))
     return out
 
 
@@ -181,8 +191,16 @@ def load_suim(root: Path, min_region_px: int = 500) -> ImageSet:
         if bgr is None:
             raise DatasetError(f"{mask_path}: not a readable image")
         h, w = bgr.shape[:2]
-        out.append(LabelledImage(path=img_path, width=w, height=h, sequence=0, frame=order,
-                                 objects=tuple(suim_objects(bgr[:, :, ::-1], min_region_px))))
+        out.append(
+            LabelledImage(
+                path=img_path,
+                width=w,
+                height=h,
+                sequence=0,
+                frame=order,
+                objects=tuple(suim_objects(bgr[:, :, ::-1], min_region_px)),
+            )
+        )
     if not out:
         raise DatasetError(f"{root}: no images/*.jpg")
     return ImageSet(root.name, "suim", root, tuple(out))
@@ -197,5 +215,6 @@ def load_image_set(root: str | Path) -> ImageSet:
         return load_coco(root)
     if (root / "images").is_dir() and (root / "masks").is_dir():
         return load_suim(root)
-    raise DatasetError(f"{root}: neither a COCO set ({', '.join(COCO_ANNOTATION_FILES)}) nor a SUIM set "
-                       "(images/ and masks/)")
+    raise DatasetError(
+        f"{root}: neither a COCO set ({', '.join(COCO_ANNOTATION_FILES)}) nor a SUIM set (images/ and masks/)"
+    )

@@ -92,8 +92,9 @@ def pose_jacobian(q_body: np.ndarray) -> np.ndarray:
     return H
 
 
-def world_point(R: np.ndarray, t: np.ndarray, p_body: np.ndarray, pose_cov: np.ndarray,
-                cov_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def world_point(
+    R: np.ndarray, t: np.ndarray, p_body: np.ndarray, pose_cov: np.ndarray, cov_body: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """World point ``R p + t`` and its covariance from the pose (gtsam tangent) and point covariances."""
     H = np.zeros((3, 6))
     H[:, :3] = -R @ skew(p_body)
@@ -146,12 +147,12 @@ class Match:
 @dataclass
 class AssociationResult:
     matches: list[Match] = field(default_factory=list)
-    new: list[int] = field(default_factory=list)         # measurement indices that start a landmark
-    ambiguous: list[int] = field(default_factory=list)   # gated but lost the one-to-one assignment
-    uncertain: list[int] = field(default_factory=list)   # no gate passed, but too near a landmark to be new
-    dropped: list[int] = field(default_factory=list)     # not usable by this method (oracle, no class)
+    new: list[int] = field(default_factory=list)  # measurement indices that start a landmark
+    ambiguous: list[int] = field(default_factory=list)  # gated but lost the one-to-one assignment
+    uncertain: list[int] = field(default_factory=list)  # no gate passed, but too near a landmark to be new
+    dropped: list[int] = field(default_factory=list)  # not usable by this method (oracle, no class)
     stats: Counter = field(default_factory=Counter)
-    joint_ids: list[int] = field(default_factory=list)   # landmarks whose joint marginal was requested
+    joint_ids: list[int] = field(default_factory=list)  # landmarks whose joint marginal was requested
 
     def landmark_of(self, measurement: int) -> int | None:
         for m in self.matches:
@@ -180,8 +181,13 @@ class Associator:
     def uses_marginals(self) -> bool:
         return self.method in ("uncertainty", "semantic", "oracle")
 
-    def associate(self, meas: Sequence[Measurement], pose: FramePose, cands: Sequence[Candidate],
-                  joint_cov: JointCov | None = None) -> AssociationResult:
+    def associate(
+        self,
+        meas: Sequence[Measurement],
+        pose: FramePose,
+        cands: Sequence[Candidate],
+        joint_cov: JointCov | None = None,
+    ) -> AssociationResult:
         res = AssociationResult()
         n_m, n_c = len(meas), len(cands)
         if n_m == 0:
@@ -207,7 +213,9 @@ class Associator:
 
     # --- the two costs ---------------------------------------------------------------------
 
-    def _euclidean(self, meas, pose: FramePose, cands, res: AssociationResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _euclidean(
+        self, meas, pose: FramePose, cands, res: AssociationResult
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Costs = world distances (m); ``d2`` is the squared distance."""
         W = np.stack([pose.R @ m.point + pose.t for m in meas])
         L = np.stack([c.position for c in cands])
@@ -235,7 +243,7 @@ class Associator:
                     res.stats["no_embedding"] += len(cands)
                     continue
                 idx, E = g
-                sim = E @ m.embedding.reshape(-1) / m.embedding.shape[0]      # mean row-wise cosine
+                sim = E @ m.embedding.reshape(-1) / m.embedding.shape[0]  # mean row-wise cosine
                 res.stats["no_embedding"] += len(cands) - idx.size
                 mask[i, idx[sim < self.cfg.cosine_min]] = False
                 alike[i, idx[sim < min(self.cfg.uncertain_cosine_min, self.cfg.cosine_min)]] = False
@@ -247,23 +255,24 @@ class Associator:
         res.stats["semantic_rejected"] += int((~mask).sum())
         return mask, alike
 
-    def _mahalanobis(self, meas, pose: FramePose, cands, joint_cov: JointCov | None,
-                     res: AssociationResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _mahalanobis(
+        self, meas, pose: FramePose, cands, joint_cov: JointCov | None, res: AssociationResult
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Costs = ``d^2 + ln|S|`` (ML) where the gate passes; ``d2`` the Mahalanobis distances; ``near``: the
         measurement lies within the new-landmark gate of a landmark it may be (see :meth:`_semantic_mask`)."""
         n_m, n_c = len(meas), len(cands)
         mask, alike = self._semantic_mask(meas, cands, res)
         L = np.stack([c.position for c in cands])
         Lcov = np.stack([c.cov for c in cands])
-        q = predict(pose.R, pose.t, L)                                    # (N, 3)
-        HT = pose_jacobian(q)                                             # (N, 3, 6)
-        S_pose = np.einsum("nij,jk,nlk->nil", HT, pose.cov, HT)          # H_T Sigma_T H_T^T
-        S_lm = np.einsum("ji,njk,kl->nil", pose.R, Lcov, pose.R)         # R^T Sigma_l R
+        q = predict(pose.R, pose.t, L)  # (N, 3)
+        HT = pose_jacobian(q)  # (N, 3, 6)
+        S_pose = np.einsum("nij,jk,nlk->nil", HT, pose.cov, HT)  # H_T Sigma_T H_T^T
+        S_lm = np.einsum("ji,njk,kl->nil", pose.R, Lcov, pose.R)  # R^T Sigma_l R
         S_bd = S_pose + S_lm
         Z = np.stack([m.point for m in meas])
         Rm = np.stack([m.cov for m in meas])
-        nu = Z[:, None, :] - q[None, :, :]                                # (M, N, 3)
-        S_all = S_bd[None] + Rm[:, None]                                  # (M, N, 3, 3)
+        nu = Z[:, None, :] - q[None, :, :]  # (M, N, 3)
+        S_all = S_bd[None] + Rm[:, None]  # (M, N, 3, 3)
         d2_bd = np.einsum("mni,mni->mn", nu, np.linalg.solve(S_all, nu[..., None])[..., 0])
         screen = mask & (d2_bd < max(PREFILTER_SCALE * self.gate, self.new_gate))
         # at most max_candidates in-graph landmarks per measurement into the exact joint marginal
@@ -289,14 +298,14 @@ class Associator:
             J = np.asarray(joint_cov(ids))
             k = len(cols)
             blocks = np.arange(k)
-            Sig = np.zeros((k, 9, 9))                                     # [pose, landmark] joint per candidate
+            Sig = np.zeros((k, 9, 9))  # [pose, landmark] joint per candidate
             Sig[:, :6, :6] = J[:6, :6]
             for b_ in blocks:
                 o = 6 + 3 * b_
-                Sig[b_, :6, 6:] = J[:6, o:o + 3]
-                Sig[b_, 6:, :6] = J[o:o + 3, :6]
-                Sig[b_, 6:, 6:] = J[o:o + 3, o:o + 3]
-            H = np.concatenate([HT[cols], np.broadcast_to(pose.R.T, (k, 3, 3))], axis=2)   # (k, 3, 9)
+                Sig[b_, :6, 6:] = J[:6, o : o + 3]
+                Sig[b_, 6:, :6] = J[o : o + 3, :6]
+                Sig[b_, 6:, 6:] = J[o : o + 3, o : o + 3]
+            H = np.concatenate([HT[cols], np.broadcast_to(pose.R.T, (k, 3, 3))], axis=2)  # (k, 3, 9)
             S_state = np.einsum("kij,kjl,kml->kim", H, Sig, H)
             col_of = {j: b_ for b_, j in enumerate(cols)}
             pairs = [(i, j) for j in cols for i in np.flatnonzero(screen[:, j])]
@@ -308,7 +317,7 @@ class Associator:
                 d2[I, Jc] = np.einsum("pi,pi->p", v, np.linalg.solve(S, v[..., None])[..., 0])
                 logdet[I, Jc] = np.linalg.slogdet(S)[1]
                 exact[I, Jc] = True
-        approx = screen & ~exact                      # tentative landmarks, or no joint marginal: block-diagonal S
+        approx = screen & ~exact  # tentative landmarks, or no joint marginal: block-diagonal S
         if approx.any():
             I, Jc = np.nonzero(approx)
             d2[I, Jc] = d2_bd[I, Jc]
@@ -327,8 +336,15 @@ class Associator:
     # --- one-to-one ------------------------------------------------------------------------
 
     @staticmethod
-    def _assign(cost: np.ndarray, feasible: np.ndarray, near: np.ndarray, d2: np.ndarray, usable: np.ndarray, cands,
-                res: AssociationResult) -> None:
+    def _assign(
+        cost: np.ndarray,
+        feasible: np.ndarray,
+        near: np.ndarray,
+        d2: np.ndarray,
+        usable: np.ndarray,
+        cands,
+        res: AssociationResult,
+    ) -> None:
         cost = np.where(feasible, cost, INFEASIBLE)
         rows, cols = linear_sum_assignment(cost)
         assigned = set()

@@ -62,7 +62,7 @@ class _KeyframeRecords:
         self.n_keyframes = 0
         self.kf: dict[str, list] = {k: [] for k in ("stamp", "pose", "cov", "linear", "angular", "twist_cov", "known")}
         self.n_frozen = 0
-        self.frozen: list[np.ndarray] = []   # world_T_body (4x4) of the marginalised keyframes
+        self.frozen: list[np.ndarray] = []  # world_T_body (4x4) of the marginalised keyframes
 
 
 def _convert(f: Any, kinds: dict[str, list]) -> None:
@@ -70,12 +70,13 @@ def _convert(f: Any, kinds: dict[str, list]) -> None:
         kinds["prior"].append((f.keys()[0], f.prior().matrix(), _noise_cov(f.noiseModel())))
     elif isinstance(f, gtsam.BetweenFactorPose3):
         kinds["between"].append((f.keys()[0], f.keys()[1], f.measured().matrix(), _noise_cov(f.noiseModel())))
-    elif isinstance(f, gtsam.PriorFactorPoint3):     # a landmark of a prior map
+    elif isinstance(f, gtsam.PriorFactorPoint3):  # a landmark of a prior map
         kinds["pp"].append((f.keys()[0], np.asarray(f.prior()), _noise_cov(f.noiseModel())))
     elif isinstance(f, gtsam.BearingRangeFactor3D):
         m = f.measured()
-        kinds["lm"].append((f.keys()[0], f.keys()[1], np.asarray(m.bearing().point3()) * float(m.range()),
-                            _noise_cov(f.noiseModel())))
+        kinds["lm"].append(
+            (f.keys()[0], f.keys()[1], np.asarray(m.bearing().point3()) * float(m.range()), _noise_cov(f.noiseModel()))
+        )
 
 
 def mapper_state(mapper: Any) -> dict | None:
@@ -88,13 +89,20 @@ def mapper_state(mapper: Any) -> dict | None:
     krec = getattr(mapper, "_checkpoint_kf_records", None)
     if krec is None or krec.n_keyframes > len(kfs) or krec.n_frozen > live_from:
         krec = mapper._checkpoint_kf_records = _KeyframeRecords()
-    for k in kfs[krec.n_keyframes:]:
+    for k in kfs[krec.n_keyframes :]:
         o = k.odom
-        for name, value in (("stamp", k.stamp_ns), ("pose", o.pose.matrix()), ("cov", o.cov), ("linear", o.linear),
-                            ("angular", o.angular), ("twist_cov", o.twist_cov), ("known", bool(o.cov_known))):
+        for name, value in (
+            ("stamp", k.stamp_ns),
+            ("pose", o.pose.matrix()),
+            ("cov", o.cov),
+            ("linear", o.linear),
+            ("angular", o.angular),
+            ("twist_cov", o.twist_cov),
+            ("known", bool(o.cov_known)),
+        ):
             krec.kf[name].append(value)
     krec.n_keyframes = len(kfs)
-    for k in kfs[krec.n_frozen:live_from]:
+    for k in kfs[krec.n_frozen : live_from]:
         krec.frozen.append((k.estimate if k.estimate is not None else k.odom.pose).matrix())
     krec.n_frozen = live_from
     rec = getattr(mapper, "_checkpoint_records", None)
@@ -122,7 +130,7 @@ def mapper_state(mapper: Any) -> dict | None:
                 _convert(f, rec.kinds)
         rec.n_factors = factors.size()
         staged: dict[str, list] = {"prior": [], "between": [], "lm": [], "pp": []}
-        for i in range(mapper._lm_graph.size()):     # landmark factors waiting for the next keyframe
+        for i in range(mapper._lm_graph.size()):  # landmark factors waiting for the next keyframe
             _convert(mapper._lm_graph.at(i), staged)
         prior, between = rec.kinds["prior"], rec.kinds["between"]
         lm, point_prior = rec.kinds["lm"] + staged["lm"], rec.kinds["pp"] + staged["pp"]
@@ -153,10 +161,13 @@ def mapper_state(mapper: Any) -> dict | None:
             sx = [k for k in summary.keys if gtsam.Symbol(k).chr() == _X]
             sl = [k for k in summary.keys if gtsam.Symbol(k).chr() == _L]
             state["graph"]["summary"] = {
-                "keys": np.array(summary.keys, dtype=np.uint64), "augmented": np.asarray(summary.augmented, dtype=float),
-                "x_keys": np.array(sx, dtype=np.uint64), "x_pose": np.array([summary.linpoint.atPose3(k).matrix() for k in sx]).reshape(-1, 4, 4),
+                "keys": np.array(summary.keys, dtype=np.uint64),
+                "augmented": np.asarray(summary.augmented, dtype=float),
+                "x_keys": np.array(sx, dtype=np.uint64),
+                "x_pose": np.array([summary.linpoint.atPose3(k).matrix() for k in sx]).reshape(-1, 4, 4),
                 "l_keys": np.array(sl, dtype=np.uint64),
-                "l_point": np.array([np.asarray(summary.linpoint.atPoint3(k)) for k in sl]).reshape(-1, 3)}
+                "l_point": np.array([np.asarray(summary.linpoint.atPoint3(k)) for k in sl]).reshape(-1, 3),
+            }
     return state
 
 
@@ -176,29 +187,53 @@ def _poses(values: Any, keys: list[int]) -> np.ndarray:
 def _table_state(table: Any) -> dict:
     out = []
     for lm in table.landmarks.values():
-        out.append({
-            "id": lm.id, "tentative": lm.tentative, "position": np.asarray(lm.position), "cov": np.asarray(lm.cov),
-            "first_ns": int(lm.first_ns), "last_ns": int(lm.last_ns), "last_keyframe": int(lm.last_keyframe),
-            "count": int(lm.count), "embedding_kind": lm.embedding_kind,
-            "emb_sum": None if lm._emb_sum is None else np.array(lm._emb_sum),   # (summed into in place)
-            "class_counts": [[int(k), int(v)] for k, v in lm.class_counts.items()],
-            "truth_counts": [[int(k), int(v)] for k, v in lm.truth_counts.items()],
-            "pending": [[int(p.keyframe), np.asarray(p.point), np.asarray(p.cov)] for p in lm.pending],
-            "view_min": lm.view_min, "view_max": lm.view_max, "info": lm._info, "info_vec": lm._info_vec})
+        out.append(
+            {
+                "id": lm.id,
+                "tentative": lm.tentative,
+                "position": np.asarray(lm.position),
+                "cov": np.asarray(lm.cov),
+                "first_ns": int(lm.first_ns),
+                "last_ns": int(lm.last_ns),
+                "last_keyframe": int(lm.last_keyframe),
+                "count": int(lm.count),
+                "embedding_kind": lm.embedding_kind,
+                "emb_sum": None if lm._emb_sum is None else np.array(lm._emb_sum),  # (summed into in place)
+                "class_counts": [[int(k), int(v)] for k, v in lm.class_counts.items()],
+                "truth_counts": [[int(k), int(v)] for k, v in lm.truth_counts.items()],
+                "pending": [[int(p.keyframe), np.asarray(p.point), np.asarray(p.cov)] for p in lm.pending],
+                "view_min": lm.view_min,
+                "view_max": lm.view_max,
+                "info": lm._info,
+                "info_vec": lm._info_vec,
+            }
+        )
     return {"landmarks": out, "next_id": int(table._next_id), "discarded": int(table.discarded)}
 
 
 def _restore_table(table: Any, state: dict) -> None:
     table.landmarks.clear()
     for d in state["landmarks"]:
-        lm = Landmark(int(d["id"]), bool(d["tentative"]), np.asarray(d["position"], dtype=float),
-                      np.asarray(d["cov"], dtype=float), int(d["first_ns"]), int(d["last_ns"]))
-        lm.last_keyframe, lm.count, lm.embedding_kind = int(d["last_keyframe"]), int(d["count"]), str(d["embedding_kind"])
+        lm = Landmark(
+            int(d["id"]),
+            bool(d["tentative"]),
+            np.asarray(d["position"], dtype=float),
+            np.asarray(d["cov"], dtype=float),
+            int(d["first_ns"]),
+            int(d["last_ns"]),
+        )
+        lm.last_keyframe, lm.count, lm.embedding_kind = (
+            int(d["last_keyframe"]),
+            int(d["count"]),
+            str(d["embedding_kind"]),
+        )
         lm._emb_sum = None if d["emb_sum"] is None else np.asarray(d["emb_sum"], dtype=float)
         lm.class_counts = Counter({int(k): int(v) for k, v in d["class_counts"]})
         lm.truth_counts = Counter({int(k): int(v) for k, v in d["truth_counts"]})
-        lm.pending = [PendingObservation(int(k), np.asarray(p, dtype=float), np.asarray(c, dtype=float))
-                      for k, p, c in d["pending"]]
+        lm.pending = [
+            PendingObservation(int(k), np.asarray(p, dtype=float), np.asarray(c, dtype=float))
+            for k, p, c in d["pending"]
+        ]
         for name in ("view_min", "view_max"):
             setattr(lm, name, None if d[name] is None else np.asarray(d[name], dtype=float))
         lm._info = None if d["info"] is None else np.asarray(d["info"], dtype=float)
@@ -209,17 +244,22 @@ def _restore_table(table: Any, state: dict) -> None:
 
 def restore_mapper(mapper: Any, state: dict) -> bool:
     """Rebuild a fresh mapper from a saved state; False (nothing changed) when it cannot be used."""
-    from onboard.mapping.mapper import _DOWN, Keyframe   # here: the mapper imports this module
+    from onboard.mapping.mapper import _DOWN, Keyframe  # here: the mapper imports this module
 
     stamps = np.asarray(state["kf_stamp"], dtype=np.int64)
     if stamps.size == 0:
         return False
     kfs = []
     for i in range(stamps.size):
-        s = OdometrySample(int(stamps[i]), gtsam.Pose3(np.asarray(state["kf_pose"][i], dtype=float)),
-                           np.asarray(state["kf_cov"][i], dtype=float), np.asarray(state["kf_linear"][i], dtype=float),
-                           np.asarray(state["kf_angular"][i], dtype=float), np.asarray(state["kf_twist_cov"][i], dtype=float),
-                           bool(state["kf_cov_known"][i]))
+        s = OdometrySample(
+            int(stamps[i]),
+            gtsam.Pose3(np.asarray(state["kf_pose"][i], dtype=float)),
+            np.asarray(state["kf_cov"][i], dtype=float),
+            np.asarray(state["kf_linear"][i], dtype=float),
+            np.asarray(state["kf_angular"][i], dtype=float),
+            np.asarray(state["kf_twist_cov"][i], dtype=float),
+            bool(state["kf_cov_known"][i]),
+        )
         kfs.append(Keyframe(i, int(stamps[i]), s))
     graph_state = state.get("graph")
     if mapper.uses_graph:
@@ -264,7 +304,11 @@ def restore_mapper(mapper: Any, state: dict) -> bool:
             m = Measurement(np.asarray(point, dtype=float), np.eye(3))
             noise = mapper._landmark_noise(m)
             noise = gtsam.noiseModel.Robust.Create(noise.robust(), base) if hasattr(noise, "robust") else base
-            g.add(gtsam.BearingRangeFactor3D(int(keys[0]), int(keys[1]), gtsam.Unit3(point), float(np.linalg.norm(point)), noise))
+            g.add(
+                gtsam.BearingRangeFactor3D(
+                    int(keys[0]), int(keys[1]), gtsam.Unit3(point), float(np.linalg.norm(point)), noise
+                )
+            )
         values = gtsam.Values()
         for key, pose in zip(gs["x_keys"], gs["x_pose"]):
             values.insert(int(key), gtsam.Pose3(pose))
@@ -301,4 +345,3 @@ def restore_mapper(mapper: Any, state: dict) -> bool:
         mapper._last_estimate, mapper._last_marginal = last.odom.pose, last.odom.cov
     mapper._map_dirty = True
     return True
-

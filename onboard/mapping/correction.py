@@ -62,7 +62,7 @@ from onboard.state import CheckpointStore
 log = logging.getLogger("oasis.correction")
 
 ODOMETRY, CORRECTING, HOLDING = "odometry", "correcting", "holding"
-_MAX_STEP_S = 0.2          # longest interval one rate-limited step may use (an odometry gap is not a licence to jump)
+_MAX_STEP_S = 0.2  # longest interval one rate-limited step may use (an odometry gap is not a licence to jump)
 _STATUS_PERIOD_NS = 1_000_000_000
 
 
@@ -124,21 +124,36 @@ class CorrectionEstimate:
         oc = np.asarray(msg.odometry_covariance, dtype=float)
         if mc.size != 16 or oc.size != 16:
             raise ValueError("covariances must have 16 entries")
-        if not (np.isfinite(t).all() and np.isfinite(p).all() and math.isfinite(msg.yaw)
-                and np.isfinite(mc).all() and np.isfinite(oc).all()):
+        if not (
+            np.isfinite(t).all()
+            and np.isfinite(p).all()
+            and math.isfinite(msg.yaw)
+            and np.isfinite(mc).all()
+            and np.isfinite(oc).all()
+        ):
             raise ValueError("non-finite map correction")
-        return CorrectionEstimate(msgs.stamp_ns(msg), bool(msg.valid), PlanarCorrection(t, wrap(float(msg.yaw))),
-                                  _sym(mc.reshape(4, 4)), p, _sym(oc.reshape(4, 4)), int(msg.landmarks))
+        return CorrectionEstimate(
+            msgs.stamp_ns(msg),
+            bool(msg.valid),
+            PlanarCorrection(t, wrap(float(msg.yaw))),
+            _sym(mc.reshape(4, 4)),
+            p,
+            _sym(oc.reshape(4, 4)),
+            int(msg.landmarks),
+        )
 
     def position_sigma(self) -> tuple[float, float]:
         """The map's 1-sigma at the keyframe: position (m, root of the position covariance's trace) and heading (rad)."""
-        return (math.sqrt(max(float(np.trace(self.map_cov[:3, :3])), 0.0)), math.sqrt(max(float(self.map_cov[3, 3]), 0.0)))
+        return (
+            math.sqrt(max(float(np.trace(self.map_cov[:3, :3])), 0.0)),
+            math.sqrt(max(float(self.map_cov[3, 3]), 0.0)),
+        )
 
     def consistency_statistic(self, floor_m: float) -> float:
         """Squared Mahalanobis distance between the map's and the odometry's position at the keyframe, in their
         summed position covariance plus ``floor_m``^2 I (chi-square, 3 dof when both are honest)."""
         e = self.correction.position(self.odom_position) - self.odom_position
-        P = self.map_cov[:3, :3] + self.odom_cov[:3, :3] + floor_m ** 2 * np.eye(3)
+        P = self.map_cov[:3, :3] + self.odom_cov[:3, :3] + floor_m**2 * np.eye(3)
         try:
             return float(e @ np.linalg.solve(P, e))
         except np.linalg.LinAlgError:
@@ -173,12 +188,13 @@ class ConsistencyGate:
         """Feed one estimate's statistic; returns whether the map is trusted after it."""
         self.last_statistic = statistic
         if self.trusted:
-            if not statistic <= self.leave_threshold:     # NaN leaves too
+            if not statistic <= self.leave_threshold:  # NaN leaves too
                 self.trusted = False
                 self.leave_count += 1
                 self.last_leave_ns = stamp_ns
         elif statistic <= self.enter_threshold and (
-                self.last_leave_ns is None or stamp_ns - self.last_leave_ns >= self.min_dwell_ns):
+            self.last_leave_ns is None or stamp_ns - self.last_leave_ns >= self.min_dwell_ns
+        ):
             self.trusted = True
             self.enter_count += 1
         return self.trusted
@@ -200,7 +216,7 @@ class SentPose:
     rotation: np.ndarray
     cov_ros: np.ndarray
     state: str
-    reset: bool             # this pose is the first after a declared reset
+    reset: bool  # this pose is the first after a declared reset
 
 
 class AppliedCorrection:
@@ -210,19 +226,19 @@ class AppliedCorrection:
         self.cfg = cfg
         self.gate = ConsistencyGate(cfg.gate_enter_confidence, cfg.gate_leave_confidence, cfg.gate_min_dwell_s)
         self.applied = PlanarCorrection()
-        self.estimate: CorrectionEstimate | None = None     # the newest valid estimate
-        self.trusted_estimate: CorrectionEstimate | None = None   # the newest one the gate accepted
+        self.estimate: CorrectionEstimate | None = None  # the newest valid estimate
+        self.trusted_estimate: CorrectionEstimate | None = None  # the newest one the gate accepted
         self.ever_corrected = False
         self.reset_count = 0
         self.reset_stamp_ns = 0
         self._last_reset_ns: int | None = None
-        self._big_gap_since_ns: int | None = None     # since when the gap has been beyond the reset thresholds
+        self._big_gap_since_ns: int | None = None  # since when the gap has been beyond the reset thresholds
         self._last_step_ns: int | None = None
         self.gap_m = 0.0
         self.gap_yaw = 0.0
         self.counters: Counter = Counter()
         self._last_odom_position: np.ndarray | None = None
-        self._last_odom_sigma: tuple[float, float] | None = None   # odometry position / heading 1-sigma (m, rad)
+        self._last_odom_sigma: tuple[float, float] | None = None  # odometry position / heading 1-sigma (m, rad)
 
     # --- estimates ------------------------------------------------------------------------------
 
@@ -242,7 +258,9 @@ class AppliedCorrection:
         if self.gate.update(est.stamp_ns, stat):
             self.trusted_estimate = est
         if before and not self.gate.trusted:
-            log.warning("map pose %.1f sigma from the odometry: holding the applied correction", math.sqrt(max(stat, 0.0)))
+            log.warning(
+                "map pose %.1f sigma from the odometry: holding the applied correction", math.sqrt(max(stat, 0.0))
+            )
         elif not before and self.gate.trusted:
             log.info("map consistent with the odometry (%d landmarks): correcting", est.landmarks)
 
@@ -257,14 +275,20 @@ class AppliedCorrection:
     def step(self, stamp_ns: int, p_odom: np.ndarray, R_odom: np.ndarray, cov_odom_ros: np.ndarray) -> SentPose:
         """The pose to send at odometry sample (world NED position, world_R_body, ROS 6x6 covariance)."""
         dt = 0.0 if self._last_step_ns is None else min(max((stamp_ns - self._last_step_ns) * 1e-9, 0.0), _MAX_STEP_S)
-        travelled = 0.0 if self._last_odom_position is None or dt == 0.0 else float(
-            np.linalg.norm(np.asarray(p_odom, dtype=float) - self._last_odom_position))
+        travelled = (
+            0.0
+            if self._last_odom_position is None or dt == 0.0
+            else float(np.linalg.norm(np.asarray(p_odom, dtype=float) - self._last_odom_position))
+        )
         self._last_step_ns = stamp_ns
         self._last_odom_position = np.array(p_odom, dtype=float)
         C = np.asarray(cov_odom_ros, dtype=float).reshape(6, 6)
         sigma = (math.sqrt(max(float(np.trace(C[:3, :3])), 0.0)), math.sqrt(max(float(C[5, 5]), 0.0)))
-        growth = (0.0, 0.0) if self._last_odom_sigma is None or dt == 0.0 else (
-            max(sigma[0] - self._last_odom_sigma[0], 0.0), max(sigma[1] - self._last_odom_sigma[1], 0.0))
+        growth = (
+            (0.0, 0.0)
+            if self._last_odom_sigma is None or dt == 0.0
+            else (max(sigma[0] - self._last_odom_sigma[0], 0.0), max(sigma[1] - self._last_odom_sigma[1], 0.0))
+        )
         self._last_odom_sigma = sigma
         est = self.estimate
         if self.gate.trusted and est is not None and stamp_ns - est.stamp_ns > int(self.cfg.estimate_max_age_s * 1e9):
@@ -287,29 +311,56 @@ class AppliedCorrection:
             elif self._big_gap_since_ns is None:
                 self._big_gap_since_ns = stamp_ns
             confirmed = big and stamp_ns - self._big_gap_since_ns >= int(self.cfg.reset_confirm_s * 1e9)
-            allowed = self._last_reset_ns is None or stamp_ns - self._last_reset_ns >= int(self.cfg.reset_min_interval_s * 1e9)
+            allowed = self._last_reset_ns is None or stamp_ns - self._last_reset_ns >= int(
+                self.cfg.reset_min_interval_s * 1e9
+            )
             if confirmed and allowed:
                 self.applied = target
                 self.reset_count += 1
                 self.reset_stamp_ns = stamp_ns
                 self._last_reset_ns = stamp_ns
                 reset = True
-                log.warning("declared reset %d: applied correction off by %.2f m / %.1f deg, closed at once",
-                            self.reset_count, float(np.linalg.norm(gap)), math.degrees(gap_yaw))
+                log.warning(
+                    "declared reset %d: applied correction off by %.2f m / %.1f deg, closed at once",
+                    self.reset_count,
+                    float(np.linalg.norm(gap)),
+                    math.degrees(gap_yaw),
+                )
             elif dt > 0.0:
                 ref = self.trusted_estimate
-                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, self.step_limits(
-                    dt, travelled, *growth, gap_m=float(np.linalg.norm(gap)), gap_yaw=abs(gap_yaw),
-                    map_sigma=ref.position_sigma() if ref is not None else (0.0, 0.0)))
+                self.applied = self._toward(
+                    p_odom,
+                    p_app,
+                    gap,
+                    gap_yaw,
+                    self.step_limits(
+                        dt,
+                        travelled,
+                        *growth,
+                        gap_m=float(np.linalg.norm(gap)),
+                        gap_yaw=abs(gap_yaw),
+                        map_sigma=ref.position_sigma() if ref is not None else (0.0, 0.0),
+                    ),
+                )
             p_app = self.applied.position(p_odom)
             self.gap_m = float(np.linalg.norm(p_tgt - p_app))
             self.gap_yaw = wrap(target.yaw - self.applied.yaw)
         R_sent = self.applied.rotation(R_odom)
-        return SentPose(stamp_ns, p_app, R_sent, self._covariance(p_odom, R_odom, p_app, cov_odom_ros), self.state, reset)
+        return SentPose(
+            stamp_ns, p_app, R_sent, self._covariance(p_odom, R_odom, p_app, cov_odom_ros), self.state, reset
+        )
 
-    def step_limits(self, dt: float, travelled_m: float, sigma_growth_m: float = 0.0,
-                    yaw_sigma_growth: float = 0.0, *, gap_m: float = 0.0, gap_yaw: float = 0.0,
-                    map_sigma: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
+    def step_limits(
+        self,
+        dt: float,
+        travelled_m: float,
+        sigma_growth_m: float = 0.0,
+        yaw_sigma_growth: float = 0.0,
+        *,
+        gap_m: float = 0.0,
+        gap_yaw: float = 0.0,
+        map_sigma: tuple[float, float] = (0.0, 0.0),
+    ) -> tuple[float, float]:
         """Largest position (m) and heading (rad) change of the applied correction over one step of ``dt`` seconds in
         which the odometry moved ``travelled_m`` and its position 1-sigma grew by ``sigma_growth_m`` (heading by
         ``yaw_sigma_growth`` rad).
@@ -321,8 +372,11 @@ class AppliedCorrection:
         c = self.cfg
         k = c.odometry_growth_factor
         pos = c.hold_translation_rate_mps * dt + c.translation_per_metre * travelled_m + k * sigma_growth_m
-        yaw = (math.radians(c.hold_yaw_rate_deg_s) * dt + math.radians(c.yaw_per_metre_deg) * travelled_m
-               + k * yaw_sigma_growth)
+        yaw = (
+            math.radians(c.hold_yaw_rate_deg_s) * dt
+            + math.radians(c.yaw_per_metre_deg) * travelled_m
+            + k * yaw_sigma_growth
+        )
         if c.convergence_time_s > 0.0:
             k = c.convergence_deadband_sigma
             band_m = max(c.convergence_deadband_m, k * map_sigma[0])
@@ -331,8 +385,9 @@ class AppliedCorrection:
             yaw = max(yaw, max(gap_yaw - band_yaw, 0.0) * dt / c.convergence_time_s)
         return min(c.max_translation_rate_mps * dt, pos), min(math.radians(c.max_yaw_rate_deg_s) * dt, yaw)
 
-    def _toward(self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float,
-                limits: tuple[float, float]) -> PlanarCorrection:
+    def _toward(
+        self, p_odom: np.ndarray, p_app: np.ndarray, gap: np.ndarray, gap_yaw: float, limits: tuple[float, float]
+    ) -> PlanarCorrection:
         """The applied correction moved toward the target by at most ``limits`` (:meth:`step_limits`) at the
         vehicle's position, the translation re-solved so the position step is exactly the clipped one."""
         lim_p, lim_yaw = limits
@@ -342,7 +397,9 @@ class AppliedCorrection:
         yaw = wrap(self.applied.yaw + dyaw)
         return PlanarCorrection(p_app + step - rot_z(yaw) @ np.asarray(p_odom, dtype=float), yaw)
 
-    def _covariance(self, p_odom: np.ndarray, R_odom: np.ndarray, p_sent: np.ndarray, cov_odom_ros: np.ndarray) -> np.ndarray:
+    def _covariance(
+        self, p_odom: np.ndarray, R_odom: np.ndarray, p_sent: np.ndarray, cov_odom_ros: np.ndarray
+    ) -> np.ndarray:
         """ROS 6x6 covariance of the sent pose (module docstring)."""
         C = _sym(np.asarray(cov_odom_ros, dtype=float).reshape(6, 6))
         Rz = rot_z(self.applied.yaw)
@@ -350,7 +407,7 @@ class AppliedCorrection:
         yaw_var_o = C[5, 5]
         d_o = p_sent - np.asarray(p_odom, dtype=float)
         pos = P_o + np.outer(d_o, d_o)
-        yaw_var = yaw_var_o + self.applied.yaw ** 2
+        yaw_var = yaw_var_o + self.applied.yaw**2
         ref = self.trusted_estimate if self.trusted_estimate is not None else None
         if ref is not None:
             growth_pos = _psd(C[:3, :3] - ref.odom_cov[:3, :3])
@@ -372,8 +429,12 @@ class AppliedCorrection:
 
     def state_dict(self) -> dict:
         """What a restarted worker needs to continue without a jump: the applied correction and the reset count."""
-        return {"t": [float(v) for v in self.applied.t], "yaw": float(self.applied.yaw), "reset_count": int(self.reset_count),
-                "ever_corrected": bool(self.ever_corrected)}
+        return {
+            "t": [float(v) for v in self.applied.t],
+            "yaw": float(self.applied.yaw),
+            "reset_count": int(self.reset_count),
+            "ever_corrected": bool(self.ever_corrected),
+        }
 
     def load_state(self, state: dict) -> None:
         """Resume from :meth:`state_dict` (held until the map is trusted again)."""
@@ -396,16 +457,20 @@ class CorrectionComponent:
         self._last_status_ns: int | None = None
         self._last_stamp_ns: int | None = None
         self._published_state: tuple | None = None
-        self._store = CheckpointStore.for_component(config, self.name)   # survives a restart: onboard/state.py
+        self._store = CheckpointStore.for_component(config, self.name)  # survives a restart: onboard/state.py
         self.resume_note = self._resume()
 
     def checkpoint_state(self) -> dict:
         """:meth:`AppliedCorrection.state_dict` plus the reset rate limit's clock (no second reset right after a
         restart) and the gate's counts."""
         f = self.filter
-        return {**f.state_dict(), "reset_stamp_ns": int(f.reset_stamp_ns),
-                "last_reset_ns": -1 if f._last_reset_ns is None else int(f._last_reset_ns),
-                "gate_enter_count": int(f.gate.enter_count), "gate_leave_count": int(f.gate.leave_count)}
+        return {
+            **f.state_dict(),
+            "reset_stamp_ns": int(f.reset_stamp_ns),
+            "last_reset_ns": -1 if f._last_reset_ns is None else int(f._last_reset_ns),
+            "gate_enter_count": int(f.gate.enter_count),
+            "gate_leave_count": int(f.gate.leave_count),
+        }
 
     def _resume(self) -> str:
         """Continue this dive's applied correction and declared resets (onboard/state.py) when a young enough
@@ -419,8 +484,13 @@ class CorrectionComponent:
             f._last_reset_ns = None if last < 0 else last
             f.gate.enter_count = int(st.get("gate_enter_count", 0))
             f.gate.leave_count = int(st.get("gate_leave_count", 0))
-            log.warning("correction %s: applied (%.2f, %.2f) m %.1f deg, %d declared resets", found.reason,
-                        *self.filter.applied.t[:2], math.degrees(self.filter.applied.yaw), self.filter.reset_count)
+            log.warning(
+                "correction %s: applied (%.2f, %.2f) m %.1f deg, %d declared resets",
+                found.reason,
+                *self.filter.applied.t[:2],
+                math.degrees(self.filter.applied.yaw),
+                self.filter.reset_count,
+            )
             return found.reason
         if self._store.enabled:
             log.info("correction: %s", found.reason)
@@ -451,7 +521,10 @@ class CorrectionComponent:
             self.counters["odometry_bad"] += 1
             log.debug("odometry skipped: %s", exc)
             return []
-        if not (np.isfinite(pos).all() and np.isfinite(quat).all() and np.isfinite(cov).all()) or not 0.5 < np.linalg.norm(quat) < 1.5:
+        if (
+            not (np.isfinite(pos).all() and np.isfinite(quat).all() and np.isfinite(cov).all())
+            or not 0.5 < np.linalg.norm(quat) < 1.5
+        ):
             self.counters["odometry_bad"] += 1
             return []
         if self._last_stamp_ns is not None and stamp <= self._last_stamp_ns:
@@ -469,11 +542,14 @@ class CorrectionComponent:
     def _odometry_msg(src: Any, sent: SentPose) -> Any:
         q = quat_from_rot(sent.rotation)
         return msgs.Odometry(
-            header=msgs.header(sent.stamp_ns, "world"), child_frame_id="body",
+            header=msgs.header(sent.stamp_ns, "world"),
+            child_frame_id="body",
             pose=msgs.PoseWithCovariance(
                 pose=msgs.Pose(position=msgs.point(sent.position), orientation=msgs.quaternion(q)),
-                covariance=msgs.f64(sent.cov_ros, 36)),
-            twist=src.twist)      # body FRD: unchanged by a world-frame correction
+                covariance=msgs.f64(sent.cov_ros, 36),
+            ),
+            twist=src.twist,
+        )  # body FRD: unchanged by a world-frame correction
 
     def tick(self, now_ns: int) -> list[Output]:
         if self._store.due():
@@ -495,17 +571,26 @@ class CorrectionComponent:
         self._published_state = (f.state, f.reset_count, f.gate.enter_count, f.gate.leave_count)
         stat = f.gate.last_statistic
         return msgs.NavCorrectionStatus(
-            header=msgs.header(stamp_ns), state=f.state, reset_count=int(f.reset_count),
-            reset_stamp=msgs.time_from_ns(f.reset_stamp_ns), gate_enter_count=int(f.gate.enter_count),
-            gate_leave_count=int(f.gate.leave_count), gate_statistic=float(stat) if math.isfinite(stat) else -1.0,
-            gap_m=float(f.gap_m), gap_yaw=float(f.gap_yaw), applied_translation=msgs.vector3(f.applied.t),
-            applied_yaw=float(f.applied.yaw))
+            header=msgs.header(stamp_ns),
+            state=f.state,
+            reset_count=int(f.reset_count),
+            reset_stamp=msgs.time_from_ns(f.reset_stamp_ns),
+            gate_enter_count=int(f.gate.enter_count),
+            gate_leave_count=int(f.gate.leave_count),
+            gate_statistic=float(stat) if math.isfinite(stat) else -1.0,
+            gap_m=float(f.gap_m),
+            gap_yaw=float(f.gap_yaw),
+            applied_translation=msgs.vector3(f.applied.t),
+            applied_yaw=float(f.applied.yaw),
+        )
 
     def health_status(self) -> tuple[int, str]:
         f = self.filter
-        text = (f"{f.state}, applied ({f.applied.t[0]:+.2f}, {f.applied.t[1]:+.2f}, {f.applied.t[2]:+.2f}) m "
-                f"{math.degrees(f.applied.yaw):+.1f} deg, gap {f.gap_m:.2f} m, {f.reset_count} resets, "
-                f"gate in/out {f.gate.enter_count}/{f.gate.leave_count}")
+        text = (
+            f"{f.state}, applied ({f.applied.t[0]:+.2f}, {f.applied.t[1]:+.2f}, {f.applied.t[2]:+.2f}) m "
+            f"{math.degrees(f.applied.yaw):+.1f} deg, gap {f.gap_m:.2f} m, {f.reset_count} resets, "
+            f"gate in/out {f.gate.enter_count}/{f.gate.leave_count}"
+        )
         if self._last_stamp_ns is None:
             return HEALTH_STARTING, "waiting for odometry"
         if f.state == HOLDING:

@@ -51,16 +51,16 @@ class PendingObservation:
     """An observation of a tentative landmark waiting for promotion: body-frame point at a keyframe."""
 
     keyframe: int
-    point: np.ndarray      # (3,) m, body FRD of the keyframe
-    cov: np.ndarray        # (3, 3) m^2
+    point: np.ndarray  # (3,) m, body FRD of the keyframe
+    cov: np.ndarray  # (3, 3) m^2
 
 
 @dataclass
 class Landmark:
     id: int
     tentative: bool
-    position: np.ndarray                   # (3,) world NED, m
-    cov: np.ndarray                        # (3, 3) world, m^2
+    position: np.ndarray  # (3,) world NED, m
+    cov: np.ndarray  # (3, 3) world, m^2
     first_ns: int
     last_ns: int
     last_keyframe: int = -1
@@ -70,10 +70,10 @@ class Landmark:
     class_counts: Counter = field(default_factory=Counter)
     truth_counts: Counter = field(default_factory=Counter)
     pending: list[PendingObservation] = field(default_factory=list)
-    view_min: np.ndarray | None = None     # (3,) world NED, m: per-axis extremes of the observing vehicle positions
+    view_min: np.ndarray | None = None  # (3,) world NED, m: per-axis extremes of the observing vehicle positions
     view_max: np.ndarray | None = None
-    _info: np.ndarray | None = None        # fusion (tentative / odometry-only map): sum of Sigma^-1
-    _info_vec: np.ndarray | None = None    # sum of Sigma^-1 p
+    _info: np.ndarray | None = None  # fusion (tentative / odometry-only map): sum of Sigma^-1
+    _info_vec: np.ndarray | None = None  # sum of Sigma^-1 p
 
     @property
     def embedding(self) -> np.ndarray | None:
@@ -93,8 +93,9 @@ class Landmark:
         known = [(n, c) for c, n in self.truth_counts.items() if c >= 0]
         return max(known)[1] if known else -1
 
-    def observe(self, stamp_ns: int, keyframe: int, embedding: np.ndarray | None, kind: str, class_id: int,
-                truth_id: int) -> None:
+    def observe(
+        self, stamp_ns: int, keyframe: int, embedding: np.ndarray | None, kind: str, class_id: int, truth_id: int
+    ) -> None:
         """Count one associated observation and fold its embedding into the running mean."""
         self.count += 1
         self.last_ns = max(self.last_ns, stamp_ns)
@@ -154,8 +155,9 @@ class LandmarkTable:
         return len(self.landmarks)
 
     def create(self, stamp_ns: int, p_world: np.ndarray, cov_world: np.ndarray) -> Landmark:
-        lm = Landmark(self._next_id, True, np.array(p_world, dtype=float), np.array(cov_world, dtype=float),
-                      stamp_ns, stamp_ns)
+        lm = Landmark(
+            self._next_id, True, np.array(p_world, dtype=float), np.array(cov_world, dtype=float), stamp_ns, stamp_ns
+        )
         lm.fuse(lm.position, lm.cov)
         self._next_id += 1
         self.landmarks[lm.id] = lm
@@ -224,10 +226,20 @@ class LandmarkTable:
         for i in sorted(self.landmarks):
             lm = self.landmarks[i]
             e = lm.embedding
-            out.append(msgs.Landmark(
-                id=int(lm.id), position=msgs.point(lm.position), covariance=msgs.f64(lm.cov, 9),
-                semantic_group=int(groups[i]), class_id=int(lm.class_id), observation_count=int(lm.count),
-                tentative=bool(lm.tentative), embedding_kind=lm.embedding_kind if e is not None else "",
-                embedding_rows=int(e.shape[0]) if e is not None else 0,
-                embedding=msgs.f32(e.reshape(-1) if e is not None else [])))
-        return msgs.LandmarkMap(header=msgs.header(stamp_ns, "world"), keyframe_count=int(keyframe_count), landmarks=out)
+            out.append(
+                msgs.Landmark(
+                    id=int(lm.id),
+                    position=msgs.point(lm.position),
+                    covariance=msgs.f64(lm.cov, 9),
+                    semantic_group=int(groups[i]),
+                    class_id=int(lm.class_id),
+                    observation_count=int(lm.count),
+                    tentative=bool(lm.tentative),
+                    embedding_kind=lm.embedding_kind if e is not None else "",
+                    embedding_rows=int(e.shape[0]) if e is not None else 0,
+                    embedding=msgs.f32(e.reshape(-1) if e is not None else []),
+                )
+            )
+        return msgs.LandmarkMap(
+            header=msgs.header(stamp_ns, "world"), keyframe_count=int(keyframe_count), landmarks=out
+        )

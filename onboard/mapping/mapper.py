@@ -83,8 +83,15 @@ from onboard.mapping.checkpoint import mapper_state, restore_mapper
 from onboard.mapping.prior_map import load_map, prior_map_path
 from onboard.mapping.summary import Summary, marginalise
 from onboard.mapping.landmarks import Landmark, LandmarkTable, PendingObservation, parse_embedding
-from onboard.mapping.odometry import (OdometryBuffer, OdometrySample, compose_covariance, odometry_msg, ros_cov_from_gtsam,
-                                      sample_from_msg, with_floor)
+from onboard.mapping.odometry import (
+    OdometryBuffer,
+    OdometrySample,
+    compose_covariance,
+    odometry_msg,
+    ros_cov_from_gtsam,
+    sample_from_msg,
+    with_floor,
+)
 from onboard.mapping import relative as navrel
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
 from onboard.state import CheckpointStore
@@ -92,18 +99,18 @@ from onboard.state import CheckpointStore
 log = logging.getLogger("oasis.mapper")
 
 _DOWN = np.array([0.0, 0.0, 1.0])
-_MIN_POINT_VAR = 1e-6          # m^2, floor on measurement covariance eigenvalues
+_MIN_POINT_VAR = 1e-6  # m^2, floor on measurement covariance eigenvalues
 _MIN_RANGE_M = 0.05
 _MAX_PENDING_FRAMES = 32
-_FIRST_POSE_FLOOR = np.array([1e-3] * 3 + [1e-3] * 3)   # rad, m
+_FIRST_POSE_FLOOR = np.array([1e-3] * 3 + [1e-3] * 3)  # rad, m
 
 
 @dataclass
 class Keyframe:
     index: int
     stamp_ns: int
-    odom: OdometrySample       # the EKF at the keyframe stamp (world_T_body, absolute covariance)
-    estimate: gtsam.Pose3 | None = None   # world_T_body when it left the live window (marginalised), else None
+    odom: OdometrySample  # the EKF at the keyframe stamp (world_T_body, absolute covariance)
+    estimate: gtsam.Pose3 | None = None  # world_T_body when it left the live window (marginalised), else None
 
 
 def bearing_range_noise(point_body: np.ndarray, cov_body: np.ndarray) -> np.ndarray:
@@ -126,7 +133,7 @@ def parse_measurements(msg, extent_sigma_m: float = 0.0) -> tuple[list[Measureme
     ``extent_sigma_m`` is added isotropically to each covariance (``mapper.object_extent_sigma_m``).
     """
     out, bad = [], 0
-    extent = np.eye(3) * extent_sigma_m ** 2
+    extent = np.eye(3) * extent_sigma_m**2
     for m in msg.measurements:
         p = np.array([m.point_body.x, m.point_body.y, m.point_body.z], dtype=float)
         c = np.asarray(m.covariance_body, dtype=float)
@@ -159,7 +166,7 @@ class Mapper:
         self.associator = Associator(self.acfg)
         self.table = LandmarkTable(self.acfg.group_cosine_min)
         self.odom = OdometryBuffer(self.mcfg.odometry_buffer_s)
-        self.acc = navrel.RelativeMotionAccumulator.from_config(config)   # motion since the newest keyframe
+        self.acc = navrel.RelativeMotionAccumulator.from_config(config)  # motion since the newest keyframe
         self._gyro_noise = config.ekf.gyro_noise_rps
         self.keyframes: list[Keyframe] = []
         self._kf_stamps: list[int] = []
@@ -167,12 +174,14 @@ class Mapper:
         self.counters: Counter = Counter()
         self.update_times_s: deque[float] = deque(maxlen=2000)
         self._floor_rot = math.radians(self.mcfg.odometry_floor_sigma_deg)
-        self._depth_noise = gtsam.noiseModel.Diagonal.Precisions(np.array([0.0, 0.0, self.mcfg.depth_prior_sigma_m ** -2]))
+        self._depth_noise = gtsam.noiseModel.Diagonal.Precisions(
+            np.array([0.0, 0.0, self.mcfg.depth_prior_sigma_m**-2])
+        )
         self._attitude_noise = gtsam.noiseModel.Isotropic.Sigma(2, math.radians(self.mcfg.roll_pitch_prior_sigma_deg))
         self._nref = gtsam.Unit3(_DOWN)
         ap = self.mcfg.absolute_prior
         self._absolute = ap == "on" or (ap == "auto" and config.ekf.mode == "absolute")
-        self._last_absolute_ns = -(2 ** 62)
+        self._last_absolute_ns = -(2**62)
         self.isam: gtsam.ISAM2 | None = None
         if self.uses_graph:
             p = gtsam.ISAM2Params()
@@ -189,10 +198,10 @@ class Mapper:
         self._lm_promoted: list[int] = []
         self._staged = False
         self._extra_iterations = 0
-        self._new_kf_delta: tuple[gtsam.Pose3, np.ndarray] | None = None   # increment to the newest keyframe
-        self.correction = gtsam.Pose3()            # world_T_corrected * odom^-1 at the newest keyframe
+        self._new_kf_delta: tuple[gtsam.Pose3, np.ndarray] | None = None  # increment to the newest keyframe
+        self.correction = gtsam.Pose3()  # world_T_corrected * odom^-1 at the newest keyframe
         self._last_estimate: gtsam.Pose3 | None = None
-        self._last_marginal = np.zeros((6, 6))     # marginal of the newest keyframe (gtsam tangent)
+        self._last_marginal = np.zeros((6, 6))  # marginal of the newest keyframe (gtsam tangent)
         self._map_dirty = False
         self._last_map_ns: int | None = None
         self._last_corrected_ns: int | None = None
@@ -201,19 +210,21 @@ class Mapper:
         self._cov_cursor = 0
         self._last_tick_ns = 0
         self.tick_hz = self.mcfg.corrected_rate_hz
-        self._correcting = False   # see :attr:`correcting`
-        self._live_from = 0                    # keyframes before this index are marginalised (onboard/mapping/summary.py)
-        self._summary: Summary | None = None   # their linear marginal, one factor in the graph
-        self._store = CheckpointStore.for_component(config, self.name)   # onboard/mapping/checkpoint.py
+        self._correcting = False  # see :attr:`correcting`
+        self._live_from = 0  # keyframes before this index are marginalised (onboard/mapping/summary.py)
+        self._summary: Summary | None = None  # their linear marginal, one factor in the graph
+        self._store = CheckpointStore.for_component(config, self.name)  # onboard/mapping/checkpoint.py
         self._first_pose_floor = _FIRST_POSE_FLOOR
         self.resume_note = self._resume()
         self.prior_map_note = "" if self.keyframes else self._seed_prior_map()
-        self._correction_dirty = False   # a keyframe update since the last nav/map_correction
+        self._correction_dirty = False  # a keyframe update since the last nav/map_correction
         conf = self.mcfg.landmark_factor_reject_confidence
         self._reject_d2 = float(chi2.ppf(conf, 3)) if conf < 1.0 else math.inf
-        self._lm_watch: list[tuple[int, np.ndarray, int, int]] = []   # staged (index in _lm_graph, S^-1, keyframe, landmark)
-        self._lm_factor_count: Counter = Counter()                    # landmark factors in the graph, per landmark
-        self._remove_indices: list[int] = []                          # rejected factors, removed with the next update
+        self._lm_watch: list[
+            tuple[int, np.ndarray, int, int]
+        ] = []  # staged (index in _lm_graph, S^-1, keyframe, landmark)
+        self._lm_factor_count: Counter = Counter()  # landmark factors in the graph, per landmark
+        self._remove_indices: list[int] = []  # rejected factors, removed with the next update
 
     # --- persistence (onboard/mapping/checkpoint.py) --------------------------------------------
 
@@ -225,8 +236,9 @@ class Mapper:
     def _resume(self) -> str:
         found = self._store.load_for_resume()
         if found.state is not None and restore_mapper(self, found.state):
-            log.warning("mapper %s: %d keyframes, %d landmarks", found.reason, len(self.keyframes),
-                        len(self.table.promoted()))
+            log.warning(
+                "mapper %s: %d keyframes, %d landmarks", found.reason, len(self.keyframes), len(self.table.promoted())
+            )
             return found.reason
         if self._store.enabled:
             log.info("mapper: %s", found.reason)
@@ -255,8 +267,11 @@ class Mapper:
             lm.class_counts = Counter({int(k): int(v) for k, v in r.get("class_counts", [])})
             if self.uses_graph:
                 self._lm_values.insert(L(lm.id), gtsam.Point3(*lm.position))
-                self._lm_graph.add(gtsam.PriorFactorPoint3(L(lm.id), gtsam.Point3(*lm.position),
-                                                           gtsam.noiseModel.Gaussian.Covariance(lm.cov)))
+                self._lm_graph.add(
+                    gtsam.PriorFactorPoint3(
+                        L(lm.id), gtsam.Point3(*lm.position), gtsam.noiseModel.Gaussian.Covariance(lm.cov)
+                    )
+                )
                 self._staged = True
         xy, yaw = self.mcfg.prior_map_start_sigma_m, math.radians(self.mcfg.prior_map_start_yaw_sigma_deg)
         self._first_pose_floor = np.array([1e-3, 1e-3, yaw, xy, xy, 1e-3])
@@ -280,16 +295,20 @@ class Mapper:
         """nav/map_estimate at ``corrected_rate_hz`` and map/landmarks when it changed."""
         self._last_tick_ns = max(self._last_tick_ns, now_ns)
         if self._store.due():
-            self.save_checkpoint(now_ns, background=True)   # the npz encoding and fsync off the mapper's loop
+            self.save_checkpoint(now_ns, background=True)  # the npz encoding and fsync off the mapper's loop
         out: list[Output] = []
         period = int(1e9 / self.mcfg.corrected_rate_hz)
         latest = self.odom.latest
-        if latest is not None and latest.stamp_ns != self._last_corrected_stamp and (
-                self._last_corrected_ns is None or now_ns - self._last_corrected_ns >= period - period // 10):
+        if (
+            latest is not None
+            and latest.stamp_ns != self._last_corrected_stamp
+            and (self._last_corrected_ns is None or now_ns - self._last_corrected_ns >= period - period // 10)
+        ):
             out.append(("nav/map_estimate", self.corrected_msg(latest)))
             self._last_corrected_ns, self._last_corrected_stamp = now_ns, latest.stamp_ns
-        if self._map_dirty and (self._last_map_ns is None
-                                or now_ns - self._last_map_ns >= int(self.mcfg.map_min_interval_s * 1e9)):
+        if self._map_dirty and (
+            self._last_map_ns is None or now_ns - self._last_map_ns >= int(self.mcfg.map_min_interval_s * 1e9)
+        ):
             out.append(("map/landmarks", self.map_msg()))
             self._map_dirty = False
             self._last_map_ns = now_ns
@@ -297,11 +316,16 @@ class Mapper:
 
     def health_status(self) -> tuple[int, str]:
         n_lm = len(self.table.promoted())
-        text = (f"{len(self.keyframes)} keyframes, {n_lm} landmarks ({len(self.table) - n_lm} tentative), "
-                f"method {self.method}")
+        text = (
+            f"{len(self.keyframes)} keyframes, {n_lm} landmarks ({len(self.table) - n_lm} tentative), "
+            f"method {self.method}"
+        )
         if self.uses_graph:
-            text += (", correcting" if self.correcting else
-                     f", odometry until {self.mcfg.min_landmarks_for_correction} landmarks")
+            text += (
+                ", correcting"
+                if self.correcting
+                else f", odometry until {self.mcfg.min_landmarks_for_correction} landmarks"
+            )
         if self.update_times_s:
             text += f", update p50 {1e3 * float(np.median(self.update_times_s)):.1f} ms"
         if self.resume_note.startswith("resumed"):
@@ -361,8 +385,12 @@ class Mapper:
     def _relative(self, a: OdometrySample, b: OdometrySample) -> tuple[gtsam.Pose3, np.ndarray]:
         """a_T_b and its covariance from the two end samples (either time order)."""
         if b.stamp_ns >= a.stamp_ns:
-            return self._between(navrel.relative_motion(a.to_nav(), b.to_nav(), gyro_noise_density_rps=self._gyro_noise))
-        back, qb = self._between(navrel.relative_motion(b.to_nav(), a.to_nav(), gyro_noise_density_rps=self._gyro_noise))
+            return self._between(
+                navrel.relative_motion(a.to_nav(), b.to_nav(), gyro_noise_density_rps=self._gyro_noise)
+            )
+        back, qb = self._between(
+            navrel.relative_motion(b.to_nav(), a.to_nav(), gyro_noise_density_rps=self._gyro_noise)
+        )
         A = back.AdjointMap()
         return back.inverse(), A @ qb @ A.T
 
@@ -373,12 +401,14 @@ class Mapper:
             self.acc.add(s.to_nav())
             return self._between(self.acc.take())
         rel = self._relative(self.keyframes[-1].odom, s)
-        self.acc.start(s.to_nav())                  # replay the odometry already past the new keyframe
+        self.acc.start(s.to_nav())  # replay the odometry already past the new keyframe
         for later in self.odom.after(s.stamp_ns):
             self.acc.add(later.to_nav())
         return rel
 
-    def _add_keyframe(self, s: OdometrySample, rel: tuple[gtsam.Pose3, np.ndarray] | None) -> tuple[Keyframe, FramePose]:
+    def _add_keyframe(
+        self, s: OdometrySample, rel: tuple[gtsam.Pose3, np.ndarray] | None
+    ) -> tuple[Keyframe, FramePose]:
         """Stage a keyframe at sample ``s`` (``rel`` = increment from the previous keyframe); returns it
         with its predicted pose and covariance."""
         k = len(self.keyframes)
@@ -388,7 +418,7 @@ class Mapper:
             for later in self.odom.after(s.stamp_ns):
                 self.acc.add(later.to_nav())
             guess = s.pose
-            cov = with_floor(s.cov, self._first_pose_floor) if s.cov_known else np.diag(self._first_pose_floor ** 2)
+            cov = with_floor(s.cov, self._first_pose_floor) if s.cov_known else np.diag(self._first_pose_floor**2)
             if self.uses_graph:
                 self._graph.add(gtsam.PriorFactorPose3(X(0), s.pose, gtsam.noiseModel.Gaussian.Covariance(cov)))
         else:
@@ -398,19 +428,28 @@ class Mapper:
             guess = base.compose(delta)
             cov = compose_covariance(delta, self._last_marginal, q) if self.uses_graph else s.cov
             if self.uses_graph:
-                self._graph.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), delta, gtsam.noiseModel.Gaussian.Covariance(q)))
+                self._graph.add(
+                    gtsam.BetweenFactorPose3(X(k - 1), X(k), delta, gtsam.noiseModel.Gaussian.Covariance(q))
+                )
             self._new_kf_delta = (delta, q)
         if self.uses_graph:
             self._values.insert(X(k), guess)
             t = s.pose.translation()
             self._graph.add(gtsam.PoseTranslationPrior3D(X(k), gtsam.Point3(t[0], t[1], t[2]), self._depth_noise))
-            if k > 0 and self._absolute and s.cov_known and (
-                    s.stamp_ns - self._last_absolute_ns >= int(self.mcfg.keyframe_interval_s * 1e9)):
+            if (
+                k > 0
+                and self._absolute
+                and s.cov_known
+                and (s.stamp_ns - self._last_absolute_ns >= int(self.mcfg.keyframe_interval_s * 1e9))
+            ):
                 # absolute odometry (ekf.mode = absolute: fixes and compass, the paper's Run 5): the EKF pose is a
                 # measurement of where the keyframe is, not only of how far it moved; at most one per
                 # keyframe_interval_s, about one position fix each, so consecutive priors are nearly independent
-                self._graph.add(gtsam.PriorFactorPose3(X(k), s.pose, gtsam.noiseModel.Gaussian.Covariance(
-                    with_floor(s.cov, _FIRST_POSE_FLOOR))))
+                self._graph.add(
+                    gtsam.PriorFactorPose3(
+                        X(k), s.pose, gtsam.noiseModel.Gaussian.Covariance(with_floor(s.cov, _FIRST_POSE_FLOOR))
+                    )
+                )
                 self._last_absolute_ns = s.stamp_ns
                 self.counters["absolute_priors"] += 1
             b_down = gtsam.Unit3(s.pose.rotation().matrix().T @ _DOWN)
@@ -428,8 +467,10 @@ class Mapper:
         Tentative landmarks not re-observed within ``tentative_max_age_s`` of the newest keyframe are dropped here.
         """
         k = len(self.keyframes) - 1
-        if self.table.expire(max(self._kf_stamps[-1], self.odom.latest.stamp_ns if self.odom.latest else 0),
-                             int(self.acfg.tentative_max_age_s * 1e9)):
+        if self.table.expire(
+            max(self._kf_stamps[-1], self.odom.latest.stamp_ns if self.odom.latest else 0),
+            int(self.acfg.tentative_max_age_s * 1e9),
+        ):
             self._map_dirty = True
         if not self.uses_graph:
             self._last_estimate = self.keyframes[-1].odom.pose
@@ -448,7 +489,7 @@ class Mapper:
                 for _ in range(self._extra_iterations):
                     self.isam.update()
                 self._screen_landmark_factors(graph, result, self._graph.size())
-            except RuntimeError as exc:   # an ill-posed landmark batch must not take the mapper down
+            except RuntimeError as exc:  # an ill-posed landmark batch must not take the mapper down
                 self._recover(n_before, exc)
             self._graph, self._values = gtsam.NonlinearFactorGraph(), gtsam.Values()
             self._lm_graph, self._lm_values, self._lm_promoted = gtsam.NonlinearFactorGraph(), gtsam.Values(), []
@@ -496,18 +537,20 @@ class Mapper:
                 values.erase(key)
             isam = gtsam.ISAM2(self.isam.params())
             isam.update(kept, values)
-        except RuntimeError as exc:   # keep the full graph rather than lose the mapper
+        except RuntimeError as exc:  # keep the full graph rather than lose the mapper
             self.counters["marginalise_failed"] += 1
             log.warning("marginalising %d keyframes failed (%s): the graph keeps them", len(drop), exc)
             return
         for i in range(self._live_from, end):
             self.keyframes[i].estimate = est.atPose3(X(i))
         self.isam, self._summary, self._live_from = isam, summary, end
-        self._remove_indices = []   # those factors were left out of the rebuild
+        self._remove_indices = []  # those factors were left out of the rebuild
         self.counters["keyframes_marginalised"] += len(drop)
         self.counters["smoother_rebuilds"] += 1
 
-    def _screen_landmark_factors(self, graph: gtsam.NonlinearFactorGraph, result: gtsam.ISAM2Result, offset: int) -> None:
+    def _screen_landmark_factors(
+        self, graph: gtsam.NonlinearFactorGraph, result: gtsam.ISAM2Result, offset: int
+    ) -> None:
         """Landmark factors of this update that the updated estimate still does not explain (residual beyond the
         ``mapper.landmark_factor_reject_confidence`` chi-square(3) quantile of their own measurement covariance) are
         removed with the next update: a wrong association or a wrong sonar range that got past the gates must not bend
@@ -533,8 +576,11 @@ class Mapper:
         inside ISAM2, so it cannot simply be retried). Costs one batch solve; counted in ``update_failed``."""
         self.counters["update_failed"] += 1
         first = str(exc).strip().splitlines()
-        log.warning("iSAM2 update failed (%s): rebuilding without its %d landmark factors",
-                    first[0] if first else type(exc).__name__, self._lm_graph.size())
+        log.warning(
+            "iSAM2 update failed (%s): rebuilding without its %d landmark factors",
+            first[0] if first else type(exc).__name__,
+            self._lm_graph.size(),
+        )
         old = self.isam
         factors = old.getFactorsUnsafe()
         keep = gtsam.NonlinearFactorGraph()
@@ -550,7 +596,7 @@ class Mapper:
         values.insert(self._values)
         self.isam = gtsam.ISAM2(old.params())
         self.isam.update(keep, values)
-        for i in self._lm_promoted:   # their L(i) never reached the graph: forget them
+        for i in self._lm_promoted:  # their L(i) never reached the graph: forget them
             self.table.landmarks.pop(i, None)
             self.counters["landmarks_dropped"] += 1
 
@@ -589,7 +635,7 @@ class Mapper:
             joint = self._joint_new_keyframe
         else:
             kf = self._nearest_keyframe(stamp)
-            if kf.index < self._live_from:   # older than the smoother's window: its pose is no longer a variable
+            if kf.index < self._live_from:  # older than the smoother's window: its pose is no longer a variable
                 self.counters["frames_behind_window"] += 1
                 return
             meas = self._attach(kf, s, meas)
@@ -602,7 +648,7 @@ class Mapper:
         self._apply(stamp, kf, pose, meas, result)
         if new_kf:
             self._commit()
-        else:   # factors on an existing keyframe ride with the next keyframe's update (one update per keyframe)
+        else:  # factors on an existing keyframe ride with the next keyframe's update (one update per keyframe)
             self._map_dirty = True
         self.update_times_s.append(time.perf_counter() - t0)
 
@@ -627,7 +673,11 @@ class Mapper:
     def _keyframe_pose(self, kf: Keyframe) -> FramePose:
         if self.uses_graph:
             est = self.isam.calculateEstimatePose3(X(kf.index))
-            cov = self._last_marginal if kf.index == len(self.keyframes) - 1 else self.isam.marginalCovariance(X(kf.index))
+            cov = (
+                self._last_marginal
+                if kf.index == len(self.keyframes) - 1
+                else self.isam.marginalCovariance(X(kf.index))
+            )
         else:
             est, cov = kf.odom.pose, kf.odom.cov
         return FramePose(est.rotation().matrix(), np.asarray(est.translation()), cov)
@@ -667,8 +717,12 @@ class Mapper:
 
     def _add_observation_factor(self, kf_index: int, lm_id: int, m: Measurement) -> None:
         r = float(np.linalg.norm(m.point))
-        self._lm_watch.append((self._lm_graph.size(), np.linalg.inv(bearing_range_noise(m.point, m.cov)), kf_index, lm_id))
-        self._lm_graph.add(gtsam.BearingRangeFactor3D(X(kf_index), L(lm_id), gtsam.Unit3(m.point), r, self._landmark_noise(m)))
+        self._lm_watch.append(
+            (self._lm_graph.size(), np.linalg.inv(bearing_range_noise(m.point, m.cov)), kf_index, lm_id)
+        )
+        self._lm_graph.add(
+            gtsam.BearingRangeFactor3D(X(kf_index), L(lm_id), gtsam.Unit3(m.point), r, self._landmark_noise(m))
+        )
         self._staged = True
         self.counters["landmark_factors"] += 1
 
@@ -714,7 +768,7 @@ class Mapper:
             self._lm_values.insert(L(lm.id), gtsam.Point3(*lm.position))
             self._lm_promoted.append(lm.id)
             for obs in lm.pending:
-                if obs.keyframe < self._live_from:   # its keyframe was marginalised while the landmark was tentative
+                if obs.keyframe < self._live_from:  # its keyframe was marginalised while the landmark was tentative
                     self.counters["observations_behind_window"] += 1
                     continue
                 self._add_observation_factor(obs.keyframe, lm.id, Measurement(obs.point, obs.cov))
@@ -729,9 +783,8 @@ class Mapper:
         if not self.uses_graph:
             return False
         if not self._correcting and len(self.table.promoted()) >= self.mcfg.min_landmarks_for_correction:
-            self._correcting = True   # once on, it stays on (the promoted landmarks stay in the graph)
-            log.info("%d landmarks in the map: nav/map_correction now valid",
-                     len(self.table.promoted()))
+            self._correcting = True  # once on, it stays on (the promoted landmarks stay in the graph)
+            log.info("%d landmarks in the map: nav/map_correction now valid", len(self.table.promoted()))
         return self._correcting
 
     def corrected_pose(self, s: OdometrySample) -> tuple[gtsam.Pose3, np.ndarray]:
@@ -771,13 +824,20 @@ class Mapper:
         valid = self.correcting
         if not valid:
             t, dyaw = np.zeros(3), 0.0
-        idx = [0, 1, 2, 5]   # ROS order x y z rx ry rz: (x, y, z, yaw about world down)
+        idx = [0, 1, 2, 5]  # ROS order x y z rx ry rz: (x, y, z, yaw about world down)
         map_cov = ros_cov_from_gtsam(R_m, self._last_marginal if self.uses_graph else kf.odom.cov)[np.ix_(idx, idx)]
         odom_cov = ros_cov_from_gtsam(R_o, kf.odom.cov)[np.ix_(idx, idx)]
         return msgs.MapCorrection(
-            header=msgs.header(kf.stamp_ns, "world"), valid=bool(valid), landmarks=len(self.table.promoted()),
-            keyframe=kf.index, translation=msgs.vector3(t), yaw=float(dyaw), covariance=msgs.f64(map_cov, 16),
-            odometry_position=msgs.point(p_o), odometry_covariance=msgs.f64(odom_cov, 16))
+            header=msgs.header(kf.stamp_ns, "world"),
+            valid=bool(valid),
+            landmarks=len(self.table.promoted()),
+            keyframe=kf.index,
+            translation=msgs.vector3(t),
+            yaw=float(dyaw),
+            covariance=msgs.f64(map_cov, 16),
+            odometry_position=msgs.point(p_o),
+            odometry_covariance=msgs.f64(odom_cov, 16),
+        )
 
     def map_msg(self):
         if self.uses_graph:
@@ -800,7 +860,7 @@ class Mapper:
             if not lm.tentative and self.isam.valueExists(L(i)):
                 lm.cov = np.asarray(self.isam.marginalCovariance(L(i)))
             else:
-                self._cov_stale.add(i)   # staged: not in the Bayes tree until the next keyframe
+                self._cov_stale.add(i)  # staged: not in the Bayes tree until the next keyframe
 
     # --- inspection (evaluation, tests, benchmark) ----------------------------------------------
 
@@ -808,12 +868,16 @@ class Mapper:
         """(stamp_ns, world_T_body) of every keyframe: the smoothed estimate (or odometry without a graph)."""
         if not self.uses_graph or not self.keyframes:
             return [(kf.stamp_ns, kf.odom.pose) for kf in self.keyframes]
-        est = self.isam.calculateBestEstimate()   # full back-substitution (deltas of untouched cliques may be stale)
-        return [(kf.stamp_ns, kf.estimate if kf.estimate is not None else est.atPose3(X(kf.index))) for kf in self.keyframes]
+        est = self.isam.calculateBestEstimate()  # full back-substitution (deltas of untouched cliques may be stale)
+        return [
+            (kf.stamp_ns, kf.estimate if kf.estimate is not None else est.atPose3(X(kf.index))) for kf in self.keyframes
+        ]
 
     def graph_size(self) -> tuple[int, int]:
         """(variables, factors) in the live iSAM2 graph (0, 0 without a graph)."""
         if not self.uses_graph:
             return 0, 0
         factors = self.isam.getFactorsUnsafe()
-        return self.isam.getLinearizationPoint().size(), sum(1 for i in range(factors.size()) if factors.at(i) is not None)
+        return self.isam.getLinearizationPoint().size(), sum(
+            1 for i in range(factors.size()) if factors.at(i) is not None
+        )

@@ -103,9 +103,16 @@ class OdometrySample:
 
     def to_nav(self):
         """The :class:`onboard.mapping.relative.OdometrySample` of this sample."""
-        cov_ros = self.cov_ros if self.cov_ros is not None else ros_cov_from_gtsam(self.pose.rotation().matrix(), self.cov)
-        return NavSample(self.stamp_ns, self.pose.rotation().matrix(), np.asarray(self.pose.translation(), dtype=float),
-                         cov_ros, self.twist_cov)
+        cov_ros = (
+            self.cov_ros if self.cov_ros is not None else ros_cov_from_gtsam(self.pose.rotation().matrix(), self.cov)
+        )
+        return NavSample(
+            self.stamp_ns,
+            self.pose.rotation().matrix(),
+            np.asarray(self.pose.translation(), dtype=float),
+            cov_ros,
+            self.twist_cov,
+        )
 
 
 def sample_from_msg(msg) -> OdometrySample:
@@ -132,8 +139,15 @@ def sample_from_msg(msg) -> OdometrySample:
     return OdometrySample(msgs.stamp_ns(msg), pose, cov, lin, ang, tcov, known, cov_ros if known else np.zeros((6, 6)))
 
 
-def odometry_msg(stamp_ns: int, pose: gtsam.Pose3, cov: np.ndarray, *, linear: np.ndarray | None = None,
-                 angular: np.ndarray | None = None, twist_cov: np.ndarray | None = None) -> object:
+def odometry_msg(
+    stamp_ns: int,
+    pose: gtsam.Pose3,
+    cov: np.ndarray,
+    *,
+    linear: np.ndarray | None = None,
+    angular: np.ndarray | None = None,
+    twist_cov: np.ndarray | None = None,
+) -> object:
     """nav_msgs/Odometry of body in world NED from a Pose3 and a gtsam-order covariance."""
     R = pose.rotation().matrix()
     q: Any = pose.rotation().toQuaternion()  # gtsam's stubs leave Quaternion untyped
@@ -142,13 +156,18 @@ def odometry_msg(stamp_ns: int, pose: gtsam.Pose3, cov: np.ndarray, *, linear: n
     ang = np.zeros(3) if angular is None else angular
     tcov = np.zeros((6, 6)) if twist_cov is None else twist_cov
     return msgs.Odometry(
-        header=msgs.header(stamp_ns, "world"), child_frame_id="body",
+        header=msgs.header(stamp_ns, "world"),
+        child_frame_id="body",
         pose=msgs.PoseWithCovariance(
-            pose=msgs.Pose(position=msgs.point(pose.translation()), orientation=msgs.quaternion((q.w(), q.x(), q.y(), q.z()))),
-            covariance=msgs.f64(cov_ros, 36)),
+            pose=msgs.Pose(
+                position=msgs.point(pose.translation()), orientation=msgs.quaternion((q.w(), q.x(), q.y(), q.z()))
+            ),
+            covariance=msgs.f64(cov_ros, 36),
+        ),
         twist=msgs.TwistWithCovariance(
-            twist=msgs.Twist(linear=msgs.vector3(lin), angular=msgs.vector3(ang)),
-            covariance=msgs.f64(tcov, 36)))
+            twist=msgs.Twist(linear=msgs.vector3(lin), angular=msgs.vector3(ang)), covariance=msgs.f64(tcov, 36)
+        ),
+    )
 
 
 def interpolate(a: OdometrySample, b: OdometrySample, stamp_ns: int) -> OdometrySample:
@@ -168,8 +187,16 @@ def interpolate(a: OdometrySample, b: OdometrySample, stamp_ns: int) -> Odometry
         return (1 - alpha) * x + alpha * y
 
     cov_ros = None if a.cov_ros is None or b.cov_ros is None else lerp(a.cov_ros, b.cov_ros)
-    return OdometrySample(int(stamp_ns), pose, lerp(a.cov, b.cov), lerp(a.linear, b.linear), lerp(a.angular, b.angular),
-                          lerp(a.twist_cov, b.twist_cov), a.cov_known and b.cov_known, cov_ros)
+    return OdometrySample(
+        int(stamp_ns),
+        pose,
+        lerp(a.cov, b.cov),
+        lerp(a.linear, b.linear),
+        lerp(a.angular, b.angular),
+        lerp(a.twist_cov, b.twist_cov),
+        a.cov_known and b.cov_known,
+        cov_ros,
+    )
 
 
 class OdometryBuffer:
@@ -207,7 +234,7 @@ class OdometryBuffer:
 
     def after(self, stamp_ns: int) -> list[OdometrySample]:
         """The samples stamped strictly after ``stamp_ns``, oldest first."""
-        return self._samples[bisect.bisect_right(self._stamps, stamp_ns):]
+        return self._samples[bisect.bisect_right(self._stamps, stamp_ns) :]
 
     def at(self, stamp_ns: int, max_extrapolation_ns: int = 0) -> OdometrySample | None:
         """The sample at ``stamp_ns`` (interpolated), or None outside [oldest, latest + max_extrapolation]."""
@@ -228,7 +255,9 @@ def _hold(s: OdometrySample, stamp_ns: int) -> OdometrySample:
     """Constant-velocity extrapolation over a short gap (the body twist integrated once)."""
     dt = (stamp_ns - s.stamp_ns) * 1e-9
     step = gtsam.Pose3.Expmap(np.concatenate([s.angular * dt, s.linear * dt]))
-    return OdometrySample(stamp_ns, s.pose.compose(step), s.cov, s.linear, s.angular, s.twist_cov, s.cov_known, s.cov_ros)
+    return OdometrySample(
+        stamp_ns, s.pose.compose(step), s.cov, s.linear, s.angular, s.twist_cov, s.cov_known, s.cov_ros
+    )
 
 
 def compose_covariance(delta: gtsam.Pose3, cov_a: np.ndarray, cov_delta: np.ndarray) -> np.ndarray:

@@ -36,9 +36,17 @@ def landmarks_of_table(table: Any) -> list[dict]:
     out = []
     for lm in sorted(table.promoted(), key=lambda x: x.id):
         emb = lm.embedding
-        out.append({"id": int(lm.id), "position": np.asarray(lm.position, dtype=float), "cov": np.asarray(lm.cov, dtype=float),
-                    "embedding": None if emb is None else np.asarray(emb, dtype=float), "embedding_kind": lm.embedding_kind,
-                    "count": int(lm.count), "class_counts": [[int(k), int(v)] for k, v in lm.class_counts.items()]})
+        out.append(
+            {
+                "id": int(lm.id),
+                "position": np.asarray(lm.position, dtype=float),
+                "cov": np.asarray(lm.cov, dtype=float),
+                "embedding": None if emb is None else np.asarray(emb, dtype=float),
+                "embedding_kind": lm.embedding_kind,
+                "count": int(lm.count),
+                "class_counts": [[int(k), int(v)] for k, v in lm.class_counts.items()],
+            }
+        )
     return out
 
 
@@ -53,10 +61,17 @@ def landmarks_of_checkpoint(tree: dict) -> list[dict]:
         if emb is not None:
             emb = np.asarray(emb, dtype=float)
             emb = emb / np.maximum(np.linalg.norm(emb, axis=1, keepdims=True), 1e-12)
-        out.append({"id": int(d["id"]), "position": np.asarray(d["position"], dtype=float),
-                    "cov": np.asarray(d["cov"], dtype=float), "embedding": emb,
-                    "embedding_kind": str(d.get("embedding_kind", "")), "count": int(d.get("count", 1)),
-                    "class_counts": [list(map(int, kv)) for kv in d.get("class_counts", [])]})
+        out.append(
+            {
+                "id": int(d["id"]),
+                "position": np.asarray(d["position"], dtype=float),
+                "cov": np.asarray(d["cov"], dtype=float),
+                "embedding": emb,
+                "embedding_kind": str(d.get("embedding_kind", "")),
+                "count": int(d.get("count", 1)),
+                "class_counts": [list(map(int, kv)) for kv in d.get("class_counts", [])],
+            }
+        )
     return out
 
 
@@ -74,7 +89,9 @@ def load_map(path: Path) -> list[dict]:
     except Exception as exc:  # a zip/npz that is not ours
         raise ValueError(f"{path}: not an OASIS map ({exc.__class__.__name__})") from exc
     if not isinstance(tree, dict) or tree.get("format") != FORMAT:
-        raise ValueError(f"{path}: not an OASIS map file (format {tree.get('format') if isinstance(tree, dict) else '?'})")
+        raise ValueError(
+            f"{path}: not an OASIS map file (format {tree.get('format') if isinstance(tree, dict) else '?'})"
+        )
     out = []
     for d in tree.get("landmarks", []):
         p, c = np.asarray(d["position"], dtype=float), np.asarray(d["cov"], dtype=float)

@@ -58,20 +58,22 @@ class OdometrySample:
     """The parts of a ``nav/odometry`` message the relative motion needs."""
 
     stamp_ns: int
-    rotation: np.ndarray      # world_R_body
-    translation: np.ndarray   # body origin in world NED, m
-    pose_cov: np.ndarray      # 6x6, ROS order [x y z rotx roty rotz], world-fixed axes
-    twist_cov: np.ndarray     # 6x6, [vx vy vz wx wy wz], body FRD
+    rotation: np.ndarray  # world_R_body
+    translation: np.ndarray  # body origin in world NED, m
+    pose_cov: np.ndarray  # 6x6, ROS order [x y z rotx roty rotz], world-fixed axes
+    twist_cov: np.ndarray  # 6x6, [vx vy vz wx wy wz], body FRD
 
     @staticmethod
     def from_msg(msg: Any) -> OdometrySample:
         o = msg.pose.pose.orientation
         p = msg.pose.pose.position
         return OdometrySample(
-            msgs.stamp_ns(msg), rot_from_quat(np.array([o.w, o.x, o.y, o.z], dtype=float)),
+            msgs.stamp_ns(msg),
+            rot_from_quat(np.array([o.w, o.x, o.y, o.z], dtype=float)),
             np.array([p.x, p.y, p.z], dtype=float),
             np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6),
-            np.asarray(msg.twist.covariance, dtype=float).reshape(6, 6))
+            np.asarray(msg.twist.covariance, dtype=float).reshape(6, 6),
+        )
 
 
 def _sample(x: Any) -> OdometrySample:
@@ -82,12 +84,12 @@ def _sample(x: Any) -> OdometrySample:
 class RelativeMotion:
     """Pose of keyframe b in the body frame of keyframe a, with a gtsam-ordered [rot, trans] covariance."""
 
-    rotation: np.ndarray      # a_R_b
-    translation: np.ndarray   # a_t_b, metres
-    covariance: np.ndarray    # 6x6 [rot, trans], right perturbation at T_ab (frame b)
+    rotation: np.ndarray  # a_R_b
+    translation: np.ndarray  # a_t_b, metres
+    covariance: np.ndarray  # 6x6 [rot, trans], right perturbation at T_ab (frame b)
     dt_s: float
     path_length_m: float
-    bound: str                # "dead-reckoning" or "absolute": which bound was the smaller
+    bound: str  # "dead-reckoning" or "absolute": which bound was the smaller
 
     def matrix(self) -> np.ndarray:
         T = np.eye(4)
@@ -110,7 +112,7 @@ def _in_frame(s: OdometrySample, Ra_T: np.ndarray) -> np.ndarray:
     """Absolute pose covariance of ``s`` as [rot, pos], both blocks rotated into the anchor frame a."""
     C = s.pose_cov
     M = np.zeros((6, 6))
-    M[0:3, 3:6] = Ra_T   # rotation (ROS indices 3..5) first
+    M[0:3, 3:6] = Ra_T  # rotation (ROS indices 3..5) first
     M[3:6, 0:3] = Ra_T
     return M @ C @ M.T
 
@@ -138,10 +140,10 @@ class RelativeMotionAccumulator:
     def _reset(self) -> None:
         self.T = 0.0
         self.L = 0.0
-        self.G = np.zeros((3, 3))       # int R Sigma_bg R^T dt   (frame a)
-        self.V = np.zeros((3, 3))       # int R Sigma_v R^T dt    (frame a)
-        self.M1 = np.zeros(3)           # sum s_k d_k
-        self.D = np.zeros((6, 6))       # sum of correction covariances [rot, trans] (frame a)
+        self.G = np.zeros((3, 3))  # int R Sigma_bg R^T dt   (frame a)
+        self.V = np.zeros((3, 3))  # int R Sigma_v R^T dt    (frame a)
+        self.M1 = np.zeros(3)  # sum s_k d_k
+        self.D = np.zeros((6, 6))  # sum of correction covariances [rot, trans] (frame a)
 
     def start(self, odom: Any) -> None:
         """Anchor at ``odom`` (a keyframe) and clear the integrals."""
@@ -173,8 +175,18 @@ class RelativeMotionAccumulator:
         """Relative motion from the anchor to the last message added (None before two messages)."""
         if self.anchor is None or self.last is None or self.last is self.anchor:
             return None
-        return _assemble(self.anchor, self.last, self.T, self.L, self.gyro_var, self.T * self.G, self.T * self.V,
-                         self.M1 / self.T if self.T > 0 else np.zeros(3), self.D, self.inflation)
+        return _assemble(
+            self.anchor,
+            self.last,
+            self.T,
+            self.L,
+            self.gyro_var,
+            self.T * self.G,
+            self.T * self.V,
+            self.M1 / self.T if self.T > 0 else np.zeros(3),
+            self.D,
+            self.inflation,
+        )
 
     def take(self) -> RelativeMotion | None:
         """:meth:`relative`, then re-anchor at the last message (the new keyframe)."""
@@ -198,11 +210,21 @@ def relative_motion(a: Any, b: Any, *, gyro_noise_density_rps: float = 0.002, in
     V = T * T * (sa.twist_cov[:3, :3] + R_ab @ sb.twist_cov[:3, :3] @ R_ab.T)
     t_ab = Ra_T @ (sb.translation - sa.translation)
     D = _psd_part(_in_frame(sa, Ra_T) - _in_frame(sb, Ra_T))
-    return _assemble(sa, sb, T, float(np.linalg.norm(t_ab)), gyro_noise_density_rps ** 2, G, V, 0.5 * t_ab, D, inflation)
+    return _assemble(sa, sb, T, float(np.linalg.norm(t_ab)), gyro_noise_density_rps**2, G, V, 0.5 * t_ab, D, inflation)
 
 
-def _assemble(a: OdometrySample, b: OdometrySample, T: float, L: float, gyro_var: float, rot_bias: np.ndarray,
-              vel: np.ndarray, m: np.ndarray, D: np.ndarray, inflation: float) -> RelativeMotion:
+def _assemble(
+    a: OdometrySample,
+    b: OdometrySample,
+    T: float,
+    L: float,
+    gyro_var: float,
+    rot_bias: np.ndarray,
+    vel: np.ndarray,
+    m: np.ndarray,
+    D: np.ndarray,
+    inflation: float,
+) -> RelativeMotion:
     Ra_T = a.rotation.T
     R_ab = Ra_T @ b.rotation
     delta = b.translation - a.translation

@@ -39,9 +39,10 @@ def key_dim(key: int) -> int:
 @dataclass
 class Summary:
     """The linear marginal of the keyframes already left the window, on the variables that remain."""
+
     keys: list[int]
-    augmented: np.ndarray            # (n+1, n+1) [G g; g^T f] in the order of keys (n = sum of key dims)
-    linpoint: gtsam.Values           # the linearisation point of keys
+    augmented: np.ndarray  # (n+1, n+1) [G g; g^T f] in the order of keys (n = sum of key dims)
+    linpoint: gtsam.Values  # the linearisation point of keys
 
     def factor(self) -> gtsam.LinearContainerFactor:
         return summary_factor(self.keys, self.augmented, self.linpoint)
@@ -70,7 +71,9 @@ def summary_factor(keys: list[int], augmented: np.ndarray, linpoint: gtsam.Value
             if not np.any(Gij):
                 continue
             zi, zj = np.zeros((dims[i], dims[i])), np.zeros((dims[j], dims[j]))
-            parts.add(gtsam.HessianFactor(ki, keys[j], zi, Gij, np.zeros((dims[i], 1)), zj, np.zeros((dims[j], 1)), 0.0))
+            parts.add(
+                gtsam.HessianFactor(ki, keys[j], zi, Gij, np.zeros((dims[i], 1)), zj, np.zeros((dims[j], 1)), 0.0)
+            )
     return gtsam.LinearContainerFactor(gtsam.HessianFactor(parts), linpoint)
 
 
@@ -97,8 +100,10 @@ def marginalise(factors: gtsam.NonlinearFactorGraph, estimate: gtsam.Values, dro
         ordering.push_back(k)
     _, remaining = linear.eliminatePartialSequential(ordering)
     dropped = set(drop)
-    keys = sorted({int(k) for i in range(remaining.size()) if remaining.at(i) is not None
-                   for k in remaining.at(i).keys()} - dropped)
+    keys = sorted(
+        {int(k) for i in range(remaining.size()) if remaining.at(i) is not None for k in remaining.at(i).keys()}
+        - dropped
+    )
     aug = augmented_in_order(gtsam.HessianFactor(remaining), keys)
     linpoint = gtsam.Values()
     for k in keys:

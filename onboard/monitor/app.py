@@ -28,8 +28,17 @@ from onboard.monitor.state import MonitorState, StreamTable
 log = logging.getLogger("oasis.monitor")
 
 # streams the dashboard decodes (health/* too)
-DASHBOARD_STREAMS = frozenset({"nav/odometry", "nav/corrected", "map/landmarks", "autopilot/output",
-                               "perception/objects", "perception/measurements", "dvl/velocity"})
+DASHBOARD_STREAMS = frozenset(
+    {
+        "nav/odometry",
+        "nav/corrected",
+        "map/landmarks",
+        "autopilot/output",
+        "perception/objects",
+        "perception/measurements",
+        "dvl/velocity",
+    }
+)
 # streams only the Foxglove views decode
 VIEW_STREAMS = frozenset({"camera/image", "sonar/ping"})
 NEWEST_WINS = frozenset({"sonar/ping"})
@@ -44,8 +53,9 @@ class _EventHandler(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            self.state.event("error" if record.levelno >= logging.ERROR else "warn",
-                             f"{record.name}: {record.getMessage()}")
+            self.state.event(
+                "error" if record.levelno >= logging.ERROR else "warn", f"{record.name}: {record.getMessage()}"
+            )
         except Exception:  # never let logging break the dashboard
             pass
 
@@ -65,9 +75,17 @@ def _logs_into(state: MonitorState, active: bool) -> Iterator[None]:
 
 
 class MonitorApp:
-    def __init__(self, config: OasisConfig, *, connect: list[str] | None = None, mode: str | None = None,
-                 foxglove: bool = False, foxglove_host: str | None = None, foxglove_port: int | None = None,
-                 record: str | None = None) -> None:
+    def __init__(
+        self,
+        config: OasisConfig,
+        *,
+        connect: list[str] | None = None,
+        mode: str | None = None,
+        foxglove: bool = False,
+        foxglove_host: str | None = None,
+        foxglove_port: int | None = None,
+        record: str | None = None,
+    ) -> None:
         self.config = config
         self.started = time.monotonic()
         self.streams = StreamTable()
@@ -109,8 +127,11 @@ class MonitorApp:
             except Exception as exc:
                 self.bridge.failed += 1
                 self.bridge.last_error = str(exc)
-        wanted = name in DASHBOARD_STREAMS or name.startswith("health/") or (
-            self.bridge is not None and name in VIEW_STREAMS)
+        wanted = (
+            name in DASHBOARD_STREAMS
+            or name.startswith("health/")
+            or (self.bridge is not None and name in VIEW_STREAMS)
+        )
         if not wanted:
             return
         item = (name, spec, payload, now, stamp or time.time_ns())
@@ -168,7 +189,7 @@ class MonitorApp:
         self.state.check(now, self.streams)
         if self.bridge is not None:
             events = self.state.snapshot()["events"]
-            for ev in events[self._events_forwarded:] if len(events) >= self._events_forwarded else events:
+            for ev in events[self._events_forwarded :] if len(events) >= self._events_forwarded else events:
                 self.bridge.warn(ev.level, ev.text, int(ev.wall_s * 1e9))
             self._events_forwarded = len(events)
             if now >= self._next_tick:
@@ -180,24 +201,41 @@ class MonitorApp:
         if self.bridge is not None:
             extras.append(f"foxglove {self.bridge.url} (foxglove.sdk.v1)")
         if self.recorder is not None:
-            extras.append(f"recording {self.recorder.path}: {self.recorder.count} msgs, "
-                          f"{self.recorder.bytes / 1e6:.1f} MB" + (f", {self.recorder.dropped} dropped"
-                                                                   if self.recorder.dropped else ""))
+            extras.append(
+                f"recording {self.recorder.path}: {self.recorder.count} msgs, "
+                f"{self.recorder.bytes / 1e6:.1f} MB"
+                + (f", {self.recorder.dropped} dropped" if self.recorder.dropped else "")
+            )
         counters = self.link.counters()
         gaps = counters.gaps if counters is not None else 0
         if gaps:
             extras.append(f"{gaps} messages lost in transit")
         if self.decode_dropped or self.state.decode_failures:
             extras.append(f"decode: {self.decode_dropped} dropped, {self.state.decode_failures} failed")
-        return DashboardInput(vehicle=self.config.vehicle.id, endpoint=self.link.endpoint,
-                              link_state=self.link.state, link_losses=self.link.losses,
-                              link_returns=self.link.returns, state=self.state.snapshot(),
-                              streams=self.streams.snapshot(), now=time.monotonic(), started=self.started,
-                              last_rx=self.streams.last_rx, stale_after_s=self.config.monitor.stale_after_s,
-                              gaps=gaps, extras=extras)
+        return DashboardInput(
+            vehicle=self.config.vehicle.id,
+            endpoint=self.link.endpoint,
+            link_state=self.link.state,
+            link_losses=self.link.losses,
+            link_returns=self.link.returns,
+            state=self.state.snapshot(),
+            streams=self.streams.snapshot(),
+            now=time.monotonic(),
+            started=self.started,
+            last_rx=self.streams.last_rx,
+            stale_after_s=self.config.monitor.stale_after_s,
+            gaps=gaps,
+            extras=extras,
+        )
 
-    def run(self, *, duration_s: float | None = None, once: bool = False, color: bool | None = None,
-            screen: Screen | None = None) -> int:
+    def run(
+        self,
+        *,
+        duration_s: float | None = None,
+        once: bool = False,
+        color: bool | None = None,
+        screen: Screen | None = None,
+    ) -> int:
         """Redraw until interrupted (or for ``duration_s``). ``once``: one frame after the first data."""
         period = 1.0 / self.config.monitor.refresh_hz
         end = None if duration_s is None else time.monotonic() + duration_s

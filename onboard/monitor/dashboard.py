@@ -22,10 +22,28 @@ from onboard.bus.streams import STREAMS
 from onboard.monitor.state import STATE_NAMES, StreamStat, health_stale_after
 
 Seg = tuple[str, str]  # (text, style)
-STYLES = {"": "", "bold": "1", "dim": "2", "ok": "32", "warn": "33", "err": "31;1", "stale": "35", "info": "36",
-          "head": "7;1", "title": "1;36", "banner": "41;97;1"}
-STATE_STYLE = {"OK": "ok", "DEGRADED": "warn", "ERROR": "err", "STARTING": "info", "STOPPED": "dim",
-               "STALE": "stale", "MISSING": "err"}
+STYLES = {
+    "": "",
+    "bold": "1",
+    "dim": "2",
+    "ok": "32",
+    "warn": "33",
+    "err": "31;1",
+    "stale": "35",
+    "info": "36",
+    "head": "7;1",
+    "title": "1;36",
+    "banner": "41;97;1",
+}
+STATE_STYLE = {
+    "OK": "ok",
+    "DEGRADED": "warn",
+    "ERROR": "err",
+    "STARTING": "info",
+    "STOPPED": "dim",
+    "STALE": "stale",
+    "MISSING": "err",
+}
 
 
 @dataclass
@@ -37,14 +55,14 @@ class DashboardInput:
     link_state: str
     link_losses: int
     link_returns: int
-    state: dict[str, Any]                       # MonitorState.snapshot()
-    streams: dict[str, StreamStat]              # StreamTable.snapshot()
-    now: float                                  # monotonic s
-    started: float                              # monotonic s of monitor start
-    last_rx: float                              # monotonic s of the last sample (0: none)
+    state: dict[str, Any]  # MonitorState.snapshot()
+    streams: dict[str, StreamStat]  # StreamTable.snapshot()
+    now: float  # monotonic s
+    started: float  # monotonic s of monitor start
+    last_rx: float  # monotonic s of the last sample (0: none)
     stale_after_s: float = 3.0
     gaps: int = 0
-    extras: list[str] = field(default_factory=list)   # "rec out.mcap 12 MB", "foxglove ws://..."
+    extras: list[str] = field(default_factory=list)  # "rec out.mcap 12 MB", "foxglove ws://..."
 
 
 # --- segment helpers -------------------------------------------------------------------------------
@@ -101,10 +119,13 @@ def _hms(seconds: float) -> str:
 # --- sections --------------------------------------------------------------------------------------
 def _header(d: DashboardInput) -> list[Seg]:
     style = {"connected": "ok"}.get(d.link_state, "err")
-    segs: list[Seg] = [(" OASIS monitor ", "head"), (f" vehicle {d.vehicle} @ {d.endpoint} ", "bold"),
-                       (f"[{d.link_state}]", style),
-                       (f"  up {_hms(d.now - d.started)}  link lost {d.link_losses}x back {d.link_returns}x  ", "dim"),
-                       (time.strftime("%H:%M:%S"), "bold")]
+    segs: list[Seg] = [
+        (" OASIS monitor ", "head"),
+        (f" vehicle {d.vehicle} @ {d.endpoint} ", "bold"),
+        (f"[{d.link_state}]", style),
+        (f"  up {_hms(d.now - d.started)}  link lost {d.link_losses}x back {d.link_returns}x  ", "dim"),
+        (time.strftime("%H:%M:%S"), "bold"),
+    ]
     return segs
 
 
@@ -115,14 +136,29 @@ def _pose_lines(label: str, view: Any, now: float, stale: float, sigma: bool) ->
     age_style = "stale" if now - rx > stale else "dim"
     n, e, dn = p.ned
     r, pt, y = p.rpy_deg
-    lines = [[(f"{label:<10}", "bold"),
-              (f"N {_num(n)}  E {_num(e)}  D {_num(dn, '7.2f')} m   yaw {_num(y, '6.1f')}  pitch {_num(pt, '5.1f')}"
-               f"  roll {_num(r, '5.1f')} deg  ", ""), (f"{_age(now, rx)} s", age_style)]]
+    lines = [
+        [
+            (f"{label:<10}", "bold"),
+            (
+                f"N {_num(n)}  E {_num(e)}  D {_num(dn, '7.2f')} m   yaw {_num(y, '6.1f')}  pitch {_num(pt, '5.1f')}"
+                f"  roll {_num(r, '5.1f')} deg  ",
+                "",
+            ),
+            (f"{_age(now, rx)} s", age_style),
+        ]
+    ]
     if sigma:
         sn, se, sd = p.sigma_ned
-        lines.append([(" " * 10, ""),
-                      (f"1-sigma N {_num(sn, '5.2f')}  E {_num(se, '5.2f')}  D {_num(sd, '5.2f')} m   "
-                       f"yaw {_num(p.sigma_yaw_deg, '5.1f')} deg   speed {_num(p.speed_mps, '4.2f')} m/s", "dim")])
+        lines.append(
+            [
+                (" " * 10, ""),
+                (
+                    f"1-sigma N {_num(sn, '5.2f')}  E {_num(se, '5.2f')}  D {_num(sd, '5.2f')} m   "
+                    f"yaw {_num(p.sigma_yaw_deg, '5.1f')} deg   speed {_num(p.speed_mps, '4.2f')} m/s",
+                    "dim",
+                ),
+            ]
+        )
     return lines
 
 
@@ -144,18 +180,33 @@ def _map_section(d: DashboardInput) -> list[list[Seg]]:
         lines.append([("MAP       ", "bold"), ("no map yet", "dim")])
     else:
         m, rx = s["map"]
-        lines.append([("MAP       ", "bold"),
-                      (f"{m.confirmed} landmark{'' if m.confirmed == 1 else 's'}", "ok" if m.confirmed else ""),
-                      (f" (+{m.tentative} tentative) in {m.groups} groups, {m.mean_observations:.1f} obs each, "
-                       f"{m.keyframes} keyframes  ", ""), (f"{_age(d.now, rx)} s", "dim")])
+        lines.append(
+            [
+                ("MAP       ", "bold"),
+                (f"{m.confirmed} landmark{'' if m.confirmed == 1 else 's'}", "ok" if m.confirmed else ""),
+                (
+                    f" (+{m.tentative} tentative) in {m.groups} groups, {m.mean_observations:.1f} obs each, "
+                    f"{m.keyframes} keyframes  ",
+                    "",
+                ),
+                (f"{_age(d.now, rx)} s", "dim"),
+            ]
+        )
     a = s["association"]
     frac = a.ranged_fraction
     per_frame = a.objects / a.frames if a.frames else 0.0
-    lines.append([("ASSOC     ", "bold"),
-                  (f"{per_frame:.1f} objects/frame over {a.frames} frames; ranged "
-                   + (f"{100 * frac:.0f}%" if frac is not None else "-")
-                   + f" ({a.ranged} of {a.ranged + a.unranged}); last frame {a.last_objects} objects, "
-                   f"{a.last_ranged} ranged", "")])
+    lines.append(
+        [
+            ("ASSOC     ", "bold"),
+            (
+                f"{per_frame:.1f} objects/frame over {a.frames} frames; ranged "
+                + (f"{100 * frac:.0f}%" if frac is not None else "-")
+                + f" ({a.ranged} of {a.ranged + a.unranged}); last frame {a.last_objects} objects, "
+                f"{a.last_ranged} ranged",
+                "",
+            ),
+        ]
+    )
     mapper = s["health"].get("mapper")
     if mapper is not None:
         lines.append([(" " * 10, ""), (f"mapper: {mapper[0].status}", "dim")])
@@ -177,11 +228,18 @@ def _output_section(d: DashboardInput) -> list[list[Seg]]:
     st = str(msg.state)
     style = {"sending": "ok", "holding": "warn"}.get(st, "err")
     rate = d.state["output_rate_hz"]
-    line = [("MAVLINK   ", "bold"), (st, style),
-            (f" {msg.message_type}" + (f" {rate:.1f} Hz" if rate is not None else "")
-             + f"  sent {int(msg.sent_count)} held {int(msg.suppressed_count)} reset {int(msg.reset_counter)}"
-             f"  last {msg.last_sent_age_s:.1f} s ago  ArduSub {msg.autopilot_version or '?'}  ", ""),
-            (f"{_age(d.now, rx)} s", "stale" if d.now - rx > d.stale_after_s else "dim")]
+    line = [
+        ("MAVLINK   ", "bold"),
+        (st, style),
+        (
+            f" {msg.message_type}"
+            + (f" {rate:.1f} Hz" if rate is not None else "")
+            + f"  sent {int(msg.sent_count)} held {int(msg.suppressed_count)} reset {int(msg.reset_counter)}"
+            f"  last {msg.last_sent_age_s:.1f} s ago  ArduSub {msg.autopilot_version or '?'}  ",
+            "",
+        ),
+        (f"{_age(d.now, rx)} s", "stale" if d.now - rx > d.stale_after_s else "dim"),
+    ]
     lines = [line]
     if msg.last_reason:
         lines.append([(" " * 10, ""), (f"reason: {msg.last_reason}", "warn" if st != "sending" else "dim")])
@@ -198,9 +256,14 @@ def _components(d: DashboardInput, width: int) -> list[list[Seg]]:
         if d.now - rx > health_stale_after(msg, d.stale_after_s):
             st = "STALE"
         status = str(msg.status) + (f" [{msg.last_error}]" if msg.last_error and st != "OK" else "")
-        rows.append([(f"{name[:16]:<17}", ""), (f"{st:<9}", STATE_STYLE.get(st, "")),
-                     (f"{_age(d.now, rx):>5}{msg.latency_ms:8.1f}{int(msg.dropped):7d}{int(msg.failed):6d}  ", ""),
-                     (status, "dim")])
+        rows.append(
+            [
+                (f"{name[:16]:<17}", ""),
+                (f"{st:<9}", STATE_STYLE.get(st, "")),
+                (f"{_age(d.now, rx):>5}{msg.latency_ms:8.1f}{int(msg.dropped):7d}{int(msg.failed):6d}  ", ""),
+                (status, "dim"),
+            ]
+        )
     if len(rows) == 1:
         rows.append([("no health received yet", "dim")])
     return rows
@@ -218,17 +281,25 @@ def _streams(d: DashboardInput) -> list[list[Seg]]:
             rows.append([(f"{name:<24}", "dim"), (f"{'-':>7}{'never':>6}", "dim")])
             continue
         rate = st.rate(d.now)
-        stale = d.now - st.last_rx > max(d.stale_after_s, 2.5 / max(STREAMS[name].rate_hz, 1e-3)) \
-            if name in STREAMS and STREAMS[name].rate_hz > 0 else False
+        stale = (
+            d.now - st.last_rx > max(d.stale_after_s, 2.5 / max(STREAMS[name].rate_hz, 1e-3))
+            if name in STREAMS and STREAMS[name].rate_hz > 0
+            else False
+        )
         if st.delay_s is None:
             delay = "     -"
         elif st.delay_s < 10:
             delay = f"{st.delay_s * 1e3:5.0f}ms"
         else:
             delay = f"{st.delay_s:6.0f}s"
-        rows.append([(f"{name:<24}", ""), (f"{rate:7.1f}", "stale" if stale else "ok"),
-                     (f"{_age(d.now, st.last_rx):>6}", "stale" if stale else ""),
-                     (f"{st.bandwidth(d.now) / 1e3:8.1f} {delay}", "")])
+        rows.append(
+            [
+                (f"{name:<24}", ""),
+                (f"{rate:7.1f}", "stale" if stale else "ok"),
+                (f"{_age(d.now, st.last_rx):>6}", "stale" if stale else ""),
+                (f"{st.bandwidth(d.now) / 1e3:8.1f} {delay}", ""),
+            ]
+        )
     if health_streams:
         rate = sum(st.rate(d.now) for st in health_streams)
         rows.append([(f"{'health/* (' + str(len(health_streams)) + ')':<24}", ""), (f"{rate:7.1f}", "ok")])
@@ -253,8 +324,9 @@ def render(d: DashboardInput, width: int = 120, height: int = 40, color: bool = 
     silent = d.now - d.last_rx if d.last_rx else d.now - d.started
     if silent > d.stale_after_s:
         what = "NO DATA FROM THE VEHICLE" if d.last_rx else "WAITING FOR THE VEHICLE"
-        lines.append([(f" {what} for {silent:.0f} s -- link {d.link_state}; the monitor reconnects by itself ",
-                       "banner")])
+        lines.append(
+            [(f" {what} for {silent:.0f} s -- link {d.link_state}; the monitor reconnects by itself ", "banner")]
+        )
     if d.extras:
         lines.append([("  ".join(d.extras), "dim")])
     lines.append([])

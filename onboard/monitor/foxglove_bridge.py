@@ -55,13 +55,38 @@ log = logging.getLogger("oasis.monitor.foxglove")
 MAP_R_WORLD_WXYZ = (0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0)
 
 # semantic-group colours (RGB 0..1), one per group id modulo the list; -1 (none) is grey
-GROUP_COLORS = [(0.90, 0.10, 0.29), (0.24, 0.71, 0.29), (1.00, 0.88, 0.10), (0.00, 0.51, 0.78),
-                (0.96, 0.51, 0.19), (0.57, 0.12, 0.71), (0.27, 0.94, 0.94), (0.94, 0.20, 0.90),
-                (0.82, 0.96, 0.24), (0.98, 0.75, 0.83), (0.00, 0.50, 0.50), (0.86, 0.75, 1.00),
-                (0.67, 0.43, 0.16), (1.00, 0.98, 0.78), (0.50, 0.00, 0.00), (0.67, 1.00, 0.76)]
+GROUP_COLORS = [
+    (0.90, 0.10, 0.29),
+    (0.24, 0.71, 0.29),
+    (1.00, 0.88, 0.10),
+    (0.00, 0.51, 0.78),
+    (0.96, 0.51, 0.19),
+    (0.57, 0.12, 0.71),
+    (0.27, 0.94, 0.94),
+    (0.94, 0.20, 0.90),
+    (0.82, 0.96, 0.24),
+    (0.98, 0.75, 0.83),
+    (0.00, 0.50, 0.50),
+    (0.86, 0.75, 1.00),
+    (0.67, 0.43, 0.16),
+    (1.00, 0.98, 0.78),
+    (0.50, 0.00, 0.00),
+    (0.67, 1.00, 0.76),
+]
 GREY = (0.6, 0.6, 0.6)
-VIZ_TOPICS = ("/viz/camera_overlay", "/viz/masks", "/viz/sonar_fan", "/viz/trajectory", "/viz/landmarks",
-              "/viz/pose_corrected", "/viz/pose_odometry", "/tf", "/viz/warnings", "/location", "/diagnostics")
+VIZ_TOPICS = (
+    "/viz/camera_overlay",
+    "/viz/masks",
+    "/viz/sonar_fan",
+    "/viz/trajectory",
+    "/viz/landmarks",
+    "/viz/pose_corrected",
+    "/viz/pose_odometry",
+    "/tf",
+    "/viz/warnings",
+    "/location",
+    "/diagnostics",
+)
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 # health state -> DiagnosticStatus level (OK 0, WARN 1, ERROR 2, STALE 3)
 DIAGNOSTIC_LEVEL = {0: 0, 1: 1, 2: 2, 3: 1, 4: 1}
@@ -69,13 +94,14 @@ STALE_LEVEL = 3
 WGS84_A, WGS84_E2 = 6378137.0, 6.69437999014e-3
 
 
-def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float,
-                    ned: tuple[float, float, float]) -> tuple[float, float, float]:
+def ned_to_geodetic(
+    lat0_deg: float, lon0_deg: float, alt0_m: float, ned: tuple[float, float, float]
+) -> tuple[float, float, float]:
     """(latitude deg, longitude deg, altitude m) of a local NED offset from an origin (tangent plane:
     metre-level over a dive's few hundred metres)."""
     lat0 = math.radians(lat0_deg)
     s = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
-    r_meridian = WGS84_A * (1.0 - WGS84_E2) / s ** 1.5
+    r_meridian = WGS84_A * (1.0 - WGS84_E2) / s**1.5
     r_normal = WGS84_A / math.sqrt(s)
     lat = lat0_deg + math.degrees(ned[0] / r_meridian)
     lon = lon0_deg + math.degrees(ned[1] / (r_normal * max(math.cos(lat0), 1e-9)))
@@ -134,8 +160,9 @@ class FoxgloveBridge:
         self.fg = foxglove
         self.config = config
         self.ctx = foxglove.Context()
-        self.server = foxglove.start_server(name=f"{name} ({config.vehicle.id})", host=host, port=port,
-                                            context=self.ctx)
+        self.server = foxglove.start_server(
+            name=f"{name} ({config.vehicle.id})", host=host, port=port, context=self.ctx
+        )
         c = self.ctx
         self.overlay = ch.CompressedImageChannel("/viz/camera_overlay", context=c)
         self.masks = ch.ImageAnnotationsChannel("/viz/masks", context=c)
@@ -147,13 +174,21 @@ class FoxgloveBridge:
         self.tf = ch.FrameTransformsChannel("/tf", context=c)
         self.warnings = ch.LogChannel("/viz/warnings", context=c)
         self.location = ch.LocationFixChannel("/location", context=c)
-        self.diagnostics = foxglove.Channel("/diagnostics", message_encoding="cdr", context=c, schema=foxglove.Schema(
-            name=DIAGNOSTICS_TYPE, encoding="ros2msg", data=msgs.msgdef(DIAGNOSTICS_TYPE).encode()))
-        self._health: dict[str, tuple[Any, float]] = {}   # unit -> (Health, monotonic receive time)
+        self.diagnostics = foxglove.Channel(
+            "/diagnostics",
+            message_encoding="cdr",
+            context=c,
+            schema=foxglove.Schema(
+                name=DIAGNOSTICS_TYPE, encoding="ros2msg", data=msgs.msgdef(DIAGNOSTICS_TYPE).encode()
+            ),
+        )
+        self._health: dict[str, tuple[Any, float]] = {}  # unit -> (Health, monotonic receive time)
         self._raw: dict[str, Any] = {}
         self._lock = threading.Lock()
-        self.trails = {"odometry": Trail(config.monitor.trajectory_points),
-                       "corrected": Trail(config.monitor.trajectory_points)}
+        self.trails = {
+            "odometry": Trail(config.monitor.trajectory_points),
+            "corrected": Trail(config.monitor.trajectory_points),
+        }
         self._frames: OrderedDict[int, bytes] = OrderedDict()  # camera stamp -> JPEG bytes
         self._last_body_tf = 0.0
         self._static = self._static_transforms()
@@ -187,9 +222,13 @@ class FoxgloveBridge:
         from foxglove.messages import FrameTransform, Quaternion, Vector3
 
         w, x, y, z = (float(v) for v in q_wxyz)
-        return FrameTransform(timestamp=self._ts(stamp_ns), parent_frame_id=parent, child_frame_id=child,
-                              translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
-                              rotation=Quaternion(x=x, y=y, z=z, w=w))
+        return FrameTransform(
+            timestamp=self._ts(stamp_ns),
+            parent_frame_id=parent,
+            child_frame_id=child,
+            translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+            rotation=Quaternion(x=x, y=y, z=z, w=w),
+        )
 
     def _static_transforms(self) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
         fr = self.config.frames
@@ -209,7 +248,8 @@ class FoxgloveBridge:
                 if chan is None:
                     schema = self.fg.Schema(name=msgtype, encoding="ros2msg", data=msgs.msgdef(msgtype).encode())
                     chan = self._raw[stream_name] = self.fg.Channel(
-                        "/" + stream_name, schema=schema, message_encoding="cdr", context=self.ctx)
+                        "/" + stream_name, schema=schema, message_encoding="cdr", context=self.ctx
+                    )
         chan.log(payload, log_time=int(log_time_ns))
 
     # --- derived views -------------------------------------------------------------------------
@@ -253,8 +293,14 @@ class FoxgloveBridge:
 
     def _objects(self, msg: Any, stamp_ns: int) -> None:
         import cv2
-        from foxglove.messages import (Color, ImageAnnotations, Point2, PointsAnnotation, PointsAnnotationType,
-                                       TextAnnotation)
+        from foxglove.messages import (
+            Color,
+            ImageAnnotations,
+            Point2,
+            PointsAnnotation,
+            PointsAnnotationType,
+            TextAnnotation,
+        )
 
         w, h = int(msg.image_width), int(msg.image_height)
         ts = self._ts(stamp_ns)
@@ -263,12 +309,25 @@ class FoxgloveBridge:
             b, g, r = PALETTE_BGR[int(obj.index) % len(PALETTE_BGR)]
             color = Color(r=r / 255, g=g / 255, b=b / 255, a=1.0)
             for poly in mask_outlines(obj, w, h):
-                points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotationType.LineLoop,
-                                               points=[Point2(x=float(x), y=float(y)) for x, y in poly],
-                                               outline_color=color, thickness=2.0))
-            texts.append(TextAnnotation(timestamp=ts, position=Point2(x=float(obj.bbox_x), y=float(max(0, obj.bbox_y - 4))),
-                                        text=label(obj), font_size=14.0, text_color=color,
-                                        background_color=Color(r=0, g=0, b=0, a=0.5)))
+                points.append(
+                    PointsAnnotation(
+                        timestamp=ts,
+                        type=PointsAnnotationType.LineLoop,
+                        points=[Point2(x=float(x), y=float(y)) for x, y in poly],
+                        outline_color=color,
+                        thickness=2.0,
+                    )
+                )
+            texts.append(
+                TextAnnotation(
+                    timestamp=ts,
+                    position=Point2(x=float(obj.bbox_x), y=float(max(0, obj.bbox_y - 4))),
+                    text=label(obj),
+                    font_size=14.0,
+                    text_color=color,
+                    background_color=Color(r=0, g=0, b=0, a=0.5),
+                )
+            )
         self.masks.log(ImageAnnotations(points=points, texts=texts), log_time=stamp_ns)
         jpeg = self._frame_for(stamp_ns)
         if jpeg is None:
@@ -279,14 +338,19 @@ class FoxgloveBridge:
         drawn, _bad = draw_overlay(img, list(msg.objects))
         from foxglove.messages import CompressedImage
 
-        self.overlay.log(CompressedImage(timestamp=ts, frame_id="camera", data=encode_jpeg(drawn), format="jpeg"),
-                         log_time=stamp_ns)
+        self.overlay.log(
+            CompressedImage(timestamp=ts, frame_id="camera", data=encode_jpeg(drawn), format="jpeg"), log_time=stamp_ns
+        )
 
     def _sonar(self, msg: Any, stamp_ns: int) -> None:
         from foxglove.messages import CompressedImage
 
-        self.fan.log(CompressedImage(timestamp=self._ts(stamp_ns), frame_id="sonar", data=encode_jpeg(fan_image(msg)),
-                                     format="jpeg"), log_time=stamp_ns)
+        self.fan.log(
+            CompressedImage(
+                timestamp=self._ts(stamp_ns), frame_id="sonar", data=encode_jpeg(fan_image(msg)), format="jpeg"
+            ),
+            log_time=stamp_ns,
+        )
 
     def _odometry(self, stream_name: str, msg: Any, stamp_ns: int) -> None:
         from foxglove.messages import FrameTransforms, PoseInFrame
@@ -298,8 +362,9 @@ class FoxgloveBridge:
         kind = "corrected" if stream_name == "nav/corrected" else "odometry"
         self.trails[kind].add(stamp_ns, pos)
         chan = self.pose_corrected if kind == "corrected" else self.pose_odometry
-        chan.log(PoseInFrame(timestamp=self._ts(stamp_ns), frame_id="world", pose=self._pose(pos, quat)),
-                 log_time=stamp_ns)
+        chan.log(
+            PoseInFrame(timestamp=self._ts(stamp_ns), frame_id="world", pose=self._pose(pos, quat)), log_time=stamp_ns
+        )
         now = time.monotonic()
         child = "body" if kind == "corrected" else "body_odometry"
         tfs = [self._transform(stamp_ns, "world", child, pos, quat)]
@@ -322,11 +387,20 @@ class FoxgloveBridge:
         cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)[:3, :3]
         enu = cov[[1, 0, 2]][:, [1, 0, 2]]  # LocationFix's covariance is east, north, up (m^2)
         known = bool(np.all(np.isfinite(enu)))
-        self.location.log(LocationFix(
-            timestamp=self._ts(stamp_ns), frame_id="world", latitude=lat, longitude=lon, altitude=alt,
-            position_covariance=[float(v) for v in enu.reshape(-1)] if known else [0.0] * 9,
-            position_covariance_type=(LocationFixPositionCovarianceType.Known if known
-                                      else LocationFixPositionCovarianceType.Unknown)), log_time=stamp_ns)
+        self.location.log(
+            LocationFix(
+                timestamp=self._ts(stamp_ns),
+                frame_id="world",
+                latitude=lat,
+                longitude=lon,
+                altitude=alt,
+                position_covariance=[float(v) for v in enu.reshape(-1)] if known else [0.0] * 9,
+                position_covariance_type=(
+                    LocationFixPositionCovarianceType.Known if known else LocationFixPositionCovarianceType.Unknown
+                ),
+            ),
+            log_time=stamp_ns,
+        )
 
     def diagnostics_message(self, stamp_ns: int, now: float | None = None) -> Any:
         """The DiagnosticArray of every unit's latest health (STALE when it went silent)."""
@@ -338,20 +412,38 @@ class FoxgloveBridge:
         statuses = []
         for name, (h, rx) in health:
             stale = now - rx > health_stale_after(h, self.config.monitor.stale_after_s)
-            values = [kv(key="processed", value=str(int(h.processed))), kv(key="dropped", value=str(int(h.dropped))),
-                      kv(key="failed", value=str(int(h.failed))), kv(key="latency_ms", value=f"{float(h.latency_ms):.1f}"),
-                      kv(key="age_s", value=f"{now - rx:.1f}")]
+            values = [
+                kv(key="processed", value=str(int(h.processed))),
+                kv(key="dropped", value=str(int(h.dropped))),
+                kv(key="failed", value=str(int(h.failed))),
+                kv(key="latency_ms", value=f"{float(h.latency_ms):.1f}"),
+                kv(key="age_s", value=f"{now - rx:.1f}"),
+            ]
             values += [kv(key=f"rate {i} Hz", value=f"{float(r):.2f}") for i, r in zip(h.input_names, h.input_rates_hz)]
             if h.last_error:
                 values.append(kv(key="last_error", value=str(h.last_error)))
-            statuses.append(status_cls(level=STALE_LEVEL if stale else DIAGNOSTIC_LEVEL.get(int(h.state), 1),
-                                       name=f"oasis/{name}", message=("no health for %.0f s" % (now - rx)) if stale
-                                       else str(h.status), hardware_id=self.config.vehicle.id, values=values))
+            statuses.append(
+                status_cls(
+                    level=STALE_LEVEL if stale else DIAGNOSTIC_LEVEL.get(int(h.state), 1),
+                    name=f"oasis/{name}",
+                    message=("no health for %.0f s" % (now - rx)) if stale else str(h.status),
+                    hardware_id=self.config.vehicle.id,
+                    values=values,
+                )
+            )
         return ts[DIAGNOSTICS_TYPE](header=msgs.header(stamp_ns), status=statuses)
 
     def _landmarks(self, msg: Any, stamp_ns: int) -> None:
-        from foxglove.messages import (Color, SceneEntity, SceneEntityDeletion, SceneEntityDeletionType, SceneUpdate,
-                                       SpherePrimitive, TextPrimitive, Vector3)
+        from foxglove.messages import (
+            Color,
+            SceneEntity,
+            SceneEntityDeletion,
+            SceneEntityDeletionType,
+            SceneUpdate,
+            SpherePrimitive,
+            TextPrimitive,
+            Vector3,
+        )
 
         ts = self._ts(stamp_ns)
         entities = []
@@ -362,45 +454,80 @@ class FoxgloveBridge:
             r, g, b = group_color(int(lm.semantic_group))
             axes, q = covariance_ellipsoid(np.asarray(lm.covariance))
             alpha = 0.25 if lm.tentative else 0.45
-            spheres = [SpherePrimitive(pose=self._pose(pos, q), size=Vector3(x=axes[0], y=axes[1], z=axes[2]),
-                                       color=Color(r=r, g=g, b=b, a=alpha)),
-                       SpherePrimitive(pose=self._pose(pos, (1, 0, 0, 0)), size=Vector3(x=0.15, y=0.15, z=0.15),
-                                       color=Color(r=r, g=g, b=b, a=1.0))]
-            text = f"L{int(lm.id)} g{int(lm.semantic_group)} n={int(lm.observation_count)}" + (" ?" if lm.tentative else "")
+            spheres = [
+                SpherePrimitive(
+                    pose=self._pose(pos, q),
+                    size=Vector3(x=axes[0], y=axes[1], z=axes[2]),
+                    color=Color(r=r, g=g, b=b, a=alpha),
+                ),
+                SpherePrimitive(
+                    pose=self._pose(pos, (1, 0, 0, 0)),
+                    size=Vector3(x=0.15, y=0.15, z=0.15),
+                    color=Color(r=r, g=g, b=b, a=1.0),
+                ),
+            ]
+            text = f"L{int(lm.id)} g{int(lm.semantic_group)} n={int(lm.observation_count)}" + (
+                " ?" if lm.tentative else ""
+            )
             label_pos = (pos[0], pos[1], pos[2] - max(axes) / 2 - 0.3)  # above it (NED: up is -z)
-            texts = [TextPrimitive(pose=self._pose(label_pos, (1, 0, 0, 0)), billboard=True, font_size=14.0,
-                                   scale_invariant=True, color=Color(r=1, g=1, b=1, a=1), text=text)]
-            entities.append(SceneEntity(timestamp=ts, frame_id="world", id=f"landmark/{int(lm.id)}",
-                                        spheres=spheres, texts=texts))
-        update = SceneUpdate(deletions=[SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.All)],
-                             entities=entities)
+            texts = [
+                TextPrimitive(
+                    pose=self._pose(label_pos, (1, 0, 0, 0)),
+                    billboard=True,
+                    font_size=14.0,
+                    scale_invariant=True,
+                    color=Color(r=1, g=1, b=1, a=1),
+                    text=text,
+                )
+            ]
+            entities.append(
+                SceneEntity(timestamp=ts, frame_id="world", id=f"landmark/{int(lm.id)}", spheres=spheres, texts=texts)
+            )
+        update = SceneUpdate(
+            deletions=[SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.All)], entities=entities
+        )
         self.landmarks.log(update, log_time=stamp_ns)
 
     # --- periodic ------------------------------------------------------------------------------
     def tick(self, stamp_ns: int) -> None:
         """Static transforms and the trajectories (called ~1-2 Hz)."""
-        from foxglove.messages import Color, FrameTransforms, LinePrimitive, LinePrimitiveLineType, Point3, SceneEntity, \
-            SceneUpdate
+        from foxglove.messages import (
+            Color,
+            FrameTransforms,
+            LinePrimitive,
+            LinePrimitiveLineType,
+            Point3,
+            SceneEntity,
+            SceneUpdate,
+        )
 
         try:
-            self.tf.log(FrameTransforms(transforms=[self._transform(stamp_ns, p, c, t, q)
-                                                    for p, c, t, q in self._static]), log_time=stamp_ns)
+            self.tf.log(
+                FrameTransforms(transforms=[self._transform(stamp_ns, p, c, t, q) for p, c, t, q in self._static]),
+                log_time=stamp_ns,
+            )
             entities = []
             for kind, color in (("odometry", (0.2, 0.5, 1.0)), ("corrected", (0.2, 1.0, 0.3))):
                 trail = self.trails[kind]
                 if len(trail.points) < 2:
                     continue
                 trail.changed = False
-                line = LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=2.0, scale_invariant=True,
-                                     points=[Point3(x=x, y=y, z=z) for x, y, z in trail.points],
-                                     color=Color(r=color[0], g=color[1], b=color[2], a=1.0))
-                entities.append(SceneEntity(timestamp=self._ts(stamp_ns), frame_id="world", id=f"trajectory/{kind}",
-                                            lines=[line]))
+                line = LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    thickness=2.0,
+                    scale_invariant=True,
+                    points=[Point3(x=x, y=y, z=z) for x, y, z in trail.points],
+                    color=Color(r=color[0], g=color[1], b=color[2], a=1.0),
+                )
+                entities.append(
+                    SceneEntity(timestamp=self._ts(stamp_ns), frame_id="world", id=f"trajectory/{kind}", lines=[line])
+                )
             if entities:
                 self.trajectory.log(SceneUpdate(entities=entities), log_time=stamp_ns)
             if self._health:
-                self.diagnostics.log(msgs.encode(self.diagnostics_message(stamp_ns), DIAGNOSTICS_TYPE),
-                                     log_time=stamp_ns)
+                self.diagnostics.log(
+                    msgs.encode(self.diagnostics_message(stamp_ns), DIAGNOSTICS_TYPE), log_time=stamp_ns
+                )
         except Exception as exc:
             self.failed += 1
             self.last_error = str(exc)
@@ -410,8 +537,9 @@ class FoxgloveBridge:
         from foxglove.messages import Log, LogLevel
 
         lv = {"error": LogLevel.Error, "warn": LogLevel.Warning}.get(level, LogLevel.Info)
-        self.warnings.log(Log(timestamp=self._ts(stamp_ns), level=lv, message=text, name="oasis.monitor"),
-                          log_time=stamp_ns)
+        self.warnings.log(
+            Log(timestamp=self._ts(stamp_ns), level=lv, message=text, name="oasis.monitor"), log_time=stamp_ns
+        )
 
     def close(self) -> None:
         try:

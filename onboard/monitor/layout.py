@@ -34,17 +34,32 @@ def _split(direction: str, first: Any, second: Any, percent: float) -> dict:
 
 
 def _raw(topic: str) -> dict:
-    return {"topicPath": topic, "diffEnabled": False, "diffMethod": "custom", "diffTopicPath": "",
-            "showFullMessageForDiff": False, "expansion": "all"}
+    return {
+        "topicPath": topic,
+        "diffEnabled": False,
+        "diffMethod": "custom",
+        "diffTopicPath": "",
+        "showFullMessageForDiff": False,
+        "expansion": "all",
+    }
 
 
 def layout() -> dict:
     """The layout as a dict (serialise with json.dumps)."""
     config_by_id = {
         MAP_3D: {
-            "cameraState": {"distance": 25.0, "perspective": True, "phi": 50.0, "thetaOffset": 45.0,
-                            "target": [0, 0, 0], "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1],
-                            "fovy": 45.0, "near": 0.5, "far": 5000.0},
+            "cameraState": {
+                "distance": 25.0,
+                "perspective": True,
+                "phi": 50.0,
+                "thetaOffset": 45.0,
+                "target": [0, 0, 0],
+                "targetOffset": [0, 0, 0],
+                "targetOrientation": [0, 0, 0, 1],
+                "fovy": 45.0,
+                "near": 0.5,
+                "far": 5000.0,
+            },
             "followMode": "follow-position",
             "followTf": "body",
             "fixedFrame": "map",
@@ -56,26 +71,53 @@ def layout() -> dict:
                 "/viz/pose_corrected": {"visible": True, "type": "arrow"},
                 "/viz/pose_odometry": {"visible": False, "type": "arrow"},
             },
-            "layers": {"grid": {"visible": True, "layerId": "foxglove.Grid", "frameId": "map", "size": 100,
-                                "divisions": 100, "lineWidth": 1, "color": "#248eff55", "position": [0, 0, 0],
-                                "rotation": [0, 0, 0], "order": 1}},
+            "layers": {
+                "grid": {
+                    "visible": True,
+                    "layerId": "foxglove.Grid",
+                    "frameId": "map",
+                    "size": 100,
+                    "divisions": 100,
+                    "lineWidth": 1,
+                    "color": "#248eff55",
+                    "position": [0, 0, 0],
+                    "rotation": [0, 0, 0],
+                    "order": 1,
+                }
+            },
         },
-        CAMERA: {"imageMode": {"imageTopic": "/camera/image", "annotations": {"/viz/masks": {"visible": True}}},
-                 "foxglovePanelTitle": "camera + discovered objects"},
+        CAMERA: {
+            "imageMode": {"imageTopic": "/camera/image", "annotations": {"/viz/masks": {"visible": True}}},
+            "foxglovePanelTitle": "camera + discovered objects",
+        },
         SONAR: {"imageMode": {"imageTopic": "/viz/sonar_fan"}, "foxglovePanelTitle": "sonar fan"},
-        OUTPUT_STATE: {"paths": [{"value": "/autopilot/output.state", "timestampMethod": "receiveTime"}],
-                       "isSynced": True, "foxglovePanelTitle": "MAVLink output state"},
-        LATENCY: {"paths": [{"value": f"/health/{c}.latency_ms", "enabled": True, "timestampMethod": "receiveTime",
-                             "label": c} for c in ("perception", "fusion", "ekf", "mapper")],
-                  "showLegend": True, "isSynced": True, "foxglovePanelTitle": "component latency (ms)"},
+        OUTPUT_STATE: {
+            "paths": [{"value": "/autopilot/output.state", "timestampMethod": "receiveTime"}],
+            "isSynced": True,
+            "foxglovePanelTitle": "MAVLink output state",
+        },
+        LATENCY: {
+            "paths": [
+                {"value": f"/health/{c}.latency_ms", "enabled": True, "timestampMethod": "receiveTime", "label": c}
+                for c in ("perception", "fusion", "ekf", "mapper")
+            ],
+            "showLegend": True,
+            "isSynced": True,
+            "foxglovePanelTitle": "component latency (ms)",
+        },
         OUTPUT_RAW: {**_raw("/autopilot/output"), "foxglovePanelTitle": "MAVLink output"},
         SUPERVISOR_RAW: {**_raw("/health/supervisor"), "foxglovePanelTitle": "supervisor"},
         WARNINGS: {"searchTerms": [], "minLogLevel": 1, "topicToRender": "/viz/warnings"},
     }
     left = _split("column", MAP_3D, _split("row", _split("column", OUTPUT_STATE, LATENCY, 40), WARNINGS, 55), 68)
     right = _split("column", CAMERA, _split("column", SONAR, _split("row", OUTPUT_RAW, SUPERVISOR_RAW, 50), 55), 38)
-    return {"configById": config_by_id, "globalVariables": {}, "userNodes": {}, "playbackConfig": {"speed": 1.0},
-            "layout": _split("row", left, right, 60)}
+    return {
+        "configById": config_by_id,
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1.0},
+        "layout": _split("row", left, right, 60),
+    }
 
 
 def layout_json() -> str:

@@ -30,9 +30,15 @@ def topside_zenoh(config: OasisConfig, *, connect: list[str] | None = None, mode
     m = config.monitor
     mode = mode or m.mode
     # The TLS identity (tls, ca_certificate, certificate, private_key) comes from the topside's [zenoh].
-    return dataclasses.replace(config.zenoh, mode=mode, listen=[] if mode == "client" else list(m.listen),
-                               connect=list(connect if connect else m.connect),
-                               multicast_scouting=False, gossip_scouting=False, shared_memory=False)
+    return dataclasses.replace(
+        config.zenoh,
+        mode=mode,
+        listen=[] if mode == "client" else list(m.listen),
+        connect=list(connect if connect else m.connect),
+        multicast_scouting=False,
+        gossip_scouting=False,
+        shared_memory=False,
+    )
 
 
 class VehicleLink:
@@ -41,9 +47,15 @@ class VehicleLink:
     on_sample(stream spec, concrete stream name, payload bytes) runs on Zenoh's threads.
     """
 
-    def __init__(self, config: OasisConfig, zenoh_cfg: ZenohConfig,
-                 on_sample: Callable[[Any, str, bytes], None], *, retry_s: float = 1.0,
-                 reopen_after_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        config: OasisConfig,
+        zenoh_cfg: ZenohConfig,
+        on_sample: Callable[[Any, str, bytes], None],
+        *,
+        retry_s: float = 1.0,
+        reopen_after_s: float = 30.0,
+    ) -> None:
         self.config = config
         self.zenoh_cfg = zenoh_cfg
         self.on_sample = on_sample

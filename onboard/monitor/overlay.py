@@ -18,8 +18,20 @@ import numpy as np
 from onboard.bus.masks import MaskError, rle_decode
 
 # distinct colours (BGR), by object index
-PALETTE_BGR = [(75, 25, 230), (75, 180, 60), (25, 225, 255), (200, 130, 0), (48, 130, 245), (180, 30, 145),
-               (240, 240, 70), (230, 50, 240), (60, 245, 210), (190, 190, 250), (128, 128, 0), (255, 190, 230)]
+PALETTE_BGR = [
+    (75, 25, 230),
+    (75, 180, 60),
+    (25, 225, 255),
+    (200, 130, 0),
+    (48, 130, 245),
+    (180, 30, 145),
+    (240, 240, 70),
+    (230, 50, 240),
+    (60, 245, 210),
+    (190, 190, 250),
+    (128, 128, 0),
+    (255, 190, 230),
+]
 
 
 def object_mask(obj: object, image_width: int, image_height: int) -> np.ndarray | None:

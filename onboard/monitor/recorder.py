@@ -23,8 +23,13 @@ log = logging.getLogger("oasis.monitor.record")
 class TopsideRecorder:
     def __init__(self, path: str | os.PathLike, *, vehicle: str, endpoint: str = "", max_queue: int = 4096) -> None:
         self.path = path
-        self.writer = RecordingWriter(path, vehicle=vehicle, metadata={
-            "topside": {"endpoint": endpoint, "started_unix_s": f"{time.time():.3f}", "recorder": "oasis monitor"}})
+        self.writer = RecordingWriter(
+            path,
+            vehicle=vehicle,
+            metadata={
+                "topside": {"endpoint": endpoint, "started_unix_s": f"{time.time():.3f}", "recorder": "oasis monitor"}
+            },
+        )
         self._queue: queue.Queue[tuple[str, bytes, int, int] | None] = queue.Queue(maxsize=max_queue)
         self.dropped = 0
         self.failed = 0

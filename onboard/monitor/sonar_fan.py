@@ -32,9 +32,9 @@ def _maps(n_ranges: int, bearings: tuple[float, ...], height: int) -> tuple[np.n
     half = float(np.max(np.abs(b)))
     width = max(2, int(round(2 * height * np.sin(min(half, np.pi / 2)))) + 1)
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    scale = (n_ranges - 1) / (height - 1)            # range rows per pixel
-    x = (height - 1 - v) * scale                      # forward, in rows
-    y = (u - (width - 1) / 2.0) * scale               # starboard, in rows
+    scale = (n_ranges - 1) / (height - 1)  # range rows per pixel
+    x = (height - 1 - v) * scale  # forward, in rows
+    y = (u - (width - 1) / 2.0) * scale  # starboard, in rows
     r = np.hypot(x, y)
     theta = np.arctan2(y, x)
     order = np.argsort(b)
@@ -53,13 +53,15 @@ def fan_image(msg: object, height: int = 400, colormap: int = cv2.COLORMAP_INFER
     if len(bearings) != intensity.shape[1] or n_r < 2:
         raise ValueError(f"ping has {intensity.shape[1]} beams but {len(bearings)} bearings, {n_r} ranges")
     map_x, map_y, _w = _maps(n_r, bearings, int(height))
-    fan = cv2.remap(intensity, map_x, map_y, interpolation=cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    fan = cv2.remap(
+        intensity, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
     color = cv2.applyColorMap(fan, colormap)
     outside = map_x < 0
     color[outside] = (24, 24, 24)
-    _rings(color, float(msg.range_m) if float(msg.range_m) > 0 else n_r * float(msg.range_resolution_m), height,
-           ~outside)
+    _rings(
+        color, float(msg.range_m) if float(msg.range_m) > 0 else n_r * float(msg.range_resolution_m), height, ~outside
+    )
     return color
 
 
@@ -77,8 +79,16 @@ def _rings(img: np.ndarray, range_m: float, height: int, inside: np.ndarray) -> 
     img[on] = (0.5 * img[on] + 0.5 * np.array([160, 160, 160])).astype(np.uint8)
     for k in range(1, int(range_m / step) + 1):
         rad = int(round(k * step / range_m * (height - 1)))
-        cv2.putText(img, f"{k * step:g} m", (int(cx) + 4, int(cy) - rad + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (220, 220, 220), 1, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            f"{k * step:g} m",
+            (int(cx) + 4, int(cy) - rad + 14),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            (220, 220, 220),
+            1,
+            cv2.LINE_AA,
+        )
 
 
 def encode_jpeg(img: np.ndarray, quality: int = 85) -> bytes:

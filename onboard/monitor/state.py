@@ -117,10 +117,20 @@ class StreamTable:
     def snapshot(self) -> dict[str, StreamStat]:
         """Copies (the originals keep changing on Zenoh's threads)."""
         with self._lock:
-            return {name: StreamStat(st.name, st.count, st.bytes, st.last_rx, st.first_rx, st.last_stamp_ns,
-                                     st.delay_s, deque(st._arrivals, maxlen=st._arrivals.maxlen),
-                                     deque(st._sizes, maxlen=st._sizes.maxlen))
-                    for name, st in self._stats.items()}
+            return {
+                name: StreamStat(
+                    st.name,
+                    st.count,
+                    st.bytes,
+                    st.last_rx,
+                    st.first_rx,
+                    st.last_stamp_ns,
+                    st.delay_s,
+                    deque(st._arrivals, maxlen=st._arrivals.maxlen),
+                    deque(st._sizes, maxlen=st._sizes.maxlen),
+                )
+                for name, st in self._stats.items()
+            }
 
 
 @dataclass
@@ -128,9 +138,9 @@ class PoseView:
     """A pose of body in world NED with its 1-sigma (from a nav_msgs/Odometry)."""
 
     stamp_ns: int
-    ned: tuple[float, float, float]           # m
-    rpy_deg: tuple[float, float, float]       # roll, pitch, yaw (ZYX), degrees
-    sigma_ned: tuple[float, float, float]     # m (sqrt of the covariance diagonal; NaN unknown)
+    ned: tuple[float, float, float]  # m
+    rpy_deg: tuple[float, float, float]  # roll, pitch, yaw (ZYX), degrees
+    sigma_ned: tuple[float, float, float]  # m (sqrt of the covariance diagonal; NaN unknown)
     sigma_yaw_deg: float
     speed_mps: float
     quaternion_xyzw: tuple[float, float, float, float]
@@ -149,13 +159,15 @@ class PoseView:
             return math.sqrt(v) if v >= 0 else float("nan")
 
         t = msg.twist.twist.linear
-        return PoseView(stamp_ns=int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec),
-                        ned=(float(p.x), float(p.y), float(p.z)),
-                        rpy_deg=(math.degrees(roll), math.degrees(pitch), math.degrees(yaw)),
-                        sigma_ned=(sig(0), sig(7), sig(14)),
-                        sigma_yaw_deg=math.degrees(sig(35)) if not math.isnan(sig(35)) else float("nan"),
-                        speed_mps=math.sqrt(float(t.x) ** 2 + float(t.y) ** 2 + float(t.z) ** 2),
-                        quaternion_xyzw=(x, y, z, w))
+        return PoseView(
+            stamp_ns=int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec),
+            ned=(float(p.x), float(p.y), float(p.z)),
+            rpy_deg=(math.degrees(roll), math.degrees(pitch), math.degrees(yaw)),
+            sigma_ned=(sig(0), sig(7), sig(14)),
+            sigma_yaw_deg=math.degrees(sig(35)) if not math.isnan(sig(35)) else float("nan"),
+            speed_mps=math.sqrt(float(t.x) ** 2 + float(t.y) ** 2 + float(t.z) ** 2),
+            quaternion_xyzw=(x, y, z, w),
+        )
 
 
 @dataclass
@@ -174,12 +186,12 @@ class MapView:
 class AssociationView:
     """Counts over the perception/measurement streams since the monitor started."""
 
-    frames: int = 0                 # perception/objects messages
-    objects: int = 0                # objects discovered in them
+    frames: int = 0  # perception/objects messages
+    objects: int = 0  # objects discovered in them
     last_objects: int = 0
-    measured_frames: int = 0        # perception/measurements messages
-    ranged: int = 0                 # 3-D measurements
-    unranged: int = 0               # observations that got no sonar range
+    measured_frames: int = 0  # perception/measurements messages
+    ranged: int = 0  # 3-D measurements
+    unranged: int = 0  # observations that got no sonar range
     last_ranged: int = 0
 
     @property
@@ -191,7 +203,7 @@ class AssociationView:
 @dataclass
 class Event:
     wall_s: float
-    level: str      # "warn", "error", "info"
+    level: str  # "warn", "error", "info"
     text: str
 
 
@@ -259,8 +271,12 @@ class MonitorState:
                 a.unranged += int(msg.unranged_count)
             elif name == "dvl/velocity":
                 self.dvl = (msg, now)
-                self._transition("dvl-lock", "ok" if msg.valid else "lost", "info" if msg.valid else "warn",
-                                 "DVL bottom lock " + ("regained" if msg.valid else "lost"))
+                self._transition(
+                    "dvl-lock",
+                    "ok" if msg.valid else "lost",
+                    "info" if msg.valid else "warn",
+                    "DVL bottom lock " + ("regained" if msg.valid else "lost"),
+                )
 
     def _health(self, msg: Any, now: float) -> None:
         name = str(msg.component)
@@ -268,8 +284,7 @@ class MonitorState:
         state = int(msg.state)
         if state in (HEALTH_DEGRADED, HEALTH_ERROR):
             level = "warn" if state == HEALTH_DEGRADED else "error"
-            self._transition(f"health:{name}", STATE_NAMES[state], level,
-                             f"{name} {STATE_NAMES[state]}: {msg.status}")
+            self._transition(f"health:{name}", STATE_NAMES[state], level, f"{name} {STATE_NAMES[state]}: {msg.status}")
         elif state == HEALTH_OK:
             self._transition(f"health:{name}", "ok", "info", f"{name} OK again")
         if name == "supervisor":
@@ -284,8 +299,10 @@ class MonitorState:
         groups = {int(lm.semantic_group) for lm in confirmed}
         mean_obs = float(np.mean([int(lm.observation_count) for lm in confirmed])) if confirmed else 0.0
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        self.map = (MapView(int(msg.keyframe_count), len(confirmed), len(lms) - len(confirmed), len(groups),
-                            mean_obs, stamp), now)
+        self.map = (
+            MapView(int(msg.keyframe_count), len(confirmed), len(lms) - len(confirmed), len(groups), mean_obs, stamp),
+            now,
+        )
 
     def _output(self, msg: Any, now: float) -> None:
         sent = int(msg.sent_count)
@@ -296,8 +313,12 @@ class MonitorState:
         self._output_prev = (sent, now)
         self.output = (msg, now)
         st = str(msg.state)
-        self._transition("output", "ok" if st == "sending" else st, "info" if st == "sending" else "warn",
-                         f"MAVLink output {st}" + (f": {msg.last_reason}" if msg.last_reason and st != "sending" else ""))
+        self._transition(
+            "output",
+            "ok" if st == "sending" else st,
+            "info" if st == "sending" else "warn",
+            f"MAVLink output {st}" + (f": {msg.last_reason}" if msg.last_reason and st != "sending" else ""),
+        )
 
     # --- reading -------------------------------------------------------------------------------
     def check(self, now: float, streams: StreamTable) -> None:
@@ -310,15 +331,25 @@ class MonitorState:
             last = streams.last_rx
             if last:
                 silent = now - last > self.stale_after_s
-                self._transition("vehicle", "lost" if silent else "ok", "error" if silent else "info",
-                                 "no data from the vehicle" if silent else "vehicle data back")
+                self._transition(
+                    "vehicle",
+                    "lost" if silent else "ok",
+                    "error" if silent else "info",
+                    "no data from the vehicle" if silent else "vehicle data back",
+                )
 
     def snapshot(self) -> dict[str, Any]:
         """A consistent copy for rendering."""
         with self._lock:
             return {
-                "health": dict(self.health), "odometry": self.odometry, "corrected": self.corrected,
-                "map": self.map, "output": self.output, "output_rate_hz": self.output_rate_hz, "dvl": self.dvl,
-                "association": AssociationView(**self.association.__dict__), "events": list(self.events),
+                "health": dict(self.health),
+                "odometry": self.odometry,
+                "corrected": self.corrected,
+                "map": self.map,
+                "output": self.output,
+                "output_rate_hz": self.output_rate_hz,
+                "dvl": self.dvl,
+                "association": AssociationView(**self.association.__dict__),
+                "events": list(self.events),
                 "decode_failures": self.decode_failures,
             }

@@ -50,11 +50,23 @@ SERVICE_ICON = "mdi-map-search"
 SERVICE_COMPANY = "The OASIS developers"
 # fields BlueOS' helper requires in /register_service [bluerobotics/BlueOS: core/services/helper/main.py]
 REQUIRED_SERVICE_FIELDS = ("name", "description", "icon", "company", "version", "webpage", "api")
-INPUTS = ("nav/odometry", "nav/corrected", "map/landmarks", "autopilot/output", "perception/objects",
-          "perception/measurements", "dvl/velocity", "camera/image", "nav/correction_status", "health/*")
-CORRECTION_WHY = {"odometry": "the odometry alone (the map has no correction yet)",
-                  "correcting": "the odometry with the map's correction applied",
-                  "holding": "the odometry with the last trusted correction, held (the map is not trusted now)"}
+INPUTS = (
+    "nav/odometry",
+    "nav/corrected",
+    "map/landmarks",
+    "autopilot/output",
+    "perception/objects",
+    "perception/measurements",
+    "dvl/velocity",
+    "camera/image",
+    "nav/correction_status",
+    "health/*",
+)
+CORRECTION_WHY = {
+    "odometry": "the odometry alone (the map has no correction yet)",
+    "correcting": "the odometry with the map's correction applied",
+    "holding": "the odometry with the last trusted correction, held (the map is not trusted now)",
+}
 
 
 def package_version() -> str:
@@ -67,9 +79,16 @@ def package_version() -> str:
 
 def register_service(version: str | None = None) -> dict[str, Any]:
     """BlueOS' ``/register_service`` document [bluerobotics/BlueOS: core/services/helper]."""
-    return {"name": SERVICE_NAME, "description": SERVICE_DESCRIPTION, "icon": SERVICE_ICON,
-            "company": SERVICE_COMPANY, "version": version or package_version(), "webpage": "",
-            "api": "/api/state", "works_in_relative_paths": True}
+    return {
+        "name": SERVICE_NAME,
+        "description": SERVICE_DESCRIPTION,
+        "icon": SERVICE_ICON,
+        "company": SERVICE_COMPANY,
+        "version": version or package_version(),
+        "webpage": "",
+        "api": "/api/state",
+        "works_in_relative_paths": True,
+    }
 
 
 def output_explanation(status: dict[str, Any] | None, correction: dict[str, Any] | None = None) -> str:
@@ -85,8 +104,10 @@ def output_explanation(status: dict[str, Any] | None, correction: dict[str, Any]
         if correction is not None and correction["state"] in CORRECTION_WHY:
             what = CORRECTION_WHY[correction["state"]]
             if correction["state"] != "odometry":
-                what += (f": {correction['applied_m']:.2f} m, {correction['applied_yaw_deg']:.1f} deg, "
-                         f"{correction['resets']} declared reset(s)")
+                what += (
+                    f": {correction['applied_m']:.2f} m, {correction['applied_yaw_deg']:.1f} deg, "
+                    f"{correction['resets']} declared reset(s)"
+                )
         return f"ArduSub receives {kind}{at}, {what}; reset counter {status['reset_counter']}"
     if state == "holding":
         return f"ArduSub receives nothing: the position is held back ({reason or 'estimate stale or uncertain'})"
@@ -103,9 +124,13 @@ def _pose_json(entry: tuple[PoseView, float] | None, now: float) -> dict[str, An
     if entry is None:
         return None
     pose, rx = entry
-    return {"ned": [_finite(v) for v in pose.ned], "rpy_deg": [_finite(v) for v in pose.rpy_deg],
-            "sigma_ned": [_finite(v) for v in pose.sigma_ned], "speed_mps": _finite(pose.speed_mps),
-            "age_s": round(now - rx, 2)}
+    return {
+        "ned": [_finite(v) for v in pose.ned],
+        "rpy_deg": [_finite(v) for v in pose.rpy_deg],
+        "sigma_ned": [_finite(v) for v in pose.sigma_ned],
+        "speed_mps": _finite(pose.speed_mps),
+        "age_s": round(now - rx, 2),
+    }
 
 
 class Trajectory:
@@ -120,7 +145,7 @@ class Trajectory:
         self.max_points = max_points
         self.points: list[tuple[int, float, float, float]] = []
         self.seq = 0
-        self.epoch = 0          # bumps when old points were thinned: pages then reload everything
+        self.epoch = 0  # bumps when old points were thinned: pages then reload everything
 
     def add(self, ned: tuple[float, float, float]) -> None:
         if not all(math.isfinite(v) for v in ned):
@@ -164,12 +189,21 @@ class WebView:
                 p = msg.pose.pose.position
                 self.corrected.add((float(p.x), float(p.y), float(p.z)))
             elif stream == "map/landmarks":
-                self.landmarks = [{"id": int(lm.id), "ned": [round(float(lm.position.x), 3), round(float(lm.position.y), 3),
-                                                              round(float(lm.position.z), 3)],
-                                   "group": int(lm.semantic_group), "tentative": bool(lm.tentative),
-                                   "observations": int(lm.observation_count)}
-                                  for lm in msg.landmarks
-                                  if math.isfinite(lm.position.x) and math.isfinite(lm.position.y)]
+                self.landmarks = [
+                    {
+                        "id": int(lm.id),
+                        "ned": [
+                            round(float(lm.position.x), 3),
+                            round(float(lm.position.y), 3),
+                            round(float(lm.position.z), 3),
+                        ],
+                        "group": int(lm.semantic_group),
+                        "tentative": bool(lm.tentative),
+                        "observations": int(lm.observation_count),
+                    }
+                    for lm in msg.landmarks
+                    if math.isfinite(lm.position.x) and math.isfinite(lm.position.y)
+                ]
             elif stream == "camera/image" and self.config.web.camera:
                 self.camera_jpeg = bytes(msg.data)
                 self.camera_seq += 1
@@ -177,16 +211,29 @@ class WebView:
             elif stream == "perception/objects":
                 self.objects = {
                     "stamp_ns": int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec),
-                    "width": int(msg.image_width), "height": int(msg.image_height),
-                    "boxes": [{"x": int(o.bbox_x), "y": int(o.bbox_y), "w": int(o.bbox_width), "h": int(o.bbox_height),
-                               "score": round(float(o.score), 3), "label": o.class_name or f"object {int(o.index)}"}
-                              for o in msg.objects]}
+                    "width": int(msg.image_width),
+                    "height": int(msg.image_height),
+                    "boxes": [
+                        {
+                            "x": int(o.bbox_x),
+                            "y": int(o.bbox_y),
+                            "w": int(o.bbox_width),
+                            "h": int(o.bbox_height),
+                            "score": round(float(o.score), 3),
+                            "label": o.class_name or f"object {int(o.index)}",
+                        }
+                        for o in msg.objects
+                    ],
+                }
             elif stream == "nav/correction_status":
                 t = msg.applied_translation
-                self.correction = {"state": str(msg.state), "resets": int(msg.reset_count),
-                                   "applied_m": _finite(math.hypot(float(t.x), float(t.y))) or 0.0,
-                                   "applied_yaw_deg": _finite(math.degrees(float(msg.applied_yaw))) or 0.0,
-                                   "gap_m": _finite(float(msg.gap_m))}
+                self.correction = {
+                    "state": str(msg.state),
+                    "resets": int(msg.reset_count),
+                    "applied_m": _finite(math.hypot(float(t.x), float(t.y))) or 0.0,
+                    "applied_yaw_deg": _finite(math.degrees(float(msg.applied_yaw))) or 0.0,
+                    "gap_m": _finite(float(msg.gap_m)),
+                }
             elif stream == "dvl/velocity":
                 alt = float(msg.altitude_m)
                 self.dvl_altitude_m = alt if math.isfinite(alt) and alt > 0 else None
@@ -203,18 +250,33 @@ class WebView:
         health = []
         for name, (msg, rx) in sorted(snap["health"].items()):
             stale = now - rx > health_stale_after(msg, self.state.stale_after_s)
-            health.append({"name": name, "state": "STALE" if stale else STATE_NAMES.get(int(msg.state), str(msg.state)),
-                           "status": str(msg.status), "last_error": str(msg.last_error),
-                           "processed": int(msg.processed), "dropped": int(msg.dropped), "failed": int(msg.failed),
-                           "age_s": round(now - rx, 1)})
+            health.append(
+                {
+                    "name": name,
+                    "state": "STALE" if stale else STATE_NAMES.get(int(msg.state), str(msg.state)),
+                    "status": str(msg.status),
+                    "last_error": str(msg.last_error),
+                    "processed": int(msg.processed),
+                    "dropped": int(msg.dropped),
+                    "failed": int(msg.failed),
+                    "age_s": round(now - rx, 1),
+                }
+            )
         output = None
         if snap["output"] is not None:
             msg, rx = snap["output"]
-            output = {"state": str(msg.state), "message_type": str(msg.message_type), "sent": int(msg.sent_count),
-                      "suppressed": int(msg.suppressed_count), "reset_counter": int(msg.reset_counter),
-                      "last_sent_age_s": _finite(float(msg.last_sent_age_s)),
-                      "autopilot_version": str(msg.autopilot_version), "last_reason": str(msg.last_reason),
-                      "rate_hz": snap["output_rate_hz"], "age_s": round(now - rx, 1)}
+            output = {
+                "state": str(msg.state),
+                "message_type": str(msg.message_type),
+                "sent": int(msg.sent_count),
+                "suppressed": int(msg.suppressed_count),
+                "reset_counter": int(msg.reset_counter),
+                "last_sent_age_s": _finite(float(msg.last_sent_age_s)),
+                "autopilot_version": str(msg.autopilot_version),
+                "last_reason": str(msg.last_reason),
+                "rate_hz": snap["output_rate_hz"],
+                "age_s": round(now - rx, 1),
+            }
         map_view = snap["map"][0] if snap["map"] is not None else None
         assoc = snap["association"]
         with self._lock:
@@ -231,14 +293,27 @@ class WebView:
             correction = self.correction
         worst = max((h for h in health), key=lambda h: _RANK.get(h["state"], 0), default=None)
         return {
-            "vehicle": self.config.vehicle.id, "wall_time_s": time.time(),
+            "vehicle": self.config.vehicle.id,
+            "wall_time_s": time.time(),
             "overall": worst["state"] if worst else "NO DATA",
-            "health": health, "output": output, "output_explanation": output_explanation(output, correction),
+            "health": health,
+            "output": output,
+            "output_explanation": output_explanation(output, correction),
             "correction": correction,
-            "odometry": _pose_json(snap["odometry"], now), "corrected": _pose_json(snap["corrected"], now),
-            "map": None if map_view is None else {"keyframes": map_view.keyframes, "confirmed": map_view.confirmed,
-                                                  "tentative": map_view.tentative, "groups": map_view.groups},
-            "landmarks": landmarks, "trajectories": trajectories, "camera": camera, "objects": objects,
+            "odometry": _pose_json(snap["odometry"], now),
+            "corrected": _pose_json(snap["corrected"], now),
+            "map": None
+            if map_view is None
+            else {
+                "keyframes": map_view.keyframes,
+                "confirmed": map_view.confirmed,
+                "tentative": map_view.tentative,
+                "groups": map_view.groups,
+            },
+            "landmarks": landmarks,
+            "trajectories": trajectories,
+            "camera": camera,
+            "objects": objects,
             "dvl_altitude_m": altitude,
             "association": {"frames": assoc.frames, "objects": assoc.objects, "ranged_fraction": assoc.ranged_fraction},
             "events": [{"wall_s": e.wall_s, "level": e.level, "text": e.text} for e in snap["events"][-12:]],
@@ -291,7 +366,8 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             if path in ("/", "/index.html"):
                 page = PAGE.replace("{{VEHICLE}}", srv.config.vehicle.id).replace(
-                    "{{FOXGLOVE}}", foxglove_link(srv.config, self.headers.get("Host")))
+                    "{{FOXGLOVE}}", foxglove_link(srv.config, self.headers.get("Host"))
+                )
                 self._send(200, page.encode(), "text/html; charset=utf-8")
             elif path == "/register_service":
                 self._json(register_service())
@@ -356,8 +432,9 @@ class WebServer(ThreadingHTTPServer):
         self.streams = 0
         self._streams_lock = threading.Lock()
         super().__init__((config.web.host, config.web.port), _Handler)
-        self._thread = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.2},
-                                        name="oasis-web", daemon=True)
+        self._thread = threading.Thread(
+            target=self.serve_forever, kwargs={"poll_interval": 0.2}, name="oasis-web", daemon=True
+        )
 
     @property
     def port(self) -> int:
@@ -404,8 +481,9 @@ class WebComponent:
     def health_status(self) -> tuple[int, str]:
         srv = self.server
         state = HEALTH_OK if srv._thread.is_alive() else HEALTH_DEGRADED
-        return state, (f"serving http://{self.config.web.host}:{srv.port}/, {srv.streams} page(s) open, "
-                       f"{srv.requests} requests")
+        return state, (
+            f"serving http://{self.config.web.host}:{srv.port}/, {srv.streams} page(s) open, {srv.requests} requests"
+        )
 
     def close(self) -> None:
         self.server.stop()

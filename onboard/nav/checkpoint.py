@@ -23,14 +23,23 @@ def ekf_state(ekf: Any) -> dict | None:
     if ekf.t_ns is None:
         return None
     f = ekf.filter
-    return {"x": np.array(f.x, dtype=float), "P": np.array(f.P, dtype=float), "rot": np.array(f.rot, dtype=float),
-            "omega": np.array(f.omega, dtype=float), "omega_lp": np.array(f.omega_lp, dtype=float),
-            "last_dt": float(f._last_dt), "t_ns": int(ekf.t_ns),
-            "initialised_at_ns": int(ekf.initialised_at_ns or ekf.t_ns), "latest_ns": int(ekf._latest_ns),
-            "stats": ekf.stats.as_dict(), "steps": int(ekf._steps), "dvl_state": str(ekf._dvl_state),
-            "last_used": {k: -1 if v is None else int(v) for k, v in ekf._last_used.items()},
-            "last_good_p": None if ekf._last_good is None else np.array(ekf._last_good[0], dtype=float),
-            "last_good_sigma": None if ekf._last_good is None else float(ekf._last_good[1])}
+    return {
+        "x": np.array(f.x, dtype=float),
+        "P": np.array(f.P, dtype=float),
+        "rot": np.array(f.rot, dtype=float),
+        "omega": np.array(f.omega, dtype=float),
+        "omega_lp": np.array(f.omega_lp, dtype=float),
+        "last_dt": float(f._last_dt),
+        "t_ns": int(ekf.t_ns),
+        "initialised_at_ns": int(ekf.initialised_at_ns or ekf.t_ns),
+        "latest_ns": int(ekf._latest_ns),
+        "stats": ekf.stats.as_dict(),
+        "steps": int(ekf._steps),
+        "dvl_state": str(ekf._dvl_state),
+        "last_used": {k: -1 if v is None else int(v) for k, v in ekf._last_used.items()},
+        "last_good_p": None if ekf._last_good is None else np.array(ekf._last_good[0], dtype=float),
+        "last_good_sigma": None if ekf._last_good is None else float(ekf._last_good[1]),
+    }
 
 
 def restore_ekf(ekf: Any, state: dict) -> bool:
@@ -51,7 +60,7 @@ def restore_ekf(ekf: Any, state: dict) -> bool:
     ekf.initialised_at_ns = int(state.get("initialised_at_ns", ekf.t_ns))
     ekf._latest_ns = int(state.get("latest_ns", ekf.t_ns))
     ekf._steps = int(state.get("steps", 0))
-    ekf._last_imu = None            # the next IMU sample opens a gap: coasted, not integrated from a stale sample
+    ekf._last_imu = None  # the next IMU sample opens a gap: coasted, not integrated from a stale sample
     ekf._last_imu_ns = ekf.t_ns
     for name, value in dict(state.get("stats", {})).items():
         if hasattr(ekf.stats, name):

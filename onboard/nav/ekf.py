@@ -66,7 +66,13 @@ from onboard.state import CheckpointStore
 
 log = logging.getLogger("oasis.nav.ekf")
 
-IMU, ATTITUDE, PRESSURE, DVL, FIX = "autopilot/imu", "autopilot/attitude", "autopilot/pressure", "dvl/velocity", "nav/fix"
+IMU, ATTITUDE, PRESSURE, DVL, FIX = (
+    "autopilot/imu",
+    "autopilot/attitude",
+    "autopilot/pressure",
+    "dvl/velocity",
+    "nav/fix",
+)
 ODOMETRY = "nav/odometry"
 
 
@@ -125,11 +131,20 @@ class EkfComponent:
         self.water = cfg.water
         self.dvl_cfg = cfg.dvl
         e = self.cfg
-        self.filter = InsEkf(InsNoise(e.gyro_noise_rps, e.accel_noise_mps2, e.gyro_bias_walk, e.accel_bias_walk,
-                                      e.coast_accel_sigma_mps2, e.coast_rate_sigma_rps,
-                                      math.radians(e.heading_bias_sigma_deg), e.heading_bias_correlation_s),
-                             cfg.water.gravity_mps2,
-                             e.dvl_rate_smoothing_s)
+        self.filter = InsEkf(
+            InsNoise(
+                e.gyro_noise_rps,
+                e.accel_noise_mps2,
+                e.gyro_bias_walk,
+                e.accel_bias_walk,
+                e.coast_accel_sigma_mps2,
+                e.coast_rate_sigma_rps,
+                math.radians(e.heading_bias_sigma_deg),
+                e.heading_bias_correlation_s,
+            ),
+            cfg.water.gravity_mps2,
+            e.dvl_rate_smoothing_s,
+        )
         body_T_dvl = RigidTransform.from_config(cfg.frames.body_T_dvl)
         self.dvl_lever = body_T_dvl.t.copy()
         self.body_R_dvl = body_T_dvl.R.copy()
@@ -151,14 +166,14 @@ class EkfComponent:
         if not self.absolute:
             mask[15] = False
         self._mask = None if mask.all() else mask
-        self.t_ns: int | None = None          # filter time
+        self.t_ns: int | None = None  # filter time
         self.initialised_at_ns: int | None = None
         self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
         self._last_imu_ns: int | None = None
         self._pending: list[_Pending] = []
         self._seq = 0
         self._steps = 0
-        self._latest_ns = 0                   # newest stamp seen on any input
+        self._latest_ns = 0  # newest stamp seen on any input
         self._init_attitude: tuple[int, np.ndarray] | None = None
         self._init_depth: tuple[int, float, float] | None = None
         self._init_accel: list[np.ndarray] = []
@@ -166,7 +181,7 @@ class EkfComponent:
         self._rejections = {DVL: 0, PRESSURE: 0, FIX: 0}
         self._last_used: dict[str, int | None] = {DVL: None, FIX: None, ATTITUDE: None, PRESSURE: None}
         self._dvl_state = "no data"
-        self._last_good: tuple[np.ndarray, float] | None = None   # (position, horizontal sigma) last published
+        self._last_good: tuple[np.ndarray, float] | None = None  # (position, horizontal sigma) last published
         # state that survives a restart (onboard/nav/checkpoint.py, onboard/state.py)
         self._store = CheckpointStore.for_component(cfg, self.name)
         self.resume_note = self._resume()
@@ -215,8 +230,10 @@ class EkfComponent:
             extra = f", {s.resets} resets" if s.resets else ""
             return HEALTH_STARTING, f"waiting for IMU/attitude (imu {s.imu}, before-init {s.before_init}{extra})"
         sig = self.position_sigma_m()
-        counts = (f"imu {s.imu} (ooo {s.imu_out_of_order}, gaps {s.imu_gaps}), dvl {s.dvl_used} "
-                  f"(invalid {s.dvl_invalid}, fom {s.dvl_fom_rejected}, gated {s.dvl_gated}), stale {s.stale}")
+        counts = (
+            f"imu {s.imu} (ooo {s.imu_out_of_order}, gaps {s.imu_gaps}), dvl {s.dvl_used} "
+            f"(invalid {s.dvl_invalid}, fom {s.dvl_fom_rejected}, gated {s.dvl_gated}), stale {s.stale}"
+        )
         timeout = int(self.cfg.sensor_timeout_s * 1e9)
         problems = []
         if self._last_imu_ns is None or self._latest_ns - self._last_imu_ns > int(self.cfg.imu_max_gap_s * 1e9):
@@ -292,8 +309,12 @@ class EkfComponent:
         """Continue from this dive's checkpoint when there is a young enough one (else start fresh, saying why)."""
         found = self._store.load_for_resume()
         if found.state is not None and restore_ekf(self, found.state):
-            log.warning("EKF %s: continuing at %s (t %.3f s)", found.reason,
-                        np.array2string(self.filter.x[P_], precision=2), self.t_ns / 1e9)
+            log.warning(
+                "EKF %s: continuing at %s (t %.3f s)",
+                found.reason,
+                np.array2string(self.filter.x[P_], precision=2),
+                self.t_ns / 1e9,
+            )
             return found.reason
         if self._store.enabled:
             log.info("EKF: %s", found.reason)
@@ -372,9 +393,14 @@ class EkfComponent:
             xy, xy_sigma = self._last_good[0][:2], max(xy_sigma, self._last_good[1])
         att = math.radians(e.init_attitude_sigma_deg)
         # attitude error is body-frame; at small roll/pitch the body z axis is close to the world z axis
-        sigmas = np.array([xy_sigma, xy_sigma, depth_sigma] + [e.init_velocity_sigma_mps] * 3 + [att, att, heading_sigma]
-                          + [e.init_gyro_bias_sigma_rps] * 3 + [e.init_accel_bias_sigma_mps2] * 3
-                          + [math.radians(e.heading_bias_sigma_deg)])
+        sigmas = np.array(
+            [xy_sigma, xy_sigma, depth_sigma]
+            + [e.init_velocity_sigma_mps] * 3
+            + [att, att, heading_sigma]
+            + [e.init_gyro_bias_sigma_rps] * 3
+            + [e.init_accel_bias_sigma_mps2] * 3
+            + [math.radians(e.heading_bias_sigma_deg)]
+        )
         self.filter.initialise(np.array([xy[0], xy[1], depth]), np.zeros(3), rot, np.zeros(3), np.zeros(3), sigmas)
         self._init_accel.clear()
         self.filter.omega = gyro.copy()
@@ -383,8 +409,11 @@ class EkfComponent:
         self._last_imu = (gyro, accel)
         self._last_imu_ns = stamp
         self.stats.imu += 1
-        log.info("EKF initialised at %.3f s (heading %s)", stamp / 1e9,
-                 "from the autopilot" if heading_sigma < math.pi else "unknown")
+        log.info(
+            "EKF initialised at %.3f s (heading %s)",
+            stamp / 1e9,
+            "from the autopilot" if heading_sigma < math.pi else "unknown",
+        )
         return []
 
     # --- measurements --------------------------------------------------------------------------
@@ -403,8 +432,9 @@ class EkfComponent:
             self.stats.malformed += 1
             log.debug("EKF: skipped a %s message: %s", stream, exc)
 
-    def _gated_update(self, stream: str, attempt: Callable[[float | None], UpdateResult], gate: float,
-                      inflate: Callable[[], None]) -> tuple[UpdateResult, bool]:
+    def _gated_update(
+        self, stream: str, attempt: Callable[[float | None], UpdateResult], gate: float, inflate: Callable[[], None]
+    ) -> tuple[UpdateResult, bool]:
         """Run ``attempt(gate)``; after ``max_consecutive_rejections`` rejections in a row, ``inflate()`` the
         covariance and force the measurement in, so a filter that has drifted cannot lock itself out.
         Returns (result, forced)."""
@@ -435,12 +465,12 @@ class EkfComponent:
             return
         C = np.asarray(msg.covariance, dtype=float).reshape(3, 3) if len(msg.covariance) == 9 else np.zeros((3, 3))
         if not np.isfinite(C).all() or (np.diag(C) <= 0).any():
-            C = np.eye(3) * self.dvl_cfg.velocity_sigma_mps ** 2
+            C = np.eye(3) * self.dvl_cfg.velocity_sigma_mps**2
         if msg.header.frame_id == "dvl":
             v = self.body_R_dvl @ v
             C = self.body_R_dvl @ C @ self.body_R_dvl.T
         C = 0.5 * (C + C.T)
-        floor = self.cfg.dvl_sigma_floor_mps ** 2
+        floor = self.cfg.dvl_sigma_floor_mps**2
         lo = float(np.linalg.eigvalsh(C)[0])
         if lo < floor:
             C = C + np.eye(3) * (floor - lo)
@@ -468,10 +498,10 @@ class EkfComponent:
         if not math.isfinite(p) or p <= 0:
             return None, 0.0
         depth = (p - self.water.atmospheric_pressure_pa) / self._rho_g
-        var = self.cfg.depth_sigma_m ** 2
+        var = self.cfg.depth_sigma_m**2
         mv = float(msg.variance)
         if math.isfinite(mv) and mv > 0:
-            var = max(var, mv / self._rho_g ** 2)
+            var = max(var, mv / self._rho_g**2)
         return depth, var
 
     def _apply_depth(self, stamp: int, msg: Any) -> None:
@@ -485,8 +515,12 @@ class EkfComponent:
         def inflate() -> None:
             f.P[2, 2] += float((depth - f.x[2]) ** 2)
 
-        res, _ = self._gated_update(PRESSURE, lambda gate: f.measure(z, *f.depth_model(), R, gate=gate, gain_mask=self._mask),
-                                    self._gate1, inflate)
+        res, _ = self._gated_update(
+            PRESSURE,
+            lambda gate: f.measure(z, *f.depth_model(), R, gate=gate, gain_mask=self._mask),
+            self._gate1,
+            inflate,
+        )
         if res.accepted:
             self.stats.depth_used += 1
             self._last_used[PRESSURE] = stamp
@@ -507,7 +541,7 @@ class EkfComponent:
         hx, H = self.filter.euler_model(use_heading)
         sig = [self._att_sigma, self._att_sigma] + ([self._head_sigma] if use_heading else [])
         R = np.diag(np.square(sig))
-        self.filter.measure(z[:len(sig)], hx, H, R, residual=self.filter.angle_residual, gain_mask=self._mask)
+        self.filter.measure(z[: len(sig)], hx, H, R, residual=self.filter.angle_residual, gain_mask=self._mask)
         self.stats.attitude_used += 1
         self._last_used[ATTITUDE] = stamp
 
@@ -519,20 +553,24 @@ class EkfComponent:
         C6 = np.asarray(msg.pose.covariance, dtype=float)
         C = C6.reshape(6, 6)[:3, :3] if C6.size == 36 else np.zeros((3, 3))
         if not np.isfinite(C).all() or (np.diag(C) <= 0).any():
-            C = np.eye(3) * self.cfg.fix_sigma_m ** 2
+            C = np.eye(3) * self.cfg.fix_sigma_m**2
         C = 0.5 * (C + C.T)
         f = self.filter
         miss = float(np.linalg.norm(p - f.x[P_]))
 
         def inflate() -> None:  # several fixes in a row disagree with the estimate: the estimate is what is wrong
-            f.inflate_position(miss ** 2)
+            f.inflate_position(miss**2)
 
-        res, forced = self._gated_update(FIX, lambda gate: f.measure(p, *f.position_model(), C, gate=gate),
-                                         self._fix_gate, inflate)
+        res, forced = self._gated_update(
+            FIX, lambda gate: f.measure(p, *f.position_model(), C, gate=gate), self._fix_gate, inflate
+        )
         if forced:
             self.stats.fix_forced += 1
-            log.warning("EKF: %d fixes rejected in a row; forced one %.1f m from the estimate",
-                        self.cfg.max_consecutive_rejections, miss)
+            log.warning(
+                "EKF: %d fixes rejected in a row; forced one %.1f m from the estimate",
+                self.cfg.max_consecutive_rejections,
+                miss,
+            )
         if res.accepted:
             self.stats.fix_used += 1
             self._last_used[FIX] = stamp
@@ -547,9 +585,11 @@ class EkfComponent:
         twist = msgs.Twist(linear=msgs.vector3(f.body_velocity()), angular=msgs.vector3(f.omega))
         self.stats.published += 1
         return msgs.Odometry(
-            header=msgs.header(self.t_ns, "world"), child_frame_id="body",
+            header=msgs.header(self.t_ns, "world"),
+            child_frame_id="body",
             pose=msgs.PoseWithCovariance(pose=pose, covariance=msgs.f64(f.pose_covariance_ros(), 36)),
-            twist=msgs.TwistWithCovariance(twist=twist, covariance=msgs.f64(f.twist_covariance(), 36)))
+            twist=msgs.TwistWithCovariance(twist=twist, covariance=msgs.f64(f.twist_covariance(), 36)),
+        )
 
 
 __all__ = ["EkfComponent", "EkfStats"]

@@ -42,8 +42,17 @@ from onboard.bus import types as msgs
 from onboard.bus.masks import MaskError, rle_decode
 from onboard.config import OasisConfig
 from onboard.frames import RigidTransform
-from onboard.nav.optiacoustic import (CameraModel, SonarReturn, camera_angles, camera_ray, measurement_covariance,
-                                      pick_return, point_and_jacobian, ray_at_ranges, row_background)
+from onboard.nav.optiacoustic import (
+    CameraModel,
+    SonarReturn,
+    camera_angles,
+    camera_ray,
+    measurement_covariance,
+    pick_return,
+    point_and_jacobian,
+    ray_at_ranges,
+    row_background,
+)
 from onboard.nav.sonar_image import SonarImage, SonarImageError
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, HEALTH_STARTING, Output
 
@@ -65,7 +74,7 @@ class FusionStats:
     pings: int = 0
     bad_pings: int = 0
     resolved_early: int = 0
-    below_seabed: int = 0      # objects whose whole ray in the sonar fan lies below the seabed (DVL altitude)
+    below_seabed: int = 0  # objects whose whole ray in the sonar fan lies below the seabed (DVL altitude)
     ranged_by_extent: int = 0  # centroid ray outside the fan, another part of the object's mask ranged
     inconsistent_range: int = 0  # the rays through the object's mask disagree on its range (fusion.consensus_*)
 
@@ -112,17 +121,20 @@ class FusionComponent:
         self.body_T_camera = RigidTransform.from_config(cfg.frames.body_T_camera)
         self.body_T_sonar = RigidTransform.from_config(cfg.frames.body_T_sonar)
         self.sonar_T_camera = self.body_T_sonar.inverse() @ self.body_T_camera
-        self.sigmas = (math.radians(self.cfg.sigma_bearing_deg), math.radians(self.cfg.sigma_elevation_deg),
-                       self.cfg.sigma_range_m)
+        self.sigmas = (
+            math.radians(self.cfg.sigma_bearing_deg),
+            math.radians(self.cfg.sigma_elevation_deg),
+            self.cfg.sigma_range_m,
+        )
         self.stats = FusionStats()
-        self._pings: list[_Ping] = []                 # ascending stamps
+        self._pings: list[_Ping] = []  # ascending stamps
         self._pending: deque[tuple[int, Any]] = deque()
         self._latest_ns = 0
         self._skew_ns = int(self.cfg.max_skew_s * 1e9)
         self._cameras: dict[tuple[int, int], CameraModel] = {}
         self._last_reason = ""
         self._dvl_z = float(cfg.frames.body_T_dvl.z)
-        self._altitude: tuple[int, float] | None = None    # (stamp ns, m below the DVL) of the newest valid altitude
+        self._altitude: tuple[int, float] | None = None  # (stamp ns, m below the DVL) of the newest valid altitude
 
     # --- runtime interface ---------------------------------------------------------------------
     def handle(self, stream: str, msg: Any) -> list[Output]:
@@ -155,10 +167,12 @@ class FusionComponent:
 
     def health_status(self) -> tuple[int, str]:
         s = self.stats
-        text = (f"frames {s.frames}, objects {s.objects}, measured {s.measured}, unranged {s.unranged} "
-                f"(unpaired frames {s.unpaired_frames}, no return {s.no_return}, outside fov {s.outside_fov}), "
-                f"ranged by extent {s.ranged_by_extent}, "
-                f"pings {s.pings} (bad {s.bad_pings})")
+        text = (
+            f"frames {s.frames}, objects {s.objects}, measured {s.measured}, unranged {s.unranged} "
+            f"(unpaired frames {s.unpaired_frames}, no return {s.no_return}, outside fov {s.outside_fov}), "
+            f"ranged by extent {s.ranged_by_extent}, "
+            f"pings {s.pings} (bad {s.bad_pings})"
+        )
         if s.frames == 0:
             return HEALTH_STARTING, "waiting for objects; " + text
         if s.pings == 0 or (s.frames >= 5 and s.unpaired_frames > 0.5 * s.frames):
@@ -198,7 +212,7 @@ class FusionComponent:
 
     def _ready(self, stamp: int) -> bool:
         if self._pings and self._pings[-1].stamp_ns >= stamp:
-            return True          # no later ping can be nearer than one already at or after the image
+            return True  # no later ping can be nearer than one already at or after the image
         return self._latest_ns >= stamp + self._skew_ns
 
     def _flush(self) -> list[Output]:
@@ -223,8 +237,13 @@ class FusionComponent:
         if cam is None:
             cam = self.camera.scaled_to(*key) if all(key) else self.camera
             if cam is not self.camera:
-                log.warning("fusion: observations are %dx%d, intrinsics are for %dx%d: scaling them",
-                            key[0], key[1], self.camera.width, self.camera.height)
+                log.warning(
+                    "fusion: observations are %dx%d, intrinsics are for %dx%d: scaling them",
+                    key[0],
+                    key[1],
+                    self.camera.width,
+                    self.camera.height,
+                )
             self._cameras[key] = cam
         return cam
 
@@ -255,12 +274,19 @@ class FusionComponent:
                     measurements.append(m)
         s.unranged += unranged
         s.measured += len(measurements)
-        return (MEASUREMENTS, msgs.ObjectMeasurements(
-            header=msgs.header(stamp, "body"), sonar_stamp_ns=ping.stamp_ns if image is not None else 0,
-            unranged_count=unranged, measurements=measurements))
+        return (
+            MEASUREMENTS,
+            msgs.ObjectMeasurements(
+                header=msgs.header(stamp, "body"),
+                sonar_stamp_ns=ping.stamp_ns if image is not None else 0,
+                unranged_count=unranged,
+                measurements=measurements,
+            ),
+        )
 
-    def _measure(self, obs: Any, camera: CameraModel, image: SonarImage, ping: _Ping | None = None,
-                 seabed_z: float | None = None) -> Any | None:
+    def _measure(
+        self, obs: Any, camera: CameraModel, image: SonarImage, ping: _Ping | None = None, seabed_z: float | None = None
+    ) -> Any | None:
         s, c = self.stats, self.cfg
         u, v = float(obs.centroid_u), float(obs.centroid_v)
         if not (math.isfinite(u) and math.isfinite(v)):
@@ -272,8 +298,10 @@ class FusionComponent:
         r_lo = max(c.range_min_m, 0.5 * res)
         r_hi = min(c.range_max_m, image.range_max_m)
         # rows whose centre (i + 0.5) res lies in the window
-        rows = np.arange(max(0, int(math.ceil(r_lo / res - 0.5 - 1e-9))),
-                         min(image.n_ranges - 1, int(math.floor(r_hi / res - 0.5 + 1e-9))) + 1)
+        rows = np.arange(
+            max(0, int(math.ceil(r_lo / res - 0.5 - 1e-9))),
+            min(image.n_ranges - 1, int(math.floor(r_hi / res - 0.5 + 1e-9))) + 1,
+        )
         if rows.size == 0:
             s.no_return += 1
             return None
@@ -302,16 +330,32 @@ class FusionComponent:
         except ValueError:
             s.outside_fov += 1
             return None
-        sigma_r = math.sqrt(self.sigmas[2] ** 2 + image.range_resolution_m ** 2 / 12.0)
+        sigma_r = math.sqrt(self.sigmas[2] ** 2 + image.range_resolution_m**2 / 12.0)
         C = measurement_covariance(J, self.sigmas[0], self.sigmas[1], sigma_r) + extent_var * np.eye(3)
         return msgs.ObjectMeasurement(
-            observation_index=int(obs.index), truth_id=int(obs.truth_id), class_id=int(obs.class_id),
-            bearing_rad=theta, elevation_rad=phi, range_m=ret.range_m, point_body=msgs.point(p_body),
-            covariance_body=msgs.f64(C, 9), embedding_kind=obs.embedding_kind, embedding_rows=int(obs.embedding_rows),
-            embedding=msgs.f32(obs.embedding))
+            observation_index=int(obs.index),
+            truth_id=int(obs.truth_id),
+            class_id=int(obs.class_id),
+            bearing_rad=theta,
+            elevation_rad=phi,
+            range_m=ret.range_m,
+            point_body=msgs.point(p_body),
+            covariance_body=msgs.f64(C, 9),
+            embedding_kind=obs.embedding_kind,
+            embedding_rows=int(obs.embedding_rows),
+            embedding=msgs.f32(obs.embedding),
+        )
 
-    def _consensus_return(self, obs: Any, camera: CameraModel, centre_ret: Any | None, rows: np.ndarray,
-                          image: SonarImage, ping: _Ping | None, seabed_z: float | None) -> tuple[Any | None, float, str]:
+    def _consensus_return(
+        self,
+        obs: Any,
+        camera: CameraModel,
+        centre_ret: Any | None,
+        rows: np.ndarray,
+        image: SonarImage,
+        ping: _Ping | None,
+        seabed_z: float | None,
+    ) -> tuple[Any | None, float, str]:
         """The object's range as the median of the returns on up to ``fusion.consensus_samples`` rays through its
         mask (spread evenly over it) and the centroid ray: one ray may catch the seabed or a wall behind the object
         (or, through a net, the object's far side), the object's own pixels agree. Returns (return at the median
@@ -326,7 +370,7 @@ class FusionComponent:
             ys, xs = np.nonzero(mask)
         except (MaskError, ValueError):
             xs = np.zeros(0, dtype=int)
-        if xs.size == 0:      # no mask to sample (a point detection): the centroid ray alone
+        if xs.size == 0:  # no mask to sample (a point detection): the centroid ray alone
             return centre_ret, 0.0, ""
         n = min(int(c.consensus_samples), xs.size)
         pick = np.unique(np.linspace(0, xs.size - 1, n).round().astype(int))
@@ -349,10 +393,19 @@ class FusionComponent:
         best = rets[k]
         if centre_ret is None:
             self.stats.ranged_by_extent += 1
-        return SonarReturn(best.row, best.beam, med, best.intensity), spread ** 2, ""
+        return SonarReturn(best.row, best.beam, med, best.intensity), spread**2, ""
 
-    def _return_on_mask(self, obs: Any, camera: CameraModel, theta: float, phi: float, rows: np.ndarray,
-                        image: SonarImage, ping: _Ping | None, seabed_z: float | None) -> tuple[Any | None, float]:
+    def _return_on_mask(
+        self,
+        obs: Any,
+        camera: CameraModel,
+        theta: float,
+        phi: float,
+        rows: np.ndarray,
+        image: SonarImage,
+        ping: _Ping | None,
+        seabed_z: float | None,
+    ) -> tuple[Any | None, float]:
         """The object's centroid ray is outside the sonar's fan (a narrow vertical aperture): range another part
         of the object instead. Up to ``fusion.extent_samples`` pixels of its mask, nearest the centroid first,
         are tried; the first return found gives the sonar range, which is then put on the centroid ray. Returns
@@ -385,8 +438,9 @@ class FusionComponent:
             return ret, (0.5 * float(np.linalg.norm(p_centre - p_part))) ** 2
         return None, 0.0
 
-    def _return_on_ray(self, theta: float, phi: float, rows: np.ndarray, image: SonarImage, ping: _Ping | None,
-                       seabed_z: float | None) -> tuple[Any | None, str, bool]:
+    def _return_on_ray(
+        self, theta: float, phi: float, rows: np.ndarray, image: SonarImage, ping: _Ping | None, seabed_z: float | None
+    ) -> tuple[Any | None, str, bool]:
         """The sonar return along the camera ray (bearing ``theta``, elevation ``phi``): (return or None, reason,
         whether the whole ray in the fan lies below the seabed)."""
         c = self.cfg
@@ -397,14 +451,22 @@ class FusionComponent:
         if c.check_vertical_aperture:
             aperture = image.vertical_aperture_rad or math.radians(c.default_vertical_aperture_deg)
         allowed = None
-        if seabed_z is not None:   # the camera cannot see below the seabed: no range may put the object there
+        if seabed_z is not None:  # the camera cannot see below the seabed: no range may put the object there
             rho = np.where(ray.valid, ray.rho_m, 0.0)
             z_body = (rho[:, None] * d[None, :]) @ self.body_T_camera.R[2] + self.body_T_camera.t[2]
             allowed = z_body <= seabed_z + c.seabed_margin_m
         background = None
         if c.range_pick == "contrast":
             background = ping.background()[rows] if ping is not None else None
-        ret, reason = pick_return(image, ray, rows, threshold=c.intensity_threshold, mode=c.range_pick,
-                                  vertical_aperture_rad=aperture, allowed=allowed, background=background,
-                                  min_contrast=c.min_contrast)
+        ret, reason = pick_return(
+            image,
+            ray,
+            rows,
+            threshold=c.intensity_threshold,
+            mode=c.range_pick,
+            vertical_aperture_rad=aperture,
+            allowed=allowed,
+            background=background,
+            min_contrast=c.min_contrast,
+        )
         return ret, reason, bool(allowed is not None and not allowed.any())

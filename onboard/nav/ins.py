@@ -58,14 +58,14 @@ _VP = (np.arange(3, 6), np.arange(0, 3))
 class InsNoise:
     """Process noise densities."""
 
-    gyro: float            # rad/s/sqrt(Hz)
-    accel: float           # m/s^2/sqrt(Hz)
+    gyro: float  # rad/s/sqrt(Hz)
+    accel: float  # m/s^2/sqrt(Hz)
     gyro_bias_walk: float  # rad/s^2/sqrt(Hz)
     accel_bias_walk: float  # m/s^3/sqrt(Hz)
-    coast_accel: float     # m/s^2/sqrt(Hz), velocity random walk when coasting without IMU
-    coast_rate: float      # rad/s/sqrt(Hz), attitude random walk when coasting without IMU
+    coast_accel: float  # m/s^2/sqrt(Hz), velocity random walk when coasting without IMU
+    coast_rate: float  # rad/s/sqrt(Hz), attitude random walk when coasting without IMU
     heading_bias_sigma: float = 0.0  # rad, stationary 1-sigma of the heading error b_h (Gauss-Markov)
-    heading_bias_tau: float = 0.0    # s, its correlation time; 0 = a constant error (no process noise)
+    heading_bias_tau: float = 0.0  # s, its correlation time; 0 = a constant error (no process noise)
 
 
 @dataclass(frozen=True)
@@ -73,14 +73,14 @@ class ImuStep:
     """One IMU interval: duration and the body-FRD rates/specific force to integrate over it."""
 
     dt: float
-    gyro: np.ndarray   # rad/s
+    gyro: np.ndarray  # rad/s
     accel: np.ndarray  # m/s^2 (specific force)
 
 
 @dataclass(frozen=True)
 class UpdateResult:
     accepted: bool
-    d2: float       # Mahalanobis distance squared of the innovation
+    d2: float  # Mahalanobis distance squared of the innovation
     dof: int
 
 
@@ -92,7 +92,7 @@ def _euler_jacobian(R: np.ndarray) -> np.ndarray:
     n_yaw = r00 * r00 + r10 * r10
     c_pitch = math.sqrt(max(1e-12, 1.0 - r20 * r20))
     for k in range(3):
-        dR = R @ skew(I3[k])   # dR/d(dtheta_k)
+        dR = R @ skew(I3[k])  # dR/d(dtheta_k)
         out[0, k] = (r22 * dR[2, 1] - r21 * dR[2, 2]) / n_roll
         out[1, k] = -dR[2, 0] / c_pitch
         out[2, k] = (r00 * dR[1, 0] - r10 * dR[0, 0]) / n_yaw
@@ -115,19 +115,20 @@ class InsEkf(ExtendedKalmanFilter):
         super().__init__(dim_x=DIM, dim_z=3)
         self.noise = noise
         self.rate_tau = float(rate_smoothing_s)
-        self.omega_lp = np.zeros(3)     # low-passed bias-corrected body rate (lever-arm terms), rad/s
+        self.omega_lp = np.zeros(3)  # low-passed bias-corrected body rate (lever-arm terms), rad/s
         self._last_dt = 0.01
         self.g = np.array([0.0, 0.0, gravity_mps2])
         self.x = np.zeros(DIM)
-        self.rot = np.eye(3)            # world_R_body (nominal)
-        self.omega = np.zeros(3)        # last bias-corrected body rate, rad/s
+        self.rot = np.eye(3)  # world_R_body (nominal)
+        self.omega = np.zeros(3)  # last bias-corrected body rate, rad/s
         self.Q = np.zeros((DIM, DIM))
         self._F = np.eye(DIM)
         self._coast = False
 
     # --- state access ----------------------------------------------------------------------
-    def initialise(self, p: np.ndarray, v: np.ndarray, rot: np.ndarray, b_g: np.ndarray, b_a: np.ndarray,
-                   sigmas: np.ndarray) -> None:
+    def initialise(
+        self, p: np.ndarray, v: np.ndarray, rot: np.ndarray, b_g: np.ndarray, b_a: np.ndarray, sigmas: np.ndarray
+    ) -> None:
         """Set the nominal state (heading bias 0) and a diagonal covariance from 16 one-sigma values (state order)."""
         self.x = np.concatenate([p, v, np.zeros(3), b_g, b_a, [0.0]]).astype(float)
         self.rot = np.array(rot, dtype=float)
@@ -169,7 +170,7 @@ class InsEkf(ExtendedKalmanFilter):
         if self._coast:
             # no IMU: constant velocity, constant attitude, random walks on both
             self.x[P_] += self.x[V_] * dt
-            qa, qr = n.coast_accel ** 2, n.coast_rate ** 2
+            qa, qr = n.coast_accel**2, n.coast_rate**2
         else:
             w = u.gyro - self.x[BG]
             f = u.accel - self.x[BA]
@@ -188,19 +189,21 @@ class InsEkf(ExtendedKalmanFilter):
             F[V_, BA] = -R_mid * dt
             F[TH, TH] = dR.T
             F[TH, BG] = -I3 * dt
-            qa, qr = n.accel ** 2, n.gyro ** 2
+            qa, qr = n.accel**2, n.gyro**2
         # white accel (or coasting) noise on p, v with its p-v cross term; gyro noise on attitude; bias walks
         Q = self.Q
         if n.heading_bias_tau > 0.0:
             decay = math.exp(-dt / n.heading_bias_tau)
             F[HB, HB] = decay
-            q_h = n.heading_bias_sigma ** 2 * (1.0 - decay * decay)
+            q_h = n.heading_bias_sigma**2 * (1.0 - decay * decay)
             self.x[HB] *= decay
         else:
             q_h = 0.0
-        Q[_DIAG, _DIAG] = np.repeat([qa * dt ** 3 / 3.0, qa * dt, qr * dt, n.gyro_bias_walk ** 2 * dt,
-                                     n.accel_bias_walk ** 2 * dt, q_h], [3, 3, 3, 3, 3, 1])
-        Q[_PV] = Q[_VP] = qa * dt ** 2 / 2.0
+        Q[_DIAG, _DIAG] = np.repeat(
+            [qa * dt**3 / 3.0, qa * dt, qr * dt, n.gyro_bias_walk**2 * dt, n.accel_bias_walk**2 * dt, q_h],
+            [3, 3, 3, 3, 3, 1],
+        )
+        Q[_PV] = Q[_VP] = qa * dt**2 / 2.0
         self.F = F
 
     def propagate(self, step: ImuStep) -> None:
@@ -217,8 +220,9 @@ class InsEkf(ExtendedKalmanFilter):
         self._coast = False
 
     # --- updates ---------------------------------------------------------------------------
-    def update(self, z, HJacobian, Hx, R=None, args=(), hx_args=(), residual=np.subtract,
-               gain_mask: np.ndarray | None = None) -> None:  # type: ignore[override]
+    def update(
+        self, z, HJacobian, Hx, R=None, args=(), hx_args=(), residual=np.subtract, gain_mask: np.ndarray | None = None
+    ) -> None:  # type: ignore[override]
         """filterpy's update, then the attitude error is folded into ``rot``.
 
         ``gain_mask`` (16 booleans, False = that state is not corrected) runs a Joseph-form update with the
@@ -252,16 +256,26 @@ class InsEkf(ExtendedKalmanFilter):
         self.P = G @ self.P @ G.T
         self.P = 0.5 * (self.P + self.P.T)
 
-    def innovation(self, z: np.ndarray, hx: np.ndarray, H: np.ndarray, R: np.ndarray,
-                   residual=np.subtract) -> tuple[np.ndarray, np.ndarray, float]:
+    def innovation(
+        self, z: np.ndarray, hx: np.ndarray, H: np.ndarray, R: np.ndarray, residual=np.subtract
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         """(y, S, d2): residual, its covariance and squared Mahalanobis distance."""
         y = residual(z, hx)
         S = H @ self.P @ H.T + R
         d2 = float(y @ np.linalg.solve(S, y))
         return y, S, d2
 
-    def measure(self, z: np.ndarray, hx: np.ndarray, H: np.ndarray, R: np.ndarray, *, gate: float | None = None,
-                residual=np.subtract, gain_mask: np.ndarray | None = None) -> UpdateResult:
+    def measure(
+        self,
+        z: np.ndarray,
+        hx: np.ndarray,
+        H: np.ndarray,
+        R: np.ndarray,
+        *,
+        gate: float | None = None,
+        residual=np.subtract,
+        gain_mask: np.ndarray | None = None,
+    ) -> UpdateResult:
         """Gate (``d2 <= gate``, None = no gate) and apply one measurement ``z ~ hx + H dx``, noise ``R``."""
         _, _, d2 = self.innovation(z, hx, H, R, residual)
         if not math.isfinite(d2) or (gate is not None and d2 > gate):
@@ -273,7 +287,7 @@ class InsEkf(ExtendedKalmanFilter):
     def rate_variance(self) -> float:
         """Variance (per axis, (rad/s)^2) of the white gyro noise left in ``omega_lp``."""
         tau = self.rate_tau if self.rate_tau > 0 else 0.5 * self._last_dt
-        return self.noise.gyro ** 2 / (2.0 * tau)
+        return self.noise.gyro**2 / (2.0 * tau)
 
     def dvl_model(self, lever_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predicted velocity of the DVL point in body FRD, ``R^T v + omega x r``, and its Jacobian (3x16).
@@ -281,12 +295,17 @@ class InsEkf(ExtendedKalmanFilter):
         omega is the low-passed rate ``omega_lp``; add :meth:`lever_noise` to the measurement covariance."""
         vb = self.rot.T @ self.x[V_]
         w = self.omega_lp
-        hx = vb + np.array([w[1] * lever_arm[2] - w[2] * lever_arm[1], w[2] * lever_arm[0] - w[0] * lever_arm[2],
-                            w[0] * lever_arm[1] - w[1] * lever_arm[0]])
+        hx = vb + np.array(
+            [
+                w[1] * lever_arm[2] - w[2] * lever_arm[1],
+                w[2] * lever_arm[0] - w[0] * lever_arm[2],
+                w[0] * lever_arm[1] - w[1] * lever_arm[0],
+            ]
+        )
         H = np.zeros((3, DIM))
         H[:, V_] = self.rot.T
         H[:, TH] = skew(vb)
-        H[:, BG] = skew(lever_arm)   # omega = w_m - b_g  ->  d(omega x r)/d b_g = [r]x
+        H[:, BG] = skew(lever_arm)  # omega = w_m - b_g  ->  d(omega x r)/d b_g = [r]x
         return hx, H
 
     def lever_noise(self, lever_arm: np.ndarray) -> np.ndarray:

@@ -57,7 +57,7 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-1
 class CameraModel:
     """Pinhole + plumb-bob (OpenCV k1 k2 p1 p2 k3) camera of a given image size."""
 
-    K: np.ndarray          # 3x3, pixels
+    K: np.ndarray  # 3x3, pixels
     distortion: np.ndarray  # (5,)
     width: int
     height: int
@@ -99,11 +99,11 @@ def camera_ray(theta: float, phi: float) -> np.ndarray:
 class RayAtRanges:
     """The camera ray sampled at sonar ranges: where it crosses each range sphere."""
 
-    ranges_m: np.ndarray     # sonar ranges r
-    rho_m: np.ndarray        # distance along the camera ray
+    ranges_m: np.ndarray  # sonar ranges r
+    rho_m: np.ndarray  # distance along the camera ray
     bearing_rad: np.ndarray  # sonar-frame azimuth of the point, + starboard
     elevation_rad: np.ndarray  # sonar-frame elevation, + down
-    valid: np.ndarray        # the sphere meets the ray in front of the camera
+    valid: np.ndarray  # the sphere meets the ray in front of the camera
 
 
 def ray_at_ranges(d_cam: np.ndarray, sonar_T_camera: RigidTransform, ranges_m: np.ndarray) -> RayAtRanges:
@@ -149,9 +149,18 @@ def row_background(image: SonarImage, rows: np.ndarray) -> np.ndarray:
     return np.median(image.samples[rows].astype(np.float64), axis=1) / image.full_scale
 
 
-def pick_return(image: SonarImage, ray: RayAtRanges, rows: np.ndarray, *, threshold: float, mode: str,
-                vertical_aperture_rad: float | None, allowed: np.ndarray | None = None,
-                background: np.ndarray | None = None, min_contrast: float = 0.0) -> tuple[SonarReturn | None, str]:
+def pick_return(
+    image: SonarImage,
+    ray: RayAtRanges,
+    rows: np.ndarray,
+    *,
+    threshold: float,
+    mode: str,
+    vertical_aperture_rad: float | None,
+    allowed: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+    min_contrast: float = 0.0,
+) -> tuple[SonarReturn | None, str]:
     """Read the ping along the parallax-corrected ray; returns (return, "") or (None, reason).
 
     ``rows`` are the image rows (inside the range window) matching ``ray``; ``vertical_aperture_rad`` None
@@ -189,8 +198,9 @@ def pick_return(image: SonarImage, ray: RayAtRanges, rows: np.ndarray, *, thresh
     return SonarReturn(int(rr[k]), int(bb[k]), float(ray.ranges_m[ok][k]), float(values[k])), ""
 
 
-def point_and_jacobian(theta: float, phi: float, r: float, body_T_camera: RigidTransform,
-                       sonar_T_camera: RigidTransform) -> tuple[np.ndarray, np.ndarray]:
+def point_and_jacobian(
+    theta: float, phi: float, r: float, body_T_camera: RigidTransform, sonar_T_camera: RigidTransform
+) -> tuple[np.ndarray, np.ndarray]:
     """Body-frame point (m) of (bearing, elevation, sonar range) and its Jacobian d p_body / d(theta, phi, r).
 
     Raises ValueError when the range sphere does not meet the ray in front of the camera.
@@ -213,16 +223,20 @@ def point_and_jacobian(theta: float, phi: float, r: float, body_T_camera: RigidT
     dd_dphi = proj[:, 1] * sp
     drho_dd = -rho * (Ps @ Rsc) / s
     drho_dr = r / s
-    J_c = np.column_stack([
-        d * float(drho_dd @ dd_dtheta) + rho * dd_dtheta,
-        d * float(drho_dd @ dd_dphi) + rho * dd_dphi,
-        d * drho_dr,
-    ])
+    J_c = np.column_stack(
+        [
+            d * float(drho_dd @ dd_dtheta) + rho * dd_dtheta,
+            d * float(drho_dd @ dd_dphi) + rho * dd_dphi,
+            d * drho_dr,
+        ]
+    )
     p_body = body_T_camera.apply(rho * d)
     return p_body, body_T_camera.R @ J_c
 
 
-def point_body(theta: float, phi: float, r: float, body_T_camera: RigidTransform, sonar_T_camera: RigidTransform) -> np.ndarray:
+def point_body(
+    theta: float, phi: float, r: float, body_T_camera: RigidTransform, sonar_T_camera: RigidTransform
+) -> np.ndarray:
     """Body-frame point of (bearing, elevation, sonar range), no Jacobian (for numerical checks)."""
     d = camera_ray(theta, phi)
     rho = rho_of_range(d, sonar_T_camera, r)

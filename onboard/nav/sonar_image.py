@@ -28,12 +28,12 @@ class SonarImage:
     """One decoded ping. Beams are sorted by bearing (ascending) whatever the order on the wire."""
 
     stamp_ns: int
-    bearings_rad: np.ndarray       # (n_beams,) ascending, + starboard
-    samples: np.ndarray            # (n_ranges, n_beams) raw uint8 / uint16, columns in bearing order
-    full_scale: float              # 255 or 65535
+    bearings_rad: np.ndarray  # (n_beams,) ascending, + starboard
+    samples: np.ndarray  # (n_ranges, n_beams) raw uint8 / uint16, columns in bearing order
+    full_scale: float  # 255 or 65535
     range_resolution_m: float
     range_max_m: float
-    vertical_aperture_rad: float   # 0 when the ping does not state it
+    vertical_aperture_rad: float  # 0 when the ping does not state it
     horizontal_aperture_rad: float
 
     @property
@@ -78,9 +78,16 @@ class SonarImage:
             bearings, img = bearings[order], img[:, order]
         if np.any(np.diff(bearings) <= 0):
             raise SonarImageError("repeated bearings")
-        return SonarImage(msgs.stamp_ns(msg), bearings, img, 255.0 if bps == 1 else 65535.0, res,
-                          float(msg.range_m) if float(msg.range_m) > 0 else nr * res,
-                          max(0.0, float(msg.vertical_aperture_rad)), max(0.0, float(msg.horizontal_aperture_rad)))
+        return SonarImage(
+            msgs.stamp_ns(msg),
+            bearings,
+            img,
+            255.0 if bps == 1 else 65535.0,
+            res,
+            float(msg.range_m) if float(msg.range_m) > 0 else nr * res,
+            max(0.0, float(msg.vertical_aperture_rad)),
+            max(0.0, float(msg.horizontal_aperture_rad)),
+        )
 
     # --- ranges -----------------------------------------------------------------------------
     @property

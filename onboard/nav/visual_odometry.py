@@ -39,8 +39,12 @@ from onboard.config import CameraConfig, VisualOdometryConfig
 from onboard.frames import RigidTransform
 
 TRACKED, STATIC, LOST, FIRST = "tracked", "static", "lost", "first"
-ROBUST_FIT = {"usac_accurate": cv2.USAC_ACCURATE, "ransac": cv2.RANSAC, "usac_magsac": cv2.USAC_MAGSAC,
-              "lmeds": cv2.LMEDS}    # [vo] robust_fit -> cv2.findEssentialMat method
+ROBUST_FIT = {
+    "usac_accurate": cv2.USAC_ACCURATE,
+    "ransac": cv2.RANSAC,
+    "usac_magsac": cv2.USAC_MAGSAC,
+    "lmeds": cv2.LMEDS,
+}  # [vo] robust_fit -> cv2.findEssentialMat method
 
 
 @dataclass(frozen=True)
@@ -78,16 +82,16 @@ class VoStep:
     """What one frame did: its status, counts and the body pose after it (world_T_body, VO world)."""
 
     stamp_ns: int
-    status: str            # first, tracked, static (moved < min_baseline_m), lost
-    cause: str             # why lost: matches, scale, fit, inliers or rotation ("" when not lost)
-    detail: str            # the same with its numbers ("12 inliers < 40")
+    status: str  # first, tracked, static (moved < min_baseline_m), lost
+    cause: str  # why lost: matches, scale, fit, inliers or rotation ("" when not lost)
+    detail: str  # the same with its numbers ("12 inliers < 40")
     keypoints: int
-    matches: int           # after the ratio / cross-check tests
-    inliers: int           # essential-matrix RANSAC inliers passing the cheirality test
+    matches: int  # after the ratio / cross-check tests
+    inliers: int  # essential-matrix RANSAC inliers passing the cheirality test
     travelled_m: float | None
-    rotation_deg: float    # frame-to-frame rotation of the fitted pose (0 when not fitted)
+    rotation_deg: float  # frame-to-frame rotation of the fitted pose (0 when not fitted)
     world_T_body: RigidTransform
-    segment: int           # tracking segment: increases at every re-initialisation
+    segment: int  # tracking segment: increases at every re-initialisation
 
     @property
     def tracked(self) -> bool:
@@ -114,17 +118,24 @@ class VoCounters:
 class OrbVisualOdometry:
     """Frame-to-frame ORB visual odometry (see the module docstring). Feed frames in stamp order."""
 
-    def __init__(self, intrinsics: CameraIntrinsics, settings: VisualOdometryConfig,
-                 body_T_camera: RigidTransform | None = None) -> None:
+    def __init__(
+        self, intrinsics: CameraIntrinsics, settings: VisualOdometryConfig, body_T_camera: RigidTransform | None = None
+    ) -> None:
         self.intrinsics = intrinsics
         self.settings = settings
         self.body_T_camera = body_T_camera or RigidTransform.identity()
         self.camera_T_body = self.body_T_camera.inverse()
-        self.orb = cv2.ORB.create(nfeatures=settings.features, scaleFactor=settings.scale_factor,
-                                  nlevels=settings.levels, fastThreshold=settings.fast_threshold)
+        self.orb = cv2.ORB.create(
+            nfeatures=settings.features,
+            scaleFactor=settings.scale_factor,
+            nlevels=settings.levels,
+            fastThreshold=settings.fast_threshold,
+        )
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=False)
-        self.clahe = cv2.createCLAHE(clipLimit=settings.clahe_clip, tileGridSize=(8, 8)) if settings.clahe_clip > 0 else None
-        self.world_T_camera = self.body_T_camera   # world = the first frame's body frame
+        self.clahe = (
+            cv2.createCLAHE(clipLimit=settings.clahe_clip, tileGridSize=(8, 8)) if settings.clahe_clip > 0 else None
+        )
+        self.world_T_camera = self.body_T_camera  # world = the first frame's body frame
         self.reference: _Reference | None = None
         self.segment = 0
         self.counters = VoCounters()
@@ -153,8 +164,11 @@ class OrbVisualOdometry:
             return []
         s = self.settings
         forward = self.matcher.knnMatch(d1, d2, k=2)
-        pairs = [(m.queryIdx, m.trainIdx) for m, n in (p for p in forward if len(p) == 2)
-                 if m.distance < s.ratio * n.distance]
+        pairs = [
+            (m.queryIdx, m.trainIdx)
+            for m, n in (p for p in forward if len(p) == 2)
+            if m.distance < s.ratio * n.distance
+        ]
         if not s.cross_check or not pairs:
             return pairs
         backward = self.matcher.match(d2, d1)
@@ -180,8 +194,9 @@ class OrbVisualOdometry:
             return self._step(stamp_ns, FIRST, "", "", len(kps), 0, 0, travelled_m, 0.0)
         pairs = self.match(ref.descriptors, desc)
         if len(pairs) < s.min_matches:
-            return self._lost(current, f"{len(pairs)} matches < {s.min_matches}", "matches", len(kps), len(pairs), 0,
-                              travelled_m)
+            return self._lost(
+                current, f"{len(pairs)} matches < {s.min_matches}", "matches", len(kps), len(pairs), 0, travelled_m
+            )
         if travelled_m is None or not math.isfinite(travelled_m):
             return self._lost(current, "no scale for the interval", "scale", len(kps), len(pairs), 0, travelled_m)
         if travelled_m < s.min_baseline_m:
@@ -194,11 +209,12 @@ class OrbVisualOdometry:
         p2 = self._normalised(np.array([kps[j].pt for _, j in pairs]))
         thr = s.ransac_threshold_px / self.intrinsics.focal_px
         try:
-            E, mask = cv2.findEssentialMat(p1, p2, np.eye(3), method=ROBUST_FIT[s.robust_fit],
-                                           prob=s.ransac_confidence, threshold=thr)
-        except cv2.error:   # degenerate samples (the five-point solver's polynomial vanishes)
+            E, mask = cv2.findEssentialMat(
+                p1, p2, np.eye(3), method=ROBUST_FIT[s.robust_fit], prob=s.ransac_confidence, threshold=thr
+            )
+        except cv2.error:  # degenerate samples (the five-point solver's polynomial vanishes)
             E, mask = None, None
-        if E is None or E.shape != (3, 3):   # several solutions come stacked (3k x 3): take the first
+        if E is None or E.shape != (3, 3):  # several solutions come stacked (3k x 3): take the first
             E = E[:3] if E is not None and E.shape[0] >= 3 and E.shape[1] == 3 else None
         if E is None:
             return self._lost(current, "no essential matrix", "fit", len(kps), len(pairs), 0, travelled_m)
@@ -206,12 +222,28 @@ class OrbVisualOdometry:
         inliers = int(inliers)
         rot_deg = math.degrees(float(np.linalg.norm(cv2.Rodrigues(R)[0])))
         if inliers < s.min_inliers:
-            return self._lost(current, f"{inliers} inliers < {s.min_inliers}", "inliers", len(kps), len(pairs), inliers,
-                              travelled_m, rot_deg)
+            return self._lost(
+                current,
+                f"{inliers} inliers < {s.min_inliers}",
+                "inliers",
+                len(kps),
+                len(pairs),
+                inliers,
+                travelled_m,
+                rot_deg,
+            )
         dt_s = max((stamp_ns - ref.stamp_ns) * 1e-9, 1e-3)
         if rot_deg > s.max_rotation_rate_dps * dt_s:
-            return self._lost(current, f"rotation {rot_deg:.1f} deg in {dt_s:.2f} s", "rotation", len(kps), len(pairs),
-                              inliers, travelled_m, rot_deg)
+            return self._lost(
+                current,
+                f"rotation {rot_deg:.1f} deg in {dt_s:.2f} s",
+                "rotation",
+                len(kps),
+                len(pairs),
+                inliers,
+                travelled_m,
+                rot_deg,
+            )
         # x2 = R x1 + t (cv2 convention): camera2_T_camera1 = (R, travelled * t/|t|)
         t_unit = t.reshape(3) / max(float(np.linalg.norm(t)), 1e-12)
         c2_T_c1 = RigidTransform(R, travelled_m * t_unit)
@@ -220,8 +252,17 @@ class OrbVisualOdometry:
         self.counters.tracked += 1
         return self._step(stamp_ns, TRACKED, "", "", len(kps), len(pairs), inliers, travelled_m, rot_deg)
 
-    def _lost(self, current: _Reference, detail: str, cause: str, keypoints: int, matches: int, inliers: int,
-              travelled_m: float | None, rot_deg: float = 0.0) -> VoStep:
+    def _lost(
+        self,
+        current: _Reference,
+        detail: str,
+        cause: str,
+        keypoints: int,
+        matches: int,
+        inliers: int,
+        travelled_m: float | None,
+        rot_deg: float = 0.0,
+    ) -> VoStep:
         """Tracking lost: hold the pose, re-initialise from this frame (a new segment)."""
         self.counters.lost += 1
         self.counters.lost_reasons[cause] = self.counters.lost_reasons.get(cause, 0) + 1
@@ -230,14 +271,36 @@ class OrbVisualOdometry:
         self.counters.reinitialisations += 1
         return self._step(current.stamp_ns, LOST, cause, detail, keypoints, matches, inliers, travelled_m, rot_deg)
 
-    def _step(self, stamp_ns: int, status: str, cause: str, detail: str, keypoints: int, matches: int, inliers: int,
-              travelled_m: float | None, rot_deg: float) -> VoStep:
-        return VoStep(int(stamp_ns), status, cause, detail, keypoints, matches, inliers, travelled_m, rot_deg,
-                      self.world_T_body, self.segment)
+    def _step(
+        self,
+        stamp_ns: int,
+        status: str,
+        cause: str,
+        detail: str,
+        keypoints: int,
+        matches: int,
+        inliers: int,
+        travelled_m: float | None,
+        rot_deg: float,
+    ) -> VoStep:
+        return VoStep(
+            int(stamp_ns),
+            status,
+            cause,
+            detail,
+            keypoints,
+            matches,
+            inliers,
+            travelled_m,
+            rot_deg,
+            self.world_T_body,
+            self.segment,
+        )
 
 
-def distance_from_velocities(stamps_ns: np.ndarray, velocities: np.ndarray, t0_ns: int, t1_ns: int,
-                             max_gap_s: float) -> float | None:
+def distance_from_velocities(
+    stamps_ns: np.ndarray, velocities: np.ndarray, t0_ns: int, t1_ns: int, max_gap_s: float
+) -> float | None:
     """Metres travelled in [t0, t1]: the speed |v| (velocities (N, 3), m/s, any frame) integrated by the
     trapezoid rule, linearly interpolated at the ends. None when a gap between the samples covering the
     interval (or between the interval's ends and the nearest samples) exceeds ``max_gap_s``."""
@@ -247,8 +310,8 @@ def distance_from_velocities(stamps_ns: np.ndarray, velocities: np.ndarray, t0_n
     speed = np.linalg.norm(np.asarray(velocities, dtype=float).reshape(-1, 3), axis=1)
     i0 = int(np.searchsorted(t, t0_ns, side="right")) - 1
     i1 = int(np.searchsorted(t, t1_ns, side="left"))
-    knots = np.concatenate([[t0_ns], t[i0 + 1:i1], [t1_ns]]).astype(np.float64)
-    span = t[i0:i1 + 1]
+    knots = np.concatenate([[t0_ns], t[i0 + 1 : i1], [t1_ns]]).astype(np.float64)
+    span = t[i0 : i1 + 1]
     if span.size >= 2 and np.max(np.diff(span)) * 1e-9 > max_gap_s:
         return None
     v = np.interp(knots, t.astype(np.float64), speed)
@@ -268,8 +331,9 @@ def smoothed_position(stamps_ns: np.ndarray, positions: np.ndarray, at_ns: int, 
     return np.asarray(coef[0], dtype=float)
 
 
-def distance_from_positions(stamps_ns: np.ndarray, positions: np.ndarray, t0_ns: int, t1_ns: int, window_s: float,
-                            max_gap_s: float) -> float | None:
+def distance_from_positions(
+    stamps_ns: np.ndarray, positions: np.ndarray, t0_ns: int, t1_ns: int, window_s: float, max_gap_s: float
+) -> float | None:
     """Metres between the smoothed positions (absolute fixes, world frame) at t0 and t1; None when the fixes
     around either time are too sparse (no fix within ``max_gap_s`` of it, or fewer than 2 in the window)."""
     t = np.asarray(stamps_ns, dtype=np.int64)

@@ -93,12 +93,14 @@ def select_providers(requested: Sequence[str], available: Sequence[str]) -> tupl
         if ort_name in chosen:
             continue
         if ort_name not in available:
-            notices.append(f"execution provider {name} ({ort_name}) is not in this onnxruntime build "
-                           f"(available: {', '.join(available)}): skipped")
+            notices.append(
+                f"execution provider {name} ({ort_name}) is not in this onnxruntime build "
+                f"(available: {', '.join(available)}): skipped"
+            )
             continue
         chosen.append(ort_name)
     if CPU_PROVIDER in chosen:
-        chosen = chosen[:chosen.index(CPU_PROVIDER)]  # nothing after CPU is ever used
+        chosen = chosen[: chosen.index(CPU_PROVIDER)]  # nothing after CPU is ever used
     return chosen + [CPU_PROVIDER], notices
 
 
@@ -110,8 +112,15 @@ def snap_to_patch(size: int, patch: int) -> int:
 class DinoBackbone:
     """One onnxruntime session of an OASIS patch-token model (see ``models/README.md``)."""
 
-    def __init__(self, model_path: str | os.PathLike, *, input_size: tuple[int, int] = (448, 336),
-                 threads: int = 2, spin: bool = False, providers: Sequence[str] = ("cpu",)) -> None:
+    def __init__(
+        self,
+        model_path: str | os.PathLike,
+        *,
+        input_size: tuple[int, int] = (448, 336),
+        threads: int = 2,
+        spin: bool = False,
+        providers: Sequence[str] = ("cpu",),
+    ) -> None:
         import onnxruntime as ort
 
         path = Path(model_path)
@@ -141,16 +150,19 @@ class DinoBackbone:
         self.has_saliency = "saliency" in self.output_names
         self.input_size = (snap_to_patch(w, self.patch), snap_to_patch(h, self.patch))
         if self.input_size != (w, h):
-            log.warning("input size %dx%d rounded to %dx%d (multiples of the patch size %d)", w, h,
-                        *self.input_size, self.patch)
+            log.warning(
+                "input size %dx%d rounded to %dx%d (multiples of the patch size %d)", w, h, *self.input_size, self.patch
+            )
         if self.input_size != guess:
             self._sessions.clear()
             self.session = self._session(self.input_size)
         self.providers = list(self.session.get_providers())  # what onnxruntime actually runs on
         for name in self._providers:
             if name not in self.providers:
-                self.provider_notices.append(f"execution provider {name} failed to start for {path.name} "
-                                             f"(see onnxruntime's log): running on {self.providers[0]}")
+                self.provider_notices.append(
+                    f"execution provider {name} failed to start for {path.name} "
+                    f"(see onnxruntime's log): running on {self.providers[0]}"
+                )
         for notice in self.provider_notices:
             log.warning("perception: %s", notice)
 
@@ -191,8 +203,12 @@ class DinoBackbone:
     @classmethod
     def from_config(cls, cfg: Any) -> DinoBackbone:
         """From a ``PerceptionConfig`` (model path relative to the project root)."""
-        return cls(resolve_model_path(cfg.model), input_size=(cfg.input_width, cfg.input_height), threads=cfg.threads,
-                   providers=cfg.providers)
+        return cls(
+            resolve_model_path(cfg.model),
+            input_size=(cfg.input_width, cfg.input_height),
+            threads=cfg.threads,
+            providers=cfg.providers,
+        )
 
     def preprocess(self, image_bgr: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
         """[1, 3, H, W] float32 RGB 0..255 at ``size`` (width, height), default the configured input."""
@@ -224,7 +240,15 @@ class DinoBackbone:
         keys = outs["keys"][0, 1:] if "keys" in outs else None
         norms = outs["token_norms"][0, 1:] if "token_norms" in outs else None
         sal = outs["saliency"][0, 0] if "saliency" in outs else None
-        return PatchFeatures(tokens=tokens[1:], keys=keys, cls=tokens[0], norms=norms, saliency=sal,
-                             grid=(rows, cols), input_size=(w, h),
-                             image_size=(int(image_bgr.shape[1]), int(image_bgr.shape[0])), forward_s=dt,
-                             forward_cpu_s=cpu)
+        return PatchFeatures(
+            tokens=tokens[1:],
+            keys=keys,
+            cls=tokens[0],
+            norms=norms,
+            saliency=sal,
+            grid=(rows, cols),
+            input_size=(w, h),
+            image_size=(int(image_bgr.shape[1]), int(image_bgr.shape[0])),
+            forward_s=dt,
+            forward_cpu_s=cpu,
+        )

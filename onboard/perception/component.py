@@ -38,12 +38,25 @@ def observation(index: int, obj: DiscoveredObject) -> Any:
     h, w = obj.mask.shape
     x, y, bw, bh = obj.bbox
     return msgs.ObjectObservation(
-        index=index, truth_id=-1, class_id=-1, class_name="",
-        centroid_u=float(obj.centroid[0]), centroid_v=float(obj.centroid[1]),
-        bbox_x=int(x), bbox_y=int(y), bbox_width=int(bw), bbox_height=int(bh),
-        area_px=int(obj.area_px), score=float(obj.score), mask_width=int(w), mask_height=int(h),
-        mask_rle=rle_encode(obj.mask), embedding_kind=obj.embedding_kind,
-        embedding_rows=int(obj.embedding.shape[0]), embedding=msgs.f32(obj.embedding))
+        index=index,
+        truth_id=-1,
+        class_id=-1,
+        class_name="",
+        centroid_u=float(obj.centroid[0]),
+        centroid_v=float(obj.centroid[1]),
+        bbox_x=int(x),
+        bbox_y=int(y),
+        bbox_width=int(bw),
+        bbox_height=int(bh),
+        area_px=int(obj.area_px),
+        score=float(obj.score),
+        mask_width=int(w),
+        mask_height=int(h),
+        mask_rle=rle_encode(obj.mask),
+        embedding_kind=obj.embedding_kind,
+        embedding_rows=int(obj.embedding.shape[0]),
+        embedding=msgs.f32(obj.embedding),
+    )
 
 
 def decode_image(msg: Any) -> np.ndarray | None:
@@ -80,15 +93,23 @@ class PerceptionComponent:
         if stream != IMAGE_STREAM:
             return []
         stamp = msgs.stamp_ns(msg)
-        if (self.last_stamp_ns is not None and self.next_due_ns is not None and stamp >= self.last_stamp_ns
-                and stamp < self.next_due_ns - self.period_ns // 4):
+        if (
+            self.last_stamp_ns is not None
+            and self.next_due_ns is not None
+            and stamp >= self.last_stamp_ns
+            and stamp < self.next_due_ns - self.period_ns // 4
+        ):
             self.skipped_rate += 1
             return []
         image = decode_image(msg)
         if image is None:
             self.bad_images += 1
-            log.warning("camera/image at %d ns: undecodable image (%d bytes, format %r), skipped",
-                        stamp, len(msg.data), msg.format)
+            log.warning(
+                "camera/image at %d ns: undecodable image (%d bytes, format %r), skipped",
+                stamp,
+                len(msg.data),
+                msg.format,
+            )
             return []
         due = self.next_due_ns if self.next_due_ns is not None and stamp >= (self.last_stamp_ns or 0) else stamp
         self.next_due_ns = max(due + self.period_ns, stamp + 3 * self.period_ns // 4)
@@ -99,9 +120,12 @@ class PerceptionComponent:
         self.frames += 1
         self.objects += len(found)
         frame_id = msg.header.frame_id or "camera"
-        out = msgs.ObjectObservations(header=msgs.header(stamp, frame_id), image_width=int(image.shape[1]),
-                                      image_height=int(image.shape[0]),
-                                      objects=[observation(i, o) for i, o in enumerate(found)])
+        out = msgs.ObjectObservations(
+            header=msgs.header(stamp, frame_id),
+            image_width=int(image.shape[1]),
+            image_height=int(image.shape[0]),
+            objects=[observation(i, o) for i, o in enumerate(found)],
+        )
         return [(OBJECTS_STREAM, out)]
 
     def health_status(self) -> tuple[int, str]:
@@ -110,8 +134,10 @@ class PerceptionComponent:
             return state, f"no frame processed yet ({self.bad_images} undecodable)"
         ms = 1e3 * float(np.median(self._latency))
         state = HEALTH_DEGRADED if self.bad_images > self.frames else HEALTH_OK
-        return state, (f"{self.frames} frames, {self.objects} objects, {ms:.0f} ms median, "
-                       f"{self.skipped_rate} skipped by rate, {self.bad_images} undecodable{self._provider_note()}")
+        return state, (
+            f"{self.frames} frames, {self.objects} objects, {ms:.0f} ms median, "
+            f"{self.skipped_rate} skipped by rate, {self.bad_images} undecodable{self._provider_note()}"
+        )
 
     def _provider_note(self) -> str:
         """Where the model runs, and how many requested execution providers were not available."""

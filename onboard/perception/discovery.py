@@ -151,16 +151,23 @@ class ObjectDiscoverer:
         cfg = getattr(config, "perception", config)  # an OasisConfig or its PerceptionConfig
         self.cfg = cfg
         self.backbone = backbone or DinoBackbone.from_config(cfg)
-        self.params = MaskCutParams(tau=cfg.affinity_tau, max_objects=cfg.max_objects,
-                                    max_cuts=max(cfg.max_cuts, cfg.max_objects), tau_quantile=cfg.affinity_tau_quantile)
+        self.params = MaskCutParams(
+            tau=cfg.affinity_tau,
+            max_objects=cfg.max_objects,
+            max_cuts=max(cfg.max_cuts, cfg.max_objects),
+            tau_quantile=cfg.affinity_tau_quantile,
+        )
         self.use_saliency = bool(cfg.saliency_prior and self.backbone.has_saliency)
         if cfg.saliency_prior and not self.backbone.has_saliency:
             log.info("model %s has no saliency output: saliency prior off", self.backbone.path.name)
         if cfg.min_saliency > 0 and not self.backbone.has_saliency:
-            log.warning("perception.min_saliency is set but %s has no saliency output: ignored", self.backbone.path.name)
+            log.warning(
+                "perception.min_saliency is set but %s has no saliency output: ignored", self.backbone.path.name
+            )
         if cfg.embedding == "umap" and not embeddings.umap_available():
-            raise RuntimeError("perception.embedding = 'umap' needs the optional umap-learn package "
-                               "(pip install 'oasis-slam[umap]')")
+            raise RuntimeError(
+                "perception.embedding = 'umap' needs the optional umap-learn package (pip install 'oasis-slam[umap]')"
+            )
         self.timing = DiscoveryTiming()
         self.record_candidates = False  # diagnostics (the real-imagery bench's miss analysis)
 
@@ -190,8 +197,11 @@ class ObjectDiscoverer:
 
     def features_for_cut(self, feats: PatchFeatures) -> tuple[np.ndarray, np.ndarray, int]:
         """(cut features, embedding tokens, number of artefact tokens), artefacts in-painted in both."""
-        bad = (artefacts.high_norm_tokens(feats.norms, self.cfg.artefact_z) if feats.norms is not None
-               else np.zeros(feats.tokens.shape[0], bool))
+        bad = (
+            artefacts.high_norm_tokens(feats.norms, self.cfg.artefact_z)
+            if feats.norms is not None
+            else np.zeros(feats.tokens.shape[0], bool)
+        )
         tokens = artefacts.inpaint_tokens(feats.tokens, feats.grid, bad) if bad.any() else feats.tokens
         if self.cfg.features == "keys" and feats.keys is not None:
             cut_feats = artefacts.inpaint_tokens(feats.keys, feats.grid, bad) if bad.any() else feats.keys
@@ -203,8 +213,9 @@ class ObjectDiscoverer:
             cut_feats = cut_feats - cut_feats.mean(axis=0, keepdims=True)
         return cut_feats, tokens, int(bad.sum())
 
-    def _cut(self, feats: PatchFeatures, image_bgr: np.ndarray,
-             timing: DiscoveryTiming) -> tuple[list[np.ndarray], list[PatchCut], np.ndarray]:
+    def _cut(
+        self, feats: PatchFeatures, image_bgr: np.ndarray, timing: DiscoveryTiming
+    ) -> tuple[list[np.ndarray], list[PatchCut], np.ndarray]:
         cut_feats, tokens, timing.artefacts = self.features_for_cut(feats)
         cfg = self.cfg
         height, width = image_bgr.shape[:2]
@@ -247,7 +258,8 @@ class ObjectDiscoverer:
             if cfg.refine_masks:
                 mask = refine.refine_mask(image_bgr, mask, patch_px, iterations=cfg.refine_iterations)
                 if kept_masks and np.count_nonzero(mask & np.logical_or.reduce(kept_masks)) > (
-                        cfg.duplicate_cover * np.count_nonzero(mask)):
+                    cfg.duplicate_cover * np.count_nonzero(mask)
+                ):
                     reason = "duplicate"  # the refined pixels are mostly an earlier object's (a part of it)
             if reason is None and cfg.min_colour_contrast > 0:
                 if lab is None:
@@ -277,12 +289,21 @@ class ObjectDiscoverer:
         if kind == "umap":
             emb = embeddings.umap_embedding(tokens, pc.mask, random_state=self.cfg.umap_random_state)
         elif kind == "crop":
-            emb = embeddings.crop_embedding(self.backbone, image_bgr, mask, bbox, size=self.cfg.crop_size,
-                                            margin=self.cfg.crop_margin)
+            emb = embeddings.crop_embedding(
+                self.backbone, image_bgr, mask, bbox, size=self.cfg.crop_size, margin=self.cfg.crop_margin
+            )
         else:
             emb = embeddings.patch_average(tokens, pc.mask)
         eig = float(np.clip(pc.eigenvalue, 0.0, 1.0))
         score = 0.5 * (eig + pc.saliency) if np.isfinite(pc.saliency) else eig
-        return DiscoveredObject(mask=mask, patch_mask=pc.mask, centroid=centroid, bbox=bbox, area_px=area,
-                                score=float(np.clip(score, 0.0, 1.0)), saliency=pc.saliency, embedding=emb,
-                                embedding_kind=kind)
+        return DiscoveredObject(
+            mask=mask,
+            patch_mask=pc.mask,
+            centroid=centroid,
+            bbox=bbox,
+            area_px=area,
+            score=float(np.clip(score, 0.0, 1.0)),
+            saliency=pc.saliency,
+            embedding=emb,
+            embedding_kind=kind,
+        )

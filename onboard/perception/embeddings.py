@@ -44,8 +44,9 @@ def umap_available() -> bool:
     return True
 
 
-def umap_embedding(tokens: np.ndarray, mask: np.ndarray, *, random_state: int = 42,
-                   n_neighbors: int = 15) -> np.ndarray:
+def umap_embedding(
+    tokens: np.ndarray, mask: np.ndarray, *, random_state: int = 42, n_neighbors: int = 15
+) -> np.ndarray:
     """UMAP embedding [3, D] of the masked tokens (see the module docstring)."""
     import umap
 
@@ -57,9 +58,16 @@ def umap_embedding(tokens: np.ndarray, mask: np.ndarray, *, random_state: int = 
     kwargs = {}
     if "compatibility_layout" in inspect.signature(umap.UMAP).parameters:
         kwargs["compatibility_layout"] = True  # umap-learn 0.6: keep the 0.5 layout (the paper's era)
-    reducer = umap.UMAP(n_components=3, n_neighbors=min(n_neighbors, samples.shape[0] - 1),
-                        random_state=random_state, min_dist=0.1, metric="euclidean", init="spectral",
-                        n_jobs=1, **kwargs)
+    reducer = umap.UMAP(
+        n_components=3,
+        n_neighbors=min(n_neighbors, samples.shape[0] - 1),
+        random_state=random_state,
+        min_dist=0.1,
+        metric="euclidean",
+        init="spectral",
+        n_jobs=1,
+        **kwargs,
+    )
     coords = reducer.fit_transform(samples).T  # [3, D]
     coords = coords - coords.mean(axis=1, keepdims=True)
     return l2_normalise(coords).astype(np.float32)
@@ -94,8 +102,15 @@ def mask_to_grid(mask: np.ndarray, grid: tuple[int, int], min_cover: float = 0.5
     return out
 
 
-def crop_embedding(backbone: Any, image_bgr: np.ndarray, mask: np.ndarray, bbox: tuple[int, int, int, int], *,
-                   size: int = 224, margin: float = 0.15) -> np.ndarray:
+def crop_embedding(
+    backbone: Any,
+    image_bgr: np.ndarray,
+    mask: np.ndarray,
+    bbox: tuple[int, int, int, int],
+    *,
+    size: int = 224,
+    margin: float = 0.15,
+) -> np.ndarray:
     """Object-centric PA [1, D]: re-encode the object's crop alone and average its masked tokens."""
     h, w = image_bgr.shape[:2]
     x0, y0, x1, y1 = crop_box(bbox, (w, h), margin)

@@ -109,8 +109,14 @@ def _mean_or_nan(values: np.ndarray | None, mask: np.ndarray) -> float:
     return float(values[mask].mean())
 
 
-def cut_once(similarity: np.ndarray, grid: tuple[int, int], active: np.ndarray, params: MaskCutParams,
-             saliency: np.ndarray | None = None, cut: int = 0) -> PatchCut | None:
+def cut_once(
+    similarity: np.ndarray,
+    grid: tuple[int, int],
+    active: np.ndarray,
+    params: MaskCutParams,
+    saliency: np.ndarray | None = None,
+    cut: int = 0,
+) -> PatchCut | None:
     """One Normalized Cut over the active patches. ``similarity`` [rows*cols, rows*cols] cosine
     similarity of the patch features, ``active`` bool [rows, cols]. None when too few patches remain."""
     rows, cols = grid
@@ -143,13 +149,25 @@ def cut_once(similarity: np.ndarray, grid: tuple[int, int], active: np.ndarray, 
         if comp_o.any() and _mean_or_nan(saliency, comp_o) > _mean_or_nan(saliency, comp) + params.saliency_margin:
             comp, seed, y, reverse = comp_o, seed_o, -y, not reverse
     y = np.where(active, y, 0.0)
-    return PatchCut(mask=comp, fiedler=y, seed=seed, eigenvalue=lam, cut=cut,
-                    saliency=_mean_or_nan(saliency, comp), reversed=bool(reverse))
+    return PatchCut(
+        mask=comp,
+        fiedler=y,
+        seed=seed,
+        eigenvalue=lam,
+        cut=cut,
+        saliency=_mean_or_nan(saliency, comp),
+        reversed=bool(reverse),
+    )
 
 
-def maskcut(features: np.ndarray, grid: tuple[int, int], params: MaskCutParams = MaskCutParams(),
-            saliency: np.ndarray | None = None, accept: Callable[[PatchCut], bool] | None = None,
-            active: np.ndarray | None = None) -> list[PatchCut]:
+def maskcut(
+    features: np.ndarray,
+    grid: tuple[int, int],
+    params: MaskCutParams = MaskCutParams(),
+    saliency: np.ndarray | None = None,
+    accept: Callable[[PatchCut], bool] | None = None,
+    active: np.ndarray | None = None,
+) -> list[PatchCut]:
     """Iterated MaskCut: the accepted components, in the order found.
 
     features: [rows*cols, D] patch features (any scale; normalised here), row-major over ``grid``.

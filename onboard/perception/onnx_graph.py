@@ -65,7 +65,9 @@ def backward_closure(graph: onnx.GraphProto, targets: Iterable[str]) -> tuple[li
     return ordered, seen
 
 
-def normaliser_nodes(output_name: str, input_name: str = INPUT_NAME) -> tuple[list[onnx.NodeProto], list[onnx.TensorProto]]:
+def normaliser_nodes(
+    output_name: str, input_name: str = INPUT_NAME
+) -> tuple[list[onnx.NodeProto], list[onnx.TensorProto]]:
     """Nodes turning RGB 0..255 into ImageNet-normalised values: ``x * (1/(255 std)) + (-mean/std)``."""
     mean = np.asarray(IMAGENET_MEAN, dtype=np.float64)
     std = np.asarray(IMAGENET_STD, dtype=np.float64)
@@ -199,8 +201,15 @@ def fuse_attention(model: onnx.ModelProto, num_heads: int) -> int:
         out = [n for n in consumers.get(merge[0].output[0], []) if n.op_type == "Reshape"]
         if len(out) != 1:
             raise ValueError(f"attention fusion: the heads after {merge[0].name} are not merged by one Reshape")
-        mha = helper.make_node("MultiHeadAttention", [q, k, rv.input[0]], [out[0].output[0]], domain=MHA_DOMAIN,
-                               num_heads=num_heads, scale=scale_q * scale_k, name=f"{out[0].name}/oasis_mha")
+        mha = helper.make_node(
+            "MultiHeadAttention",
+            [q, k, rv.input[0]],
+            [out[0].output[0]],
+            domain=MHA_DOMAIN,
+            num_heads=num_heads,
+            scale=scale_q * scale_k,
+            name=f"{out[0].name}/oasis_mha",
+        )
         fused.append((out[0], mha))
     if not fused:
         return 0

@@ -35,8 +35,9 @@ def roc_auc(positive: Sequence[float], negative: Sequence[float]) -> float:
     return float(u / (pos.size * neg.size))
 
 
-def pair_scores(embeddings: Sequence[np.ndarray], identities: Sequence[int],
-                frames: Sequence[int]) -> tuple[list[float], list[float]]:
+def pair_scores(
+    embeddings: Sequence[np.ndarray], identities: Sequence[int], frames: Sequence[int]
+) -> tuple[list[float], list[float]]:
     """(same-identity cosines, different-identity cosines) over pairs from different frames.
     Multi-row embeddings (UMAP 3 x D) are compared row by row and averaged."""
     same: list[float] = []

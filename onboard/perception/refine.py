@@ -23,8 +23,16 @@ import cv2
 import numpy as np
 
 
-def refine_mask(image_bgr: np.ndarray, mask: np.ndarray, patch_px: float, *, iterations: int = 3,
-                context: float = 1.0, max_side: int = 160, min_keep: float = 0.05) -> np.ndarray:
+def refine_mask(
+    image_bgr: np.ndarray,
+    mask: np.ndarray,
+    patch_px: float,
+    *,
+    iterations: int = 3,
+    context: float = 1.0,
+    max_side: int = 160,
+    min_keep: float = 0.05,
+) -> np.ndarray:
     """The refined bool [h, w] mask of a coarse bool [h, w] mask in a BGR uint8 image.
 
     patch_px: the size of one backbone patch in image pixels (sets the window margin).

@@ -37,7 +37,7 @@ log = logging.getLogger("oasis.alerts")
 # MAV_SEVERITY
 SEVERITY_CRITICAL, SEVERITY_ERROR, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 3, 4, 5, 6
 STATUSTEXT_LEN = 50
-DELIVERY_MARGIN_NS = 500_000_000   # a heartbeat this long after a send confirms the link carried it
+DELIVERY_MARGIN_NS = 500_000_000  # a heartbeat this long after a send confirms the link carried it
 
 # health name -> (what the pilot calls it, announce degraded/error states too)
 WATCHED: dict[str, tuple[str, bool]] = {
@@ -47,7 +47,7 @@ WATCHED: dict[str, tuple[str, bool]] = {
     "driver_ardusub": ("AP telemetry", True),
     "perception": ("perception", True),
     "fusion": ("fusion", True),
-    "ekf": ("odometry EKF", False),       # estimate quality: announced by autopilot_output
+    "ekf": ("odometry EKF", False),  # estimate quality: announced by autopilot_output
     "mapper": ("SLAM mapper", False),
 }
 IGNORED = ("autopilot_output", "health_alerts", "supervisor")
@@ -77,8 +77,14 @@ class _Unit:
 class AlertPolicy:
     """Decides which STATUSTEXT messages to send from a stream of health reports (pure logic)."""
 
-    def __init__(self, *, health_timeout_s: float = 5.0, debounce_s: float = 2.0, recover_s: float = 3.0,
-                 watched: dict[str, tuple[str, bool]] | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        health_timeout_s: float = 5.0,
+        debounce_s: float = 2.0,
+        recover_s: float = 3.0,
+        watched: dict[str, tuple[str, bool]] | None = None,
+    ) -> None:
         self.health_timeout_s = health_timeout_s
         self.debounce_s = debounce_s
         self.recover_s = recover_s
@@ -163,9 +169,16 @@ class HealthAlerts:
     inputs = ("health/*",)
     tick_hz = 2.0
 
-    def __init__(self, config: Any, link: ArduSubLink | None = None, *, send: Callable[[int, str], bool] | None = None,
-                 clock: Callable[[], float] = time.monotonic, min_interval_s: float = 0.5,
-                 backlog: int = 8) -> None:
+    def __init__(
+        self,
+        config: Any,
+        link: ArduSubLink | None = None,
+        *,
+        send: Callable[[int, str], bool] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        min_interval_s: float = 0.5,
+        backlog: int = 8,
+    ) -> None:
         self.policy = AlertPolicy(health_timeout_s=config.run.health_timeout_s)
         self.clock = clock
         self.min_interval_s = min_interval_s
@@ -188,11 +201,11 @@ class HealthAlerts:
     def _send_statustext(self, severity: int, text: str) -> bool:
         link = self._link
         if link.state == LINK_LOST:
-            return False       # the autopilot is gone: keep it queued
+            return False  # the autopilot is gone: keep it queued
         session, sent_ns, connected = link.session, link.clock.now_ns(), link.state == CONNECTED
         if not link.statustext(severity, text):
             return False
-        if connected:          # (no autopilot heard yet: nothing could ever confirm it)
+        if connected:  # (no autopilot heard yet: nothing could ever confirm it)
             self._unconfirmed.append((session, sent_ns, severity, text))
         return True
 

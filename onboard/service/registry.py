@@ -37,29 +37,42 @@ DRIVERS: dict[str, str] = {
     "dvl": "drivers.dvl.driver",
     "ardusub": "drivers.ardusub.driver",
     "camera": "drivers.camera.driver",
-    "ros2": "onboard.service.ros2_bridge",   # not a sensor: the bus on rmw_zenoh keys ([ros2] enabled)
+    "ros2": "onboard.service.ros2_bridge",  # not a sensor: the bus on rmw_zenoh keys ([ros2] enabled)
 }
 
 # name -> ("module:factory", description). factory(config: OasisConfig) -> Component; those in LINK_COMPONENTS
 # factory(config, link) with the process's drivers.ardusub.link.ArduSubLink (onboard/service/worker.py hands it over).
 COMPONENTS: dict[str, tuple[str, str]] = {
-    "perception": ("onboard.perception.component:PerceptionComponent",
-                   "DINO patch tokens, MaskCut object discovery and embeddings (camera/image -> perception/objects)"),
-    "fusion": ("onboard.nav.fusion:FusionComponent",
-               "opti-acoustic fusion: camera bearing + sonar range -> perception/measurements"),
-    "ekf": ("onboard.nav.ekf:EkfComponent",
-            "odometry EKF: IMU + DVL + depth -> nav/odometry"),
-    "mapper": ("onboard.mapping.mapper:Mapper",
-               "iSAM2 semantic mapper and data association -> map/landmarks, nav/map_estimate, nav/map_correction"),
-    "correction": ("onboard.mapping.correction:CorrectionComponent",
-                   "applied map->odom correction at the odometry rate (bounded rate, gated, declared resets) "
-                   "-> nav/corrected, nav/correction_status"),
-    "autopilot_output": ("onboard.service.factories:autopilot_output",
-                         "corrected position to ArduSub over MAVLink -> autopilot/output"),
-    "health_alerts": ("onboard.service.alerts:HealthAlerts",
-                      "STATUSTEXT to the pilot when a sensor or component degrades or recovers"),
-    "web": ("onboard.monitor.web:web_component",
-            "the vehicle's web page (BlueOS sidebar): health, output, map, camera; started when [web] enabled"),
+    "perception": (
+        "onboard.perception.component:PerceptionComponent",
+        "DINO patch tokens, MaskCut object discovery and embeddings (camera/image -> perception/objects)",
+    ),
+    "fusion": (
+        "onboard.nav.fusion:FusionComponent",
+        "opti-acoustic fusion: camera bearing + sonar range -> perception/measurements",
+    ),
+    "ekf": ("onboard.nav.ekf:EkfComponent", "odometry EKF: IMU + DVL + depth -> nav/odometry"),
+    "mapper": (
+        "onboard.mapping.mapper:Mapper",
+        "iSAM2 semantic mapper and data association -> map/landmarks, nav/map_estimate, nav/map_correction",
+    ),
+    "correction": (
+        "onboard.mapping.correction:CorrectionComponent",
+        "applied map->odom correction at the odometry rate (bounded rate, gated, declared resets) "
+        "-> nav/corrected, nav/correction_status",
+    ),
+    "autopilot_output": (
+        "onboard.service.factories:autopilot_output",
+        "corrected position to ArduSub over MAVLink -> autopilot/output",
+    ),
+    "health_alerts": (
+        "onboard.service.alerts:HealthAlerts",
+        "STATUSTEXT to the pilot when a sensor or component degrades or recovers",
+    ),
+    "web": (
+        "onboard.monitor.web:web_component",
+        "the vehicle's web page (BlueOS sidebar): health, output, map, camera; started when [web] enabled",
+    ),
 }
 
 # Units that run next to the MAVLink connection (the alerts go wherever the link is).
@@ -78,8 +91,8 @@ class UnitSpec:
 
     name: str
     kind: str
-    target: str          # driver: module name; component: "module:attribute"
-    health_name: str     # publishes health/<health_name>
+    target: str  # driver: module name; component: "module:attribute"
+    health_name: str  # publishes health/<health_name>
     description: str = ""
 
     @property
@@ -108,8 +121,9 @@ class UnitSpec:
         try:
             module = importlib.import_module(self.module)
         except ImportError as exc:
-            raise UnitError(f"{self.kind} '{self.name}': cannot import {self.module} "
-                            f"({exc.__class__.__name__}: {exc})") from exc
+            raise UnitError(
+                f"{self.kind} '{self.name}': cannot import {self.module} ({exc.__class__.__name__}: {exc})"
+            ) from exc
         if self.kind == DRIVER:
             if not callable(getattr(module, "run_driver", None)):
                 raise UnitError(f"driver '{self.name}': {self.module} has no run_driver(config, bus, stop, args)")
@@ -117,8 +131,10 @@ class UnitSpec:
         attr = self.target.split(":", 1)[1] if ":" in self.target else ""
         factory = getattr(module, attr, None) if attr else None
         if not callable(factory):
-            raise UnitError(f"component '{self.name}': {self.module} has no callable {attr or '<factory>'} "
-                            f"(registered as {self.target})")
+            raise UnitError(
+                f"component '{self.name}': {self.module} has no callable {attr or '<factory>'} "
+                f"(registered as {self.target})"
+            )
         return factory
 
 
@@ -194,8 +210,10 @@ def unit(name: str, config: OasisConfig, *, lenient: bool = False) -> UnitSpec:
     if name in components:
         target, description = components[name]
         return UnitSpec(name, COMPONENT, target, name, description)
-    reason = (f"unknown unit '{name}'; drivers: {', '.join(drivers) or '(none registered)'}; "
-              f"components: {', '.join(components)}")
+    reason = (
+        f"unknown unit '{name}'; drivers: {', '.join(drivers) or '(none registered)'}; "
+        f"components: {', '.join(components)}"
+    )
     if lenient:
         return UnitSpec(name, UNKNOWN, "", name, reason)
     raise UnitError(reason)

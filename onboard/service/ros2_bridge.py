@@ -105,17 +105,20 @@ def header_of(payload: bytes) -> tuple[int, str] | None:
     start = 4 + _HEADER.size
     if n == 0 or start + n > len(payload) or payload[start + n - 1] != 0:
         return None
-    return sec * 1_000_000_000 + nsec, payload[start:start + n - 1].decode("utf-8", "replace")
+    return sec * 1_000_000_000 + nsec, payload[start : start + n - 1].decode("utf-8", "replace")
 
 
 def _transform(stamp_ns: int, parent: str, child: str, rot: np.ndarray, trans: np.ndarray) -> Any:
     ts = msgs.typestore().types
     q = quat_from_rot(rot)  # (w, x, y, z)
     return ts["geometry_msgs/msg/TransformStamped"](
-        header=msgs.header(stamp_ns, parent), child_frame_id=child,
+        header=msgs.header(stamp_ns, parent),
+        child_frame_id=child,
         transform=ts["geometry_msgs/msg/Transform"](
             translation=ts["geometry_msgs/msg/Vector3"](x=float(trans[0]), y=float(trans[1]), z=float(trans[2])),
-            rotation=msgs.Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0]))))
+            rotation=msgs.Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0])),
+        ),
+    )
 
 
 def _pose(msg: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -135,17 +138,18 @@ class Ros2Bridge:
         self.frames = FrameNames(config)
         self.zid = str(session.zid())
         self._lock = threading.Lock()
-        self._pubs: dict[str, tuple[Any, Any, bytes, list[int]]] = {}   # topic -> (publisher, token, gid, [seq])
+        self._pubs: dict[str, tuple[Any, Any, bytes, list[int]]] = {}  # topic -> (publisher, token, gid, [seq])
         self._next_entity = NODE_ID + 1
-        self._odometry: OrderedDict[int, Any] = OrderedDict()          # stamp -> nav/odometry (recent)
+        self._odometry: OrderedDict[int, Any] = OrderedDict()  # stamp -> nav/odometry (recent)
         self._last_tf = 0.0
-        self._latest_map: tuple[str, bytes, bytes] | None = None      # key, payload, attachment
+        self._latest_map: tuple[str, bytes, bytes] | None = None  # key, payload, attachment
         self._queryable: Any = None
         self.forwarded = 0
         self.failed = 0
         self.last_error = ""
         self.node_token = session.liveliness().declare_token(
-            ros2.node_token(self.cfg.domain_id, self.zid, NODE_ID, self.namespace, self.cfg.node_name))
+            ros2.node_token(self.cfg.domain_id, self.zid, NODE_ID, self.namespace, self.cfg.node_name)
+        )
         self._sub = session.declare_subscriber(f"{KEY_ROOT}/{vehicle}/**", self._on_sample)
 
     # --- publication --------------------------------------------------------------------------
@@ -155,8 +159,17 @@ class Ros2Bridge:
             if entry is None:
                 entity = self._next_entity
                 self._next_entity += 1
-                token_key = ros2.publisher_token(self.cfg.domain_id, self.zid, NODE_ID, entity, self.namespace,
-                                                 self.cfg.node_name, topic, msgtype, qos)
+                token_key = ros2.publisher_token(
+                    self.cfg.domain_id,
+                    self.zid,
+                    NODE_ID,
+                    entity,
+                    self.namespace,
+                    self.cfg.node_name,
+                    topic,
+                    msgtype,
+                    qos,
+                )
                 key = ros2.topic_key(self.cfg.domain_id, topic, msgtype)
                 pub = self.session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_CDR)
                 token = self.session.liveliness().declare_token(token_key)
@@ -225,19 +238,24 @@ class Ros2Bridge:
         if odom is None or now - self._last_tf < 1.0 / self.cfg.tf_rate_hz:
             return
         self._last_tf = now
-        r_ob, t_ob = _pose(odom)          # odom -> body
-        r_mb, t_mb = _pose(msg)           # map -> body
-        r_mo = r_mb @ r_ob.T              # map -> odom = T(map, body) T(odom, body)^-1
+        r_ob, t_ob = _pose(odom)  # odom -> body
+        r_mb, t_mb = _pose(msg)  # map -> body
+        r_mo = r_mb @ r_ob.T  # map -> odom = T(map, body) T(odom, body)^-1
         t_mo = t_mb - r_mo @ t_ob
-        tf = msgs.typestore().types[TF_TYPE](transforms=[
-            _transform(stamp, self.frames.map, self.frames.odom, r_mo, t_mo),
-            _transform(stamp, self.frames.odom, self.frames.body, r_ob, t_ob)])
+        tf = msgs.typestore().types[TF_TYPE](
+            transforms=[
+                _transform(stamp, self.frames.map, self.frames.odom, r_mo, t_mo),
+                _transform(stamp, self.frames.odom, self.frames.body, r_ob, t_ob),
+            ]
+        )
         self.publish(TF_TOPIC, TF_TYPE, msgs.encode(tf, TF_TYPE), stamp)
 
     def status(self) -> tuple[int, str]:
         state = HEALTH_DEGRADED if self.failed and not self.forwarded else HEALTH_OK
-        return state, (f"{len(self._pubs)} ROS 2 topics under /{self.namespace}, {self.forwarded} samples, "
-                       f"{self.failed} failed" + (f" ({self.last_error})" if self.last_error else ""))
+        return state, (
+            f"{len(self._pubs)} ROS 2 topics under /{self.namespace}, {self.forwarded} samples, "
+            f"{self.failed} failed" + (f" ({self.last_error})" if self.last_error else "")
+        )
 
     def close(self) -> None:
         for undeclare in [self._sub.undeclare, self.node_token.undeclare]:

@@ -166,8 +166,12 @@ class WatchdogKeeper:
     Call :meth:`poll` from the main loop, as often as you like.
     """
 
-    def __init__(self, notifier: SystemdNotifier, healthy: Callable[[], bool] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        notifier: SystemdNotifier,
+        healthy: Callable[[], bool] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.notifier = notifier
         self.healthy = healthy or (lambda: True)
         self.clock = clock

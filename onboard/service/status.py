@@ -23,7 +23,7 @@ from onboard.service.supervisor import router_endpoint
 class HealthSnapshot:
     """What was heard during the listening window."""
 
-    health: dict[str, Any] = field(default_factory=dict)      # name -> latest Health
+    health: dict[str, Any] = field(default_factory=dict)  # name -> latest Health
     received_at: dict[str, float] = field(default_factory=dict)  # name -> monotonic receive time
     output: Any = None
     started: float = 0.0
@@ -39,8 +39,9 @@ def status_zenoh(config: OasisConfig, connect: list[str] | None = None) -> Zenoh
     else:
         return config.zenoh
     z = config.zenoh
-    return dataclasses.replace(z, mode="client", listen=[], connect=endpoints, multicast_scouting=False,
-                               gossip_scouting=False)  # keeps the TLS identity of [zenoh]
+    return dataclasses.replace(
+        z, mode="client", listen=[], connect=endpoints, multicast_scouting=False, gossip_scouting=False
+    )  # keeps the TLS identity of [zenoh]
 
 
 def collect(bus: Any, duration_s: float) -> HealthSnapshot:
@@ -57,8 +58,7 @@ def collect(bus: Any, duration_s: float) -> HealthSnapshot:
         with lock:
             snap.output = msg
 
-    subs = [bus.subscribe("health/{component}", on_health, component="*"),
-            bus.subscribe("autopilot/output", on_output)]
+    subs = [bus.subscribe("health/{component}", on_health, component="*"), bus.subscribe("autopilot/output", on_output)]
     time.sleep(duration_s)
     for s in subs:
         s.close()
@@ -99,8 +99,10 @@ def summarise(snap: HealthSnapshot, expected: list[str], *, stale_after_s: float
         status = str(msg.status)
         if msg.last_error:
             status += f"  [last error: {msg.last_error}]"
-        lines.append(f"{name:<{width}}  {st:<9} {age:5.1f}  {int(msg.processed):>9} {int(msg.dropped):>7} "
-                     f"{int(msg.failed):>6}  {status}")
+        lines.append(
+            f"{name:<{width}}  {st:<9} {age:5.1f}  {int(msg.processed):>9} {int(msg.dropped):>7} "
+            f"{int(msg.failed):>6}  {status}"
+        )
     sup = snap.health.get("supervisor")
     if sup is not None:
         lines.append("")
@@ -109,7 +111,9 @@ def summarise(snap: HealthSnapshot, expected: list[str], *, stale_after_s: float
             lines.append(f"last restart: {sup.last_error}")
     out = snap.output
     if out is not None:
-        lines.append(f"MAVLink output: {out.state} ({out.message_type}), sent {int(out.sent_count)}, "
-                     f"suppressed {int(out.suppressed_count)}, last sent {out.last_sent_age_s:.1f} s ago"
-                     + (f", {out.last_reason}" if out.last_reason else ""))
+        lines.append(
+            f"MAVLink output: {out.state} ({out.message_type}), sent {int(out.sent_count)}, "
+            f"suppressed {int(out.suppressed_count)}, last sent {out.last_sent_age_s:.1f} s ago"
+            + (f", {out.last_reason}" if out.last_reason else "")
+        )
     return (1 if bad else 0), lines

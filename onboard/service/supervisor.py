@@ -136,10 +136,19 @@ class Child:
 class Supervisor:
     """Starts and watches the worker processes of a :class:`Plan`."""
 
-    def __init__(self, config: OasisConfig, plan: Plan, *, config_path: str | None = None,
-                 overrides: Sequence[str] = (), verbosity: int = 0, python: str = sys.executable,
-                 notifier: SystemdNotifier | None = None, clock: Callable[[], float] = time.monotonic,
-                 cwd: str | None = None) -> None:
+    def __init__(
+        self,
+        config: OasisConfig,
+        plan: Plan,
+        *,
+        config_path: str | None = None,
+        overrides: Sequence[str] = (),
+        verbosity: int = 0,
+        python: str = sys.executable,
+        notifier: SystemdNotifier | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        cwd: str | None = None,
+    ) -> None:
         self.config = config
         self.plan = plan
         self.settings = config.run
@@ -205,8 +214,16 @@ class Supervisor:
     # --- processes -------------------------------------------------------------------------------
     def command(self, group: Group) -> list[str]:
         """The command line of a group's worker (under ``nice -n N`` when ``[run] nice`` names one of its units)."""
-        argv = [self.python, "-m", "onboard.cli.main", "run", "--only", ",".join(u.name for u in group.units),
-                "--parent-pid", str(os.getpid())]
+        argv = [
+            self.python,
+            "-m",
+            "onboard.cli.main",
+            "run",
+            "--only",
+            ",".join(u.name for u in group.units),
+            "--parent-pid",
+            str(os.getpid()),
+        ]
         niceness = group_niceness(self.config.run.nice, group)
         nice_exe = shutil.which("nice")
         if niceness > 0 and nice_exe:
@@ -227,8 +244,7 @@ class Supervisor:
         if self.dive is not None:
             env[DIVE_ENV] = self.dive.id
         try:
-            child.proc = subprocess.Popen(argv, env=env, cwd=self.cwd, stdin=subprocess.DEVNULL,
-                                          start_new_session=True)
+            child.proc = subprocess.Popen(argv, env=env, cwd=self.cwd, stdin=subprocess.DEVNULL, start_new_session=True)
         except OSError as exc:
             child.last_reason = f"cannot start: {exc}"
             log.error("group %s: %s", child.name, child.last_reason)
@@ -325,8 +341,12 @@ class Supervisor:
             return
         if child.state == STOPPING:
             if now >= child.term_deadline and not child.killed:
-                log.warning("%s (pid %d) ignored SIGTERM for %.1f s; SIGKILL", child.name, child.proc.pid,
-                            self.settings.stop_timeout_s)
+                log.warning(
+                    "%s (pid %d) ignored SIGTERM for %.1f s; SIGKILL",
+                    child.name,
+                    child.proc.pid,
+                    self.settings.stop_timeout_s,
+                )
                 child.killed = True
                 try:
                     child.proc.kill()
@@ -411,8 +431,13 @@ class Supervisor:
         try:
             self.bus = Bus.open(self.config, zenoh_cfg=zcfg)
         except Exception as exc:  # zenoh.ZError: typically the port is taken
-            log.error("cannot host the bus (%s on %s): %s -- is another `oasis run`, or a tool with the same "
-                      "[zenoh] listen, running?", zcfg.mode, ", ".join(zcfg.listen), str(exc).split(" at ")[0])
+            log.error(
+                "cannot host the bus (%s on %s): %s -- is another `oasis run`, or a tool with the same "
+                "[zenoh] listen, running?",
+                zcfg.mode,
+                ", ".join(zcfg.listen),
+                str(exc).split(" at ")[0],
+            )
             self.notifier.status(f"cannot open the bus on {', '.join(zcfg.listen)}")
             return 1
         health_pub = self.bus.publisher("health/{component}", component=SUPERVISOR_NAME)

@@ -240,17 +240,27 @@ def create_user_command(user: str, groups: tuple[str, ...]) -> list[str]:
             present.append(g)
         except KeyError:
             pass
-    cmd = ["useradd", "--system", "--user-group", "--home-dir", str(STATE_DIR), "--no-create-home",
-           "--shell", "/usr/sbin/nologin"]
+    cmd = [
+        "useradd",
+        "--system",
+        "--user-group",
+        "--home-dir",
+        str(STATE_DIR),
+        "--no-create-home",
+        "--shell",
+        "/usr/sbin/nologin",
+    ]
     if present:
         cmd += ["--groups", ",".join(present)]
     return [*cmd, user]
 
 
 def config_text(cfg: OasisConfig) -> str:
-    header = ("# OASIS configuration (written by `oasis service install`). Every key is documented below;\n"
-              "# `oasis config check /etc/oasis/oasis.toml` validates it, `oasis config show` prints the effective one.\n"
-              "# For topside access set [zenoh] listen to the tether address, e.g. [\"tcp/192.168.2.2:7448\"].\n\n")
+    header = (
+        "# OASIS configuration (written by `oasis service install`). Every key is documented below;\n"
+        "# `oasis config check /etc/oasis/oasis.toml` validates it, `oasis config show` prints the effective one.\n"
+        '# For topside access set [zenoh] listen to the tether address, e.g. ["tcp/192.168.2.2:7448"].\n\n'
+    )
     return header + to_toml(cfg)
 
 

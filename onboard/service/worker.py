@@ -77,8 +77,15 @@ class _DriverThread:
 class Worker:
     """One process's share of the onboard stack."""
 
-    def __init__(self, config: OasisConfig, units: Sequence[UnitSpec], *, zenoh_cfg: ZenohConfig | None = None,
-                 parent_pid: int | None = None, base_args: argparse.Namespace | None = None) -> None:
+    def __init__(
+        self,
+        config: OasisConfig,
+        units: Sequence[UnitSpec],
+        *,
+        zenoh_cfg: ZenohConfig | None = None,
+        parent_pid: int | None = None,
+        base_args: argparse.Namespace | None = None,
+    ) -> None:
         self.config = config
         self.units = list(units)
         self.zenoh_cfg = zenoh_cfg
@@ -88,7 +95,7 @@ class Worker:
         self.nodes: list[Any] = []
         self.components: list[Any] = []
         self.drivers: list[_DriverThread] = []
-        self.link: ArduSubLink | None = None   # the process's MAVLink link, when a component needs it
+        self.link: ArduSubLink | None = None  # the process's MAVLink link, when a component needs it
         self.exit_reason = ""
 
     # --- start-up ------------------------------------------------------------------------------
@@ -106,8 +113,10 @@ class Worker:
                 if not hasattr(comp, required):
                     raise UnitError(f"component '{spec.name}' ({spec.target}) lacks '{required}'")
             if comp.name != spec.health_name:
-                raise UnitError(f"component '{spec.name}' ({spec.target}) calls itself '{comp.name}'; its health "
-                                f"must be health/{spec.health_name} for the supervisor to watch it")
+                raise UnitError(
+                    f"component '{spec.name}' ({spec.target}) calls itself '{comp.name}'; its health "
+                    f"must be health/{spec.health_name} for the supervisor to watch it"
+                )
             tick_hz = 0.0
             if callable(getattr(comp, "tick", None)):
                 tick_hz = float(getattr(comp, "tick_hz", 0.0) or run.tick_hz)
@@ -154,8 +163,13 @@ class Worker:
         return self.parent_pid is not None and os.getppid() != self.parent_pid
 
     # --- run -----------------------------------------------------------------------------------
-    def run(self, stop: threading.Event, on_started: Callable[[Worker], None] | None = None,
-            on_poll: Callable[[Worker], None] | None = None, poll_s: float = 0.2) -> int:
+    def run(
+        self,
+        stop: threading.Event,
+        on_started: Callable[[Worker], None] | None = None,
+        on_poll: Callable[[Worker], None] | None = None,
+        poll_s: float = 0.2,
+    ) -> int:
         """Start everything, wait for ``stop`` (or a failure), shut down. Returns the exit code."""
         try:
             loaded = self.load()
@@ -193,8 +207,11 @@ class Worker:
                 ended = [d for d in self.drivers if not d.thread.is_alive()]
                 if ended:
                     d = ended[0]
-                    self.exit_reason = (f"driver {d.spec.name} ended on its own (exit {d.result}"
-                                        + (f", {d.error}" if d.error else "") + ")")
+                    self.exit_reason = (
+                        f"driver {d.spec.name} ended on its own (exit {d.result}"
+                        + (f", {d.error}" if d.error else "")
+                        + ")"
+                    )
                     log.error("%s", self.exit_reason)
                     code = EXIT_FAILED
                     break

@@ -52,7 +52,9 @@ def labels() -> dict[str, str]:
 
 
 def ignored(path: str) -> bool:
-    patterns = [p.strip() for p in (ROOT / ".dockerignore").read_text().splitlines() if p.strip() and not p.startswith("#")]
+    patterns = [
+        p.strip() for p in (ROOT / ".dockerignore").read_text().splitlines() if p.strip() and not p.startswith("#")
+    ]
     return any(fnmatch.fnmatch(path, p) or path.startswith(p.rstrip("/") + "/") for p in patterns)
 
 
@@ -131,10 +133,25 @@ def test_entrypoint_outside_a_container_starts_the_supervisor_and_stops_on_sigte
     web_port, bus_port = free_tcp_port(), free_tcp_port()
     data = tmp_path / "app"
     proc = subprocess.Popen(
-        ["sh", str(ROOT / "blueos" / "entrypoint.sh"), "--set", "run.drivers=[]", "--set", "run.components=[]",
-         "--set", "web.host=127.0.0.1", "--set", f"web.port={web_port}",
-         "--set", f'zenoh.listen=["tcp/127.0.0.1:{bus_port}"]'],
-        env=_environment(data), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        [
+            "sh",
+            str(ROOT / "blueos" / "entrypoint.sh"),
+            "--set",
+            "run.drivers=[]",
+            "--set",
+            "run.components=[]",
+            "--set",
+            "web.host=127.0.0.1",
+            "--set",
+            f"web.port={web_port}",
+            "--set",
+            f'zenoh.listen=["tcp/127.0.0.1:{bus_port}"]',
+        ],
+        env=_environment(data),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 90
         service = None
@@ -171,8 +188,13 @@ def test_a_broken_config_in_the_bind_is_kept_and_refused_with_ex_config(tmp_path
     data = tmp_path / "app"
     (data / "config").mkdir(parents=True)
     (data / "config" / "oasis.toml").write_text("[web]\nport = 'eighty'\n")
-    r = subprocess.run(["sh", str(ROOT / "blueos" / "entrypoint.sh")], env=_environment(data),
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        ["sh", str(ROOT / "blueos" / "entrypoint.sh")],
+        env=_environment(data),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 78
     assert "web.port" in r.stderr and "not valid" in r.stderr
     assert (data / "config" / "oasis.toml").read_text() == "[web]\nport = 'eighty'\n"
@@ -191,7 +213,11 @@ def test_the_image_builds_where_a_container_engine_runs(tmp_path):
     tag = "oasis-blueos-test:ci"
     r = subprocess.run(["docker", "build", "-t", tag, str(ROOT)], capture_output=True, text=True, timeout=3600)
     assert r.returncode == 0, r.stderr[-4000:]
-    inspect = subprocess.run(["docker", "image", "inspect", tag, "--format", "{{json .Config.Labels}}"],
-                             capture_output=True, text=True, check=True)
+    inspect = subprocess.run(
+        ["docker", "image", "inspect", tag, "--format", "{{json .Config.Labels}}"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     built = json.loads(inspect.stdout)
     assert json.loads(built["permissions"]) == json.loads(labels()["permissions"])

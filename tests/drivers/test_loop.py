@@ -91,9 +91,16 @@ class LineDriver:
         self.target = f"127.0.0.1:{port}"
         self.got: list[tuple[str, int]] = []
         self.health = HealthTracker(self.component, ("test/value",))
-        self.loop = DriverLoop("test", self, lambda s, m: self.got.append((s, m)), WallClock(),
-                               reconnect_max_s=reconnect_max_s, data_timeout_s=data_timeout_s,
-                               counters=LoopCounters(), health=self.health)
+        self.loop = DriverLoop(
+            "test",
+            self,
+            lambda s, m: self.got.append((s, m)),
+            WallClock(),
+            reconnect_max_s=reconnect_max_s,
+            data_timeout_s=data_timeout_s,
+            counters=LoopCounters(),
+            health=self.health,
+        )
         self._partial = b""
 
     def run(self, stop: threading.Event) -> None:
@@ -154,7 +161,7 @@ def test_backoff_doubles_with_jitter_and_never_exceeds_the_maximum() -> None:
     bases = [0.5, 1.0, 2.0, 4.0, 4.0, 4.0, 4.0, 4.0]
     for d, base in zip(delays, bases):
         assert base <= d <= min(4.0, base * 1.25)
-    assert max(delays) <= 4.0 and delays[-1] == 4.0          # capped: jitter cannot push it past the maximum
+    assert max(delays) <= 4.0 and delays[-1] == 4.0  # capped: jitter cannot push it past the maximum
     assert len({round(d, 6) for d in delays[:3]}) == 3
     b.reset()
     assert 0.5 <= b.next() <= 0.625
@@ -168,11 +175,11 @@ def test_reconnects_after_the_peer_drops_and_counts_bytes_messages_and_reconnect
     try:
         with running(drv):
             assert wait_until(lambda: peer.accepted == 1 and drv.loop.connected)
-            assert peer.send(b"1\n2\n3")                   # "3" completes with the next chunk
+            assert peer.send(b"1\n2\n3")  # "3" completes with the next chunk
             assert peer.send(b"\n")
             assert wait_until(lambda: _values(drv) == [1, 2, 3])
-            peer.drop()                                    # the device goes away ...
-            assert wait_until(lambda: peer.accepted == 2 and drv.loop.connected, 10.0)   # ... and is dialled again
+            peer.drop()  # the device goes away ...
+            assert wait_until(lambda: peer.accepted == 2 and drv.loop.connected, 10.0)  # ... and is dialled again
             assert peer.send(b"4\n")
             assert wait_until(lambda: _values(drv) == [1, 2, 3, 4])
     finally:
@@ -192,7 +199,7 @@ def test_a_malformed_input_is_counted_and_skipped_and_a_feed_exception_does_not_
             assert wait_until(lambda: peer.accepted == 1 and drv.loop.connected)
             assert peer.send(b"5\nfive\n6\n")
             assert wait_until(lambda: _values(drv) == [5, 6])
-            assert peer.send(b"boom\n")                    # feed raises: that read is skipped, the link stays
+            assert peer.send(b"boom\n")  # feed raises: that read is skipped, the link stays
             assert wait_until(lambda: drv.loop.counters.errors == 2)
             assert peer.send(b"7\n")
             assert wait_until(lambda: _values(drv) == [5, 6, 7])
@@ -205,12 +212,12 @@ def test_a_malformed_input_is_counted_and_skipped_and_a_feed_exception_does_not_
 def test_a_refused_connection_backs_off_without_raising_and_a_silent_peer_times_out() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]                          # nothing listens here
+        port = s.getsockname()[1]  # nothing listens here
     drv = LineDriver(port, reconnect_max_s=0.5)
     with running(drv):
         assert wait_until(lambda: drv.loop.counters.connect_failures >= 3, 10.0)
     assert drv.loop.counters.connects == 0 and f"127.0.0.1:{port}" in drv.loop.counters.last_error
-    assert drv.loop.backoff.next() <= 0.5                  # bounded by reconnect_max_s
+    assert drv.loop.backoff.next() <= 0.5  # bounded by reconnect_max_s
 
     peer = LinePeer()
     drv = LineDriver(peer.port, data_timeout_s=0.3)
@@ -237,9 +244,9 @@ class _EndingLink:
 
 def test_a_stream_that_ended_after_data_is_reopened_at_once() -> None:
     drv = LineDriver(0, reconnect_max_s=60.0)
-    drv.loop.backoff = Backoff(60.0, 60.0)                 # any wait would stall the test for a minute
-    drv.connect = lambda stop: _EndingLink()               # type: ignore[method-assign]
-    drv.feed = lambda data, rx_ns: [("test/value", len(data))]   # type: ignore[method-assign]
+    drv.loop.backoff = Backoff(60.0, 60.0)  # any wait would stall the test for a minute
+    drv.connect = lambda stop: _EndingLink()  # type: ignore[method-assign]
+    drv.feed = lambda data, rx_ns: [("test/value", len(data))]  # type: ignore[method-assign]
     with running(drv):
         assert wait_until(lambda: drv.loop.counters.connects >= 5, 10.0)
     assert drv.loop.counters.disconnects >= 4 and drv.loop.counters.messages >= 4
@@ -252,7 +259,7 @@ def test_serve_publishes_health_transitions_on_the_bus(zenoh_pair) -> None:
     time.sleep(0.5)  # let the subscription reach the publisher's session
     peer = LinePeer()
     port = peer.port
-    peer.close()                                           # not there yet: STARTING
+    peer.close()  # not there yet: STARTING
     drv = LineDriver(port, reconnect_max_s=0.5)
     stop = threading.Event()
     result: list[int] = []
@@ -260,9 +267,9 @@ def test_serve_publishes_health_transitions_on_the_bus(zenoh_pair) -> None:
     t.start()
     try:
         assert wait_until(lambda: HEALTH_STARTING in states, 10.0)
-        peer = LinePeer(port)                              # the device appears: OK
+        peer = LinePeer(port)  # the device appears: OK
         assert wait_until(lambda: states and states[-1] == HEALTH_OK, 10.0)
-        peer.close()                                       # and goes away: DEGRADED while reconnecting
+        peer.close()  # and goes away: DEGRADED while reconnecting
         assert wait_until(lambda: states[-1] == HEALTH_DEGRADED, 10.0)
     finally:
         stop.set()
@@ -279,13 +286,13 @@ def test_serve_withholds_health_when_the_driver_stalls(zenoh_pair) -> None:
     time.sleep(0.5)
     release = threading.Event()
     drv = LineDriver(0)
-    drv.run = lambda stop: release.wait(30.0)              # type: ignore[method-assign]  # a hung loop: no beats
+    drv.run = lambda stop: release.wait(30.0)  # type: ignore[method-assign]  # a hung loop: no beats
     stop = threading.Event()
     t = threading.Thread(target=lambda: serve(drv, a, stop, stall_after_s=3.0), daemon=True)
     t.start()
     try:
         assert wait_until(lambda: len(reports) >= 1, 10.0)  # published while the last beat is recent (1 Hz)
-        assert not wait_until(lambda: len(reports) >= 6, 6.0)   # then withheld: the supervisor would restart it
+        assert not wait_until(lambda: len(reports) >= 6, 6.0)  # then withheld: the supervisor would restart it
     finally:
         release.set()
         stop.set()
@@ -302,9 +309,9 @@ def test_a_device_that_raises_while_setting_up_a_link_does_not_end_the_loop() ->
         if len(calls) == 1:
             raise AttributeError("a bug in the device")
 
-    drv.connect = lambda stop: _EndingLink()               # type: ignore[method-assign]
-    drv.on_connect = on_connect                            # type: ignore[method-assign]
-    drv.feed = lambda data, rx_ns: [("test/value", 1)]     # type: ignore[method-assign]
+    drv.connect = lambda stop: _EndingLink()  # type: ignore[method-assign]
+    drv.on_connect = on_connect  # type: ignore[method-assign]
+    drv.feed = lambda data, rx_ns: [("test/value", 1)]  # type: ignore[method-assign]
     with running(drv):
         assert wait_until(lambda: drv.loop.counters.messages >= 2, 10.0)
     assert len(calls) >= 3 and drv.loop.counters.connects == len(calls)

@@ -41,9 +41,11 @@ def test_a_worker_started_later_stamps_in_the_supervisors_epoch() -> None:
 
     from onboard.clock import EPOCH_ENV, run_epoch_offset_ns
 
-    supervisor_offset = run_epoch_offset_ns() - 3_600_000_000_000   # as if the wall clock stepped 1 h since
-    code = ("import time; from onboard.clock import WallClock; c = WallClock(); "
-            "m = time.monotonic_ns(); n = c.now_ns(); print(n - m, time.time_ns() - n)")
+    supervisor_offset = run_epoch_offset_ns() - 3_600_000_000_000  # as if the wall clock stepped 1 h since
+    code = (
+        "import time; from onboard.clock import WallClock; c = WallClock(); "
+        "m = time.monotonic_ns(); n = c.now_ns(); print(n - m, time.time_ns() - n)"
+    )
     env = dict(os.environ, **{EPOCH_ENV: str(supervisor_offset)})
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60, check=True)
     child_offset, child_wall_minus_stamp = (int(v) for v in out.stdout.split())
@@ -62,9 +64,9 @@ def test_a_wall_clock_step_moves_no_stamp(monkeypatch) -> None:
     before = WallClock()
     a = before.now_ns()
     real = time.time_ns
-    monkeypatch.setattr(time, "time_ns", lambda: real() + 7_200_000_000_000)   # NTP steps the clock by 2 h
+    monkeypatch.setattr(time, "time_ns", lambda: real() + 7_200_000_000_000)  # NTP steps the clock by 2 h
     monkeypatch.setattr(time, "time", lambda: real() * 1e-9 + 7200.0)
-    after = WallClock()                                                        # e.g. a component created later
+    after = WallClock()  # e.g. a component created later
     b, c = before.now_ns(), after.now_ns()
     assert 0 <= b - a < 5_000_000_000 and 0 <= c - b < 5_000_000_000
     assert after.offset_ns == before.offset_ns

@@ -40,21 +40,27 @@ def test_file_values_override_defaults(tmp_path: Path) -> None:
     assert cfg.camera == OasisConfig().camera
 
 
-@pytest.mark.parametrize(("text", "fragment"), [
-    ("[sonar]\nrange_m = -1", "'sonar.range_m': got -1, expected a number in [0.1, 200.0] (m)"),
-    ("[sonar]\nbits = 12", "'sonar.bits': got 12, expected one of 8, 16"),
-    ("[sonar]\nrange_m = \"far\"", "'sonar.range_m': got 'far'"),
-    ("[camera]\ndistortion = [0.1, 0.2]", "'camera.distortion': got [0.1, 0.2], expected a list of 5 numbers"),
-    ("[zenoh]\nmode = \"mesh\"", "'zenoh.mode': got 'mesh', expected one of 'peer', 'client', 'router'"),
-    ("[sonar]\ngain_rows = 1", "'sonar.gain_rows': got 1, expected true or false"),
-    ("[perception]\nproviders = [\"cuda\", \"gpu\"]", "'perception.providers[1]': got 'gpu', expected one of 'tensorrt'"),
-    ("[perception]\nproviders = \"cuda\"", "'perception.providers': got 'cuda', expected a list of 'tensorrt'"),
-    ("[dvl]\nport = 1.5", "'dvl.port': got 1.5, expected an integer"),
-    ("[frames.body_T_camera]\nroll_deg = 400.0", "'frames.body_T_camera.roll_deg': got 400.0"),
-    ("[sonar]\nrnage_m = 5", "unknown config key 'sonar.rnage_m'"),
-    ("[sonnar]\nrange_m = 5", "unknown config key 'sonnar'"),
-    ("sonar = 5", "'sonar': expected a table"),
-])
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("[sonar]\nrange_m = -1", "'sonar.range_m': got -1, expected a number in [0.1, 200.0] (m)"),
+        ("[sonar]\nbits = 12", "'sonar.bits': got 12, expected one of 8, 16"),
+        ('[sonar]\nrange_m = "far"', "'sonar.range_m': got 'far'"),
+        ("[camera]\ndistortion = [0.1, 0.2]", "'camera.distortion': got [0.1, 0.2], expected a list of 5 numbers"),
+        ('[zenoh]\nmode = "mesh"', "'zenoh.mode': got 'mesh', expected one of 'peer', 'client', 'router'"),
+        ("[sonar]\ngain_rows = 1", "'sonar.gain_rows': got 1, expected true or false"),
+        (
+            '[perception]\nproviders = ["cuda", "gpu"]',
+            "'perception.providers[1]': got 'gpu', expected one of 'tensorrt'",
+        ),
+        ('[perception]\nproviders = "cuda"', "'perception.providers': got 'cuda', expected a list of 'tensorrt'"),
+        ("[dvl]\nport = 1.5", "'dvl.port': got 1.5, expected an integer"),
+        ("[frames.body_T_camera]\nroll_deg = 400.0", "'frames.body_T_camera.roll_deg': got 400.0"),
+        ("[sonar]\nrnage_m = 5", "unknown config key 'sonar.rnage_m'"),
+        ("[sonnar]\nrange_m = 5", "unknown config key 'sonnar'"),
+        ("sonar = 5", "'sonar': expected a table"),
+    ],
+)
 def test_bad_values_name_key_value_and_form(tmp_path: Path, text: str, fragment: str) -> None:
     p = tmp_path / "bad.toml"
     p.write_text(text)
@@ -74,8 +80,9 @@ def test_broken_toml_and_missing_file_are_clear(tmp_path: Path) -> None:
 
 
 def test_overrides_parse_toml_values() -> None:
-    cfg = config.load(None, ["sonar.range_m=15", "zenoh.connect=[\"tcp/10.0.0.1:7447\"]", "vehicle.id=rov9",
-                             "sonar.gain_rows=true"])
+    cfg = config.load(
+        None, ["sonar.range_m=15", 'zenoh.connect=["tcp/10.0.0.1:7447"]', "vehicle.id=rov9", "sonar.gain_rows=true"]
+    )
     assert cfg.sonar.range_m == 15.0 and cfg.vehicle.id == "rov9" and cfg.sonar.gain_rows is True
     assert cfg.zenoh.connect == ["tcp/10.0.0.1:7447"]
     with pytest.raises(ConfigError, match="expected section.key=value"):

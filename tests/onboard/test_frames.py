@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from onboard.config import OasisConfig, Transform
-from onboard.frames import (RigidTransform, quat_from_rot, rot_from_quat, rot_from_rpy, rpy_from_rot)
+from onboard.frames import RigidTransform, quat_from_rot, rot_from_quat, rot_from_rpy, rpy_from_rot
 
 
 def test_yaw_90_maps_north_to_east() -> None:

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from onboard import frames
 
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
-pitch = st.floats(-1.5, 1.5, allow_nan=False)      # away from the +-90 deg gimbal lock
+pitch = st.floats(-1.5, 1.5, allow_nan=False)  # away from the +-90 deg gimbal lock
 unit = st.floats(-1.0, 1.0, allow_nan=False)
 vec3 = arrays(np.float64, 3, elements=st.floats(-10.0, 10.0, allow_nan=False))
 
@@ -36,18 +36,19 @@ def rotation_vectors(draw: st.DrawFn, max_angle: float = math.pi - 1e-3) -> np.n
 
 
 def scipy_wxyz(r: Rotation) -> np.ndarray:
-    x, y, z, w = r.as_quat()          # scipy: scalar last
+    x, y, z, w = r.as_quat()  # scipy: scalar last
     return np.array([w, x, y, z])
 
 
 @settings(deadline=None)
 @given(angle, pitch, angle)
 def test_euler_zyx_matches_scipy_and_round_trips(roll: float, p: float, yaw: float) -> None:
-    ref = Rotation.from_euler("ZYX", [yaw, p, roll]).as_matrix()     # intrinsic yaw, then pitch, then roll
+    ref = Rotation.from_euler("ZYX", [yaw, p, roll]).as_matrix()  # intrinsic yaw, then pitch, then roll
     R = frames.rot_from_rpy(roll, p, yaw)
     np.testing.assert_allclose(R, ref, atol=1e-12)
-    np.testing.assert_allclose(frames.rot_from_rpy_batch(np.array([roll]), np.array([p]), np.array([yaw]))[0], ref,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        frames.rot_from_rpy_batch(np.array([roll]), np.array([p]), np.array([yaw]))[0], ref, atol=1e-12
+    )
     r2, p2, y2 = frames.rpy_from_rot(R)
     np.testing.assert_allclose(frames.rot_from_rpy(r2, p2, y2), R, atol=1e-9)
     assert p2 == pytest.approx(p, abs=1e-9)

@@ -6,7 +6,15 @@ import re
 from pathlib import Path
 
 import onboard.bus
-from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED, HealthState, health_name
+from onboard.runtime import (
+    HEALTH_DEGRADED,
+    HEALTH_ERROR,
+    HEALTH_OK,
+    HEALTH_STARTING,
+    HEALTH_STOPPED,
+    HealthState,
+    health_name,
+)
 
 HEALTH_MSG = Path(onboard.bus.__file__).parent / "msg" / "Health.msg"
 

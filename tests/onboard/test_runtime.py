@@ -30,9 +30,11 @@ class Doubler:
         self.seen.append(msg.fluid_pressure)
         fix = t.PoseWithCovarianceStamped(
             header=msg.header,
-            pose=t.PoseWithCovariance(pose=t.Pose(position=t.point((0, 0, 2 * msg.fluid_pressure)),
-                                                   orientation=t.quaternion((1, 0, 0, 0))),
-                                      covariance=t.f64([0.0] * 36)))
+            pose=t.PoseWithCovariance(
+                pose=t.Pose(position=t.point((0, 0, 2 * msg.fluid_pressure)), orientation=t.quaternion((1, 0, 0, 0))),
+                covariance=t.f64([0.0] * 36),
+            ),
+        )
         return [("nav/fix", fix)]
 
     def tick(self, now_ns: int) -> list[tuple[str, Any]]:

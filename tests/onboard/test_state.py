@@ -11,8 +11,16 @@ from onboard.state import CheckpointStore, DiveFile, decode_tree, encode_tree, r
 
 
 def test_tree_round_trip_keeps_arrays_and_scalars_and_runs_no_pickle(tmp_path) -> None:
-    tree = {"x": np.arange(6.0).reshape(2, 3), "n": 3, "f": float("inf"), "s": "kf", "l": [1, {"b": np.eye(2)}],
-            "none": None, "flag": True, "i64": np.int64(7)}
+    tree = {
+        "x": np.arange(6.0).reshape(2, 3),
+        "n": 3,
+        "f": float("inf"),
+        "s": "kf",
+        "l": [1, {"b": np.eye(2)}],
+        "none": None,
+        "flag": True,
+        "i64": np.int64(7),
+    }
     back = decode_tree(encode_tree(tree))
     assert np.array_equal(back["x"], tree["x"]) and back["x"].shape == (2, 3)
     assert back["n"] == 3 and back["f"] == float("inf") and back["s"] == "kf" and back["none"] is None
@@ -28,12 +36,12 @@ def test_checkpoint_resumes_only_the_same_dive_and_a_young_one(tmp_path) -> None
     assert other.state is None and "dive-a" in other.reason
     old = CheckpointStore(tmp_path, "ekf", "dive-a", max_age_s=5.0)
     tree = decode_tree(old.path.read_bytes())
-    tree["written_monotonic_ns"] -= 60_000_000_000          # written a minute ago
+    tree["written_monotonic_ns"] -= 60_000_000_000  # written a minute ago
     tree["written_unix_s"] -= 60.0
     old.path.write_bytes(encode_tree(tree))
     r = old.load_for_resume()
     assert r.state is None and "60 s old" in r.reason
-    assert CheckpointStore(tmp_path, "ekf", None).load_for_resume().state is None   # no dive: no persistence
+    assert CheckpointStore(tmp_path, "ekf", None).load_for_resume().state is None  # no dive: no persistence
 
 
 def test_a_torn_or_foreign_file_is_not_resumed_and_the_previous_checkpoint_survives_a_failed_write(tmp_path) -> None:
@@ -52,7 +60,7 @@ def test_a_dive_continues_after_a_short_stop_and_a_new_one_starts_after_a_long_o
     assert not dive.continued and epoch is None
     DiveFile(tmp_path).write(dive.id, 42)
     again, epoch = resolve_dive(tmp_path, 30.0)
-    assert again.continued and again.id == dive.id and epoch == 42      # same boot: the epoch is reused
+    assert again.continued and again.id == dive.id and epoch == 42  # same boot: the epoch is reused
     rec = json.loads((tmp_path / "dive.json").read_text())
     rec["alive_monotonic_ns"] -= 120_000_000_000
     rec["alive_unix_s"] = time.time() - 120.0

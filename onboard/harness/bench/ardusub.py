@@ -64,8 +64,9 @@ class _Peer:
         from drivers.ardusub import mav as mavmod
 
         self.ml = mavmod.mavlink
-        self.conn = mavmod.mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
-                                                      dialect=mavmod.DIALECT)
+        self.conn = mavmod.mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=1, source_component=1, dialect=mavmod.DIALECT
+        )
         self.conn.port.bind(("127.0.0.1", 0))
         self.clock = clock
         self.offset_ns = clock.now_ns() - int(boot_s * 1e9)  # type: ignore[attr-defined]
@@ -116,7 +117,9 @@ def _sync_run(settle_s: float) -> tuple[float, float, float]:
     link = ArduSubLink(AutopilotConfig(endpoint=f"udpin:127.0.0.1:{port}", timesync_hz=10.0), clock).start()
     peer = _Peer(port, clock)
     stamps: list[int] = []
-    TelemetryPublisher(OasisConfig(), link, lambda n, m: stamps.append(msgs.stamp_ns(m)) if n == "autopilot/attitude" else None).attach()
+    TelemetryPublisher(
+        OasisConfig(), link, lambda n, m: stamps.append(msgs.stamp_ns(m)) if n == "autopilot/attitude" else None
+    ).attach()
     try:
         time.sleep(settle_s)
         stamps.clear()
@@ -139,8 +142,10 @@ def run(args: argparse.Namespace) -> int:
         for _ in range(3):
             n, dt = _ingest_rate(path)
             rates.append(n / dt)
-        print(f"ingest {path.name}: {n} messages, median {np.median(rates):,.0f} msg/s "
-              f"({1e6 / np.median(rates):.1f} us per message; parse excluded)")
+        print(
+            f"ingest {path.name}: {n} messages, median {np.median(rates):,.0f} msg/s "
+            f"({1e6 / np.median(rates):.1f} us per message; parse excluded)"
+        )
     else:
         print(f"ingest: {path} not found, skipped")
     offs, stamp_errs, rtts = [], [], []
@@ -149,8 +154,10 @@ def run(args: argparse.Namespace) -> int:
         offs.append(abs(o))
         stamp_errs.append(e)
         rtts.append(r)
-    print(f"time sync over UDP loopback ({args.runs} runs, {args.settle:.0f} s of 10 Hz TIMESYNC): "
-          f"|offset error| median {np.median(offs):.3f} ms p95 {np.percentile(offs, 95):.3f} ms; "
-          f"ATTITUDE stamp error median {np.median(stamp_errs):.3f} ms p95 {np.percentile(stamp_errs, 95):.3f} ms; "
-          f"fastest round trip median {np.median(rtts):.3f} ms")
+    print(
+        f"time sync over UDP loopback ({args.runs} runs, {args.settle:.0f} s of 10 Hz TIMESYNC): "
+        f"|offset error| median {np.median(offs):.3f} ms p95 {np.percentile(offs, 95):.3f} ms; "
+        f"ATTITUDE stamp error median {np.median(stamp_errs):.3f} ms p95 {np.percentile(stamp_errs, 95):.3f} ms; "
+        f"fastest round trip median {np.median(rtts):.3f} ms"
+    )
     return 0

@@ -29,13 +29,18 @@ HELP = "nav/corrected delay to the output while a topside subscriber stalls: reg
 
 
 def _odometry() -> object:
-    return msgs.Odometry(header=msgs.header(0, "world"), child_frame_id="body",
-                         pose=msgs.PoseWithCovariance(pose=msgs.Pose(position=msgs.point((0.0, 0.0, 0.0)),
-                                                                     orientation=msgs.quaternion((1, 0, 0, 0))),
-                                                      covariance=msgs.f64(np.eye(6).ravel())),
-                         twist=msgs.TwistWithCovariance(twist=msgs.Twist(linear=msgs.vector3((0, 0, 0)),
-                                                                         angular=msgs.vector3((0, 0, 0))),
-                                                        covariance=msgs.f64(np.eye(6).ravel())))
+    return msgs.Odometry(
+        header=msgs.header(0, "world"),
+        child_frame_id="body",
+        pose=msgs.PoseWithCovariance(
+            pose=msgs.Pose(position=msgs.point((0.0, 0.0, 0.0)), orientation=msgs.quaternion((1, 0, 0, 0))),
+            covariance=msgs.f64(np.eye(6).ravel()),
+        ),
+        twist=msgs.TwistWithCovariance(
+            twist=msgs.Twist(linear=msgs.vector3((0, 0, 0)), angular=msgs.vector3((0, 0, 0))),
+            covariance=msgs.f64(np.eye(6).ravel()),
+        ),
+    )
 
 
 def measure(*, block: bool, stall_s: float, frame_bytes: int) -> dict[str, float]:
@@ -63,8 +68,11 @@ def measure(*, block: bool, stall_s: float, frame_bytes: int) -> dict[str, float
         topside.subscribe_all(on_any, decode=False)
         nav = vehicle.publisher("nav/corrected", lossless=block)
         image = vehicle.publisher("camera/image", lossless=block)
-        frame = msgs.CompressedImage(header=msgs.header(0, "camera"), format="jpeg",
-                                     data=msgs.u8(np.random.default_rng(0).integers(0, 255, frame_bytes, dtype=np.uint8)))
+        frame = msgs.CompressedImage(
+            header=msgs.header(0, "camera"),
+            format="jpeg",
+            data=msgs.u8(np.random.default_rng(0).integers(0, 255, frame_bytes, dtype=np.uint8)),
+        )
         odom = _odometry()
         puts: list[float] = []
 
@@ -93,8 +101,14 @@ def measure(*, block: bool, stall_s: float, frame_bytes: int) -> dict[str, float
         with lock:
             during = sorted(d for at, d in arrivals if start + 0.5 <= at <= end)
         q = statistics.quantiles(during, n=100, method="inclusive") if len(during) >= 2 else [float("nan")] * 99
-        return {"sent": float(sent), "received": float(len(during)), "median_s": statistics.median(during) if during else float("nan"),
-                "p99_s": q[98], "max_s": during[-1] if during else float("nan"), "max_put_s": max(puts) if puts else 0.0}
+        return {
+            "sent": float(sent),
+            "received": float(len(during)),
+            "median_s": statistics.median(during) if during else float("nan"),
+            "p99_s": q[98],
+            "max_s": during[-1] if during else float("nan"),
+            "max_put_s": max(puts) if puts else 0.0,
+        }
     finally:
         release.set()
         for b in (*reversed(clients), router):
@@ -104,22 +118,31 @@ def measure(*, block: bool, stall_s: float, frame_bytes: int) -> dict[str, float
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stall", type=float, default=10.0, metavar="S", help="how long the topside stops reading (10 s)")
     p.add_argument("--frame-kb", type=int, default=250, metavar="KB", help="camera frame size (250 kB: a 1080p JPEG)")
-    p.add_argument("--results", action="store_true", help="also write the table to docs/RESULTS.md (section backpressure)")
+    p.add_argument(
+        "--results", action="store_true", help="also write the table to docs/RESULTS.md (section backpressure)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     rows = []
     for label, block in (("registry (DROP)", False), ("all BLOCK", True)):
         r = measure(block=block, stall_s=args.stall, frame_bytes=args.frame_kb * 1000)
-        rows.append(f"| {label} | {r['received']:.0f} / {r['sent']:.0f} | {r['median_s'] * 1e3:.1f} | "
-                    f"{r['p99_s'] * 1e3:.1f} | {r['max_s'] * 1e3:.1f} | {r['max_put_s'] * 1e3:.1f} |")
+        rows.append(
+            f"| {label} | {r['received']:.0f} / {r['sent']:.0f} | {r['median_s'] * 1e3:.1f} | "
+            f"{r['p99_s'] * 1e3:.1f} | {r['max_s'] * 1e3:.1f} | {r['max_put_s'] * 1e3:.1f} |"
+        )
     load = "load average {:.1f} / {:.1f} / {:.1f} on {} CPUs".format(*os.getloadavg(), os.cpu_count() or 0)
-    text = "\n".join([
-        f"`oasis bench backpressure --stall {args.stall:g} --frame-kb {args.frame_kb}` ({load}): a topside subscriber "
-        f"stops reading for {args.stall:g} s while {args.frame_kb} kB frames go out at 30 Hz; nav/corrected at 15 Hz "
-        "to the output:", "",
-        "| congestion control | nav/corrected received during the stall | median delay ms | p99 ms | max ms | longest put() ms |",
-        "|---|---:|---:|---:|---:|---:|", *rows])
+    text = "\n".join(
+        [
+            f"`oasis bench backpressure --stall {args.stall:g} --frame-kb {args.frame_kb}` ({load}): a topside subscriber "
+            f"stops reading for {args.stall:g} s while {args.frame_kb} kB frames go out at 30 Hz; nav/corrected at 15 Hz "
+            "to the output:",
+            "",
+            "| congestion control | nav/corrected received during the stall | median delay ms | p99 ms | max ms | longest put() ms |",
+            "|---|---:|---:|---:|---:|---:|",
+            *rows,
+        ]
+    )
     print(text)
     if args.results:
         from onboard.harness.eval.results_doc import write_section

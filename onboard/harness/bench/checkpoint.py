@@ -23,7 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--laps", type=float, default=4.0, help="laps of the synthetic dive (default 4: ~750 keyframes)")
     p.add_argument("--every", type=int, default=100, help="checkpoint every N keyframes (default 100)")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--write-docs", action="store_true", help="write the table into docs/RESULTS.md (section checkpoint)")
+    p.add_argument(
+        "--write-docs", action="store_true", help="write the table into docs/RESULTS.md (section checkpoint)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     os.environ["OASIS_DIVE_ID"] = "bench-checkpoint"
     cfg = OasisConfig()
     cfg.run.state_dir = tempfile.mkdtemp(prefix="oasis-bench-ckpt-")
-    cfg.run.checkpoint_interval_s = 1e6            # checkpoints taken here, not by the component's own clock
+    cfg.run.checkpoint_interval_s = 1e6  # checkpoints taken here, not by the component's own clock
     dive = make_dive(DiveSpec(seed=args.seed, laps=args.laps))
     mapper = Mapper(cfg)
     rows = []
@@ -56,8 +58,17 @@ def run(args: argparse.Namespace) -> int:
             t2 = time.perf_counter()
             mapper._store.save(state, 0)
             t3 = time.perf_counter()
-            rows.append((len(mapper.keyframes), mapper.isam.getFactorsUnsafe().size(), len(mapper.table.promoted()),
-                         1e3 * (t1 - t0), 1e3 * (t2 - t1), 1e3 * (t3 - t2), len(data) / 1e6))
+            rows.append(
+                (
+                    len(mapper.keyframes),
+                    mapper.isam.getFactorsUnsafe().size(),
+                    len(mapper.table.promoted()),
+                    1e3 * (t1 - t0),
+                    1e3 * (t2 - t1),
+                    1e3 * (t3 - t2),
+                    len(data) / 1e6,
+                )
+            )
     t0 = time.perf_counter()
     resumed = Mapper(cfg)
     restore_ms = 1e3 * (time.perf_counter() - t0)
@@ -69,21 +80,30 @@ def run(args: argparse.Namespace) -> int:
         ekf.save_checkpoint()
         ekf_ms.append(1e3 * (time.perf_counter() - t0))
 
-    lines = ["| keyframes | factors | landmarks | convert on the mapper loop (ms) | npz encode (ms) | "
-             "write: encode + fsync + rename (ms) | file (MB) |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| keyframes | factors | landmarks | convert on the mapper loop (ms) | npz encode (ms) | "
+        "write: encode + fsync + rename (ms) | file (MB) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for kf, nf, nl, conv, enc, wr, mb in rows:
         lines.append(f"| {kf} | {nf} | {nl} | {conv:.1f} | {enc:.1f} | {wr:.1f} | {mb:.2f} |")
     text = "\n".join(lines)
-    text += (f"\n\nResume of the last checkpoint ({len(resumed.keyframes)} keyframes, {len(resumed.table.promoted())} "
-             f"landmarks; one batch iSAM2 rebuild): {restore_ms:.0f} ms. EKF checkpoint (write): median "
-             f"{np.median(ekf_ms):.1f} ms. The live mapper converts on its loop and writes on a background thread "
-             f"every run.checkpoint_interval_s.")
+    text += (
+        f"\n\nResume of the last checkpoint ({len(resumed.keyframes)} keyframes, {len(resumed.table.promoted())} "
+        f"landmarks; one batch iSAM2 rebuild): {restore_ms:.0f} ms. EKF checkpoint (write): median "
+        f"{np.median(ekf_ms):.1f} ms. The live mapper converts on its loop and writes on a background thread "
+        f"every run.checkpoint_interval_s."
+    )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    text += f"\n\nMeasured by `oasis bench checkpoint --laps {args.laps:g} --every {args.every}` (load average {load:.1f})."
+    text += (
+        f"\n\nMeasured by `oasis bench checkpoint --laps {args.laps:g} --every {args.every}` (load average {load:.1f})."
+    )
     print(text)
     if args.write_docs:
         from onboard.harness.eval.results_doc import write_section
 
-        write_section(Path("docs/RESULTS.md"), "checkpoint", "## State that survives a restart: checkpoint cost\n\n" + text)
+        write_section(
+            Path("docs/RESULTS.md"), "checkpoint", "## State that survives a restart: checkpoint cost\n\n" + text
+        )
         print("docs/RESULTS.md: section checkpoint written")
     return 0

@@ -45,18 +45,37 @@ def run_row(results: dict) -> dict[str, Any]:
     def ape(key: str) -> float | None:
         return (st.get(key) or {}).get("ape_rmse_m")
 
-    return {"odometry_ape": ape("odometry"), "map_ape": ape("map"), "sent_ape": ape("sent"),
-            "sent_rpe": (st.get("sent") or {}).get("rpe_per_m"), "odometry_rpe": (st.get("odometry") or {}).get("rpe_per_m"),
-            "resets": c.get("resets"), "gate_in": c.get("gate_enters"), "gate_out": c.get("gate_leaves"),
-            "flip_flops": c.get("flip_flops"), "landmarks": mp.get("estimated"), "precision": mp.get("precision"),
-            "recall": mp.get("recall"), "wall_s": results.get("wall_s")}
+    return {
+        "odometry_ape": ape("odometry"),
+        "map_ape": ape("map"),
+        "sent_ape": ape("sent"),
+        "sent_rpe": (st.get("sent") or {}).get("rpe_per_m"),
+        "odometry_rpe": (st.get("odometry") or {}).get("rpe_per_m"),
+        "resets": c.get("resets"),
+        "gate_in": c.get("gate_enters"),
+        "gate_out": c.get("gate_leaves"),
+        "flip_flops": c.get("flip_flops"),
+        "landmarks": mp.get("estimated"),
+        "precision": mp.get("precision"),
+        "recall": mp.get("recall"),
+        "wall_s": results.get("wall_s"),
+    }
 
 
-COLUMNS = (("odometry_ape", "odometry APE (m)", "{:.3f}"), ("map_ape", "map APE (m)", "{:.3f}"),
-           ("sent_ape", "sent APE (m)", "{:.3f}"), ("sent_rpe", "sent RPE (m/m)", "{:.3f}"),
-           ("odometry_rpe", "odometry RPE (m/m)", "{:.3f}"), ("resets", "resets", "{:d}"),
-           ("gate_in", "gate in", "{:d}"), ("gate_out", "gate out", "{:d}"), ("flip_flops", "flip-flops", "{:d}"),
-           ("landmarks", "landmarks", "{:d}"), ("precision", "precision", "{:.2f}"), ("recall", "recall", "{:.2f}"))
+COLUMNS = (
+    ("odometry_ape", "odometry APE (m)", "{:.3f}"),
+    ("map_ape", "map APE (m)", "{:.3f}"),
+    ("sent_ape", "sent APE (m)", "{:.3f}"),
+    ("sent_rpe", "sent RPE (m/m)", "{:.3f}"),
+    ("odometry_rpe", "odometry RPE (m/m)", "{:.3f}"),
+    ("resets", "resets", "{:d}"),
+    ("gate_in", "gate in", "{:d}"),
+    ("gate_out", "gate out", "{:d}"),
+    ("flip_flops", "flip-flops", "{:d}"),
+    ("landmarks", "landmarks", "{:d}"),
+    ("precision", "precision", "{:.2f}"),
+    ("recall", "recall", "{:.2f}"),
+)
 
 
 def _cell(v: Any, fmt: str) -> str:
@@ -100,10 +119,16 @@ def run(args: argparse.Namespace) -> int:
     rows: list[dict] = []
     for k in range(1, args.runs + 1):
         out = args.out / f"run-{k}"
-        opts = DemoOptions(scenario=args.scenario, scenario_overrides=list(args.scenario_overrides),
-                           duration_s=args.duration, out=out, config_file=args.config,
-                           config_overrides=list(args.overrides), figures=False,
-                           record=out / "bus.mcap" if args.record else None)
+        opts = DemoOptions(
+            scenario=args.scenario,
+            scenario_overrides=list(args.scenario_overrides),
+            duration_s=args.duration,
+            out=out,
+            config_file=args.config,
+            config_overrides=list(args.overrides),
+            figures=False,
+            record=out / "bus.mcap" if args.record else None,
+        )
         print(f"[bench demo] run {k}/{args.runs} -> {out}", flush=True)
         code = run_demo(opts)
         path = out / "results.json"
@@ -111,20 +136,29 @@ def run(args: argparse.Namespace) -> int:
             rows.append({"failed": f"exit {code}"})
             continue
         rows.append(run_row(json.loads(path.read_text(encoding="utf-8"))))
-        print(f"[bench demo] run {k}: " + ", ".join(f"{label} {_cell(rows[-1].get(key), f)}"
-                                                     for key, label, f in COLUMNS[:6]), flush=True)
+        print(
+            f"[bench demo] run {k}: "
+            + ", ".join(f"{label} {_cell(rows[-1].get(key), f)}" for key, label, f in COLUMNS[:6]),
+            flush=True,
+        )
     text, ok = table(rows, args.margin)
     load = os.getloadavg()
-    cmd = (f"oasis bench demo --runs {args.runs} --scenario {args.scenario}"
-           + (f" --duration {args.duration:g}" if args.duration else "")
-           + "".join(f" --scenario-set {o}" for o in args.scenario_overrides)
-           + "".join(f" --set {o}" for o in args.overrides))
-    md = (f"`{cmd}` ({args.runs} consecutive live demos; load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} "
-          f"on {os.cpu_count()} cores at the end). APE after SE(3) alignment, RPE per metre; sent = nav/corrected, "
-          f"what the MAVLink output sends to ArduSub. Target: sent APE never worse than the odometry's by more than "
-          f"{100 * args.margin:.0f} %: **{'met' if ok else 'missed'}**.\n\n" + text + "\n")
+    cmd = (
+        f"oasis bench demo --runs {args.runs} --scenario {args.scenario}"
+        + (f" --duration {args.duration:g}" if args.duration else "")
+        + "".join(f" --scenario-set {o}" for o in args.scenario_overrides)
+        + "".join(f" --set {o}" for o in args.overrides)
+    )
+    md = (
+        f"`{cmd}` ({args.runs} consecutive live demos; load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} "
+        f"on {os.cpu_count()} cores at the end). APE after SE(3) alignment, RPE per metre; sent = nav/corrected, "
+        f"what the MAVLink output sends to ArduSub. Target: sent APE never worse than the odometry's by more than "
+        f"{100 * args.margin:.0f} %: **{'met' if ok else 'missed'}**.\n\n" + text + "\n"
+    )
     print(md)
     if args.write_docs:
-        p = results_doc.write_section(PROJECT_ROOT / "docs" / "RESULTS.md", "demo", "## Live demo spread (`oasis bench demo`)\n\n" + md)
+        p = results_doc.write_section(
+            PROJECT_ROOT / "docs" / "RESULTS.md", "demo", "## Live demo spread (`oasis bench demo`)\n\n" + md
+        )
         print(f"[bench demo] wrote {p}")
     return 0 if ok else 1

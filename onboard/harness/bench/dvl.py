@@ -24,15 +24,29 @@ HELP = "DVL parser speed (PD0 real capture, A50 JSON, PD6): median and p95 micro
 DEFAULT_DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 
 A50_VELOCITY = {
-    "time": 106.39, "vx": -3.7e-05, "vy": 5.7e-05, "vz": 2.5e-05, "fom": 0.00016,
+    "time": 106.39,
+    "vx": -3.7e-05,
+    "vy": 5.7e-05,
+    "vz": 2.5e-05,
+    "fom": 0.00016,
     "covariance": [[2.4e-08, -3.4e-09, -1.7e-09], [-3.4e-09, 1.5e-08, 4.0e-10], [-1.7e-09, 4.0e-10, 1.6e-09]],
-    "altitude": 0.495, "transducers": [{"id": i, "velocity": 1e-4, "distance": 0.55, "rssi": -30.5, "nsd": -88.7,
-                                        "beam_valid": True} for i in range(4)],
-    "velocity_valid": True, "status": 0, "tracking_mode": "bottom", "format": "json_v3.2", "type": "velocity",
-    "time_of_validity": 1638191471563017, "time_of_transmission": 1638191471752336}
-PD6_BLOCK = (b":SA, +0.00, +0.00,  0.00\r\n:TS,22020812061800, 0.0, +0.0,   0.0,1475.0,  0\r\n"
-             b":BI,  +123,  -420, +2000,    +0,A\r\n:BS,  -420,  +123, +2000,A\r\n"
-             b":BD,       +0.00,       +0.00,       +0.00,   5.32,  0.00\r\n")
+    "altitude": 0.495,
+    "transducers": [
+        {"id": i, "velocity": 1e-4, "distance": 0.55, "rssi": -30.5, "nsd": -88.7, "beam_valid": True} for i in range(4)
+    ],
+    "velocity_valid": True,
+    "status": 0,
+    "tracking_mode": "bottom",
+    "format": "json_v3.2",
+    "type": "velocity",
+    "time_of_validity": 1638191471563017,
+    "time_of_transmission": 1638191471752336,
+}
+PD6_BLOCK = (
+    b":SA, +0.00, +0.00,  0.00\r\n:TS,22020812061800, 0.0, +0.0,   0.0,1475.0,  0\r\n"
+    b":BI,  +123,  -420, +2000,    +0,A\r\n:BS,  -420,  +123, +2000,A\r\n"
+    b":BD,       +0.00,       +0.00,       +0.00,   5.32,  0.00\r\n"
+)
 
 
 def _time(fn: Callable[[], object], repeat: int) -> tuple[float, float]:
@@ -67,15 +81,27 @@ def run(args: argparse.Namespace) -> int:
 
     rows = [
         (f"PD0 frame+checksum, {len(ensembles)} ens.", frame_all, len(ensembles), max(5, args.repeat // 200)),
-        ("PD0 parse_ensemble (1928 B, 80 cells)", lambda: pd0.parse_ensemble(ensembles[next(it) % 690]), 1,
-         args.repeat),
-        ("PD0 parse + bottom_track_solution", lambda: pd0.bottom_track_solution(pd0.parse_ensemble(ensembles[0])), 1,
-         args.repeat),
+        (
+            "PD0 parse_ensemble (1928 B, 80 cells)",
+            lambda: pd0.parse_ensemble(ensembles[next(it) % 690]),
+            1,
+            args.repeat,
+        ),
+        (
+            "PD0 parse + bottom_track_solution",
+            lambda: pd0.bottom_track_solution(pd0.parse_ensemble(ensembles[0])),
+            1,
+            args.repeat,
+        ),
         ("A50 parse_line (velocity report)", lambda: a50.parse_line(line), 1, args.repeat),
         ("A50 stream feed (velocity line)", lambda: a50.A50Stream().feed(line), 1, args.repeat),
         ("PD6 stream feed (5-line block)", lambda: pd6.Pd6Stream().feed(PD6_BLOCK), 1, args.repeat),
-        ("DvlVelocity message (rotate + build)", lambda: dvl_velocity_msg(
-            sol, 0, "a50", np.eye(3), default_sigma_mps=0.01, lost_sigma_mps=10.0), 1, args.repeat),
+        (
+            "DvlVelocity message (rotate + build)",
+            lambda: dvl_velocity_msg(sol, 0, "a50", np.eye(3), default_sigma_mps=0.01, lost_sigma_mps=10.0),
+            1,
+            args.repeat,
+        ),
     ]
     print("DVL parsers")
     for name, fn, per, repeat in rows:

@@ -40,14 +40,22 @@ def run(args: argparse.Namespace) -> int:
             errors.append(np.array([p.x, p.y, p.z]) - p_true)
     imu_us, other_us, errors = np.array(imu_us), np.array(other_us), np.array(errors)
     horiz = np.hypot(errors[:, 0], errors[:, 1])
-    print(f"dive: {args.duration:.0f} s, {dive.distance_m:.1f} m travelled, IMU {args.imu_hz:.0f} Hz, mode {args.mode}, "
-          f"compass bias {np.degrees(dive.heading_bias_rad):+.2f} deg (drawn from the ekf.heading_bias_sigma_deg prior)")
-    print(f"EKF per IMU message (predict + measurements applied in that interval + odometry output):"
-          f" median {np.median(imu_us):.0f} us, p95 {np.percentile(imu_us, 95):.0f} us, mean {imu_us.mean():.0f} us")
-    print(f"EKF per other message (buffered or applied): median {np.median(other_us):.0f} us, "
-          f"p95 {np.percentile(other_us, 95):.0f} us")
-    print(f"position error vs truth: final horizontal {horiz[-1]:.3f} m ({100 * horiz[-1] / max(dive.distance_m, 1e-9):.2f} % of distance), "
-          f"max {horiz.max():.3f} m, RMSE {np.sqrt(np.mean(np.sum(errors ** 2, axis=1))):.3f} m (3-D), depth RMSE "
-          f"{np.sqrt(np.mean(errors[:, 2] ** 2)):.3f} m")
+    print(
+        f"dive: {args.duration:.0f} s, {dive.distance_m:.1f} m travelled, IMU {args.imu_hz:.0f} Hz, mode {args.mode}, "
+        f"compass bias {np.degrees(dive.heading_bias_rad):+.2f} deg (drawn from the ekf.heading_bias_sigma_deg prior)"
+    )
+    print(
+        f"EKF per IMU message (predict + measurements applied in that interval + odometry output):"
+        f" median {np.median(imu_us):.0f} us, p95 {np.percentile(imu_us, 95):.0f} us, mean {imu_us.mean():.0f} us"
+    )
+    print(
+        f"EKF per other message (buffered or applied): median {np.median(other_us):.0f} us, "
+        f"p95 {np.percentile(other_us, 95):.0f} us"
+    )
+    print(
+        f"position error vs truth: final horizontal {horiz[-1]:.3f} m ({100 * horiz[-1] / max(dive.distance_m, 1e-9):.2f} % of distance), "
+        f"max {horiz.max():.3f} m, RMSE {np.sqrt(np.mean(np.sum(errors**2, axis=1))):.3f} m (3-D), depth RMSE "
+        f"{np.sqrt(np.mean(errors[:, 2] ** 2)):.3f} m"
+    )
     print("counts:", {k: v for k, v in ekf.stats.as_dict().items() if v})
     return 0

@@ -87,7 +87,7 @@ def mutate(rng: random.Random, seeds: list[bytes], max_len: int = 1 << 20) -> by
     data = bytearray(rng.choice(seeds))
     if r < 0.12 and len(seeds) > 1:
         other = rng.choice(seeds)
-        data = data[:rng.randrange(len(data) + 1)] + other[rng.randrange(len(other) + 1):]
+        data = data[: rng.randrange(len(data) + 1)] + other[rng.randrange(len(other) + 1) :]
     for _ in range(rng.randrange(1, 5)):
         n = len(data)
         op = rng.randrange(8)
@@ -100,25 +100,25 @@ def mutate(rng: random.Random, seeds: list[bytes], max_len: int = 1 << 20) -> by
             if n >= width:
                 i = rng.randrange(n - width + 1)
                 v = rng.choice(_INTERESTING) & ((1 << (8 * width)) - 1)
-                data[i:i + width] = v.to_bytes(width, rng.choice(("little", "big")))
+                data[i : i + width] = v.to_bytes(width, rng.choice(("little", "big")))
         elif op == 2:  # insert random bytes
             i = rng.randrange(n + 1)
             data[i:i] = rng.randbytes(rng.randrange(1, 32))
         elif op == 3 and n:  # delete a range
             i = rng.randrange(n)
-            del data[i:i + rng.randrange(1, 64)]
+            del data[i : i + rng.randrange(1, 64)]
         elif op == 4 and n:  # duplicate a range
             i = rng.randrange(n)
-            data[i:i] = data[i:i + rng.randrange(1, 64)]
+            data[i:i] = data[i : i + rng.randrange(1, 64)]
         elif op == 5 and n:  # truncate
-            del data[rng.randrange(n):]
+            del data[rng.randrange(n) :]
         elif op == 6 and n:  # overwrite a run with one byte value
             i = rng.randrange(n)
-            data[i:i + rng.randrange(1, 16)] = bytes([rng.choice((0, 0xFF, 0x7F, 0x20))]) * rng.randrange(1, 16)
+            data[i : i + rng.randrange(1, 16)] = bytes([rng.choice((0, 0xFF, 0x7F, 0x20))]) * rng.randrange(1, 16)
         elif op == 7 and n:  # random bytes in place
             i = rng.randrange(n)
             k = min(rng.randrange(1, 16), n - i)
-            data[i:i + k] = rng.randbytes(k)
+            data[i : i + k] = rng.randbytes(k)
     return bytes(data[:max_len])
 
 
@@ -137,16 +137,42 @@ def chunks(data: bytes, rng: random.Random) -> Iterator[bytes]:
 def _oculus_pings() -> list[bytes]:
     out = []
     for version, bits, gains in ((1, 8, False), (2, 8, True), (2, 16, False)):
-        fire = ow.FireRequest(version=version, master_mode=1, ping_rate=0, network_speed=255, gamma=127,
-                              flags=0x01 | (0x04 if gains else 0) | (0x02 if bits == 16 else 0), range_value=5.0,
-                              gain_percent=50.0, speed_of_sound=0.0, salinity=0.0)
-        info = ow.PingInfo(ping_id=7, frequency_hz=750e3, temperature_c=20.0, pressure_bar=1.0,
-                           speed_of_sound_used=1500.0, ping_start_time_s=1.0, range_resolution_m=0.05)
+        fire = ow.FireRequest(
+            version=version,
+            master_mode=1,
+            ping_rate=0,
+            network_speed=255,
+            gamma=127,
+            flags=0x01 | (0x04 if gains else 0) | (0x02 if bits == 16 else 0),
+            range_value=5.0,
+            gain_percent=50.0,
+            speed_of_sound=0.0,
+            salinity=0.0,
+        )
+        info = ow.PingInfo(
+            ping_id=7,
+            frequency_hz=750e3,
+            temperature_c=20.0,
+            pressure_bar=1.0,
+            speed_of_sound_used=1500.0,
+            ping_start_time_s=1.0,
+            range_resolution_m=0.05,
+        )
         n_r, n_b = 40, 16
         image = (np.arange(n_r * n_b) % 251).astype(np.uint16 if bits == 16 else np.uint8).reshape(n_r, n_b)
         rows = np.full(n_r, 1.0, np.float64) if gains else None
-        out.append(ow.simple_ping_result(fire, info, np.linspace(-6500, 6500, n_b).astype(np.int16), image, rows,
-                                         src_device=7, echo_gain=50.0, echo_range=5.0))
+        out.append(
+            ow.simple_ping_result(
+                fire,
+                info,
+                np.linspace(-6500, 6500, n_b).astype(np.int16),
+                image,
+                rows,
+                src_device=7,
+                echo_gain=50.0,
+                echo_range=5.0,
+            )
+        )
     return out
 
 
@@ -168,25 +194,57 @@ def _pd0_seeds(data_dir: Path) -> list[bytes]:
 
 
 def _a50_seeds() -> list[bytes]:
-    vel = {"time": 106.39, "vx": -3.7e-05, "vy": 5.7e-05, "vz": 2.5e-05, "fom": 0.00016,
-           "covariance": [[2.4e-08, -3.4e-09, -1.7e-09], [-3.4e-09, 1.5e-08, 4.0e-10], [-1.7e-09, 4.0e-10, 1.6e-09]],
-           "altitude": 0.495, "velocity_valid": True, "status": 0, "format": "json_v3.1", "type": "velocity",
-           "transducers": [{"id": i, "velocity": 1e-4, "distance": 0.55, "rssi": -30.5, "nsd": -88.7,
-                            "beam_valid": True} for i in range(4)],
-           "time_of_validity": 1638191471563017, "time_of_transmission": 1638191471752336}
-    dr = {"ts": 49056.809, "x": 12.53, "y": -3.2, "z": 1.2, "std": 0.4, "roll": 0.1, "pitch": 1.2, "yaw": 93.1,
-          "type": "position_local", "status": 0, "format": "json_v3.1"}
-    resp = {"response_to": "get_config", "success": True, "error_message": "", "format": "json_v3.1",
-            "type": "response", "result": {"speed_of_sound": 1475.0, "acoustic_enabled": True}}
+    vel = {
+        "time": 106.39,
+        "vx": -3.7e-05,
+        "vy": 5.7e-05,
+        "vz": 2.5e-05,
+        "fom": 0.00016,
+        "covariance": [[2.4e-08, -3.4e-09, -1.7e-09], [-3.4e-09, 1.5e-08, 4.0e-10], [-1.7e-09, 4.0e-10, 1.6e-09]],
+        "altitude": 0.495,
+        "velocity_valid": True,
+        "status": 0,
+        "format": "json_v3.1",
+        "type": "velocity",
+        "transducers": [
+            {"id": i, "velocity": 1e-4, "distance": 0.55, "rssi": -30.5, "nsd": -88.7, "beam_valid": True}
+            for i in range(4)
+        ],
+        "time_of_validity": 1638191471563017,
+        "time_of_transmission": 1638191471752336,
+    }
+    dr = {
+        "ts": 49056.809,
+        "x": 12.53,
+        "y": -3.2,
+        "z": 1.2,
+        "std": 0.4,
+        "roll": 0.1,
+        "pitch": 1.2,
+        "yaw": 93.1,
+        "type": "position_local",
+        "status": 0,
+        "format": "json_v3.1",
+    }
+    resp = {
+        "response_to": "get_config",
+        "success": True,
+        "error_message": "",
+        "format": "json_v3.1",
+        "type": "response",
+        "result": {"speed_of_sound": 1475.0, "acoustic_enabled": True},
+    }
     import json
 
     return [(json.dumps(o) + "\n").encode() for o in (vel, dr, resp)]
 
 
-PD6_BLOCK = (b":SA, +0.00, +0.00,  0.00\r\n:TS,22020812061800, 0.0, +0.0,   0.0,1475.0,  0\r\n"
-             b":WI,    +0,    +0,    +0,    +0,V\r\n:BI,  +123,  -420, +2000,    +0,A\r\n"
-             b":BS,  -420,  +123, +2000,A\r\n:BE,    +0,    +0,    +0,V\r\n"
-             b":BD,       +0.00,       +0.00,       +0.00,   5.32,  0.00\r\n")
+PD6_BLOCK = (
+    b":SA, +0.00, +0.00,  0.00\r\n:TS,22020812061800, 0.0, +0.0,   0.0,1475.0,  0\r\n"
+    b":WI,    +0,    +0,    +0,    +0,V\r\n:BI,  +123,  -420, +2000,    +0,A\r\n"
+    b":BS,  -420,  +123, +2000,A\r\n:BE,    +0,    +0,    +0,V\r\n"
+    b":BD,       +0.00,       +0.00,       +0.00,   5.32,  0.00\r\n"
+)
 
 
 def _mavlink_seeds() -> list[bytes]:
@@ -376,9 +434,16 @@ def targets(data_dir: Path, tmp: Path) -> list[Target]:
         Target("a50 json line", _a50_seeds(), a50_line, (a50.A50Error,)),
         Target("pd0", _pd0_seeds(data_dir), pd0_parse, (pd0.Pd0Error,)),
         Target("pd6 stream", [PD6_BLOCK], pd6_stream, (), "never raises"),
-        Target("mavlink ingest", _mavlink_seeds(), mavlink_ingest, (), "pump never raises; a swallowed exception counts"),
-        Target("cdr decode", [p for _t, p in cdr], cdr_decode, cdr_errors,
-               f"{len(types)} stream types; the bus counts these as decode failures"),
+        Target(
+            "mavlink ingest", _mavlink_seeds(), mavlink_ingest, (), "pump never raises; a swallowed exception counts"
+        ),
+        Target(
+            "cdr decode",
+            [p for _t, p in cdr],
+            cdr_decode,
+            cdr_errors,
+            f"{len(types)} stream types; the bus counts these as decode failures",
+        ),
         Target("jpeg decode", [jpg.tobytes()] if ok else [], jpeg_decode, (cv2.error,)),
         Target("config toml", _toml_seeds(), config_toml, (oc.ConfigError,)),
     ]
@@ -422,16 +487,22 @@ def run_all(n: int, *, only: list[str] | None = None, seed: int = 1, data_dir: P
 
 
 def table(results: list[Result], n: int) -> str:
-    lines = ["| parser | inputs | inputs/s | handled errors | unhandled | slowest input |",
-             "|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| parser | inputs | inputs/s | handled errors | unhandled | slowest input |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for r in results:
-        lines.append(f"| {r.name} | {r.inputs} | {r.rate:,.0f} | {r.handled} | {sum(r.unhandled.values())} | "
-                     f"{r.slowest_s * 1e3:.1f} ms |")
+        lines.append(
+            f"| {r.name} | {r.inputs} | {r.rate:,.0f} | {r.handled} | {sum(r.unhandled.values())} | "
+            f"{r.slowest_s * 1e3:.1f} ms |"
+        )
     return "\n".join(lines)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--inputs", type=int, default=100_000, metavar="N", help="generated inputs per parser (default 100000)")
+    p.add_argument(
+        "--inputs", type=int, default=100_000, metavar="N", help="generated inputs per parser (default 100000)"
+    )
     p.add_argument("--only", metavar="A,B", help="only these parsers (names as printed)")
     p.add_argument("--seed", type=int, default=1, help="random seed (a run is reproducible)")
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="real captures used as extra seeds, if present")
@@ -453,8 +524,10 @@ def run(args: argparse.Namespace) -> int:
     if args.results:
         from onboard.harness.eval.results_doc import write_section
 
-        write_section(Path("docs/RESULTS.md"), "fuzz",
-                      f"`oasis bench fuzz --inputs {args.inputs} --seed {args.seed}` (one process, single thread; "
-                      f"{load} at the end):\n\n"
-                      + text + f"\n\nUnhandled exceptions in total: {total}.\n")
+        write_section(
+            Path("docs/RESULTS.md"),
+            "fuzz",
+            f"`oasis bench fuzz --inputs {args.inputs} --seed {args.seed}` (one process, single thread; "
+            f"{load} at the end):\n\n" + text + f"\n\nUnhandled exceptions in total: {total}.\n",
+        )
     return 0

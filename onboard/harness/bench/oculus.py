@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     def frame_in_chunks() -> None:
         fr = P.OculusFramer()
         for i in range(0, len(raw), 65536):
-            fr.feed(raw[i:i + 65536])
+            fr.feed(raw[i : i + 65536])
 
     rows = [
         ("frame (64 KiB chunks), per ping", lambda: frame_in_chunks(), 3),

@@ -39,29 +39,55 @@ VARIANT_NAMES = ("tokens_fp32", "tokens_int8", "saliency_fp32", "saliency_int8")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=20, help="timed frames per model (default 20)")
     p.add_argument("--warmup", type=int, default=2, help="untimed frames per model first (default 2)")
-    p.add_argument("--models", default="tokens_fp32,tokens_int8,saliency_fp32,saliency_int8",
-                   help=f"comma-separated variants of the manifest ({', '.join(VARIANT_NAMES)}) or .onnx paths")
-    p.add_argument("--input", metavar="WxH[,WxH...]",
-                   help="network input size(s) (default: perception.input_width x input_height); with several, every "
-                        "model is timed at each size, interleaved")
+    p.add_argument(
+        "--models",
+        default="tokens_fp32,tokens_int8,saliency_fp32,saliency_int8",
+        help=f"comma-separated variants of the manifest ({', '.join(VARIANT_NAMES)}) or .onnx paths",
+    )
+    p.add_argument(
+        "--input",
+        metavar="WxH[,WxH...]",
+        help="network input size(s) (default: perception.input_width x input_height); with several, every "
+        "model is timed at each size, interleaved",
+    )
     p.add_argument("--json", action="store_true", help="also print the numbers as JSON")
-    p.add_argument("--providers", metavar="LIST",
-                   help="execution providers to time, comma-separated perception.providers names (default: every one "
-                        "this onnxruntime build has, e.g. cpu only on the stock x86 wheel)")
+    p.add_argument(
+        "--providers",
+        metavar="LIST",
+        help="execution providers to time, comma-separated perception.providers names (default: every one "
+        "this onnxruntime build has, e.g. cpu only on the stock x86 wheel)",
+    )
     # --dataset: discovery quality on a labelled real image set (onboard/harness/bench/perception_real.py)
-    p.add_argument("--dataset", action="append", metavar="DIR",
-                   help="score discovery and re-identification on a labelled real image set (COCO or SUIM folder; "
-                        "repeatable) instead of timing models")
+    p.add_argument(
+        "--dataset",
+        action="append",
+        metavar="DIR",
+        help="score discovery and re-identification on a labelled real image set (COCO or SUIM folder; "
+        "repeatable) instead of timing models",
+    )
     p.add_argument("--every", type=int, default=1, metavar="K", help="--dataset: every K-th image (default 1 = all)")
-    p.add_argument("--offset", type=int, default=0, help="--dataset: first image index (with --every 2: 1 = odd frames)")
+    p.add_argument(
+        "--offset", type=int, default=0, help="--dataset: first image index (with --every 2: 1 = odd frames)"
+    )
     p.add_argument("--limit", type=int, default=None, help="--dataset: at most this many images")
-    p.add_argument("--min-gap", type=int, default=10, metavar="N",
-                   help="--dataset: also score re-identification over pairs at least N frames apart (default 10)")
-    p.add_argument("--cache", metavar="DIR", help="--dataset: cache whole-frame backbone outputs in DIR (e.g. "
-                                                  "out/perception-cache); the timing is then not meaningful")
-    p.add_argument("--write-docs", action="store_true",
-                   help="write the table to docs/RESULTS.md (section perception-real with --dataset, "
-                        "perception-timing otherwise)")
+    p.add_argument(
+        "--min-gap",
+        type=int,
+        default=10,
+        metavar="N",
+        help="--dataset: also score re-identification over pairs at least N frames apart (default 10)",
+    )
+    p.add_argument(
+        "--cache",
+        metavar="DIR",
+        help="--dataset: cache whole-frame backbone outputs in DIR (e.g. "
+        "out/perception-cache); the timing is then not meaningful",
+    )
+    p.add_argument(
+        "--write-docs",
+        action="store_true",
+        help="write the table to docs/RESULTS.md (section perception-real with --dataset, perception-timing otherwise)",
+    )
 
 
 def _frames(n: int) -> list[bytes]:
@@ -169,45 +195,66 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
                 cpus[key][s].append(cpu[s])
             objects[key] += len(found)
     load_after = os.getloadavg()
-    head = (f"perception per 640x480 frame, {pc.threads} onnxruntime threads, embedding {pc.embedding}, "
-            f"{args.frames} frames per row (+{args.warmup} warm-up), {os.cpu_count()} CPUs, onnxruntime {_ort_version()}")
-    load = (f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (other processes share the CPU: "
-            f"wall time grows with the load, process CPU time much less)")
+    head = (
+        f"perception per 640x480 frame, {pc.threads} onnxruntime threads, embedding {pc.embedding}, "
+        f"{args.frames} frames per row (+{args.warmup} warm-up), {os.cpu_count()} CPUs, onnxruntime {_ort_version()}"
+    )
+    load = (
+        f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (other processes share the CPU: "
+        f"wall time grows with the load, process CPU time much less)"
+    )
     print(head)
     print(load)
-    print("median ms per frame and stage, wall-clock then process CPU (all threads); forward = preprocessing + "
-          "model, ncut = artefacts + MaskCut + mask filters, embed = embeddings")
-    header = (f"{'model':20s}{'input':>9s}{'grid':>7s}{'provider':>10s}"
-              + "".join(f"{'wall ' + s:>13s}" for s in STAGES) + f"{'wall p95':>10s}"
-              + "".join(f"{'cpu ' + s:>12s}" for s in STAGES) + f"{'objects/frame':>15s}")
+    print(
+        "median ms per frame and stage, wall-clock then process CPU (all threads); forward = preprocessing + "
+        "model, ncut = artefacts + MaskCut + mask filters, embed = embeddings"
+    )
+    header = (
+        f"{'model':20s}{'input':>9s}{'grid':>7s}{'provider':>10s}"
+        + "".join(f"{'wall ' + s:>13s}" for s in STAGES)
+        + f"{'wall p95':>10s}"
+        + "".join(f"{'cpu ' + s:>12s}" for s in STAGES)
+        + f"{'objects/frame':>15s}"
+    )
     print(header)
     result: dict[str, Any] = {}
     for key, d in discoverers.items():
         name = key.split("@")[0]
         bb = d.backbone
-        entry: dict[str, Any] = {"model": name, "file": bb.path.name, "provider": bb.provider,
-                                 "input": list(bb.input_size),
-                                 "grid": [bb.input_size[1] // bb.patch, bb.input_size[0] // bb.patch],
-                                 "attention": manifest.get("models", {}).get(name, {}).get("attention", "?")}
+        entry: dict[str, Any] = {
+            "model": name,
+            "file": bb.path.name,
+            "provider": bb.provider,
+            "input": list(bb.input_size),
+            "grid": [bb.input_size[1] // bb.patch, bb.input_size[0] // bb.patch],
+            "attention": manifest.get("models", {}).get(name, {}).get("attention", "?"),
+        }
         for s in STAGES:
             med, p95 = _stats(times[key][s])
             entry[s] = {"median_ms": round(med, 1), "p95_ms": round(p95, 1)}
             entry[f"cpu_{s}"] = {"median_ms": round(_stats(cpus[key][s])[0], 1)}
         entry["objects_per_frame"] = objects[key] / max(1, args.frames)
         result[key] = entry
-        print(f"{name:20s}{bb.input_size[0]:>5d}x{bb.input_size[1]:<3d}{entry['grid'][0]:>4d}x{entry['grid'][1]:<2d}"
-              f"{bb.provider.replace('ExecutionProvider', ''):>10s}"
-              + "".join(f"{entry[s]['median_ms']:13.1f}" for s in STAGES) + f"{entry['total']['p95_ms']:10.1f}"
-              + "".join(f"{entry['cpu_' + s]['median_ms']:12.1f}" for s in STAGES)
-              + f"{entry['objects_per_frame']:15.2f}")
+        print(
+            f"{name:20s}{bb.input_size[0]:>5d}x{bb.input_size[1]:<3d}{entry['grid'][0]:>4d}x{entry['grid'][1]:<2d}"
+            f"{bb.provider.replace('ExecutionProvider', ''):>10s}"
+            + "".join(f"{entry[s]['median_ms']:13.1f}" for s in STAGES)
+            + f"{entry['total']['p95_ms']:10.1f}"
+            + "".join(f"{entry['cpu_' + s]['median_ms']:12.1f}" for s in STAGES)
+            + f"{entry['objects_per_frame']:15.2f}"
+        )
     ref_key = next(iter(result))
     ref = result[ref_key]
     for key, entry in list(result.items())[1:]:
         ratios = {s: _ratio(entry, ref, s) for s in ("forward", "total")}
-        print(f"{key} / {ref_key}: wall forward {ratios['forward'][0]:.2f}, total {ratios['total'][0]:.2f}; "
-              f"CPU forward {ratios['forward'][1]:.2f}, total {ratios['total'][1]:.2f}")
-        entry["ratio_to_reference"] = {"reference": ref_key, **{f"{k}_{s}": v for s, r in ratios.items()
-                                                               for k, v in zip(("wall", "cpu"), r)}}
+        print(
+            f"{key} / {ref_key}: wall forward {ratios['forward'][0]:.2f}, total {ratios['total'][0]:.2f}; "
+            f"CPU forward {ratios['forward'][1]:.2f}, total {ratios['total'][1]:.2f}"
+        )
+        entry["ratio_to_reference"] = {
+            "reference": ref_key,
+            **{f"{k}_{s}": v for s, r in ratios.items() for k, v in zip(("wall", "cpu"), r)},
+        }
     if args.json:
         print(json.dumps({"frames": args.frames, "load": [load_before[0], load_after[0]], "results": result}, indent=2))
     if getattr(args, "write_docs", False):
@@ -266,8 +313,13 @@ def _timed_discover(d: Any, jpeg: bytes) -> tuple[dict[str, float], dict[str, fl
     fwd_cpu = encodes[0].forward_cpu_s if encodes else 0.0
     ncut_cpu = cut_cpu[0] if cut_cpu else cpu_total - c_dec - fwd_cpu
     wall = {"decode": t_dec, "forward": t.forward_s, "ncut": t.ncut_s, "embed": t.embed_s, "total": t_dec + t.total_s}
-    cpu = {"decode": c_dec, "forward": fwd_cpu, "ncut": ncut_cpu,
-           "embed": max(0.0, cpu_total - c_dec - fwd_cpu - ncut_cpu), "total": cpu_total}
+    cpu = {
+        "decode": c_dec,
+        "forward": fwd_cpu,
+        "ncut": ncut_cpu,
+        "embed": max(0.0, cpu_total - c_dec - fwd_cpu - ncut_cpu),
+        "total": cpu_total,
+    }
     return wall, cpu, found
 
 
@@ -278,21 +330,34 @@ def _ort_version() -> str:
 
 
 def _write_timing_doc(head: str, load: str, result: dict[str, Any], input_size: tuple[int, int]) -> None:
-    lines = ["## Perception cost per frame", "",
-             f"`oasis bench perception` (timing mode) on this machine: {head}; {load}.", "",
-             ("| model | input (grid) | provider | attention | total wall median (p95) ms | forward wall ms | "
-              "CPU ms per frame (forward / ncut / embed) | CPU vs first row | objects per frame |"),
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Perception cost per frame",
+        "",
+        f"`oasis bench perception` (timing mode) on this machine: {head}; {load}.",
+        "",
+        (
+            "| model | input (grid) | provider | attention | total wall median (p95) ms | forward wall ms | "
+            "CPU ms per frame (forward / ncut / embed) | CPU vs first row | objects per frame |"
+        ),
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for entry in result.values():
         ratio = entry.get("ratio_to_reference", {}).get("cpu_total")
-        lines.append(f"| {entry['model']} | {entry['input'][0]}x{entry['input'][1]} ({entry['grid'][0]}x"
-                     f"{entry['grid'][1]}) | {entry['provider']} | {entry['attention']} | "
-                     f"{entry['total']['median_ms']:.0f} ({entry['total']['p95_ms']:.0f}) | "
-                     f"{entry['forward']['median_ms']:.0f} | {entry['cpu_total']['median_ms']:.0f} "
-                     f"({entry['cpu_forward']['median_ms']:.0f} / {entry['cpu_ncut']['median_ms']:.0f} / "
-                     f"{entry['cpu_embed']['median_ms']:.0f}) | {'1.00' if ratio is None else f'{ratio:.2f}'} | "
-                     f"{entry['objects_per_frame']:.2f} |")
-    lines += ["", (f"Targets (issue 13): median <= 250 ms and <= 350 CPU-ms per frame on 2 cores, with the default "
-                   f"model at the default input ({input_size[0]}x{input_size[1]}).")]
+        lines.append(
+            f"| {entry['model']} | {entry['input'][0]}x{entry['input'][1]} ({entry['grid'][0]}x"
+            f"{entry['grid'][1]}) | {entry['provider']} | {entry['attention']} | "
+            f"{entry['total']['median_ms']:.0f} ({entry['total']['p95_ms']:.0f}) | "
+            f"{entry['forward']['median_ms']:.0f} | {entry['cpu_total']['median_ms']:.0f} "
+            f"({entry['cpu_forward']['median_ms']:.0f} / {entry['cpu_ncut']['median_ms']:.0f} / "
+            f"{entry['cpu_embed']['median_ms']:.0f}) | {'1.00' if ratio is None else f'{ratio:.2f}'} | "
+            f"{entry['objects_per_frame']:.2f} |"
+        )
+    lines += [
+        "",
+        (
+            f"Targets (issue 13): median <= 250 ms and <= 350 CPU-ms per frame on 2 cores, with the default "
+            f"model at the default input ({input_size[0]}x{input_size[1]})."
+        ),
+    ]
     write_section(Path("docs/RESULTS.md"), "perception-timing", "\n".join(lines) + "\n")
     print("wrote docs/RESULTS.md (section perception-timing)")

@@ -63,8 +63,9 @@ def box_iou(a: tuple[float, float, float, float], b: tuple[float, float, float, 
     return inter / union if union > 0 else 0.0
 
 
-def greedy_match(truth: list[tuple[float, float, float, float]], found: list[tuple[float, float, float, float]],
-                 min_iou: float) -> dict[int, int]:
+def greedy_match(
+    truth: list[tuple[float, float, float, float]], found: list[tuple[float, float, float, float]], min_iou: float
+) -> dict[int, int]:
     """One-to-one matches {truth index: found index} with box IoU >= ``min_iou``, best IoU first."""
     pairs = sorted(((box_iou(t, f), i, j) for i, t in enumerate(truth) for j, f in enumerate(found)), reverse=True)
     used_t: set[int] = set()
@@ -142,15 +143,21 @@ def score_frames(results: list[FrameResult], min_gap: int = 10) -> RealImagerySc
         on_box += sum(1 for f in found if any(box_iou(f, b) >= ON_BOX_IOU for b in truth))
         for o in r.image.objects:
             if o.mask is not None:
-                mask_best.append(max((quality.iou(o.mask, f.mask) for f in r.found if f.mask.shape == o.mask.shape),
-                                     default=0.0))
+                mask_best.append(
+                    max((quality.iou(o.mask, f.mask) for f in r.found if f.mask.shape == o.mask.shape), default=0.0)
+                )
         for i, j in greedy_match(truth, found, REID_IOU).items():
             track = r.image.objects[i].track_id
             if track is not None:
                 reid.append((r.found[j].embedding, track, r.image.sequence, r.image.frame))
-    score = RealImageryScore(images=len(results), labelled=labelled, discovered=discovered,
-                             recall={t: hits[t] / max(1, labelled) for t in BOX_IOUS},
-                             on_box=on_box / discovered if discovered else float("nan"), min_gap=min_gap)
+    score = RealImageryScore(
+        images=len(results),
+        labelled=labelled,
+        discovered=discovered,
+        recall={t: hits[t] / max(1, labelled) for t in BOX_IOUS},
+        on_box=on_box / discovered if discovered else float("nan"),
+        min_gap=min_gap,
+    )
     if mask_best:
         score.mask_iou_mean = float(np.mean(mask_best))
         score.mask_found = {t: float(np.mean(np.asarray(mask_best) >= t)) for t in BOX_IOUS}
@@ -164,8 +171,9 @@ def score_frames(results: list[FrameResult], min_gap: int = 10) -> RealImagerySc
     return score
 
 
-def reid_pairs(items: list[tuple[np.ndarray, int, int, int]],
-               min_gap: int) -> tuple[list[float], list[float], list[float], list[float]]:
+def reid_pairs(
+    items: list[tuple[np.ndarray, int, int, int]], min_gap: int
+) -> tuple[list[float], list[float], list[float], list[float]]:
     """Cosines of (same track, different track) pairs from different frames, and the same restricted
     to pairs at least ``min_gap`` frames apart (different sequences count as far apart)."""
     embs = [np.atleast_2d(e).astype(np.float64) for e, *_ in items]
@@ -214,24 +222,39 @@ class CachedBackbone:
             self.hits += 1
             with np.load(path) as z:
                 opt = {k: (z[k] if z[k].size else None) for k in ("keys", "norms", "saliency")}
-                return PatchFeatures(tokens=z["tokens"], keys=opt["keys"], cls=z["cls"], norms=opt["norms"],
-                                     saliency=opt["saliency"], grid=tuple(int(v) for v in z["grid"]),
-                                     input_size=tuple(int(v) for v in z["input_size"]),
-                                     image_size=tuple(int(v) for v in z["image_size"]), forward_s=0.0)
+                return PatchFeatures(
+                    tokens=z["tokens"],
+                    keys=opt["keys"],
+                    cls=z["cls"],
+                    norms=opt["norms"],
+                    saliency=opt["saliency"],
+                    grid=tuple(int(v) for v in z["grid"]),
+                    input_size=tuple(int(v) for v in z["input_size"]),
+                    image_size=tuple(int(v) for v in z["image_size"]),
+                    forward_s=0.0,
+                )
         self.misses += 1
         pf = self.inner.encode(image_bgr, size)
         empty = np.zeros(0, np.float32)
         tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, tokens=pf.tokens, keys=pf.keys if pf.keys is not None else empty, cls=pf.cls,
-                 norms=pf.norms if pf.norms is not None else empty,
-                 saliency=pf.saliency if pf.saliency is not None else empty, grid=np.array(pf.grid),
-                 input_size=np.array(pf.input_size), image_size=np.array(pf.image_size))
+        np.savez(
+            tmp,
+            tokens=pf.tokens,
+            keys=pf.keys if pf.keys is not None else empty,
+            cls=pf.cls,
+            norms=pf.norms if pf.norms is not None else empty,
+            saliency=pf.saliency if pf.saliency is not None else empty,
+            grid=np.array(pf.grid),
+            input_size=np.array(pf.input_size),
+            image_size=np.array(pf.image_size),
+        )
         os.replace(tmp, path)
         return pf
 
 
-def run_frames(image_set: ImageSet, cfg: Any, *, cache_dir: Path | None = None,
-               progress: bool = True) -> list[FrameResult]:
+def run_frames(
+    image_set: ImageSet, cfg: Any, *, cache_dir: Path | None = None, progress: bool = True
+) -> list[FrameResult]:
     """Each image through the PerceptionComponent; the published objects per image."""
 
     backbone: Any = DinoBackbone.from_config(cfg.perception)
@@ -253,11 +276,19 @@ def run_frames(image_set: ImageSet, cfg: Any, *, cache_dir: Path | None = None,
             for o in obs.objects:
                 mask = rle_decode(o.mask_rle, o.mask_height, o.mask_width)
                 emb = np.asarray(o.embedding, np.float32).reshape(int(o.embedding_rows), -1)
-                found.append(FoundObject(bbox=(float(o.bbox_x), float(o.bbox_y), float(o.bbox_width),
-                                               float(o.bbox_height)), mask=mask, embedding=emb))
+                found.append(
+                    FoundObject(
+                        bbox=(float(o.bbox_x), float(o.bbox_y), float(o.bbox_width), float(o.bbox_height)),
+                        mask=mask,
+                        embedding=emb,
+                    )
+                )
         found_total += len(found)
-        out.append(FrameResult(image=im, found=found, wall_s=wall, cpu_s=cpu,
-                               rejected=dict(component.discoverer.timing.rejected)))
+        out.append(
+            FrameResult(
+                image=im, found=found, wall_s=wall, cpu_s=cpu, rejected=dict(component.discoverer.timing.rejected)
+            )
+        )
         bar.update(k + 1, f"{found_total / (k + 1):.2f} objects/image")
     bar.close()
     return out
@@ -269,21 +300,34 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 
 def markdown_table(name: str, score: RealImageryScore, cached: bool) -> list[str]:
     """One row per set (a header is added by :func:`markdown`)."""
-    auc = f"{_fmt(score.reid_auc)} ({score.reid_pairs[0]}/{score.reid_pairs[1]})" if score.reid_auc is not None else "n/a"
-    aucg = (f"{_fmt(score.reid_auc_gap)} ({score.reid_pairs_gap[0]}/{score.reid_pairs_gap[1]})"
-            if score.reid_auc_gap is not None else "n/a")
-    mask = (f"{_fmt(score.mask_iou_mean)} ({100 * score.mask_found[0.3]:.0f} % >= 0.3)"
-            if score.mask_iou_mean is not None else "n/a")
+    auc = (
+        f"{_fmt(score.reid_auc)} ({score.reid_pairs[0]}/{score.reid_pairs[1]})" if score.reid_auc is not None else "n/a"
+    )
+    aucg = (
+        f"{_fmt(score.reid_auc_gap)} ({score.reid_pairs_gap[0]}/{score.reid_pairs_gap[1]})"
+        if score.reid_auc_gap is not None
+        else "n/a"
+    )
+    mask = (
+        f"{_fmt(score.mask_iou_mean)} ({100 * score.mask_found[0.3]:.0f} % >= 0.3)"
+        if score.mask_iou_mean is not None
+        else "n/a"
+    )
     timing = "cached" if cached else f"{score.wall_ms:.0f} / {score.cpu_ms:.0f}"
-    return [f"| {name} | {score.images} | {score.labelled} | {_fmt(score.recall[0.3])} | {_fmt(score.recall[0.5])} | "
-            f"{score.objects_per_image:.2f} | {100 * score.on_box:.0f} % | {mask} | {auc} | {aucg} | {timing} |"]
+    return [
+        f"| {name} | {score.images} | {score.labelled} | {_fmt(score.recall[0.3])} | {_fmt(score.recall[0.5])} | "
+        f"{score.objects_per_image:.2f} | {100 * score.on_box:.0f} % | {mask} | {auc} | {aucg} | {timing} |"
+    ]
 
 
 def markdown(rows: list[str], min_gap: int, header_note: str) -> str:
-    head = [header_note, "",
-            f"| set | images | labelled | recall @0.3 | recall @0.5 | objects/image | on a labelled box | "
-            f"mask IoU (mean) | re-ID AUC (pos/neg pairs) | re-ID AUC >= {min_gap} frames | wall / CPU ms per frame |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    head = [
+        header_note,
+        "",
+        f"| set | images | labelled | recall @0.3 | recall @0.5 | objects/image | on a labelled box | "
+        f"mask IoU (mean) | re-ID AUC (pos/neg pairs) | re-ID AUC >= {min_gap} frames | wall / CPU ms per frame |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     return "\n".join(head + rows) + "\n"
 
 
@@ -299,8 +343,9 @@ def run_dataset(args: argparse.Namespace, cfg: Any) -> int:
         except DatasetError as exc:
             print(f"error: {exc}")
             return 2
-        results = run_frames(image_set, cfg, cache_dir=Path(args.cache) if cached else None,
-                             progress=not getattr(args, "quiet", False))
+        results = run_frames(
+            image_set, cfg, cache_dir=Path(args.cache) if cached else None, progress=not getattr(args, "quiet", False)
+        )
         score = score_frames(results, args.min_gap)
         print_score(image_set, score, cached)
         rejected: dict[str, int] = {}
@@ -312,12 +357,14 @@ def run_dataset(args: argparse.Namespace, cfg: Any) -> int:
         rows += markdown_table(name, score, cached)
     load1 = os.getloadavg()[0]
     pc = cfg.perception
-    note = (f"Discovery on real images: `oasis bench perception --dataset DIR` ({', '.join(args.dataset)}), "
-            f"model {Path(pc.model).name} at {pc.input_width}x{pc.input_height}, embedding {pc.embedding}, "
-            f"{os.cpu_count()} CPUs, load average {load0:.1f} -> {load1:.1f} (shared machine). Recall: labelled "
-            f"boxes matched one-to-one at box IoU >= 0.3 / 0.5; on a labelled box: discovered boxes with IoU >= "
-            f"{ON_BOX_IOU} to a label; re-ID: cosine of embeddings of matched objects, same track vs different "
-            f"track, pairs from different frames; timing: decode + discovery per frame, median.")
+    note = (
+        f"Discovery on real images: `oasis bench perception --dataset DIR` ({', '.join(args.dataset)}), "
+        f"model {Path(pc.model).name} at {pc.input_width}x{pc.input_height}, embedding {pc.embedding}, "
+        f"{os.cpu_count()} CPUs, load average {load0:.1f} -> {load1:.1f} (shared machine). Recall: labelled "
+        f"boxes matched one-to-one at box IoU >= 0.3 / 0.5; on a labelled box: discovered boxes with IoU >= "
+        f"{ON_BOX_IOU} to a label; re-ID: cosine of embeddings of matched objects, same track vs different "
+        f"track, pairs from different frames; timing: decode + discovery per frame, median."
+    )
     table = markdown(rows, args.min_gap, note)
     print(table)
     if args.write_docs:
@@ -327,15 +374,26 @@ def run_dataset(args: argparse.Namespace, cfg: Any) -> int:
 
 
 def print_score(image_set: ImageSet, s: RealImageryScore, cached: bool) -> None:
-    print(f"{image_set.name} ({image_set.kind}): {s.images} images, {s.labelled} labelled objects, "
-          f"{s.discovered} discovered ({s.objects_per_image:.2f}/image)")
-    print(f"  recall @box IoU 0.3: {_fmt(s.recall[0.3], 3)}   @0.5: {_fmt(s.recall[0.5], 3)}   "
-          f"on a labelled box: {_fmt(100 * s.on_box, 1)} %")
+    print(
+        f"{image_set.name} ({image_set.kind}): {s.images} images, {s.labelled} labelled objects, "
+        f"{s.discovered} discovered ({s.objects_per_image:.2f}/image)"
+    )
+    print(
+        f"  recall @box IoU 0.3: {_fmt(s.recall[0.3], 3)}   @0.5: {_fmt(s.recall[0.5], 3)}   "
+        f"on a labelled box: {_fmt(100 * s.on_box, 1)} %"
+    )
     if s.mask_iou_mean is not None:
-        print(f"  mask IoU mean {s.mask_iou_mean:.3f}, found at >= 0.3: {100 * s.mask_found[0.3]:.0f} %, "
-              f">= 0.5: {100 * s.mask_found[0.5]:.0f} %")
+        print(
+            f"  mask IoU mean {s.mask_iou_mean:.3f}, found at >= 0.3: {100 * s.mask_found[0.3]:.0f} %, "
+            f">= 0.5: {100 * s.mask_found[0.5]:.0f} %"
+        )
     if s.reid_auc is not None or s.reid_pairs != (0, 0):
-        print(f"  re-ID ROC AUC {_fmt(s.reid_auc, 3)} ({s.reid_pairs[0]} same / {s.reid_pairs[1]} different pairs); "
-              f">= {s.min_gap} frames apart {_fmt(s.reid_auc_gap, 3)} ({s.reid_pairs_gap[0]} / {s.reid_pairs_gap[1]})")
-    print("  timing: cached backbone outputs (not a timing)" if cached else
-          f"  timing per frame: wall {s.wall_ms:.0f} ms, CPU {s.cpu_ms:.0f} ms (median)")
+        print(
+            f"  re-ID ROC AUC {_fmt(s.reid_auc, 3)} ({s.reid_pairs[0]} same / {s.reid_pairs[1]} different pairs); "
+            f">= {s.min_gap} frames apart {_fmt(s.reid_auc_gap, 3)} ({s.reid_pairs_gap[0]} / {s.reid_pairs_gap[1]})"
+        )
+    print(
+        "  timing: cached backbone outputs (not a timing)"
+        if cached
+        else f"  timing per frame: wall {s.wall_ms:.0f} ms, CPU {s.cpu_ms:.0f} ms (median)"
+    )

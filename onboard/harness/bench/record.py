@@ -42,9 +42,15 @@ def _imu(t: int):
     from onboard.bus import types as msgs
 
     z9 = msgs.f64(np.zeros(9))
-    return msgs.Imu(header=msgs.header(t, "body"), orientation=msgs.quaternion((1, 0, 0, 0)), orientation_covariance=z9,
-                    angular_velocity=msgs.vector3((0, 0, 0)), angular_velocity_covariance=z9,
-                    linear_acceleration=msgs.vector3((0, 0, -9.8)), linear_acceleration_covariance=z9)
+    return msgs.Imu(
+        header=msgs.header(t, "body"),
+        orientation=msgs.quaternion((1, 0, 0, 0)),
+        orientation_covariance=z9,
+        angular_velocity=msgs.vector3((0, 0, 0)),
+        angular_velocity_covariance=z9,
+        linear_acceleration=msgs.vector3((0, 0, -9.8)),
+        linear_acceleration_covariance=z9,
+    )
 
 
 class _Sink:
@@ -82,11 +88,26 @@ def run(args: argparse.Namespace) -> int:
             pub_i.put(_imu(t0))
             time.sleep(0.05)
         image = msgs.u8(rng.integers(0, 255, 700 * 256, dtype=np.uint8))
-        ping = msgs.SonarPing(header=msgs.header(t0, "sonar"), device_model="M750d", device_id=1, ping_id=0, master_mode=1,
-                              frequency_hz=750e3, speed_of_sound_mps=1500.0, range_m=10.0, range_resolution_m=0.014,
-                              gain_percent=50.0, horizontal_aperture_rad=2.2, vertical_aperture_rad=0.35, n_ranges=700,
-                              n_beams=256, bearings_rad=msgs.f32(np.linspace(-1, 1, 256)), bytes_per_sample=1, image=image,
-                              row_gains=msgs.f32([]))
+        ping = msgs.SonarPing(
+            header=msgs.header(t0, "sonar"),
+            device_model="M750d",
+            device_id=1,
+            ping_id=0,
+            master_mode=1,
+            frequency_hz=750e3,
+            speed_of_sound_mps=1500.0,
+            range_m=10.0,
+            range_resolution_m=0.014,
+            gain_percent=50.0,
+            horizontal_aperture_rad=2.2,
+            vertical_aperture_rad=0.35,
+            n_ranges=700,
+            n_beams=256,
+            bearings_rad=msgs.f32(np.linspace(-1, 1, 256)),
+            bytes_per_sample=1,
+            image=image,
+            row_gains=msgs.f32([]),
+        )
         raw_ping = msgs.encode(ping)
         raw_imu = msgs.encode(_imu(t0))
         base = rec.written + rec._queue.qsize()
@@ -101,8 +122,10 @@ def run(args: argparse.Namespace) -> int:
         rec.stop()
         dt = time.perf_counter() - start
         mb = args.pings * (len(raw_ping) + 10 * len(raw_imu)) / 1e6
-        print(f"record: {total} messages ({mb:.1f} MB) in {dt:.2f} s = {total / dt:,.0f} msg/s, {mb / dt:.1f} MB/s, "
-              f"dropped {rec.dropped}; file {path.stat().st_size / 1e6:.1f} MB (zstd)")
+        print(
+            f"record: {total} messages ({mb:.1f} MB) in {dt:.2f} s = {total / dt:,.0f} msg/s, {mb / dt:.1f} MB/s, "
+            f"dropped {rec.dropped}; file {path.stat().st_size / 1e6:.1f} MB (zstd)"
+        )
 
         # 2. replay as fast as possible
         got = [0]
@@ -110,7 +133,9 @@ def run(args: argparse.Namespace) -> int:
         rp = Replayer(a, path, rate=0.0, warmup_s=0.5)
         st = rp.run()
         rp.close()
-        print(f"replay --rate 0: {st.total} messages in {st.wall_s:.2f} s = {st.total / max(st.wall_s, 1e-9):,.0f} msg/s")
+        print(
+            f"replay --rate 0: {st.total} messages in {st.wall_s:.2f} s = {st.total / max(st.wall_s, 1e-9):,.0f} msg/s"
+        )
 
         # 3. lockstep
         lpath = tmp / "imu.mcap"
@@ -134,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
                 ok = orig()  # noqa: B023 (called within this iteration)
                 per.append(time.perf_counter() - t)  # noqa: B023
                 return ok
+
             coord.wait_quiescent = timed  # type: ignore[method-assign]
             st = rp.run()
             rp.close()
@@ -142,11 +168,12 @@ def run(args: argparse.Namespace) -> int:
             coord.close()
             handled = [c.n for c in comps]
             waits = np.array(per) * 1e3
-            print(f"lockstep, {n_nodes} node(s): {st.total} messages in {st.wall_s:.2f} s = "
-                  f"{st.total / max(st.wall_s, 1e-9):,.0f} msg/s; wait per barrier median {np.median(waits):.3f} ms "
-                  f"p95 {np.percentile(waits, 95):.3f} ms; handled {handled}, timeouts {st.lockstep_timeouts}")
+            print(
+                f"lockstep, {n_nodes} node(s): {st.total} messages in {st.wall_s:.2f} s = "
+                f"{st.total / max(st.wall_s, 1e-9):,.0f} msg/s; wait per barrier median {np.median(waits):.3f} ms "
+                f"p95 {np.percentile(waits, 95):.3f} ms; handled {handled}, timeouts {st.lockstep_timeouts}"
+            )
     finally:
         b.close()
         a.close()
     return 0
-

@@ -31,13 +31,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenarios", default="run1,run2,run3,run4,run5", help="comma-separated scenario names or files")
     p.add_argument("--frames", type=int, default=20, help="camera frames timed per scenario")
     p.add_argument("--pings", type=int, default=20, help="sonar pings timed per scenario")
-    p.add_argument("--duration", type=float, default=None,
-                   help="simulated seconds written per scenario (default: the whole scenario; 0 = skip writing)")
-    p.add_argument("--camera-rate", type=float, default=None, metavar="HZ",
-                   help="camera frames per second written (default: the scenario's offline rate)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="simulated seconds written per scenario (default: the whole scenario; 0 = skip writing)",
+    )
+    p.add_argument(
+        "--camera-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="camera frames per second written (default: the scenario's offline rate)",
+    )
     p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    p.add_argument("--odometry", action="store_true",
-                   help="only measure odometry drift: the EKF over the nav streams (no rendering), APE per scenario")
+    p.add_argument(
+        "--odometry",
+        action="store_true",
+        help="only measure odometry drift: the EKF over the nav streams (no rendering), APE per scenario",
+    )
 
 
 def _stats(xs: list[float]) -> str:
@@ -75,19 +87,35 @@ def run(args: argparse.Namespace) -> int:
         settings = sim.sonar_settings()
         for k, t in enumerate(np.linspace(0.05 * T, 0.95 * T, args.pings)):
             rng = np.random.default_rng(k)
-            _timed(lambda t=t, rng=rng: sim.sonar.quantise(sim.render_ping(float(t), settings, rng), settings,  # noqa: B023
-                                                           sc.sonar.bits), son_wall, son_cpu)  # noqa: B023
-        print(f"{name}: camera {sc.camera.width}x{sc.camera.height}, {len(sc.objects)} objects: "
-              f"cpu {_stats(cam_cpu)} | wall {_stats(cam_wall)}")
-        print(f"{name}: sonar {settings.beams} beams x {settings.n_ranges} bins: "
-              f"cpu {_stats(son_cpu)} | wall {_stats(son_wall)}")
+
+            def ping(t: float = float(t), rng: np.random.Generator = rng, sim: Simulation = sim) -> object:
+                return sim.sonar.quantise(sim.render_ping(t, settings, rng), settings, sc.sonar.bits)  # noqa: B023 (timed now)
+
+            _timed(ping, son_wall, son_cpu)
+        print(
+            f"{name}: camera {sc.camera.width}x{sc.camera.height}, {len(sc.objects)} objects: "
+            f"cpu {_stats(cam_cpu)} | wall {_stats(cam_wall)}"
+        )
+        print(
+            f"{name}: sonar {settings.beams} beams x {settings.n_ranges} bins: "
+            f"cpu {_stats(son_cpu)} | wall {_stats(son_wall)}"
+        )
         cov = coverage(sim, 2.0)
-        print(f"{name}: overlap (camera at 2 Hz, objects >= 400 px): {cov.full_pair_share:.0%} of fully visible "
-              f"sightings in the sonar aperture ({cov.pair_share:.0%} of all visible), "
-              f"{cov.pass_share:.0%} ranged during their pass")
-        row = {"scenario": name, "camera_cpu_ms": float(np.median(cam_cpu)), "camera_wall_ms": float(np.median(cam_wall)),
-               "sonar_cpu_ms": float(np.median(son_cpu)), "sonar_wall_ms": float(np.median(son_wall)),
-               "overlap_full": cov.full_pair_share, "overlap_all": cov.pair_share, "overlap_pass": cov.pass_share}
+        print(
+            f"{name}: overlap (camera at 2 Hz, objects >= 400 px): {cov.full_pair_share:.0%} of fully visible "
+            f"sightings in the sonar aperture ({cov.pair_share:.0%} of all visible), "
+            f"{cov.pass_share:.0%} ranged during their pass"
+        )
+        row = {
+            "scenario": name,
+            "camera_cpu_ms": float(np.median(cam_cpu)),
+            "camera_wall_ms": float(np.median(cam_wall)),
+            "sonar_cpu_ms": float(np.median(son_cpu)),
+            "sonar_wall_ms": float(np.median(son_wall)),
+            "overlap_full": cov.full_pair_share,
+            "overlap_all": cov.pair_share,
+            "overlap_pass": cov.pass_share,
+        }
         if args.duration != 0:
             if args.duration is not None:
                 sc = load_scenario(name, [f"duration_s={args.duration}"])
@@ -96,23 +124,36 @@ def run(args: argparse.Namespace) -> int:
                 w0, c0 = time.perf_counter(), time.process_time()
                 summary = write_recording(sc, Path(tmp) / f"{name}.mcap", camera_rate_hz=rate)
                 wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-            print(f"{name}: wrote {summary.duration_s:.0f} s of dive in {wall:.1f} s wall / {cpu:.1f} s cpu "
-                  f"(x{summary.duration_s / wall:.1f} real time), {summary.bytes / 1e6:.0f} MB payload, "
-                  f"{summary.counts.get('camera/image', 0)} frames at {rate:g} Hz, "
-                  f"{summary.counts.get('sonar/ping', 0)} pings at {summary.sonar_rate_hz:g} Hz")
-            row.update(generate_wall_s=wall, generate_cpu_s=cpu, dive_s=summary.duration_s, camera_rate_hz=rate,
-                       megabytes=summary.bytes / 1e6)
+            print(
+                f"{name}: wrote {summary.duration_s:.0f} s of dive in {wall:.1f} s wall / {cpu:.1f} s cpu "
+                f"(x{summary.duration_s / wall:.1f} real time), {summary.bytes / 1e6:.0f} MB payload, "
+                f"{summary.counts.get('camera/image', 0)} frames at {rate:g} Hz, "
+                f"{summary.counts.get('sonar/ping', 0)} pings at {summary.sonar_rate_hz:g} Hz"
+            )
+            row.update(
+                generate_wall_s=wall,
+                generate_cpu_s=cpu,
+                dive_s=summary.duration_s,
+                camera_rate_hz=rate,
+                megabytes=summary.bytes / 1e6,
+            )
         rows.append(row)
-    print("\nscenario  camera_cpu_ms  sonar_cpu_ms  generate_wall_s  generate_cpu_s  dive_s  overlap_full  ranged_in_pass")
+    print(
+        "\nscenario  camera_cpu_ms  sonar_cpu_ms  generate_wall_s  generate_cpu_s  dive_s  overlap_full  ranged_in_pass"
+    )
     nan = float("nan")
     for r in rows:
-        print(f"{r['scenario']:8s}  {r['camera_cpu_ms']:13.1f}  {r['sonar_cpu_ms']:12.1f}  "
-              f"{r.get('generate_wall_s', nan):15.1f}  {r.get('generate_cpu_s', nan):14.1f}  {r.get('dive_s', nan):6.0f}  "
-              f"{r['overlap_full']:12.0%}  {r['overlap_pass']:14.0%}")
+        print(
+            f"{r['scenario']:8s}  {r['camera_cpu_ms']:13.1f}  {r['sonar_cpu_ms']:12.1f}  "
+            f"{r.get('generate_wall_s', nan):15.1f}  {r.get('generate_cpu_s', nan):14.1f}  {r.get('dive_s', nan):6.0f}  "
+            f"{r['overlap_full']:12.0%}  {r['overlap_pass']:14.0%}"
+        )
     if any("generate_wall_s" in r for r in rows):
-        print(f"total: {sum(r.get('generate_wall_s', 0) for r in rows):.0f} s wall, "
-              f"{sum(r.get('generate_cpu_s', 0) for r in rows):.0f} s cpu for "
-              f"{sum(r.get('dive_s', 0) for r in rows):.0f} s of dives")
+        print(
+            f"total: {sum(r.get('generate_wall_s', 0) for r in rows):.0f} s wall, "
+            f"{sum(r.get('generate_cpu_s', 0) for r in rows):.0f} s cpu for "
+            f"{sum(r.get('dive_s', 0) for r in rows):.0f} s of dives"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0
@@ -131,8 +172,11 @@ def _odometry(names: list[str], json_path: str | None, base: Any = None) -> int:
         sc = load_scenario(name)
         r = odometry_drift(sc, sc.oasis_config(base))
         rows.append(asdict(r))
-        print(f"{name:8s}  {r.duration_s:6.0f}  {r.path_length_m:6.1f}  {r.ape_m:5.2f}  {r.end_error_m:9.2f}  "
-              f"{r.end_sigma_m:11.2f}  {r.end_nees:8.1f}", flush=True)
+        print(
+            f"{name:8s}  {r.duration_s:6.0f}  {r.path_length_m:6.1f}  {r.ape_m:5.2f}  {r.end_error_m:9.2f}  "
+            f"{r.end_sigma_m:11.2f}  {r.end_nees:8.1f}",
+            flush=True,
+        )
     if json_path:
         Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
     return 0

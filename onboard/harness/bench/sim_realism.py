@@ -113,14 +113,17 @@ def to_lab(bgr: np.ndarray) -> np.ndarray:
     return lab
 
 
-def work_size(bgr: np.ndarray, masks: list[np.ndarray | None], boxes: list[tuple[float, float, float, float]]
-              ) -> tuple[np.ndarray, list[np.ndarray | None], list[tuple[float, float, float, float]]]:
+def work_size(
+    bgr: np.ndarray, masks: list[np.ndarray | None], boxes: list[tuple[float, float, float, float]]
+) -> tuple[np.ndarray, list[np.ndarray | None], list[tuple[float, float, float, float]]]:
     """Image, masks and (x, y, w, h) boxes scaled to the working size."""
     h, w = bgr.shape[:2]
     sx, sy = WORK_W / w, WORK_H / h
     img = cv2.resize(bgr, (WORK_W, WORK_H), interpolation=cv2.INTER_AREA)
-    ms = [None if m is None else cv2.resize(m.astype(np.uint8), (WORK_W, WORK_H), interpolation=cv2.INTER_NEAREST) > 0
-          for m in masks]
+    ms = [
+        None if m is None else cv2.resize(m.astype(np.uint8), (WORK_W, WORK_H), interpolation=cv2.INTER_NEAREST) > 0
+        for m in masks
+    ]
     bs = [(x * sx, y * sy, bw * sx, bh * sy) for x, y, bw, bh in boxes]
     return img, ms, bs
 
@@ -129,12 +132,20 @@ def _rect(box: tuple[float, float, float, float], grow: float, pad: float) -> tu
     x, y, w, h = box
     cx, cy = x + w / 2, y + h / 2
     hw, hh = w / 2 * (1 + grow) + pad, h / 2 * (1 + grow) + pad
-    return (max(0, int(round(cx - hw))), max(0, int(round(cy - hh))),
-            min(WORK_W, int(round(cx + hw))), min(WORK_H, int(round(cy + hh))))
+    return (
+        max(0, int(round(cx - hw))),
+        max(0, int(round(cy - hh))),
+        min(WORK_W, int(round(cx + hw))),
+        min(WORK_H, int(round(cy + hh))),
+    )
 
 
-def object_contrast(lab: np.ndarray, masks: list[np.ndarray | None], boxes: list[tuple[float, float, float, float]],
-                    use_masks: bool = True) -> list[dict[str, float]]:
+def object_contrast(
+    lab: np.ndarray,
+    masks: list[np.ndarray | None],
+    boxes: list[tuple[float, float, float, float]],
+    use_masks: bool = True,
+) -> list[dict[str, float]]:
     """Per object (box area >= MIN_OBJECT_PX): dL, d(a*, b*) and chroma of the object against a ring around it."""
     taken = np.zeros((WORK_H, WORK_W), dtype=bool)
     for m, b in zip(masks, boxes, strict=True):
@@ -151,7 +162,7 @@ def object_contrast(lab: np.ndarray, masks: list[np.ndarray | None], boxes: list
             inside = m
         else:
             x0, y0, x1, y1 = _rect(b, -0.4, 0.0)
-            inside[y0:max(y1, y0 + 1), x0:max(x1, x0 + 1)] = True
+            inside[y0 : max(y1, y0 + 1), x0 : max(x1, x0 + 1)] = True
         ring = np.zeros_like(inside)
         x0, y0, x1, y1 = _rect(b, 0.35, 4.0)
         ring[y0:y1, x0:x1] = True
@@ -162,8 +173,13 @@ def object_contrast(lab: np.ndarray, masks: list[np.ndarray | None], boxes: list
             continue
         mi = lab[inside].mean(axis=0)
         mr = lab[ring].mean(axis=0)
-        out.append({"obj_dL": float(abs(mi[0] - mr[0])), "obj_dab": float(np.hypot(mi[1] - mr[1], mi[2] - mr[2])),
-                    "obj_chroma": float(np.hypot(mi[1], mi[2]))})
+        out.append(
+            {
+                "obj_dL": float(abs(mi[0] - mr[0])),
+                "obj_dab": float(np.hypot(mi[1] - mr[1], mi[2] - mr[2])),
+                "obj_chroma": float(np.hypot(mi[1], mi[2])),
+            }
+        )
     return out
 
 
@@ -190,9 +206,13 @@ def image_stats(bgr: np.ndarray) -> dict[str, float]:
     n, _lbl, st, _c = cv2.connectedComponentsWithStats((tophat > 6.0).astype(np.uint8), connectivity=8)
     specks = int(((st[1:, cv2.CC_STAT_AREA] >= 1) & (st[1:, cv2.CC_STAT_AREA] <= 6)).sum()) if n > 1 else 0
     return {
-        "L_mean": float(L.mean()), "a_mean": float(a.mean()), "b_mean": float(b.mean()),
-        "chroma": float(np.hypot(a, b).mean()), "saturation": float(hsv[..., 1].mean() / 255.0),
-        "L_std": float(L.std()), "local_contrast": float(np.sqrt(var).mean()),
+        "L_mean": float(L.mean()),
+        "a_mean": float(a.mean()),
+        "b_mean": float(b.mean()),
+        "chroma": float(np.hypot(a, b).mean()),
+        "saturation": float(hsv[..., 1].mean() / 255.0),
+        "L_std": float(L.std()),
+        "local_contrast": float(np.sqrt(var).mean()),
         "dark_channel": float(dark.mean()),
         "L_bottom_minus_top": float(L[-third:].mean() - L[:third].mean()),
         "a_bottom_minus_top": float(a[-third:].mean() - a[:third].mean()),
@@ -224,15 +244,19 @@ class SetStats:
                 continue
             src = objs if key in OBJECT_KEYS else self.images
             vals = [r[key] for r in src if key in r and math.isfinite(r[key])]
-            out[key] = [float(np.median(vals)), float(np.percentile(vals, 25)), float(np.percentile(vals, 75))] \
-                if vals else [math.nan] * 3
+            out[key] = (
+                [float(np.median(vals)), float(np.percentile(vals, 25)), float(np.percentile(vals, 75))]
+                if vals
+                else [math.nan] * 3
+            )
         out["n_images"] = [float(len(self.images))] * 3
         out["n_objects"] = [float(len(objs))] * 3
         return out
 
 
-def measure_image(bgr: np.ndarray, masks: list[np.ndarray | None], boxes: list[tuple[float, float, float, float]]
-                  ) -> tuple[dict[str, float], list[dict[str, float]], list[dict[str, float]]]:
+def measure_image(
+    bgr: np.ndarray, masks: list[np.ndarray | None], boxes: list[tuple[float, float, float, float]]
+) -> tuple[dict[str, float], list[dict[str, float]], list[dict[str, float]]]:
     """(image statistics, per-object contrast with masks where given, per-object contrast from boxes only)."""
     img, ms, bs = work_size(bgr, masks, boxes)
     lab = to_lab(img)
@@ -245,12 +269,15 @@ def measure_image(bgr: np.ndarray, masks: list[np.ndarray | None], boxes: list[t
 def real_sets(robosub: str, suim: str, every: int) -> list[SetStats]:
     """RoboSub halves by clip (even / odd clip id) and the SUIM sample."""
     from onboard.harness.realdata import load_image_set
+
     sets = []
     if robosub:
         rs = load_image_set(robosub)
-        halves: dict[int, SetStats] = {0: SetStats("robosub (even clips)", [], []),
-                                       1: SetStats("robosub (odd clips)", [], [])}
-        for im in rs.images[::max(1, every)]:
+        halves: dict[int, SetStats] = {
+            0: SetStats("robosub (even clips)", [], []),
+            1: SetStats("robosub (odd clips)", [], []),
+        }
+        for im in rs.images[:: max(1, every)]:
             if im.frame in PIP_CLIPS:
                 continue
             g, objs, _ = measure_image(im.read(), [o.mask for o in im.objects], [o.bbox for o in im.objects])
@@ -268,13 +295,15 @@ def real_sets(robosub: str, suim: str, every: int) -> list[SetStats]:
     return sets
 
 
-def sim_frames(name: str, n: int) -> tuple[list[tuple[np.ndarray, list[np.ndarray], list[tuple[int, int, int, int]]]],
-                                          list[float]]:
+def sim_frames(
+    name: str, n: int
+) -> tuple[list[tuple[np.ndarray, list[np.ndarray], list[tuple[int, int, int, int]]]], list[float]]:
     """``n`` renders of a scenario at the times (of 3n candidates spread over the dive) with the most objects
     in view: [(bgr, masks, boxes)], and the CPU milliseconds of each render of the candidates."""
     from onboard.harness.sim.camera import encode_jpeg
     from onboard.harness.sim.core import Simulation
     from onboard.harness.sim.scenario import load_scenario
+
     sim = Simulation(load_scenario(name))
     quality = sim.scenario.camera.jpeg_quality
     T = sim.duration_s
@@ -334,6 +363,7 @@ def table(columns: list[tuple[str, dict[str, list[float]]]]) -> str:
 
 def _save_real(robosub: str, save: Path) -> None:
     from onboard.harness.realdata import load_image_set
+
     rs = load_image_set(robosub)
     imgs = [im for im in rs.images if im.frame not in PIP_CLIPS]
     for j, im in enumerate(imgs[:: max(1, len(imgs) // 6)][:6]):
@@ -356,9 +386,11 @@ def run(args: argparse.Namespace) -> int:
         columns += [(f"{n} (before)", c) for n, c in base["sim"].items()]
     columns += sim_cols
     load = os.getloadavg()
-    render = (f"Renderer CPU time per 640x480 frame (all threads): median {np.median(cpu):.1f} ms, p95 "
-              f"{np.percentile(cpu, 95):.1f} ms over {len(cpu)} renders of {', '.join(scen)}; load average "
-              f"{load[0]:.2f}")
+    render = (
+        f"Renderer CPU time per 640x480 frame (all threads): median {np.median(cpu):.1f} ms, p95 "
+        f"{np.percentile(cpu, 95):.1f} ms over {len(cpu)} renders of {', '.join(scen)}; load average "
+        f"{load[0]:.2f}"
+    )
     if args.baseline and "render_cpu_ms" in base:
         render += f" (before: median {base['render_cpu_ms'][0]:.1f} ms, p95 {base['render_cpu_ms'][1]:.1f} ms)"
     md = table(columns)
@@ -366,16 +398,26 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(render)
     if args.json:
-        Path(args.json).write_text(json.dumps({
-            "real": {s.name: s.summary() for s in reals}, "sim": dict(sim_cols),
-            "render_cpu_ms": [float(np.median(cpu)), float(np.percentile(cpu, 95))]}, indent=1))
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "real": {s.name: s.summary() for s in reals},
+                    "sim": dict(sim_cols),
+                    "render_cpu_ms": [float(np.median(cpu)), float(np.percentile(cpu, 95))],
+                },
+                indent=1,
+            )
+        )
     if args.write_docs:
-        cmd = (f"oasis bench sim-realism --every {args.every} --frames {args.frames}"
-               + (f" --baseline {args.baseline}" if args.baseline else ""))
-        text = (f"## Simulator camera vs real water\n\nWritten by `{cmd}` "
-                f"(onboard/harness/bench/sim_realism.py defines every statistic). Medians over images (object rows: "
-                f"over objects) with the inter-quartile range; '(before)' columns: the baseline file's renders. RoboSub without the picture-in-picture clips, split by "
-                f"clip id; SUIM: 4 sea images. Object contrast: real boxes use the inner 60 % of the box; 'sim' uses "
-                f"the instance masks, 'sim, box-based objects' the boxes as for RoboSub.\n\n{md}\n\n{render}.\n")
+        cmd = f"oasis bench sim-realism --every {args.every} --frames {args.frames}" + (
+            f" --baseline {args.baseline}" if args.baseline else ""
+        )
+        text = (
+            f"## Simulator camera vs real water\n\nWritten by `{cmd}` "
+            f"(onboard/harness/bench/sim_realism.py defines every statistic). Medians over images (object rows: "
+            f"over objects) with the inter-quartile range; '(before)' columns: the baseline file's renders. RoboSub without the picture-in-picture clips, split by "
+            f"clip id; SUIM: 4 sea images. Object contrast: real boxes use the inner 60 % of the box; 'sim' uses "
+            f"the instance masks, 'sim, box-based objects' the boxes as for RoboSub.\n\n{md}\n\n{render}.\n"
+        )
         results_doc.write_section(Path("docs/RESULTS.md"), SECTION, text)
     return 0

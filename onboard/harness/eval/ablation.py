@@ -23,8 +23,10 @@ def _errors(m: dict) -> str:
     a = m.get("association") or {}
     if not a:
         return "no association audit"
-    return (f"{a['merged_landmarks']} wrong-object merges ({a['merged_observations']}/{a['observations']} observations "
-            f"of another object), {a['duplicate_landmarks']} duplicates, {a['phantom_landmarks']} phantoms")
+    return (
+        f"{a['merged_landmarks']} wrong-object merges ({a['merged_observations']}/{a['observations']} observations "
+        f"of another object), {a['duplicate_landmarks']} duplicates, {a['phantom_landmarks']} phantoms"
+    )
 
 
 def explain(results: dict[str, Any]) -> str:
@@ -40,36 +42,54 @@ def explain(results: dict[str, Any]) -> str:
                 continue
             ch = _pct(m.get("ape_rmse_m"), odo)
             ape = "–" if m.get("ape_rmse_m") is None else f"{m['ape_rmse_m']:.2f} m"
-            rows.append((key, m, ch, f"{m['label']} {ape} ({'–' if ch is None else f'{ch:+.0f} %'} vs odometry): "
-                                      f"{_errors(m)}"))
+            rows.append(
+                (key, m, ch, f"{m['label']} {ape} ({'–' if ch is None else f'{ch:+.0f} %'} vs odometry): {_errors(m)}")
+            )
         if not rows:
             continue
-        lines.append(f"- **{r['title']}**" + (f" (odometry {odo:.2f} m)" if odo else "") + ": "
-                     + "; ".join(t for *_, t in rows) + ".")
+        lines.append(
+            f"- **{r['title']}**"
+            + (f" (odometry {odo:.2f} m)" if odo else "")
+            + ": "
+            + "; ".join(t for *_, t in rows)
+            + "."
+        )
         by = {k: (m, ch) for k, m, ch, _ in rows}
         notes = []
         geo, unc, sem = by.get("geometric"), by.get("uncertainty"), by.get("semantic-pa")
         if geo and sem and geo[1] is not None and sem[1] is not None and geo[1] <= sem[1]:
             ga = geo[0].get("association") or {}
-            notes.append("+Geometric is not the worst here, unlike the paper: it made "
-                         f"{ga.get('merged_landmarks', '?')} wrong-object merges on this layout (the paper's +Geometric "
-                         "loses to odometry through such merges); where objects are farther apart than the drift plus "
-                         "the 1 m radius, nearest neighbour associates correctly without appearance")
+            notes.append(
+                "+Geometric is not the worst here, unlike the paper: it made "
+                f"{ga.get('merged_landmarks', '?')} wrong-object merges on this layout (the paper's +Geometric "
+                "loses to odometry through such merges); where objects are farther apart than the drift plus "
+                "the 1 m radius, nearest neighbour associates correctly without appearance"
+            )
         if unc and unc[1] is not None and unc[1] > 0:
             ua = unc[0].get("association") or {}
-            notes.append(f"+Uncertainty is {unc[1]:+.0f} % against odometry with {ua.get('merged_landmarks', '?')} "
-                         f"wrong-object merges and {ua.get('duplicate_landmarks', '?')} duplicates: a merge is a false "
-                         "loop closure the Mahalanobis gate accepts when two objects lie within the uncertainty of the "
-                         "pose")
+            notes.append(
+                f"+Uncertainty is {unc[1]:+.0f} % against odometry with {ua.get('merged_landmarks', '?')} "
+                f"wrong-object merges and {ua.get('duplicate_landmarks', '?')} duplicates: a merge is a false "
+                "loop closure the Mahalanobis gate accepts when two objects lie within the uncertainty of the "
+                "pose"
+            )
         if sem and unc and sem[1] is not None and unc[1] is not None:
             sa, ua = sem[0].get("association") or {}, unc[0].get("association") or {}
             if sa and ua:
-                notes.append(f"appearance removes {ua['merged_landmarks'] - sa['merged_landmarks']:+d} merges "
-                             f"(+Uncertainty {ua['merged_landmarks']} -> +Semantics {sa['merged_landmarks']}) and changes "
-                             f"the duplicates by {sa['duplicate_landmarks'] - ua['duplicate_landmarks']:+d}")
+                notes.append(
+                    f"appearance removes {ua['merged_landmarks'] - sa['merged_landmarks']:+d} merges "
+                    f"(+Uncertainty {ua['merged_landmarks']} -> +Semantics {sa['merged_landmarks']}) and changes "
+                    f"the duplicates by {sa['duplicate_landmarks'] - ua['duplicate_landmarks']:+d}"
+                )
         for n in notes:
             lines.append(f"  - {n}.")
     if not lines:
         return ""
-    return "\n".join(["**The ablation explained** (APE change against odometry and the association errors behind it, "
-                      "counted from the simulator's truth labels)", ""] + lines)
+    return "\n".join(
+        [
+            "**The ablation explained** (APE change against odometry and the association errors behind it, "
+            "counted from the simulator's truth labels)",
+            "",
+        ]
+        + lines
+    )

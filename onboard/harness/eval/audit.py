@@ -32,15 +32,15 @@ MERGE_MIN_OBSERVATIONS = 2
 class AssociationAudit:
     """Counts over the confirmed landmarks of one final map."""
 
-    landmarks: int              # confirmed landmarks audited
-    observations: int           # their associated observations with a truth label
-    merged_landmarks: int       # landmarks with >= MERGE_MIN_OBSERVATIONS observations of another object
-    merged_observations: int    # observations of a landmark not of its majority object
-    split_objects: int          # true objects that are the majority of >= 2 landmarks
-    duplicate_landmarks: int    # landmarks beyond the first per true object
-    phantom_landmarks: int      # landmarks with no labelled observation
-    distractor_landmarks: int   # landmarks whose majority object the score excludes
-    objects_mapped: int         # scored true objects that are some landmark's majority
+    landmarks: int  # confirmed landmarks audited
+    observations: int  # their associated observations with a truth label
+    merged_landmarks: int  # landmarks with >= MERGE_MIN_OBSERVATIONS observations of another object
+    merged_observations: int  # observations of a landmark not of its majority object
+    split_objects: int  # true objects that are the majority of >= 2 landmarks
+    duplicate_landmarks: int  # landmarks beyond the first per true object
+    phantom_landmarks: int  # landmarks with no labelled observation
+    distractor_landmarks: int  # landmarks whose majority object the score excludes
+    objects_mapped: int  # scored true objects that are some landmark's majority
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -72,12 +72,14 @@ def audit_truth_counts(per_landmark: Iterable[Counter], scored_ids: set[int] | N
         owners[majority] += 1
     split = sum(1 for n in owners.values() if n >= 2)
     duplicates = sum(n - 1 for n in owners.values())
-    return AssociationAudit(landmarks, observations, merged, merged_obs, split, duplicates, phantoms, distractors,
-                            len(owners))
+    return AssociationAudit(
+        landmarks, observations, merged, merged_obs, split, duplicates, phantoms, distractors, len(owners)
+    )
 
 
-def audit_components(components: Iterable[Any], scored_ids: set[int] | None = None,
-                     include_tentative: bool = False) -> AssociationAudit | None:
+def audit_components(
+    components: Iterable[Any], scored_ids: set[int] | None = None, include_tentative: bool = False
+) -> AssociationAudit | None:
     """Audit the landmark table of the first back-end component that has one (the mapper); None if none has."""
     for comp in components:
         table = getattr(comp, "table", None)

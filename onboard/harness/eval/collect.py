@@ -29,37 +29,63 @@ class LandmarkArrays:
     """A LandmarkMap as arrays (world NED, metres)."""
 
     stamp_ns: int
-    ids: np.ndarray              # (M,) uint32
-    positions: np.ndarray        # (M, 3) m
-    covariances: np.ndarray      # (M, 3, 3) m^2
+    ids: np.ndarray  # (M,) uint32
+    positions: np.ndarray  # (M, 3) m
+    covariances: np.ndarray  # (M, 3, 3) m^2
     semantic_groups: np.ndarray  # (M,) int32
-    class_ids: np.ndarray        # (M,) int32, -1 unknown
+    class_ids: np.ndarray  # (M,) int32, -1 unknown
     observation_counts: np.ndarray
-    tentative: np.ndarray        # (M,) bool
+    tentative: np.ndarray  # (M,) bool
     keyframe_count: int
 
     def confirmed(self) -> LandmarkArrays:
         """Only promoted landmarks (tentative ones are not part of the map yet)."""
         k = ~self.tentative
-        return LandmarkArrays(self.stamp_ns, self.ids[k], self.positions[k], self.covariances[k],
-                              self.semantic_groups[k], self.class_ids[k], self.observation_counts[k],
-                              self.tentative[k], self.keyframe_count)
+        return LandmarkArrays(
+            self.stamp_ns,
+            self.ids[k],
+            self.positions[k],
+            self.covariances[k],
+            self.semantic_groups[k],
+            self.class_ids[k],
+            self.observation_counts[k],
+            self.tentative[k],
+            self.keyframe_count,
+        )
 
     def __len__(self) -> int:
         return int(self.ids.size)
 
     @staticmethod
     def empty() -> LandmarkArrays:
-        return LandmarkArrays(0, np.zeros(0, np.uint32), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, np.int32),
-                              np.zeros(0, np.int32), np.zeros(0, np.uint32), np.zeros(0, bool), 0)
+        return LandmarkArrays(
+            0,
+            np.zeros(0, np.uint32),
+            np.zeros((0, 3)),
+            np.zeros((0, 3, 3)),
+            np.zeros(0, np.int32),
+            np.zeros(0, np.int32),
+            np.zeros(0, np.uint32),
+            np.zeros(0, bool),
+            0,
+        )
 
 
 def landmarks_from_msg(msg: Any) -> LandmarkArrays:
     lms = list(msg.landmarks)
     if not lms:
         out = LandmarkArrays.empty()
-        return LandmarkArrays(msgs.stamp_ns(msg), out.ids, out.positions, out.covariances, out.semantic_groups,
-                              out.class_ids, out.observation_counts, out.tentative, int(msg.keyframe_count))
+        return LandmarkArrays(
+            msgs.stamp_ns(msg),
+            out.ids,
+            out.positions,
+            out.covariances,
+            out.semantic_groups,
+            out.class_ids,
+            out.observation_counts,
+            out.tentative,
+            int(msg.keyframe_count),
+        )
     return LandmarkArrays(
         stamp_ns=msgs.stamp_ns(msg),
         ids=np.array([lm.id for lm in lms], dtype=np.uint32),
@@ -80,9 +106,9 @@ class TruthArrays:
     ids: np.ndarray
     class_ids: np.ndarray
     class_names: list[str]
-    positions: np.ndarray   # (K, 3)
-    sizes: np.ndarray       # (K, 3)
-    scored: np.ndarray | None = None   # (K,) bool: False for distractors the map score ignores; None = all scored
+    positions: np.ndarray  # (K, 3)
+    sizes: np.ndarray  # (K, 3)
+    scored: np.ndarray | None = None  # (K,) bool: False for distractors the map score ignores; None = all scored
 
     def __len__(self) -> int:
         return int(self.ids.size)
@@ -179,10 +205,17 @@ class Collector:
             elif stream == "sim/truth_objects":
                 self.truth_msg = msg
             elif stream == "nav/correction_status":
-                self.correction_statuses.append(CorrectionStatus(
-                    stamp_ns, str(msg.state), int(msg.reset_count), int(msg.gate_enter_count), int(msg.gate_leave_count)))
+                self.correction_statuses.append(
+                    CorrectionStatus(
+                        stamp_ns,
+                        str(msg.state),
+                        int(msg.reset_count),
+                        int(msg.gate_enter_count),
+                        int(msg.gate_leave_count),
+                    )
+                )
             elif stream.startswith("health/"):
-                self.health[stream[len("health/"):]] = msg
+                self.health[stream[len("health/") :]] = msg
 
     def on(self, stream: str, msg: Any) -> None:
         """Live bus callback form: the stamp is the message's own header stamp."""

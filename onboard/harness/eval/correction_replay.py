@@ -32,8 +32,15 @@ from onboard.harness.eval.score import correction_events, trajectory_errors
 
 CORRECTION_INPUTS = ("nav/odometry", "nav/map_correction")
 KEPT = (*CORRECTION_INPUTS, "nav/map_estimate")
-MAPPER_MODULES = ("onboard.mapping", "onboard.bus", "onboard.frames", "onboard.runtime", "onboard.state",
-                  "onboard.harness.eval.pipeline", "onboard.harness.eval.correction_replay")
+MAPPER_MODULES = (
+    "onboard.mapping",
+    "onboard.bus",
+    "onboard.frames",
+    "onboard.runtime",
+    "onboard.state",
+    "onboard.harness.eval.pipeline",
+    "onboard.harness.eval.correction_replay",
+)
 _NOT_MAPPER = ("onboard.mapping.correction",)
 
 
@@ -59,7 +66,7 @@ def mapper_output(frontend: Path, config: OasisConfig) -> Path:
 
     def keep(stream: str, stamp_ns: int, msg: Any) -> None:
         if stream in KEPT:
-            writer.write(stream, msg, log_time_ns=stamp_ns)   # dispatch stamp: replays in the same order
+            writer.write(stream, msg, log_time_ns=stamp_ns)  # dispatch stamp: replays in the same order
 
     try:
         mapper = pipeline.make_component("mapper", config)
@@ -91,8 +98,13 @@ def replay(mapper_file: Path, config: OasisConfig) -> Replay:
     with RecordingReader(mapper_file) as reader:
         t0, t1 = reader.time_range_ns()
         stats = pipeline.run_stage([comp], reader.decoded(), taps=[col.tap], start_ns=t0, end_ns=t1, tick_hz=10.0)
-    return Replay(col.trajectory(SCORED_STREAMS["sent"]), col.trajectory(SCORED_STREAMS["map"]),
-                  col.trajectory(SCORED_STREAMS["odometry"]), col, stats.cpu_s)
+    return Replay(
+        col.trajectory(SCORED_STREAMS["sent"]),
+        col.trajectory(SCORED_STREAMS["map"]),
+        col.trajectory(SCORED_STREAMS["odometry"]),
+        col,
+        stats.cpu_s,
+    )
 
 
 def score_replay(rep: Replay, truth: Trajectory, config: OasisConfig) -> dict[str, Any]:
@@ -100,5 +112,7 @@ def score_replay(rep: Replay, truth: Trajectory, config: OasisConfig) -> dict[st
     settings = config.eval
     streams = {k: trajectory_errors(truth, rep.collector.trajectory(s), settings) for k, s in SCORED_STREAMS.items()}
     dive_s = (truth.stamps_ns[-1] - truth.stamps_ns[0]) * 1e-9
-    return {"streams": streams,
-            "correction": correction_events(rep.collector.correction_statuses, dive_s, settings.gate_flip_flop_s)}
+    return {
+        "streams": streams,
+        "correction": correction_events(rep.collector.correction_statuses, dive_s, settings.gate_flip_flop_s),
+    }

@@ -26,8 +26,10 @@ def _sim() -> tuple[Any, Any]:
     try:
         from onboard.harness.sim import offline, scenario  # a missing simulator is a MissingComponent, not a crash
     except ImportError as exc:
-        raise MissingComponent(f"the simulator is not available: cannot import onboard.harness.sim.offline / "
-                               f"onboard.harness.sim.scenario ({exc.__class__.__name__}: {exc})") from exc
+        raise MissingComponent(
+            f"the simulator is not available: cannot import onboard.harness.sim.offline / "
+            f"onboard.harness.sim.scenario ({exc.__class__.__name__}: {exc})"
+        ) from exc
     if not hasattr(offline, "write_recording"):
         raise MissingComponent("the simulator has no onboard.harness.sim.offline.write_recording(scenario, path)")
     return scenario, offline
@@ -50,14 +52,13 @@ def run_name(text: str) -> str:
 class Dive:
     """A scenario and its cached recording."""
 
-    name: str           # run3
-    title: str          # Run 3
-    scenario: Any       # onboard.harness.sim.scenario.Scenario
+    name: str  # run3
+    title: str  # Run 3
+    scenario: Any  # onboard.harness.sim.scenario.Scenario
     recording: Path
     key: str
     generated_s: float  # wall time spent generating (0 when cached)
     made: dict = dataclasses.field(default_factory=dict)  # wall_s / cpu_s measured when the recording was made
-
 
     @property
     def description(self) -> str:
@@ -77,8 +78,9 @@ def title_of(name: str) -> str:
     return f"Run {name[3:]}" if name.startswith("run") and name[3:].isdigit() else name
 
 
-def load_dive(name: str, cache_dir: Path, *, overrides: list[str] | None = None, log: Any = None,
-              progress: bool = True) -> Dive:
+def load_dive(
+    name: str, cache_dir: Path, *, overrides: list[str] | None = None, log: Any = None, progress: bool = True
+) -> Dive:
     """Load a scenario (built-in name or TOML path) with overrides and make sure its recording exists."""
     scenario_mod, offline = _sim()
     sc = scenario_mod.load_scenario(name, overrides or None)
@@ -157,7 +159,6 @@ def lap_indices(sc: Any, truth: Any) -> list[tuple[int, int]]:
     """Lap (start, end) indices on a ground-truth trajectory whose first pose is at the run start:
     from the simulator's path model when it has one, else found geometrically."""
     import numpy as np
-
 
     laps = lap_times_s(sc)
     if laps and len(truth) > 1:

@@ -57,10 +57,20 @@ DEMO_MAX_LATENCY_S = 15.0
 # sonar renderer ~24 ms per ping (`oasis bench sim`), so at the vehicle defaults (2 Hz frames, 15 Hz pings)
 # the demand is above 3 cores: perception then fell to ~0.5 Hz with 2 s latency and the emulators starved.
 # At 1 Hz frames (what the CI evaluation uses) and 10 Hz pings it fits.
-DEMO_CAMERA_HZ = 1.0       # frames per second the camera emulator serves and perception processes
-DEMO_PING_RATE = 0         # Oculus ping rate code 0: normal, 10 Hz (a frame always has a ping within 0.05 s)
-SHOWN_UNITS = ("driver_oculus", "driver_dvl", "driver_camera", "driver_ardusub", "perception", "fusion", "ekf",
-               "mapper", "correction", "autopilot_output")
+DEMO_CAMERA_HZ = 1.0  # frames per second the camera emulator serves and perception processes
+DEMO_PING_RATE = 0  # Oculus ping rate code 0: normal, 10 Hz (a frame always has a ping within 0.05 s)
+SHOWN_UNITS = (
+    "driver_oculus",
+    "driver_dvl",
+    "driver_camera",
+    "driver_ardusub",
+    "perception",
+    "fusion",
+    "ekf",
+    "mapper",
+    "correction",
+    "autopilot_output",
+)
 
 
 @dataclass
@@ -76,9 +86,9 @@ class DemoOptions:
     startup_timeout_s: float = 120.0
     figures: bool = True
     verbose: int = 0
-    record: Path | None = None          # record the whole bus to this MCAP (replay it with oasis replay --lockstep)
-    prerendered: bool = True            # stream the dive rendered beforehand (see prerendered_dive) instead of rendering live
-    cache: Path = Path("out/cache")     # where the pre-rendered dive is kept (the evaluation's recordings cache)
+    record: Path | None = None  # record the whole bus to this MCAP (replay it with oasis replay --lockstep)
+    prerendered: bool = True  # stream the dive rendered beforehand (see prerendered_dive) instead of rendering live
+    cache: Path = Path("out/cache")  # where the pre-rendered dive is kept (the evaluation's recordings cache)
 
 
 def _free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -98,8 +108,14 @@ class DemoPorts:
 
     @staticmethod
     def allocate() -> DemoPorts:
-        return DemoPorts(_free_port(), _free_port(), _free_port(socket.SOCK_DGRAM), _free_port(), _free_port(),
-                         _free_port(socket.SOCK_DGRAM))
+        return DemoPorts(
+            _free_port(),
+            _free_port(),
+            _free_port(socket.SOCK_DGRAM),
+            _free_port(),
+            _free_port(),
+            _free_port(socket.SOCK_DGRAM),
+        )
 
 
 def demo_config(scenario: Any, ports: DemoPorts, opts: DemoOptions) -> OasisConfig:
@@ -107,12 +123,17 @@ def demo_config(scenario: Any, ports: DemoPorts, opts: DemoOptions) -> OasisConf
     base = cfgmod.load(opts.config_file) if opts.config_file else OasisConfig()
     cfg = scenario.oasis_config(base)
     overrides = [
-        f'zenoh.listen=["tcp/127.0.0.1:{ports.router}"]', "zenoh.connect=[]", "zenoh.multicast_scouting=false",
-        'sonar.address="127.0.0.1"', f"sonar.tcp_port={ports.oculus_tcp}", f"sonar.status_port={ports.oculus_status}",
-        'dvl.address="127.0.0.1"', f"dvl.port={ports.dvl_tcp}",
+        f'zenoh.listen=["tcp/127.0.0.1:{ports.router}"]',
+        "zenoh.connect=[]",
+        "zenoh.multicast_scouting=false",
+        'sonar.address="127.0.0.1"',
+        f"sonar.tcp_port={ports.oculus_tcp}",
+        f"sonar.status_port={ports.oculus_status}",
+        'dvl.address="127.0.0.1"',
+        f"dvl.port={ports.dvl_tcp}",
         f'camera.source="http://127.0.0.1:{ports.camera_http}/stream.mjpg"',
         f'autopilot.endpoint="udpin:127.0.0.1:{ports.mavlink_udp}"',
-        f'run.state_dir="{(opts.out / "state").resolve()}"',   # the dive's checkpoints beside its results
+        f'run.state_dir="{(opts.out / "state").resolve()}"',  # the dive's checkpoints beside its results
     ]
     overrides += demo_rate_overrides(scenario, opts)
     user = list(opts.config_overrides)
@@ -122,10 +143,13 @@ def demo_config(scenario: Any, ports: DemoPorts, opts: DemoOptions) -> OasisConf
     # (its default covers the ~1 s latency of the vehicle's computer), and let a unit stall that long on one
     # frame before the supervisor restarts it. These follow from the settings above; the user's still win.
     ping_hz = PING_RATE_HZ.get(int(data["sonar"]["ping_rate"]), 0.0)  # standby: no pings
-    derived = [f"fusion.ping_buffer_size={max(int(data['fusion']['ping_buffer_size']), math.ceil(ping_hz * DEMO_MAX_LATENCY_S))}",
-               f"run.health_timeout_s={max(float(data['run']['health_timeout_s']), DEMO_MAX_LATENCY_S)}"]
-    derived += [f"{key}.reconnect_max_s=1.0" for key in ("sonar", "dvl")
-                if "reconnect_max_s" in data.get(key, {})]  # the emulators come up after the drivers
+    derived = [
+        f"fusion.ping_buffer_size={max(int(data['fusion']['ping_buffer_size']), math.ceil(ping_hz * DEMO_MAX_LATENCY_S))}",
+        f"run.health_timeout_s={max(float(data['run']['health_timeout_s']), DEMO_MAX_LATENCY_S)}",
+    ]
+    derived += [
+        f"{key}.reconnect_max_s=1.0" for key in ("sonar", "dvl") if "reconnect_max_s" in data.get(key, {})
+    ]  # the emulators come up after the drivers
     data = apply_overrides(data, derived + user)
     return from_dict(data)
 
@@ -159,7 +183,9 @@ class LiveStatus:
             parts.append(f"err odom {drift[0]:.2f} m corrected {drift[1]:.2f} m")
         mav = self.runner.emulators.get("mavlink")
         if mav is not None:
-            got = sum(mav.accepted[k] for k in ("VISION_POSITION_ESTIMATE", "ODOMETRY", "GLOBAL_VISION_POSITION_ESTIMATE"))
+            got = sum(
+                mav.accepted[k] for k in ("VISION_POSITION_ESTIMATE", "ODOMETRY", "GLOBAL_VISION_POSITION_ESTIMATE")
+            )
             parts.append(f"ArduSub got {got} positions")
         return " | ".join(parts)
 
@@ -223,7 +249,7 @@ class AutopilotLog:
         except ValueError:
             return None
         err = np.linalg.norm(al.apply(est) - ref, axis=1)
-        return {"messages": len(rows), "ape_rmse_m": float(np.sqrt(np.mean(err ** 2))), "max_m": float(err.max())}
+        return {"messages": len(rows), "ape_rmse_m": float(np.sqrt(np.mean(err**2))), "max_m": float(err.max())}
 
 
 def _wait_port(port: int, timeout_s: float, proc: subprocess.Popen | None) -> bool:
@@ -320,7 +346,11 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
     for key in ("OASIS_DIVE_ID", "OASIS_EPOCH_OFFSET_NS"):
         env.pop(key, None)
     env.pop("NOTIFY_SOCKET", None)
-    old_term = signal.signal(signal.SIGTERM, _raise_on_sigterm) if threading.current_thread() is threading.main_thread() else None
+    old_term = (
+        signal.signal(signal.SIGTERM, _raise_on_sigterm)
+        if threading.current_thread() is threading.main_thread()
+        else None
+    )
     stack_log = open(stack_log_path, "w", encoding="utf-8")
     proc = subprocess.Popen(cmd, stdout=stack_log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     runner = bus = recorder = None
@@ -329,14 +359,33 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
     try:
         if not _wait_port(ports.router, opts.startup_timeout_s, proc):
             code = proc.poll()
-            why = f"exited with code {code}" if code is not None else f"did not open its bus in {opts.startup_timeout_s:g} s"
+            why = (
+                f"exited with code {code}"
+                if code is not None
+                else f"did not open its bus in {opts.startup_timeout_s:g} s"
+            )
             raise DemoFailed(f"the onboard stack {why}; see {stack_log_path}{_log_tail(stack_log_path)}")
 
-        bus = Bus.open(cfg, zenoh_cfg=ZenohConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{ports.router}"],
-                                                  multicast_scouting=False, gossip_scouting=False, shared_memory=False))
-        for name in ("nav/odometry", "nav/corrected", "map/landmarks", "sim/truth_pose", "sim/truth_objects",
-                     *INTEGRITY_STREAMS):
-            bus.subscribe(name, (lambda n: (lambda msg: col.on(n, msg)))(name))
+        bus = Bus.open(
+            cfg,
+            zenoh_cfg=ZenohConfig(
+                mode="client",
+                listen=[],
+                connect=[f"tcp/127.0.0.1:{ports.router}"],
+                multicast_scouting=False,
+                gossip_scouting=False,
+                shared_memory=False,
+            ),
+        )
+        for name in (
+            "nav/odometry",
+            "nav/corrected",
+            "map/landmarks",
+            "sim/truth_pose",
+            "sim/truth_objects",
+            *INTEGRITY_STREAMS,
+        ):
+            bus.subscribe(name, (lambda n: lambda msg: col.on(n, msg))(name))
         recorder = start_recording(bus, opts, log)
         bus.subscribe("health/{component}", lambda msg: col.on(f"health/{msg.component}", msg), component="*")
         want = set(cfg.run.components) | {f"driver_{d}" for d in cfg.run.drivers}
@@ -345,13 +394,21 @@ def run_demo(opts: DemoOptions, log: Any = None) -> int:
         while time.monotonic() < end_wait and not want.issubset(col.health) and proc.poll() is None:
             time.sleep(0.5)
         if proc.poll() is not None:
-            raise DemoFailed(f"the onboard stack exited ({proc.returncode}) while starting; see {stack_log_path}"
-                             f"{_log_tail(stack_log_path)}")
+            raise DemoFailed(
+                f"the onboard stack exited ({proc.returncode}) while starting; see {stack_log_path}"
+                f"{_log_tail(stack_log_path)}"
+            )
         if not want.issubset(col.health):
             log(f"[demo] still no health from: {', '.join(sorted(want - set(col.health)))} (continuing)")
-        sim_ports = Ports(host="127.0.0.1", oculus_tcp=ports.oculus_tcp, oculus_status_host="127.0.0.1",
-                          oculus_status_port=ports.oculus_status, dvl_tcp=ports.dvl_tcp, camera_http=ports.camera_http,
-                          mavlink=f"udpout:127.0.0.1:{ports.mavlink_udp}")
+        sim_ports = Ports(
+            host="127.0.0.1",
+            oculus_tcp=ports.oculus_tcp,
+            oculus_status_host="127.0.0.1",
+            oculus_status_port=ports.oculus_status,
+            dvl_tcp=ports.dvl_tcp,
+            camera_http=ports.camera_http,
+            mavlink=f"udpout:127.0.0.1:{ports.mavlink_udp}",
+        )
         baseline = {name: (int(h.processed), int(h.dropped), int(h.failed)) for name, h in col.health.items()}
         runner = SimulationRunner(scenario, sim_ports, rate=opts.rate, bus=bus, prerendered=recording)
         runner.start()
@@ -440,10 +497,17 @@ def prerendered_dive(opts: DemoOptions, scenario_overrides: list[str], log: Any)
     if cached.is_file():
         log(f"[demo] streaming the pre-rendered dive {cached} (camera frames and sonar pings rendered beforehand)")
     else:
-        log(f"[demo] first run of this dive: rendering it once into {cached} (camera frames and sonar pings; later "
-            f"runs reuse it while the scenario and the simulator are unchanged). This takes a while ...")
-    dive = dataset.load_dive(opts.scenario, opts.cache, overrides=scenario_overrides, progress=True,
-                             log=lambda line: log(line.replace("[eval]", "[demo]")))
+        log(
+            f"[demo] first run of this dive: rendering it once into {cached} (camera frames and sonar pings; later "
+            f"runs reuse it while the scenario and the simulator are unchanged). This takes a while ..."
+        )
+    dive = dataset.load_dive(
+        opts.scenario,
+        opts.cache,
+        overrides=scenario_overrides,
+        progress=True,
+        log=lambda line: log(line.replace("[eval]", "[demo]")),
+    )
     if dive.generated_s:
         log(f"[demo] rendered in {dive.generated_s:.0f} s")
     return dive.recording
@@ -459,8 +523,10 @@ def offered_line(runner: Any, col: Collector, baseline: dict[str, tuple[int, int
     line = f"Camera frames offered {offered}, perceived {perceived}{share}"
     oc = runner.emulators.get("oculus")
     if oc is not None:
-        line += (f"; sonar pings pre-rendered {oc.counters.pings_prerendered}, "
-                 f"rendered live {oc.counters.pings_rendered_live}")
+        line += (
+            f"; sonar pings pre-rendered {oc.counters.pings_prerendered}, "
+            f"rendered live {oc.counters.pings_rendered_live}"
+        )
     return line + "."
 
 
@@ -492,7 +558,10 @@ def integrity_scores(col: Collector, truth: Trajectory, settings: Any) -> dict:
     gate switches (as ``oasis eval`` scores them)."""
     streams = {k: trajectory_errors(truth, col.trajectory(s), settings) for k, s in SCORED_STREAMS.items()}
     dive_s = (truth.stamps_ns[-1] - truth.stamps_ns[0]) * 1e-9 if len(truth) > 1 else 0.0
-    return {"streams": streams, "correction": correction_events(col.correction_statuses, dive_s, settings.gate_flip_flop_s)}
+    return {
+        "streams": streams,
+        "correction": correction_events(col.correction_statuses, dive_s, settings.gate_flip_flop_s),
+    }
 
 
 def integrity_line(integrity: dict) -> str:
@@ -502,11 +571,13 @@ def integrity_line(integrity: dict) -> str:
         v = (st.get(key) or {}).get(what)
         return "–" if v is None else fmt.format(v)
 
-    return (f"What ArduSub was sent: APE {f('sent', 'ape_rmse_m', '{:.3f}')} m, RPE {f('sent', 'rpe_per_m', '{:.3f}')} "
-            f"m/m (odometry {f('odometry', 'ape_rmse_m', '{:.3f}')} m / {f('odometry', 'rpe_per_m', '{:.3f}')}, "
-            f"map estimate {f('map', 'ape_rmse_m', '{:.3f}')} m / {f('map', 'rpe_per_m', '{:.3f}')}); "
-            f"{c.get('resets', 0)} declared resets, gate in/out {c.get('gate_enters', 0)}/{c.get('gate_leaves', 0)}, "
-            f"{c.get('flip_flops', 0)} flip-flops.")
+    return (
+        f"What ArduSub was sent: APE {f('sent', 'ape_rmse_m', '{:.3f}')} m, RPE {f('sent', 'rpe_per_m', '{:.3f}')} "
+        f"m/m (odometry {f('odometry', 'ape_rmse_m', '{:.3f}')} m / {f('odometry', 'rpe_per_m', '{:.3f}')}, "
+        f"map estimate {f('map', 'ape_rmse_m', '{:.3f}')} m / {f('map', 'rpe_per_m', '{:.3f}')}); "
+        f"{c.get('resets', 0)} declared resets, gate in/out {c.get('gate_enters', 0)}/{c.get('gate_leaves', 0)}, "
+        f"{c.get('flip_flops', 0)} flip-flops."
+    )
 
 
 def _log_tail(path: Path, lines: int = 8) -> str:
@@ -559,33 +630,59 @@ def _health_summary(col: Collector, baseline: dict[str, tuple[int, int, int]]) -
     out = {}
     for name, h in sorted(col.health.items()):
         p0, d0, f0 = baseline.get(name, (0, 0, 0))
-        out[name] = {"state": health_name(h.state), "status": str(h.status),
-                     # a restarted unit starts counting from zero again: never below zero
-                     "processed": max(0, int(h.processed) - p0), "dropped": max(0, int(h.dropped) - d0),
-                     "failed": max(0, int(h.failed) - f0),
-                     "latency_ms": float(h.latency_ms), "last_error": str(h.last_error)}
+        out[name] = {
+            "state": health_name(h.state),
+            "status": str(h.status),
+            # a restarted unit starts counting from zero again: never below zero
+            "processed": max(0, int(h.processed) - p0),
+            "dropped": max(0, int(h.dropped) - d0),
+            "failed": max(0, int(h.failed) - f0),
+            "latency_ms": float(h.latency_ms),
+            "last_error": str(h.last_error),
+        }
     return out
 
 
-def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, ap: AutopilotLog, wall_s: float,
-            log: Any, baseline: dict[str, tuple[int, int, int]], offered: str = "") -> int:
+def _finish(
+    opts: DemoOptions,
+    scenario: Any,
+    cfg: OasisConfig,
+    col: Collector,
+    ap: AutopilotLog,
+    wall_s: float,
+    log: Any,
+    baseline: dict[str, tuple[int, int, int]],
+    offered: str = "",
+) -> int:
     truth = col.trajectory("sim/truth_pose")
     objects = col.truth()
     settings = cfg.eval
     scores: dict[str, MethodScore] = {}
     # one mapper runs live: its map is scored with the corrected trajectory's alignment only
     for key, label, stream, lms in (
-            ("odometry", "Odometry (EKF)", "nav/odometry", LandmarkArrays.empty()),
-            (f"semantic-{cfg.perception.embedding}", f"OASIS ({cfg.association.method}, {cfg.perception.embedding})",
-             "nav/corrected", col.landmarks())):
+        ("odometry", "Odometry (EKF)", "nav/odometry", LandmarkArrays.empty()),
+        (
+            f"semantic-{cfg.perception.embedding}",
+            f"OASIS ({cfg.association.method}, {cfg.perception.embedding})",
+            "nav/corrected",
+            col.landmarks(),
+        ),
+    ):
         scores[key] = score_method(key, label, truth, col.trajectory(stream), lms, objects, settings)
     autopilot = ap.ape()
     integrity = integrity_scores(col, truth, settings)
     results = {
-        "scenario": scenario.name, "description": scenario.description, "seed": scenario.seed, "rate": opts.rate,
-        "wall_s": wall_s, "settings": asdict(settings), "counts": dict(col.counts),
-        "methods": {k: s.as_dict() for k, s in scores.items()}, "autopilot": autopilot,
-        "health": _health_summary(col, baseline), "integrity": integrity,
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "seed": scenario.seed,
+        "rate": opts.rate,
+        "wall_s": wall_s,
+        "settings": asdict(settings),
+        "counts": dict(col.counts),
+        "methods": {k: s.as_dict() for k, s in scores.items()},
+        "autopilot": autopilot,
+        "health": _health_summary(col, baseline),
+        "integrity": integrity,
     }
     report.write_json(opts.out / "results.json", results)
     lines = [f"OASIS demo: {scenario.name} ({scenario.description}), live at x{opts.rate:g}, {wall_s:.0f} s wall", ""]
@@ -597,27 +694,38 @@ def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, 
         if s.method == "odometry":
             lines.append(f"| {s.label} | {ape} | {rpe} | {len(s.trajectory)} | – | – | – | – |")
             continue
-        lines.append(f"| {s.label} | {ape} | {rpe} | {len(s.trajectory)} | {s.match.n_estimated} | "
-                     f"{s.match.precision:.2f} | {s.match.recall:.2f} | {s.match.duplicates} |")
+        lines.append(
+            f"| {s.label} | {ape} | {rpe} | {len(s.trajectory)} | {s.match.n_estimated} | "
+            f"{s.match.precision:.2f} | {s.match.recall:.2f} | {s.match.duplicates} |"
+        )
     odo, main = list(scores.values())
     if odo.ape is not None and main.ape is not None and odo.ape.rmse > 0:
-        lines += ["", f"Corrected vs odometry APE: {100 * (main.ape.rmse - odo.ape.rmse) / odo.ape.rmse:+.0f} % "
-                      f"({odo.ape.rmse:.3f} -> {main.ape.rmse:.3f} m)."]
+        lines += [
+            "",
+            f"Corrected vs odometry APE: {100 * (main.ape.rmse - odo.ape.rmse) / odo.ape.rmse:+.0f} % "
+            f"({odo.ape.rmse:.3f} -> {main.ape.rmse:.3f} m).",
+        ]
     lines.append("")
-    lines.append(f"Map precision/recall at {settings.match_radius_m:g} m (one-to-one Hungarian after the corrected "
-                 f"trajectory's SE(3) alignment); {len(objects) if objects else 0} ground-truth objects.")
+    lines.append(
+        f"Map precision/recall at {settings.match_radius_m:g} m (one-to-one Hungarian after the corrected "
+        f"trajectory's SE(3) alignment); {len(objects) if objects else 0} ground-truth objects."
+    )
     lines.append(integrity_line(integrity))
     if autopilot:
-        lines.append(f"ArduSub (emulated) accepted {autopilot['messages']} positions; their APE against the truth at "
-                     f"arrival is {autopilot['ape_rmse_m']:.3f} m (max {autopilot['max_m']:.2f} m).")
+        lines.append(
+            f"ArduSub (emulated) accepted {autopilot['messages']} positions; their APE against the truth at "
+            f"arrival is {autopilot['ape_rmse_m']:.3f} m (max {autopilot['max_m']:.2f} m)."
+        )
     else:
         lines.append("ArduSub (emulated) received no position estimates.")
     if offered:
         lines.append(offered)
     for name, h in results["health"].items():
         if h["state"] != "OK" or h["failed"] or h["dropped"]:
-            lines.append(f"- {name}: {h['state']} ({h['status']}); processed {h['processed']}, dropped {h['dropped']}, "
-                         f"failed {h['failed']}{'; last error: ' + h['last_error'] if h['last_error'] else ''}")
+            lines.append(
+                f"- {name}: {h['state']} ({h['status']}); processed {h['processed']}, dropped {h['dropped']}, "
+                f"failed {h['failed']}{'; last error: ' + h['last_error'] if h['last_error'] else ''}"
+            )
     figures = []
     if opts.figures and len(truth) > 1:
         try:
@@ -627,14 +735,29 @@ def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, 
                 fig = opts.out / "figures"
                 series = [(k, s.label, s.ape.aligned_est) for k, s in scores.items() if s.ape is not None]
                 laps = lap_indices(scenario, truth)
-                figures.append(plots.plot_trajectories(fig / "trajectory.png", truth, series, laps,
-                                                       f"{scenario.name} live: trajectories (aligned, SE(3))"))
+                figures.append(
+                    plots.plot_trajectories(
+                        fig / "trajectory.png",
+                        truth,
+                        series,
+                        laps,
+                        f"{scenario.name} live: trajectories (aligned, SE(3))",
+                    )
+                )
                 main = list(scores.values())[-1]
-                figures.append(plots.plot_map(fig / "map.png", objects.positions if objects else np.zeros((0, 3)),
-                                              objects.class_names if objects else [], main, truth,
-                                              f"{scenario.name} live: map"))
-                figures.append(plots.plot_pr_vs_radius(fig / "pr_radius.png", list(scores.values()),
-                                                       f"{scenario.name} live"))
+                figures.append(
+                    plots.plot_map(
+                        fig / "map.png",
+                        objects.positions if objects else np.zeros((0, 3)),
+                        objects.class_names if objects else [],
+                        main,
+                        truth,
+                        f"{scenario.name} live: map",
+                    )
+                )
+                figures.append(
+                    plots.plot_pr_vs_radius(fig / "pr_radius.png", list(scores.values()), f"{scenario.name} live")
+                )
         except Exception as exc:  # noqa: BLE001 - figures must not lose the numbers
             log(f"[demo] WARNING figures failed: {exc.__class__.__name__}: {exc}")
     if figures:
@@ -645,6 +768,8 @@ def _finish(opts: DemoOptions, scenario: Any, cfg: OasisConfig, col: Collector, 
     print(text)
     ok = all(s.ape is not None for s in scores.values()) and col.counts.get("nav/corrected", 0) > 0
     if not ok:
-        log("[demo] the pipeline produced no corrected trajectory; see the health lines above and "
-            f"{opts.out / 'stack.log'}")
+        log(
+            "[demo] the pipeline produced no corrected trajectory; see the health lines above and "
+            f"{opts.out / 'stack.log'}"
+        )
     return 0 if ok else 1

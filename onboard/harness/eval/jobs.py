@@ -62,13 +62,16 @@ def executor(kind: str = "process", jobs: int | None = None, address: str | None
         try:
             from distributed import Client  # optional extra: only when asked for
         except ImportError as exc:
-            raise RuntimeError("--executor dask needs the optional dask.distributed package "
-                               "(pip install 'oasis-slam[cluster]')") from exc
+            raise RuntimeError(
+                "--executor dask needs the optional dask.distributed package (pip install 'oasis-slam[cluster]')"
+            ) from exc
         client = Client(address) if address else Client(n_workers=n, threads_per_worker=1, processes=True)
         try:
+
             def dask_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
                 futures = client.map(fn, list(items), pure=False)
                 return client.gather(futures)
+
             yield dask_map
         finally:
             client.close()
@@ -81,9 +84,11 @@ def executor(kind: str = "process", jobs: int | None = None, address: str | None
     if started:
         ray.init(address=address, num_cpus=None if address else n, ignore_reinit_error=True)
     try:
+
         def ray_map(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
             remote = ray.remote(fn)
             return ray.get([remote.remote(x) for x in items])
+
         yield ray_map
     finally:
         if started:

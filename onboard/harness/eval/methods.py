@@ -21,13 +21,13 @@ from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
 
 @dataclass(frozen=True)
 class Method:
-    key: str                 # CLI and JSON name
-    label: str               # table column, as in the paper
-    association: str         # association.method
-    embedding: str           # perception.embedding
-    trajectory_stream: str   # the stream whose poses are scored for APE
-    requires: str = ""       # an optional Python module the method needs ("" = none)
-    kind: str = "backend"    # backend: a mapper configuration on the front end; visual: the VO baseline (no map)
+    key: str  # CLI and JSON name
+    label: str  # table column, as in the paper
+    association: str  # association.method
+    embedding: str  # perception.embedding
+    trajectory_stream: str  # the stream whose poses are scored for APE
+    requires: str = ""  # an optional Python module the method needs ("" = none)
+    kind: str = "backend"  # backend: a mapper configuration on the front end; visual: the VO baseline (no map)
 
     @property
     def visual(self) -> bool:
@@ -38,8 +38,9 @@ class Method:
 
     def config(self, base: OasisConfig) -> OasisConfig:
         """``base`` with this method's association and embedding."""
-        data = apply_overrides(asdict(base), [f'association.method="{self.association}"',
-                                              f'perception.embedding="{self.embedding}"'])
+        data = apply_overrides(
+            asdict(base), [f'association.method="{self.association}"', f'perception.embedding="{self.embedding}"']
+        )
         return from_dict(data)
 
 
@@ -54,9 +55,17 @@ METHODS: tuple[Method, ...] = (
 )
 
 BY_KEY: dict[str, Method] = {m.key: m for m in METHODS}
-ALIASES = {"odom": "odometry", "semantic": "semantic-pa", "semantics": "semantic-pa", "pa": "semantic-pa",
-           "umap": "semantic-umap", "closed-set": "oracle",
-           "orb": "orb-vo", "vo": "orb-vo", "orb-slam": "orb-vo"}
+ALIASES = {
+    "odom": "odometry",
+    "semantic": "semantic-pa",
+    "semantics": "semantic-pa",
+    "pa": "semantic-pa",
+    "umap": "semantic-umap",
+    "closed-set": "oracle",
+    "orb": "orb-vo",
+    "vo": "orb-vo",
+    "orb-slam": "orb-vo",
+}
 
 
 def select(keys: list[str] | None) -> tuple[list[Method], list[str]]:
@@ -77,6 +86,7 @@ def select(keys: list[str] | None) -> tuple[list[Method], list[str]]:
         if m.available():
             out.append(m)
         else:
-            notes.append(f"{m.label} skipped: needs the Python module '{m.requires}' "
-                         f"(pip install 'oasis-slam[{m.requires}]')")
+            notes.append(
+                f"{m.label} skipped: needs the Python module '{m.requires}' (pip install 'oasis-slam[{m.requires}]')"
+            )
     return out, notes

@@ -62,8 +62,9 @@ class Trajectory:
 
     def subset(self, index: np.ndarray | Sequence[int]) -> Trajectory:
         idx = np.asarray(index, dtype=np.int64)
-        return Trajectory(self.stamps_ns[idx], self.positions[idx],
-                          None if self.quats_wxyz is None else self.quats_wxyz[idx])
+        return Trajectory(
+            self.stamps_ns[idx], self.positions[idx], None if self.quats_wxyz is None else self.quats_wxyz[idx]
+        )
 
     def between(self, start_ns: int | None = None, end_ns: int | None = None) -> Trajectory:
         keep = np.ones(len(self), dtype=bool)
@@ -256,8 +257,15 @@ class ErrorStats:
         if e.size == 0:
             nan = float("nan")
             return ErrorStats(nan, nan, nan, nan, nan, nan, 0)
-        return ErrorStats(float(np.sqrt(np.mean(e * e))), float(e.mean()), float(np.median(e)), float(e.std()),
-                          float(e.min()), float(e.max()), int(e.size))
+        return ErrorStats(
+            float(np.sqrt(np.mean(e * e))),
+            float(e.mean()),
+            float(np.median(e)),
+            float(e.std()),
+            float(e.min()),
+            float(e.max()),
+            int(e.size),
+        )
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -268,18 +276,19 @@ class ApeResult:
     """Absolute trajectory error, translation part, metres, after ``alignment``."""
 
     stats: ErrorStats
-    errors: np.ndarray            # (N,) metres, per associated pose
+    errors: np.ndarray  # (N,) metres, per associated pose
     alignment: Alignment
     association: Association
-    aligned_est: Trajectory       # the estimate in the reference world
+    aligned_est: Trajectory  # the estimate in the reference world
 
     @property
     def rmse(self) -> float:
         return self.stats.rmse
 
 
-def ape_translation(ref: Trajectory, est: Trajectory, *, align: str = "se3", max_diff_s: float = 0.01,
-                    sync: str = "nearest") -> ApeResult:
+def ape_translation(
+    ref: Trajectory, est: Trajectory, *, align: str = "se3", max_diff_s: float = 0.01, sync: str = "nearest"
+) -> ApeResult:
     """APE translation RMSE (m) = sqrt(mean ||R p_est,i + t - p_ref,i||^2) over time-associated poses.
 
     align: ``se3`` (Umeyama, no scale), ``origin`` (first poses coincide) or ``none``.
@@ -328,7 +337,7 @@ def path_pairs(positions: np.ndarray, delta_m: float) -> list[tuple[int, int]]:
 class RpeResult:
     """Relative pose error, translation part, over segments of ``delta_m`` travelled (reference path)."""
 
-    stats: ErrorStats       # metres of error per segment (segments are >= delta_m long)
+    stats: ErrorStats  # metres of error per segment (segments are >= delta_m long)
     delta_m: float
     pairs: list[tuple[int, int]] = field(repr=False)
     segment_lengths_m: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
@@ -344,8 +353,9 @@ class RpeResult:
         return float(np.sqrt(np.mean(ratio * ratio)))
 
 
-def rpe_translation(ref: Trajectory, est: Trajectory, *, delta_m: float = 1.0, max_diff_s: float = 0.01,
-                    sync: str = "nearest") -> RpeResult:
+def rpe_translation(
+    ref: Trajectory, est: Trajectory, *, delta_m: float = 1.0, max_diff_s: float = 0.01, sync: str = "nearest"
+) -> RpeResult:
     """RPE translation part: for consecutive pairs (i, j) spaced ``delta_m`` along the reference path,
     E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j) and the error is ||trans(E)||. Needs orientations on both.
 
@@ -373,7 +383,7 @@ def rpe_translation(ref: Trajectory, est: Trajectory, *, delta_m: float = 1.0, m
 # --- map precision / recall -----------------------------------------------------------------
 
 CORRECT, DUPLICATE, MISPLACED, FALSE_POSITIVE = "correct", "duplicate", "misplaced", "false_positive"
-EXCLUDED = "excluded"   # on a distractor the score ignores (an algae marking): neither right nor wrong
+EXCLUDED = "excluded"  # on a distractor the score ignores (an algae marking): neither right nor wrong
 
 
 @dataclass(frozen=True)
@@ -393,7 +403,7 @@ class MapMatch:
     n_estimated: int
     n_truth: int
     pairs: list[tuple[int, int]]
-    distances: np.ndarray        # (len(pairs),) metres
+    distances: np.ndarray  # (len(pairs),) metres
     labels: list[str]
     nearest: np.ndarray
     nearest_distance: np.ndarray
@@ -437,19 +447,36 @@ class MapMatch:
 
     @property
     def rmse_m(self) -> float:
-        return float(np.sqrt(np.mean(self.distances ** 2))) if self.distances.size else float("nan")
+        return float(np.sqrt(np.mean(self.distances**2))) if self.distances.size else float("nan")
 
     def as_dict(self) -> dict:
-        return {"radius_m": self.radius_m, "estimated": self.n_estimated, "truth": self.n_truth, "tp": self.tp,
-                "precision": self.precision, "recall": self.recall, "f1": self.f1, "duplicates": self.duplicates,
-                "misplaced": self.misplaced, "false_positives": self.false_positives, "excluded": self.excluded,
-                "rmse_m": None if math.isnan(self.rmse_m) else self.rmse_m,
-                "pairs": [list(p) for p in self.pairs]}
+        return {
+            "radius_m": self.radius_m,
+            "estimated": self.n_estimated,
+            "truth": self.n_truth,
+            "tp": self.tp,
+            "precision": self.precision,
+            "recall": self.recall,
+            "f1": self.f1,
+            "duplicates": self.duplicates,
+            "misplaced": self.misplaced,
+            "false_positives": self.false_positives,
+            "excluded": self.excluded,
+            "rmse_m": None if math.isnan(self.rmse_m) else self.rmse_m,
+            "pairs": [list(p) for p in self.pairs],
+        }
 
 
-def match_map(estimated: np.ndarray, truth: np.ndarray, *, radius_m: float = 1.0,
-              alignment: Alignment | None = None, misplaced_radius_m: float = 3.0,
-              planar: bool = False, scored: np.ndarray | None = None) -> MapMatch:
+def match_map(
+    estimated: np.ndarray,
+    truth: np.ndarray,
+    *,
+    radius_m: float = 1.0,
+    alignment: Alignment | None = None,
+    misplaced_radius_m: float = 3.0,
+    planar: bool = False,
+    scored: np.ndarray | None = None,
+) -> MapMatch:
     """Hungarian one-to-one matching of estimated landmarks to ground-truth objects within a radius.
 
     estimated: (M, 3) landmark positions in the estimator's world frame; ``alignment`` (the
@@ -505,8 +532,15 @@ def match_map(estimated: np.ndarray, truth: np.ndarray, *, radius_m: float = 1.0
     return MapMatch(radius_m, M - labels.count(EXCLUDED), int(keep.sum()), pairs, dist, labels, nearest, nd, est)
 
 
-def pr_curve(estimated: np.ndarray, truth: np.ndarray, radii_m: Sequence[float], *,
-             alignment: Alignment | None = None, planar: bool = False, scored: np.ndarray | None = None) -> list[dict]:
+def pr_curve(
+    estimated: np.ndarray,
+    truth: np.ndarray,
+    radii_m: Sequence[float],
+    *,
+    alignment: Alignment | None = None,
+    planar: bool = False,
+    scored: np.ndarray | None = None,
+) -> list[dict]:
     """Precision, recall and F1 at each radius (ascending), as plain dicts."""
     out = []
     for r in sorted(float(x) for x in radii_m):
@@ -515,7 +549,9 @@ def pr_curve(estimated: np.ndarray, truth: np.ndarray, radii_m: Sequence[float],
     return out
 
 
-def lap_boundaries(truth: Trajectory, *, start_radius_m: float = 1.5, leave_radius_m: float = 4.0) -> list[tuple[int, int]]:
+def lap_boundaries(
+    truth: Trajectory, *, start_radius_m: float = 1.5, leave_radius_m: float = 4.0
+) -> list[tuple[int, int]]:
     """Laps of a dive as (start index, end index) pairs on the ground truth.
 
     A lap ends when the vehicle, having gone farther than ``leave_radius_m`` from the lap's start

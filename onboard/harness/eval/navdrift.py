@@ -58,13 +58,17 @@ class DriftResult:
     odometry_count: int
 
 
-def nav_messages(sc: Scenario, traj: Trajectory | None = None, world: World | None = None) -> Iterator[tuple[str, int, Any]]:
+def nav_messages(
+    sc: Scenario, traj: Trajectory | None = None, world: World | None = None
+) -> Iterator[tuple[str, int, Any]]:
     """The scenario's navigation messages as ``(stream, stamp_ns, msg)`` in stamp order (LockstepPipeline input)."""
     traj = traj or Trajectory(sc)
     world = world or World(sc)
     start_ns = int(round(sc.start_time_s * 1e9))
     events = _Events()
-    for prio, g in enumerate(nav_generators(sc, traj, world, sc.run_duration_s(), lambda t: start_ns + int(round(t * 1e9)))):
+    for prio, g in enumerate(
+        nav_generators(sc, traj, world, sc.run_duration_s(), lambda t: start_ns + int(round(t * 1e9)))
+    ):
         events.add(g, prio)
     for stamp, stream, msg in events:
         yield stream, stamp, msg
@@ -114,26 +118,41 @@ def odometry_drift(sc: Scenario, config: OasisConfig | None = None) -> DriftResu
     e_end = (R0.T @ np.append(err[-1], 0.0))[:2]
     cov = np.asarray(last_cov, dtype=float).reshape(6, 6)[:2, :2]
     path = float(np.sum(np.linalg.norm(np.diff(truth[:, :2], axis=0), axis=1)))
-    return DriftResult(sc.name, float(t_s[-1] - t_s[0]), path, ape_rmse(est, truth), float(horiz[-1]), float(horiz.max()),
-                       float(math.sqrt(max(np.linalg.eigvalsh(cov)))), float(e_end @ np.linalg.solve(cov, e_end)), len(pos))
+    return DriftResult(
+        sc.name,
+        float(t_s[-1] - t_s[0]),
+        path,
+        ape_rmse(est, truth),
+        float(horiz[-1]),
+        float(horiz.max()),
+        float(math.sqrt(max(np.linalg.eigvalsh(cov)))),
+        float(e_end @ np.linalg.solve(cov, e_end)),
+        len(pos),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m onboard.harness.eval.navdrift", description=__doc__.split("\n\n")[0])
-    p.add_argument("scenarios", nargs="*", default=["run1", "run2", "run3", "run4"], help="built-in names or TOML files")
+    p.add_argument(
+        "scenarios", nargs="*", default=["run1", "run2", "run3", "run4"], help="built-in names or TOML files"
+    )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")
     p.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
     args = p.parse_args(argv)
     if not args.json:
-        print(f"{'scenario':10s} {'dive_s':>7s} {'path_m':>7s} {'APE_m':>7s} {'end_err_m':>9s} {'max_err_m':>9s} "
-              f"{'ekf_sigma_m':>11s} {'end_nees':>8s}")
+        print(
+            f"{'scenario':10s} {'dive_s':>7s} {'path_m':>7s} {'APE_m':>7s} {'end_err_m':>9s} {'max_err_m':>9s} "
+            f"{'ekf_sigma_m':>11s} {'end_nees':>8s}"
+        )
     for name in args.scenarios:
         r = odometry_drift(load_scenario(name, args.set))
         if args.json:
             print(json.dumps(asdict(r)))
         else:
-            print(f"{r.scenario:10s} {r.duration_s:7.0f} {r.path_length_m:7.1f} {r.ape_m:7.3f} {r.end_error_m:9.3f} "
-                  f"{r.max_error_m:9.3f} {r.end_sigma_m:11.3f} {r.end_nees:8.1f}")
+            print(
+                f"{r.scenario:10s} {r.duration_s:7.0f} {r.path_length_m:7.1f} {r.ape_m:7.3f} {r.end_error_m:9.3f} "
+                f"{r.max_error_m:9.3f} {r.end_sigma_m:11.3f} {r.end_nees:8.1f}"
+            )
         sys.stdout.flush()
     return 0
 

@@ -12,12 +12,20 @@ from typing import Any
 # Table III, Run 5: APE translation RMSE (m) per method; ORB-SLAM3 (the feature-based visual baseline, here the
 # orb-vo method) tracked only 27 % of the run.
 APE_M: dict[str, dict[str, float]] = {
-    "run5": {"odometry": 0.58, "geometric": 1.40, "uncertainty": 0.60, "semantic-pa": 0.56, "oracle": 0.59,
-             "orb-vo": 2.28},
+    "run5": {
+        "odometry": 0.58,
+        "geometric": 1.40,
+        "uncertainty": 0.60,
+        "semantic-pa": 0.56,
+        "oracle": 0.59,
+        "orb-vo": 2.28,
+    },
 }
 TRACKED_FRACTION: dict[str, dict[str, float]] = {"run5": {"orb-vo": 0.27}}
-APE_NOTES = {"run5": "the paper's visual baseline is ORB-SLAM3 (2.28 m over the 27 % of the run it tracked), OASIS' "
-                     "is ORB visual odometry; the closed-set oracle is the paper's YOLOv8 one-hot baseline"}
+APE_NOTES = {
+    "run5": "the paper's visual baseline is ORB-SLAM3 (2.28 m over the 27 % of the run it tracked), OASIS' "
+    "is ORB visual odometry; the closed-set oracle is the paper's YOLOv8 one-hot baseline"
+}
 # Table II, +Semantics (PA) over the runs: precision and recall ranges
 PA_PRECISION_RANGE = (0.41, 0.86)
 PA_RECALL_RANGE = (0.60, 1.0)
@@ -49,7 +57,15 @@ def table_ape_vs_paper(results: dict[str, Any]) -> str:
         return ""
     head = "| Run | " + " | ".join(label for _, label in methods) + " | paper's note |"
     sep = "|---|" + "---:|" * len(methods) + "---|"
-    return "\n".join(["**APE beside the paper** (m, OASIS / paper's Table III; a visual baseline with the share of the "
-                      "run it tracked; the paper's map precision and recall "
-                      f"for +Semantics (PA) range over {PA_PRECISION_RANGE[0]:g}-{PA_PRECISION_RANGE[1]:g} and "
-                      f"{PA_RECALL_RANGE[0]:g}-{PA_RECALL_RANGE[1]:g} across its runs)", "", head, sep] + rows)
+    return "\n".join(
+        [
+            "**APE beside the paper** (m, OASIS / paper's Table III; a visual baseline with the share of the "
+            "run it tracked; the paper's map precision and recall "
+            f"for +Semantics (PA) range over {PA_PRECISION_RANGE[0]:g}-{PA_PRECISION_RANGE[1]:g} and "
+            f"{PA_RECALL_RANGE[0]:g}-{PA_RECALL_RANGE[1]:g} across its runs)",
+            "",
+            head,
+            sep,
+        ]
+        + rows
+    )

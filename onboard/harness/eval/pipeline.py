@@ -26,7 +26,7 @@ from onboard.harness.eval.truth_labels import TRUTH_MASKS, TruthLabeller
 from onboard.runtime import LockstepPipeline
 
 FRONTEND = ("perception", "fusion", "ekf")
-BACKEND = ("mapper", "correction")   # the map, then the applied map->odom correction (what is sent)
+BACKEND = ("mapper", "correction")  # the map, then the applied map->odom correction (what is sent)
 
 
 def _registered() -> dict[str, tuple[str, str]]:
@@ -55,8 +55,15 @@ COMPONENTS: dict[str, tuple[str, str]] = _registered()
 TRUTH_STREAMS = ("sim/truth_pose", "sim/truth_objects")
 # Code whose change invalidates a cached front end: the modules of these packages that are loaded
 # once the front-end components exist (configuration values are digested separately), and the models.
-FRONTEND_MODULES = ("onboard.perception", "onboard.nav", "onboard.bus", "onboard.frames", "onboard.runtime",
-                    "onboard.harness.eval.truth_labels", "onboard.harness.eval.pipeline")
+FRONTEND_MODULES = (
+    "onboard.perception",
+    "onboard.nav",
+    "onboard.bus",
+    "onboard.frames",
+    "onboard.runtime",
+    "onboard.harness.eval.truth_labels",
+    "onboard.harness.eval.pipeline",
+)
 MODEL_DIR = "models/build"
 
 
@@ -69,8 +76,10 @@ def component_module(name: str) -> Any:
     try:
         return importlib.import_module(module_name)
     except ImportError as exc:
-        raise MissingComponent(f"pipeline component '{name}' is not available: cannot import {module_name} "
-                               f"({exc.__class__.__name__}: {exc})") from exc
+        raise MissingComponent(
+            f"pipeline component '{name}' is not available: cannot import {module_name} "
+            f"({exc.__class__.__name__}: {exc})"
+        ) from exc
 
 
 def make_component(name: str, config: OasisConfig) -> Any:
@@ -157,8 +166,9 @@ def module_sources(prefixes: Iterable[str], exclude: Iterable[str] = ()) -> list
                     found[".".join([prefix, *parts])] = f
         elif spec.origin and spec.origin.endswith(".py"):
             found[prefix] = Path(spec.origin)
-    return sorted((name, path) for name, path in found.items()
-                  if not any(name == e or name.startswith(e + ".") for e in exclude))
+    return sorted(
+        (name, path) for name, path in found.items() if not any(name == e or name.startswith(e + ".") for e in exclude)
+    )
 
 
 def module_digest(prefixes: Iterable[str], exclude: Iterable[str] = ()) -> str:
@@ -187,8 +197,9 @@ def frontend_code_digest(root: Path) -> str:
     return module_digest(FRONTEND_MODULES) + files_digest(root / MODEL_DIR)
 
 
-def config_digest(config: OasisConfig, drop: Iterable[str] = ("association", "mapper", "correction", "output", "eval", "zenoh",
-                                                              "vo")) -> str:
+def config_digest(
+    config: OasisConfig, drop: Iterable[str] = ("association", "mapper", "correction", "output", "eval", "zenoh", "vo")
+) -> str:
     data = asdict(config)
     for k in drop:
         data.pop(k, None)
@@ -200,7 +211,7 @@ class StageStats:
     """Wall time and counts of one lockstep stage."""
 
     wall_s: float = 0.0
-    cpu_s: float = 0.0                                      # process CPU time, all threads
+    cpu_s: float = 0.0  # process CPU time, all threads
     component_s: dict[str, float] = field(default_factory=dict)
     component_cpu_s: dict[str, float] = field(default_factory=dict)
     failures: dict[str, int] = field(default_factory=dict)
@@ -208,7 +219,7 @@ class StageStats:
     counts: dict[str, int] = field(default_factory=dict)
     recorded_s: float = 0.0
     cached: bool = False
-    status: dict[str, str] = field(default_factory=dict)   # each component's health_status() at the end
+    status: dict[str, str] = field(default_factory=dict)  # each component's health_status() at the end
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -222,12 +233,20 @@ def _recorded(reader: RecordingReader, streams: list[str] | None, end_ns: int | 
     return reader.decoded(streams, end_ns=end_ns)
 
 
-FLUSH_S = 2.0       # recorded time ticked past the last message, so rate-limited outputs (the map) get out
+FLUSH_S = 2.0  # recorded time ticked past the last message, so rate-limited outputs (the map) get out
 END_STREAM = "_eval/end"
 
 
-def run_stage(components: list[Any], messages: Iterable[tuple[str, int, Any]], *, taps: list[Callable] = (),
-              start_ns: int, end_ns: int, progress: Any = None, tick_hz: float | None = None) -> StageStats:
+def run_stage(
+    components: list[Any],
+    messages: Iterable[tuple[str, int, Any]],
+    *,
+    taps: list[Callable] = (),
+    start_ns: int,
+    end_ns: int,
+    progress: Any = None,
+    tick_hz: float | None = None,
+) -> StageStats:
     """Run components in lockstep over messages; returns wall time, per-component time and failures.
 
     ``tick`` runs at the fastest ``tick_hz`` the components ask for (10 Hz when none does), and
@@ -284,15 +303,23 @@ def run_stage(components: list[Any], messages: Iterable[tuple[str, int, Any]], *
     )
 
 
-def run_frontend(recording: Path, config: OasisConfig, out_path: Path, backend_inputs: set[str], *,
-                 end_ns: int | None, progress_factory: Callable[[float], Any] | None = None) -> StageStats:
+def run_frontend(
+    recording: Path,
+    config: OasisConfig,
+    out_path: Path,
+    backend_inputs: set[str],
+    *,
+    end_ns: int | None,
+    progress_factory: Callable[[float], Any] | None = None,
+) -> StageStats:
     """Stage 1 to ``out_path`` (an MCAP of every message the back end reads, in dispatch order)."""
     components = [make_component(n, config) for n in FRONTEND]
     with RecordingReader(recording) as reader:
         simulated = TRUTH_MASKS in reader.streams()
     if simulated:  # closed-set labels for the oracle, from the simulator's true masks
-        components = [TruthLabeller(c, config.eval.truth_label_min_iou) if c.name == "perception" else c
-                      for c in components]
+        components = [
+            TruthLabeller(c, config.eval.truth_label_min_iou) if c.name == "perception" else c for c in components
+        ]
     produced = set()
     consumed = set(backend_inputs)
     for c in components:
@@ -317,8 +344,14 @@ def run_frontend(recording: Path, config: OasisConfig, out_path: Path, backend_i
                 writer.write(stream, msg, log_time_ns=stamp_ns)
 
         try:
-            stats = run_stage(components, _recorded(reader, wanted, end_ns), taps=[keep], start_ns=t_start,
-                              end_ns=t_end, progress=progress)
+            stats = run_stage(
+                components,
+                _recorded(reader, wanted, end_ns),
+                taps=[keep],
+                start_ns=t_start,
+                end_ns=t_end,
+                progress=progress,
+            )
         finally:
             writer.close()
             if progress is not None:
@@ -336,9 +369,14 @@ def run_frontend(recording: Path, config: OasisConfig, out_path: Path, backend_i
     return stats
 
 
-def run_backend(frontend: Path, config: OasisConfig, taps: list[Callable], *,
-                progress_factory: Callable[[float], Any] | None = None,
-                inspect: Callable[[list[Any]], None] | None = None) -> StageStats:
+def run_backend(
+    frontend: Path,
+    config: OasisConfig,
+    taps: list[Callable],
+    *,
+    progress_factory: Callable[[float], Any] | None = None,
+    inspect: Callable[[list[Any]], None] | None = None,
+) -> StageStats:
     """Stage 2: the back end over a front-end MCAP; ``taps`` see every message and output.
 
     ``inspect`` is called with the back-end components once the stage has run (the evaluation's
@@ -348,8 +386,9 @@ def run_backend(frontend: Path, config: OasisConfig, taps: list[Callable], *,
         t_start, t_end = reader.time_range_ns()
         progress = progress_factory((t_end - t_start) * 1e-9) if progress_factory else None
         try:
-            stats = run_stage(components, reader.decoded(), taps=taps, start_ns=t_start, end_ns=t_end,
-                              progress=progress)
+            stats = run_stage(
+                components, reader.decoded(), taps=taps, start_ns=t_start, end_ns=t_end, progress=progress
+            )
         finally:
             if progress is not None:
                 progress.close()

@@ -21,8 +21,15 @@ MATCH_STYLE = {
     DUPLICATE: dict(color="#d62728", ls="--", label="false positive (duplicate)"),
     FALSE_POSITIVE: dict(color="#d62728", ls="none", label="false positive"),
 }
-METHOD_COLORS = {"odometry": "#7f7f7f", "geometric": "#9467bd", "uncertainty": "#8c564b",
-                 "semantic-pa": "#1f77b4", "semantic-umap": "#17becf", "oracle": "#bcbd22", "orb-vo": "#e377c2"}
+METHOD_COLORS = {
+    "odometry": "#7f7f7f",
+    "geometric": "#9467bd",
+    "uncertainty": "#8c564b",
+    "semantic-pa": "#1f77b4",
+    "semantic-umap": "#17becf",
+    "oracle": "#bcbd22",
+    "orb-vo": "#e377c2",
+}
 
 
 def available() -> bool:
@@ -56,8 +63,13 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-def plot_trajectories(path: Path, truth: Trajectory, series: Sequence[tuple[str, str, Trajectory]],
-                      laps: Sequence[tuple[int, int]], title: str) -> Path:
+def plot_trajectories(
+    path: Path,
+    truth: Trajectory,
+    series: Sequence[tuple[str, str, Trajectory]],
+    laps: Sequence[tuple[int, int]],
+    title: str,
+) -> Path:
     """Ground truth vs aligned estimates, with lap start (triangle) and end (square) markers.
 
     series: (method key, label, aligned trajectory in the truth world).
@@ -80,10 +92,20 @@ def plot_trajectories(path: Path, truth: Trajectory, series: Sequence[tuple[str,
     cmap = plt.get_cmap("viridis")
     for k, (i, j) in enumerate(laps):
         c = cmap(k / max(1, len(laps) - 1))
-        ax.plot(e[i], n[i], marker="^", ms=9, color=c, mec="black", zorder=5, ls="none",
-                label="lap start" if k == 0 else None)
-        ax.plot(e[j], n[j], marker="s", ms=8, color=c, mec="black", zorder=5, ls="none",
-                label="lap end" if k == 0 else None)
+        ax.plot(
+            e[i],
+            n[i],
+            marker="^",
+            ms=9,
+            color=c,
+            mec="black",
+            zorder=5,
+            ls="none",
+            label="lap start" if k == 0 else None,
+        )
+        ax.plot(
+            e[j], n[j], marker="s", ms=8, color=c, mec="black", zorder=5, ls="none", label="lap end" if k == 0 else None
+        )
         ax.annotate(f"L{k + 1}", (e[i], n[i]), textcoords="offset points", xytext=(6, 6 + 9 * k), fontsize=8)
         for idx, ls in ((i, ":"), (j, "--")):
             axz.axvline(truth.times_s[idx] - t0, color=c, ls=ls, lw=0.8)
@@ -101,8 +123,9 @@ def plot_trajectories(path: Path, truth: Trajectory, series: Sequence[tuple[str,
     return _save(fig, path)
 
 
-def plot_map(path: Path, objects_ned: np.ndarray, object_names: Sequence[str], score: Any,
-             truth: Trajectory | None, title: str) -> Path:
+def plot_map(
+    path: Path, objects_ned: np.ndarray, object_names: Sequence[str], score: Any, truth: Trajectory | None, title: str
+) -> Path:
     """The map: ground-truth objects, landmarks coloured by semantic group, and match lines.
 
     score: a :class:`onboard.harness.eval.score.MethodScore` (its match holds the aligned landmarks, labels,
@@ -116,16 +139,33 @@ def plot_map(path: Path, objects_ned: np.ndarray, object_names: Sequence[str], s
         ax.plot(te, tn, color="0.75", lw=0.8, zorder=1, label="ground-truth path")
     if score.ape is not None:
         ae, an = _en(score.ape.aligned_est.positions)
-        ax.plot(ae, an, color=METHOD_COLORS.get(score.method, "C0"), lw=0.8, alpha=0.6, zorder=1,
-                label=f"{score.label} path")
+        ax.plot(
+            ae,
+            an,
+            color=METHOD_COLORS.get(score.method, "C0"),
+            lw=0.8,
+            alpha=0.6,
+            zorder=1,
+            label=f"{score.label} path",
+        )
     oe, on = _en(objects_ned)
-    ax.scatter(oe, on, marker="s", s=60, facecolors="none", edgecolors="black", lw=1.4, zorder=4,
-               label=f"ground-truth object ({len(oe)})")
+    ax.scatter(
+        oe,
+        on,
+        marker="s",
+        s=60,
+        facecolors="none",
+        edgecolors="black",
+        lw=1.4,
+        zorder=4,
+        label=f"ground-truth object ({len(oe)})",
+    )
     for k in range(len(oe)):
         ax.add_patch(plt.Circle((oe[k], on[k]), m.radius_m, fill=False, ls=":", lw=0.6, color="0.4", zorder=2))
         if k < len(object_names) and object_names[k]:
-            ax.annotate(object_names[k], (oe[k], on[k]), textcoords="offset points", xytext=(5, -10), fontsize=7,
-                        color="0.3")
+            ax.annotate(
+                object_names[k], (oe[k], on[k]), textcoords="offset points", xytext=(5, -10), fontsize=7, color="0.3"
+            )
     est = m.aligned_estimated
     le, ln = _en(est)
     matched_truth = {i: j for i, j in m.pairs}
@@ -151,14 +191,24 @@ def plot_map(path: Path, objects_ned: np.ndarray, object_names: Sequence[str], s
     if len(le):
         cmap = plt.get_cmap("tab20")
         colors = [cmap(int(g) % 20) if g >= 0 else (0.5, 0.5, 0.5, 1.0) for g in groups]
-        ax.scatter(le, ln, c=colors, s=36, edgecolors="black", lw=0.5, zorder=5,
-                   label=f"landmark, coloured by semantic group ({len(set(groups.tolist()))} groups)")
+        ax.scatter(
+            le,
+            ln,
+            c=colors,
+            s=36,
+            edgecolors="black",
+            lw=0.5,
+            zorder=5,
+            label=f"landmark, coloured by semantic group ({len(set(groups.tolist()))} groups)",
+        )
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.set_title(f"{title}\nP={m.precision:.2f} R={m.recall:.2f} at {m.radius_m:g} m, "
-                 f"{m.n_estimated} landmarks / {m.n_truth} objects, {m.duplicates} duplicates")
+    ax.set_title(
+        f"{title}\nP={m.precision:.2f} R={m.recall:.2f} at {m.radius_m:g} m, "
+        f"{m.n_estimated} landmarks / {m.n_truth} objects, {m.duplicates} duplicates"
+    )
     ax.legend(fontsize=7, loc="best")
     return _save(fig, path)
 
@@ -220,6 +270,8 @@ def plot_vo_tracking(path: Path, visual: dict[str, Any], min_inliers: int, title
     ax.set_ylabel("count per frame pair")
     ax.set_yscale("symlog", linthresh=10)
     ax.grid(alpha=0.3)
-    ax.set_title(f"{title}: ORB VO tracking ({100 * float(visual.get('tracked_fraction', 0.0)):.0f} % of pairs tracked)")
+    ax.set_title(
+        f"{title}: ORB VO tracking ({100 * float(visual.get('tracked_fraction', 0.0)):.0f} % of pairs tracked)"
+    )
     ax.legend(fontsize=8, loc="upper right")
     return _save(fig, path)

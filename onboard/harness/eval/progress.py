@@ -22,8 +22,16 @@ def _fmt_s(s: float) -> str:
 class Progress:
     """``Progress(total, "run3 frontend")``; call ``update(done)`` (absolute count), then ``close()``."""
 
-    def __init__(self, total: int, label: str, *, stream: TextIO | None = None, width: int = 28,
-                 recorded_s: float | None = None, enabled: bool = True) -> None:
+    def __init__(
+        self,
+        total: int,
+        label: str,
+        *,
+        stream: TextIO | None = None,
+        width: int = 28,
+        recorded_s: float | None = None,
+        enabled: bool = True,
+    ) -> None:
         self.total = max(1, int(total))
         self.label = label
         self.stream = stream if stream is not None else sys.stderr

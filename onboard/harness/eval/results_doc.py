@@ -43,7 +43,7 @@ def read_section(path: Path, name: str) -> str | None:
     i, j = text.find(begin), text.find(end)
     if i < 0 or j < i:
         return None
-    return text[i + len(begin):j].strip("\n") + "\n"
+    return text[i + len(begin) : j].strip("\n") + "\n"
 
 
 def write_section(path: Path, name: str, body: str) -> Path:
@@ -63,7 +63,7 @@ def write_section(path: Path, name: str, body: str) -> Path:
         text = f"{TITLE}\n{PREAMBLE}\n"
     i, j = text.find(begin), text.find(end)
     if i >= 0 and j > i:
-        text = text[:i] + block + text[j + len(end):].lstrip("\n")
+        text = text[:i] + block + text[j + len(end) :].lstrip("\n")
     else:
         text = text.rstrip("\n") + "\n\n" + block
     path.parent.mkdir(parents=True, exist_ok=True)

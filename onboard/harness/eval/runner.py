@@ -57,9 +57,12 @@ QUICK_FLOOR_REASON = (
     "0.95; a truncated run leaves its newest objects with few observations, so the CI floor sits at the paper's level, "
     "below the target. With the 9-12 landmarks of this subset it allows two false ones, while the failures it exists "
     "to catch fail it: a map with a duplicate of every object (association broken) has precision 0.5, and one with a "
-    "false landmark for every third object (background or pool walls taken for objects) 0.75")
-QUICK_RECALL_REASON = ("recall floor 0.6: the truncated run has seen every object on the first lap, but the newest "
-                       "ones only once and briefly, so not all of them have enough observations to be promoted")
+    "false landmark for every third object (background or pool walls taken for objects) 0.75"
+)
+QUICK_RECALL_REASON = (
+    "recall floor 0.6: the truncated run has seen every object on the first lap, but the newest "
+    "ones only once and briefly, so not all of them have enough observations to be promoted"
+)
 
 
 @dataclass
@@ -79,10 +82,10 @@ class EvalOptions:
     progress: bool = True
     command: str = "oasis eval"
     docs_dir: Path = PROJECT_ROOT / "docs"
-    seeds: int = 1                      # seeds per run (consecutive from --seed or the scenario's own)
-    jobs: int | None = None             # worker processes (None = the cores this process may use; 1 = in process)
-    executor: str = "process"           # process, dask or ray (onboard/harness/eval/jobs.py)
-    address: str | None = None          # the dask scheduler / ray cluster address (None = a local one)
+    seeds: int = 1  # seeds per run (consecutive from --seed or the scenario's own)
+    jobs: int | None = None  # worker processes (None = the cores this process may use; 1 = in process)
+    executor: str = "process"  # process, dask or ray (onboard/harness/eval/jobs.py)
+    address: str | None = None  # the dask scheduler / ray cluster address (None = a local one)
 
 
 @dataclass
@@ -107,13 +110,19 @@ class RunEvaluation:
         pa_frontend = self.frontend.get("pa")
         live_cost = (pa_frontend.wall_s if pa_frontend else fe_s) + (main.wall_s if main else 0.0)
         return {
-            "title": self.dive.title, "description": self.dive.description, "scenario_key": self.dive.key,
-            "seed": getattr(self.dive.scenario, "seed", None), "duration_s": duration,
-            "camera_frames": self.camera_frames, "objects": len(self.objects) if self.objects is not None else 0,
+            "title": self.dive.title,
+            "description": self.dive.description,
+            "scenario_key": self.dive.key,
+            "seed": getattr(self.dive.scenario, "seed", None),
+            "duration_s": duration,
+            "camera_frames": self.camera_frames,
+            "objects": len(self.objects) if self.objects is not None else 0,
             "path_length_m": self.truth.path_length_m(),
             "laps": [[int(self.truth.stamps_ns[i]), int(self.truth.stamps_ns[j])] for i, j in self.laps],
-            "sim_s": self.dive.generated_s, "sim_made": dict(self.dive.made),
-            "frontend_s": fe_s, "frontend_component_s": fe_comp,
+            "sim_s": self.dive.generated_s,
+            "sim_made": dict(self.dive.made),
+            "frontend_s": fe_s,
+            "frontend_component_s": fe_comp,
             "frontend_cpu_s": sum(s.cpu_s for s in self.frontend.values()),
             "frontend_cached": all(s.cached for s in self.frontend.values()) if self.frontend else False,
             "frontend_failures": {k: s.failures for k, s in self.frontend.items() if s.failures},
@@ -177,7 +186,7 @@ class DiveTruth:
 
     config: OasisConfig
     truth: Trajectory
-    objects: TruthArrays | None     # with ``scored`` from the scenario's excluded_from_score flags
+    objects: TruthArrays | None  # with ``scored`` from the scenario's excluded_from_score flags
     laps: list[tuple[int, int]]
     camera_frames: int
 
@@ -200,8 +209,9 @@ def dive_truth(dive: dataset.Dive, opts: EvalOptions) -> DiveTruth:
     return DiveTruth(cfg, truth, objects, _laps(dive, truth), frames)
 
 
-def frontend_for(dive: dataset.Dive, mcfg: OasisConfig, opts: EvalOptions,
-                 log: Callable[[str], None]) -> tuple[Path, pipeline.StageStats]:
+def frontend_for(
+    dive: dataset.Dive, mcfg: OasisConfig, opts: EvalOptions, log: Callable[[str], None]
+) -> tuple[Path, pipeline.StageStats]:
     """The front-end MCAP of a dive for a method's configuration: from the cache, or run and cached."""
     emb = mcfg.perception.embedding
     path = frontend_cache_path(opts.cache, dive, mcfg)
@@ -209,19 +219,25 @@ def frontend_for(dive: dataset.Dive, mcfg: OasisConfig, opts: EvalOptions,
     if path.is_file() and meta.is_file():
         stats = pipeline.StageStats.from_dict(json.loads(meta.read_text()))
         stats.cached = True
-        log(f"[eval] {dive.title}: front end ({emb}) from cache {path.name} "
-            f"(measured {stats.wall_s:.0f} s when made)")
+        log(f"[eval] {dive.title}: front end ({emb}) from cache {path.name} (measured {stats.wall_s:.0f} s when made)")
     else:
         keep = pipeline.backend_inputs(mcfg) | {"nav/odometry"}
-        stats = pipeline.run_frontend(dive.recording, mcfg, path, keep, end_ns=None,
-                                      progress_factory=_progress_factory(f"{dive.title} front end ({emb})",
-                                                                         opts.progress))
+        stats = pipeline.run_frontend(
+            dive.recording,
+            mcfg,
+            path,
+            keep,
+            end_ns=None,
+            progress_factory=_progress_factory(f"{dive.title} front end ({emb})", opts.progress),
+        )
         meta.write_text(json.dumps(stats.as_dict(), indent=1))
         _warn_failures(log, f"{dive.title} front end", stats)
     return path, stats
 
 
-def evaluate_dive(dive: dataset.Dive, methods: list[Method], opts: EvalOptions, log: Callable[[str], None]) -> RunEvaluation:
+def evaluate_dive(
+    dive: dataset.Dive, methods: list[Method], opts: EvalOptions, log: Callable[[str], None]
+) -> RunEvaluation:
     dt = dive_truth(dive, opts)
     frontends: dict[str, tuple[Path, pipeline.StageStats]] = {}
     scores: dict[str, MethodScore] = {}
@@ -234,8 +250,16 @@ def evaluate_dive(dive: dataset.Dive, methods: list[Method], opts: EvalOptions, 
         if emb not in frontends:
             frontends[emb] = frontend_for(dive, mcfg, opts, log)
         scores[method.key] = score_backend(dive, method, dt, frontends[emb][0], opts, log)
-    return RunEvaluation(dive, dt.config, dt.truth, dt.objects, dt.laps, dt.camera_frames,
-                         {k: v[1] for k, v in frontends.items()}, scores)
+    return RunEvaluation(
+        dive,
+        dt.config,
+        dt.truth,
+        dt.objects,
+        dt.laps,
+        dt.camera_frames,
+        {k: v[1] for k, v in frontends.items()},
+        scores,
+    )
 
 
 def score_visual(dive: dataset.Dive, method: Method, dt: DiveTruth, log: Callable[[str], None]) -> MethodScore:
@@ -243,18 +267,22 @@ def score_visual(dive: dataset.Dive, method: Method, dt: DiveTruth, log: Callabl
     return visual_baseline.score_visual(method.key, method.label, dive.recording, dt.config, dt.truth, log, dive.title)
 
 
-def score_backend(dive: dataset.Dive, method: Method, dt: DiveTruth, path: Path, opts: EvalOptions,
-                  log: Callable[[str], None]) -> MethodScore:
+def score_backend(
+    dive: dataset.Dive, method: Method, dt: DiveTruth, path: Path, opts: EvalOptions, log: Callable[[str], None]
+) -> MethodScore:
     """Run one method's back end on a front-end MCAP and score it (APE/RPE, map, association audit)."""
     cfg, truth, objects, settings = dt.config, dt.truth, dt.objects, dt.config.eval
     mcfg = method.config(cfg)
     col = Collector()
     audits: list[audit.AssociationAudit | None] = []
     scored_ids = scored_object_ids(dive.scenario)
-    stats = pipeline.run_backend(path, mcfg, [col.tap],
-                                 progress_factory=_progress_factory(f"{dive.title} {method.label}", opts.progress),
-                                 inspect=lambda comps: audits.append(
-                                     audit.audit_components(comps, scored_ids, settings.include_tentative)))
+    stats = pipeline.run_backend(
+        path,
+        mcfg,
+        [col.tap],
+        progress_factory=_progress_factory(f"{dive.title} {method.label}", opts.progress),
+        inspect=lambda comps: audits.append(audit.audit_components(comps, scored_ids, settings.include_tentative)),
+    )
     _warn_failures(log, f"{dive.title} {method.label}", stats)
     est = col.trajectory(method.trajectory_stream)
     sc = score_method(method.key, method.label, truth, est, col.landmarks(), objects, settings)
@@ -268,11 +296,15 @@ def score_backend(dive: dataset.Dive, method: Method, dt: DiveTruth, path: Path,
     sc.failures = stats.failures
     sc.status = stats.status
     if stats.failures:
-        sc.notes.append("component failures: " + ", ".join(f"{k} {v}x ({stats.last_errors.get(k, '')})"
-                                                             for k, v in stats.failures.items()))
-    log(f"[eval] {dive.title} {method.label:<20} APE {_f(sc.ape.rmse if sc.ape else None)} m  "
+        sc.notes.append(
+            "component failures: "
+            + ", ".join(f"{k} {v}x ({stats.last_errors.get(k, '')})" for k, v in stats.failures.items())
+        )
+    log(
+        f"[eval] {dive.title} {method.label:<20} APE {_f(sc.ape.rmse if sc.ape else None)} m  "
         f"P/R {sc.match.precision:.2f}/{sc.match.recall:.2f}  landmarks {sc.match.n_estimated} "
-        f"(objects {sc.match.n_truth}, duplicates {sc.match.duplicates})  {stats.wall_s:.1f} s")
+        f"(objects {sc.match.n_truth}, duplicates {sc.match.duplicates})  {stats.wall_s:.1f} s"
+    )
     log(f"[eval] {dive.title} {method.label:<20} {sent_summary(sc.as_dict())}")
     if sc.association:
         log(f"[eval] {dive.title} {method.label:<20} {association_summary(sc.association)}")
@@ -281,9 +313,11 @@ def score_backend(dive: dataset.Dive, method: Method, dt: DiveTruth, path: Path,
 
 def association_summary(a: dict) -> str:
     """One line of the association audit (onboard/harness/eval/audit.py)."""
-    return (f"association: {a['merged_landmarks']} wrong-object merges ({a['merged_observations']} of "
-            f"{a['observations']} observations), {a['duplicate_landmarks']} duplicates ({a['split_objects']} objects "
-            f"split), {a['phantom_landmarks']} phantoms, {a['distractor_landmarks']} on distractors")
+    return (
+        f"association: {a['merged_landmarks']} wrong-object merges ({a['merged_observations']} of "
+        f"{a['observations']} observations), {a['duplicate_landmarks']} duplicates ({a['split_objects']} objects "
+        f"split), {a['phantom_landmarks']} phantoms, {a['distractor_landmarks']} on distractors"
+    )
 
 
 def sent_summary(m: dict) -> str:
@@ -296,9 +330,11 @@ def sent_summary(m: dict) -> str:
         return f"{key} APE {_f(e.get('ape_rmse_m')).strip()} m RPE {'–' if rpe is None else f'{rpe:.3f}'}"
 
     rate = c.get("resets_per_10min")
-    return (", ".join(pair(k) for k in ("odometry", "map", "sent"))
-            + f"; resets {c.get('resets', 0)} ({'–' if rate is None else f'{rate:.1f}'}/10 min), gate in/out "
-              f"{c.get('gate_enters', 0)}/{c.get('gate_leaves', 0)}, flip-flops {c.get('flip_flops', 0)}")
+    return (
+        ", ".join(pair(k) for k in ("odometry", "map", "sent"))
+        + f"; resets {c.get('resets', 0)} ({'–' if rate is None else f'{rate:.1f}'}/10 min), gate in/out "
+        f"{c.get('gate_enters', 0)}/{c.get('gate_leaves', 0)}, flip-flops {c.get('flip_flops', 0)}"
+    )
 
 
 def _f(v: float | None) -> str:
@@ -323,22 +359,34 @@ def quick_gates(results: dict) -> list[dict]:
             continue
         a_s, a_o = sem["ape_rmse_m"], odo["ape_rmse_m"]
         ok = a_s is not None and a_o is not None and a_s < a_o
-        gates.append({"ok": ok, "text": f"{r['title']}: +Semantics (PA) APE {_f(a_s).strip()} m < Odometry APE "
-                                        f"{_f(a_o).strip()} m"})
+        gates.append(
+            {
+                "ok": ok,
+                "text": f"{r['title']}: +Semantics (PA) APE {_f(a_s).strip()} m < Odometry APE {_f(a_o).strip()} m",
+            }
+        )
         p, rec = sem["map"]["precision"], sem["map"]["recall"]
-        gates.append({"ok": p >= QUICK_PRECISION_FLOOR,
-                      "text": f"{r['title']}: +Semantics (PA) map precision {p:.2f} >= {QUICK_PRECISION_FLOOR} "
-                              f"({QUICK_FLOOR_REASON})"})
-        gates.append({"ok": rec >= QUICK_RECALL_FLOOR,
-                      "text": f"{r['title']}: +Semantics (PA) map recall {rec:.2f} >= {QUICK_RECALL_FLOOR} "
-                              f"({QUICK_RECALL_REASON})"})
+        gates.append(
+            {
+                "ok": p >= QUICK_PRECISION_FLOOR,
+                "text": f"{r['title']}: +Semantics (PA) map precision {p:.2f} >= {QUICK_PRECISION_FLOOR} "
+                f"({QUICK_FLOOR_REASON})",
+            }
+        )
+        gates.append(
+            {
+                "ok": rec >= QUICK_RECALL_FLOOR,
+                "text": f"{r['title']}: +Semantics (PA) map recall {rec:.2f} >= {QUICK_RECALL_FLOOR} "
+                f"({QUICK_RECALL_REASON})",
+            }
+        )
         rpe = [g for g in sent_targets(r["title"], sem) if "sent RPE" in g["text"]]
         gates += rpe or [{"ok": False, "text": f"{r['title']}: the sent stream's RPE could not be computed"}]
     return gates
 
 
-SENT_RPE_FACTOR = 1.5        # issue 11: RPE of the sent stream at most 1.5x the odometry's
-SENT_APE_MARGIN = 0.10       # its APE within 10 % of the map estimate's
+SENT_RPE_FACTOR = 1.5  # issue 11: RPE of the sent stream at most 1.5x the odometry's
+SENT_APE_MARGIN = 0.10  # its APE within 10 % of the map estimate's
 RESETS_PER_10MIN_MAX = 1.0
 
 
@@ -349,20 +397,36 @@ def sent_targets(title: str, m: dict) -> list[dict]:
     out = []
     r_s, r_o = sent.get("rpe_per_m"), odo.get("rpe_per_m")
     if r_s is not None and r_o:
-        out.append({"ok": r_s <= SENT_RPE_FACTOR * r_o,
-                    "text": f"{title}: sent RPE {r_s:.3f} <= {SENT_RPE_FACTOR:g} x odometry RPE {r_o:.3f} m/m"})
+        out.append(
+            {
+                "ok": r_s <= SENT_RPE_FACTOR * r_o,
+                "text": f"{title}: sent RPE {r_s:.3f} <= {SENT_RPE_FACTOR:g} x odometry RPE {r_o:.3f} m/m",
+            }
+        )
     a_s, a_m = sent.get("ape_rmse_m"), mp.get("ape_rmse_m")
     if a_s is not None and a_m:
-        out.append({"ok": a_s <= (1 + SENT_APE_MARGIN) * a_m,
-                    "text": f"{title}: sent APE {a_s:.2f} m within {100 * SENT_APE_MARGIN:.0f} % of the map estimate's "
-                            f"{a_m:.2f} m ({100 * (a_s - a_m) / a_m:+.0f} %)"})
+        out.append(
+            {
+                "ok": a_s <= (1 + SENT_APE_MARGIN) * a_m,
+                "text": f"{title}: sent APE {a_s:.2f} m within {100 * SENT_APE_MARGIN:.0f} % of the map estimate's "
+                f"{a_m:.2f} m ({100 * (a_s - a_m) / a_m:+.0f} %)",
+            }
+        )
     rate = c.get("resets_per_10min")
     if rate is not None:
-        out.append({"ok": rate <= RESETS_PER_10MIN_MAX,
-                    "text": f"{title}: {c.get('resets', 0)} declared resets = {rate:.1f} per 10 min <= {RESETS_PER_10MIN_MAX:g}"})
-        out.append({"ok": c.get("flip_flops", 0) == 0,
-                    "text": f"{title}: {c.get('flip_flops', 0)} gate flip-flops (gate in/out {c.get('gate_enters', 0)}/"
-                            f"{c.get('gate_leaves', 0)})"})
+        out.append(
+            {
+                "ok": rate <= RESETS_PER_10MIN_MAX,
+                "text": f"{title}: {c.get('resets', 0)} declared resets = {rate:.1f} per 10 min <= {RESETS_PER_10MIN_MAX:g}",
+            }
+        )
+        out.append(
+            {
+                "ok": c.get("flip_flops", 0) == 0,
+                "text": f"{title}: {c.get('flip_flops', 0)} gate flip-flops (gate in/out {c.get('gate_enters', 0)}/"
+                f"{c.get('gate_leaves', 0)})",
+            }
+        )
     return out
 
 
@@ -377,8 +441,14 @@ def run_cost(r: dict) -> dict:
     cpu = sum(parts) if all(parts) else None
     wall = (sim.get("wall_s") or 0.0) + (r.get("frontend_s") or 0.0) + be_wall
     dur = r.get("duration_s") or 0.0
-    return {"sim_cpu_s": sim.get("cpu_s"), "frontend_cpu_s": r.get("frontend_cpu_s"), "backend_cpu_s": be_cpu,
-            "cpu_s": cpu, "wall_s": wall, "cpu_per_recorded_s": cpu / dur if cpu and dur > 0 else None}
+    return {
+        "sim_cpu_s": sim.get("cpu_s"),
+        "frontend_cpu_s": r.get("frontend_cpu_s"),
+        "backend_cpu_s": be_cpu,
+        "cpu_s": cpu,
+        "wall_s": wall,
+        "cpu_per_recorded_s": cpu / dur if cpu and dur > 0 else None,
+    }
 
 
 def cost_estimate(results: dict, all_runs: dict[str, float]) -> dict | None:
@@ -404,23 +474,35 @@ def targets(results: dict) -> list[dict]:
         if not sem:
             continue
         p, rec = sem["map"]["precision"], sem["map"]["recall"]
-        out.append({"ok": p >= 0.95 and rec >= 0.95,
-                    "text": f"{r['title']}: +Semantics (PA) precision {p:.2f} and recall {rec:.2f} >= 0.95 "
-                            "(paper PA: 0.41-0.86 / 0.60-1.0)"})
-        if run in ("run3", "run4"):     # issue 11: what is sent to the autopilot
+        out.append(
+            {
+                "ok": p >= 0.95 and rec >= 0.95,
+                "text": f"{r['title']}: +Semantics (PA) precision {p:.2f} and recall {rec:.2f} >= 0.95 "
+                "(paper PA: 0.41-0.86 / 0.60-1.0)",
+            }
+        )
+        if run in ("run3", "run4"):  # issue 11: what is sent to the autopilot
             out += sent_targets(r["title"], sem)
         a_s, a_o = sem["ape_rmse_m"], (odo or {}).get("ape_rmse_m")
         if a_s is None or not a_o:
             continue
         change = (a_s - a_o) / a_o
         if run == "run5":
-            out.append({"ok": -change > paper_margin,
-                        "text": f"{r['title']}: +Semantics (PA) APE {a_s:.2f} m below the fix-only {a_o:.2f} m by more "
-                                f"than the paper's {100 * paper_margin:.1f} % ({100 * change:+.1f} %; paper 0.58 -> 0.56 m)"})
+            out.append(
+                {
+                    "ok": -change > paper_margin,
+                    "text": f"{r['title']}: +Semantics (PA) APE {a_s:.2f} m below the fix-only {a_o:.2f} m by more "
+                    f"than the paper's {100 * paper_margin:.1f} % ({100 * change:+.1f} %; paper 0.58 -> 0.56 m)",
+                }
+            )
         else:
-            out.append({"ok": a_s <= 0.6 * a_o,
-                        "text": f"{r['title']}: +Semantics (PA) APE {a_s:.2f} m at least 40 % below Odometry {a_o:.2f} m "
-                                f"({100 * change:+.0f} %)"})
+            out.append(
+                {
+                    "ok": a_s <= 0.6 * a_o,
+                    "text": f"{r['title']}: +Semantics (PA) APE {a_s:.2f} m at least 40 % below Odometry {a_o:.2f} m "
+                    f"({100 * change:+.0f} %)",
+                }
+            )
     return out
 
 
@@ -434,21 +516,34 @@ def _figures(ev: RunEvaluation, fig_dir: Path) -> list[Path]:
         if s is not None and s.ape is not None:
             series.append((key, s.label, s.ape.aligned_est))
     name = ev.dive.name
-    out.append(plots.plot_trajectories(fig_dir / f"{name}_trajectory.png", ev.truth, series, ev.laps,
-                                       f"{ev.dive.title}: trajectories (aligned, SE(3))"))
+    out.append(
+        plots.plot_trajectories(
+            fig_dir / f"{name}_trajectory.png",
+            ev.truth,
+            series,
+            ev.laps,
+            f"{ev.dive.title}: trajectories (aligned, SE(3))",
+        )
+    )
     objs = ev.objects.positions if ev.objects is not None else []
     names = ev.objects.class_names if ev.objects is not None else []
     mapped = [s for s in ev.scores.values() if not (s.method in BY_KEY and BY_KEY[s.method].visual)]  # no map from a VO
     for s in mapped:
         key = s.method
-        out.append(plots.plot_map(fig_dir / f"{name}_map_{key}.png", objs, names, s, ev.truth,
-                                  f"{ev.dive.title}: map, {s.label}"))
+        out.append(
+            plots.plot_map(
+                fig_dir / f"{name}_map_{key}.png", objs, names, s, ev.truth, f"{ev.dive.title}: map, {s.label}"
+            )
+        )
     if mapped:
         out.append(plots.plot_pr_vs_radius(fig_dir / f"{name}_pr_radius.png", mapped, ev.dive.title))
     for s in ev.scores.values():
         if s.visual:
-            out.append(plots.plot_vo_tracking(fig_dir / f"{name}_tracking_{s.method}.png", s.visual,
-                                              ev.config.vo.min_inliers, ev.dive.title))
+            out.append(
+                plots.plot_vo_tracking(
+                    fig_dir / f"{name}_tracking_{s.method}.png", s.visual, ev.config.vo.min_inliers, ev.dive.title
+                )
+            )
     return out
 
 
@@ -491,23 +586,27 @@ def backend_job(item: tuple[str, list[str], str, str, EvalOptions]) -> MethodSco
     return score_backend(dive, BY_KEY[method_key], dive_truth(dive, opts), Path(frontend), opts, _worker_log())
 
 
-def evaluate_parallel(plan: list[tuple[str, list[str]]], methods: list[Method], opts: EvalOptions,
-                      n_jobs: int) -> list[RunEvaluation]:
+def evaluate_parallel(
+    plan: list[tuple[str, list[str]]], methods: list[Method], opts: EvalOptions, n_jobs: int
+) -> list[RunEvaluation]:
     """Every dive x method of ``plan`` as jobs on ``opts.executor``: the simulations, then the front ends
     (one per dive and embedding), then the back ends; the same functions as the serial path, so the
     same results."""
     wopts = dataclasses.replace(opts, progress=False)
     firsts = {}
     for m in methods:
-        if not m.visual:    # the visual baseline reads the recording, not a front end
+        if not m.visual:  # the visual baseline reads the recording, not a front end
             firsts.setdefault(m.embedding, m.key)
     with jobs.executor(opts.executor, n_jobs, opts.address) as pmap:
         pmap(simulate_job, [(n, ov, wopts) for n, ov in plan])
         fe_items = [(n, ov, key, wopts) for n, ov in plan for key in firsts.values()]
         fes = pmap(frontend_job, fe_items)
         fe_of = {(i // len(firsts), BY_KEY[item[2]].embedding): fe for i, (item, fe) in enumerate(zip(fe_items, fes))}
-        be_items = [(n, ov, m.key, "" if m.visual else fe_of[(i, m.embedding)][0], wopts)
-                    for i, (n, ov) in enumerate(plan) for m in methods]
+        be_items = [
+            (n, ov, m.key, "" if m.visual else fe_of[(i, m.embedding)][0], wopts)
+            for i, (n, ov) in enumerate(plan)
+            for m in methods
+        ]
         scores = pmap(backend_job, be_items)
     out = []
     for i, (name, ov) in enumerate(plan):
@@ -549,17 +648,34 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
     opts.out.mkdir(parents=True, exist_ok=True)
     fig_dir = opts.out / "figures"
     evaluations: list[RunEvaluation] = []
-    results: dict = {"oasis_version": __version__, "quick": opts.quick, "seed": opts.seed,
-                     "duration_limit_s": opts.duration_s, "settings": {}, "notes": notes + ([QUICK_FLOOR_REASON, QUICK_RECALL_REASON] if opts.quick else []),
-                     "methods": [{"key": m.key, "label": m.label, "association": m.association,
-                                  "embedding": m.embedding, "trajectory": m.trajectory_stream, "kind": m.kind}
-                                 for m in methods],
-                     "runs": {}}
+    results: dict = {
+        "oasis_version": __version__,
+        "quick": opts.quick,
+        "seed": opts.seed,
+        "duration_limit_s": opts.duration_s,
+        "settings": {},
+        "notes": notes + ([QUICK_FLOOR_REASON, QUICK_RECALL_REASON] if opts.quick else []),
+        "methods": [
+            {
+                "key": m.key,
+                "label": m.label,
+                "association": m.association,
+                "embedding": m.embedding,
+                "trajectory": m.trajectory_stream,
+                "kind": m.kind,
+            }
+            for m in methods
+        ],
+        "runs": {},
+    }
     figures: dict[str, list[str]] = {}
     t0 = time.perf_counter()
     n_jobs = opts.jobs or jobs.default_jobs()
-    results["execution"] = {"executor": opts.executor if n_jobs > 1 or opts.executor != "process" else "serial",
-                            "jobs": n_jobs, "seeds": opts.seeds}
+    results["execution"] = {
+        "executor": opts.executor if n_jobs > 1 or opts.executor != "process" else "serial",
+        "jobs": n_jobs,
+        "seeds": opts.seeds,
+    }
     if n_jobs <= 1 and opts.executor == "process":
         all_evs = []
         for name, dive_overrides in plan:
@@ -594,7 +710,9 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
         from onboard.harness.eval import plots  # matplotlib: optional extra (plots)
 
         if plots.available():
-            table = {r["title"]: {k: v["ape_rmse_m"] for k, v in r["methods"].items()} for r in results["runs"].values()}
+            table = {
+                r["title"]: {k: v["ape_rmse_m"] for k, v in r["methods"].items()} for r in results["runs"].values()
+            }
             p = plots.plot_ape_summary(fig_dir / "ape_summary.png", table, {m.key: m.label for m in methods})
             figures["summary"] = [str(p.relative_to(opts.out))]
     results["wall_s"] = time.perf_counter() - t0
@@ -617,8 +735,10 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
     if opts.write_docs:
         write_docs(results, figures, opts)
     print(md)
-    log(f"[eval] wrote {opts.out / 'results.md'}, {opts.out / 'results.json'} and {sum(map(len, figures.values()))} "
-        f"figures in {results['wall_s']:.0f} s")
+    log(
+        f"[eval] wrote {opts.out / 'results.md'}, {opts.out / 'results.json'} and {sum(map(len, figures.values()))} "
+        f"figures in {results['wall_s']:.0f} s"
+    )
     for g in results.get("gates", []):
         log(f"[eval] gate {'PASS' if g['ok'] else 'FAIL'}: {g['text']}")
     return code, results
@@ -668,7 +788,8 @@ def write_docs(results: dict, figures: dict[str, list[str]], opts: EvalOptions) 
         "replicas of the paper's dives (onboard/harness/sim/scenarios), full pipeline in lockstep replay, one back "
         "end per data-association method, scored against the simulator's ground truth. APE: translation RMSE after "
         "SE(3) Umeyama alignment; RPE: translation error per metre travelled; precision and recall: one-to-one "
-        "matching of landmarks to objects (onboard/harness/eval/metrics.py).\n")
+        "matching of landmarks to objects (onboard/harness/eval/metrics.py).\n"
+    )
     md = report.render_markdown(results, rel, command=_command_line(opts) + " --write-docs")
     md = md.replace("# OASIS evaluation results\n", "## Simulated dives (`oasis eval`)\n\n" + intro, 1)
     return results_doc.write_section(docs / "RESULTS.md", "eval", md)

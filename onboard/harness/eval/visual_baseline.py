@@ -32,20 +32,26 @@ from onboard.frames import RigidTransform, quat_from_rot
 from onboard.harness.eval.collect import LandmarkArrays
 from onboard.harness.eval.metrics import Trajectory, ape_translation
 from onboard.harness.eval.score import MethodScore, score_method
-from onboard.nav.visual_odometry import (LOST, CameraIntrinsics, OrbVisualOdometry, VoStep, distance_from_positions,
-                                         distance_from_velocities)
+from onboard.nav.visual_odometry import (
+    LOST,
+    CameraIntrinsics,
+    OrbVisualOdometry,
+    VoStep,
+    distance_from_positions,
+    distance_from_velocities,
+)
 
 INPUT_STREAMS = ("camera/image", "camera/info", "dvl/velocity", "nav/fix")
-BIN_S = 10.0   # the inlier series of the report: medians over bins of this many seconds
+BIN_S = 10.0  # the inlier series of the report: medians over bins of this many seconds
 
 
 @dataclass
 class ScaleSource:
     """The metres travelled between two stamps, from DVL velocities or absolute fixes."""
 
-    kind: str                      # dvl or fix
+    kind: str  # dvl or fix
     stamps_ns: np.ndarray
-    values: np.ndarray             # (N, 3): velocities (m/s) or positions (m, world)
+    values: np.ndarray  # (N, 3): velocities (m/s) or positions (m, world)
     settings: VisualOdometryConfig
 
     def travelled_m(self, t0_ns: int, t1_ns: int) -> float | None:
@@ -57,10 +63,10 @@ class ScaleSource:
 
 @dataclass
 class VoInputs:
-    frames: list[tuple[int, bytes]]          # (stamp ns, JPEG)
-    intrinsics: CameraIntrinsics | None      # from the first camera/info
-    dvl: tuple[np.ndarray, np.ndarray]       # valid velocity solutions: stamps, (N, 3) m/s
-    fixes: tuple[np.ndarray, np.ndarray]     # stamps, (N, 3) m world NED
+    frames: list[tuple[int, bytes]]  # (stamp ns, JPEG)
+    intrinsics: CameraIntrinsics | None  # from the first camera/info
+    dvl: tuple[np.ndarray, np.ndarray]  # valid velocity solutions: stamps, (N, 3) m/s
+    fixes: tuple[np.ndarray, np.ndarray]  # stamps, (N, 3) m world NED
 
 
 def read_inputs(recording: Path, *, end_ns: int | None = None) -> VoInputs:
@@ -98,8 +104,10 @@ def scale_source(inputs: VoInputs, settings: VisualOdometryConfig) -> ScaleSourc
         kind = "dvl" if inputs.dvl[0].size >= 2 else "fix"
     t, x = inputs.dvl if kind == "dvl" else inputs.fixes
     if t.size < 2:
-        raise ValueError(f"[vo] scale_source {kind}: the recording has {t.size} "
-                         f"{'valid dvl/velocity' if kind == 'dvl' else 'nav/fix'} messages")
+        raise ValueError(
+            f"[vo] scale_source {kind}: the recording has {t.size} "
+            f"{'valid dvl/velocity' if kind == 'dvl' else 'nav/fix'} messages"
+        )
     return ScaleSource(kind, t, x, settings)
 
 
@@ -117,8 +125,11 @@ class VoRun:
         keep = [s for s in self.steps if s.status != LOST]
         if not keep:
             return Trajectory(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 4)))
-        return Trajectory.sorted_unique([s.stamp_ns for s in keep], [s.world_T_body.t for s in keep],
-                                        [quat_from_rot(s.world_T_body.R) for s in keep])
+        return Trajectory.sorted_unique(
+            [s.stamp_ns for s in keep],
+            [s.world_T_body.t for s in keep],
+            [quat_from_rot(s.world_T_body.R) for s in keep],
+        )
 
     def segments(self) -> list[Trajectory]:
         """The tracked segments (poses between re-initialisations), longest in time first."""
@@ -126,13 +137,18 @@ class VoRun:
         for s in self.steps:
             if s.status != LOST:
                 by.setdefault(s.segment, []).append(s)
-        out = [Trajectory.sorted_unique([s.stamp_ns for s in v], [s.world_T_body.t for s in v],
-                                        [quat_from_rot(s.world_T_body.R) for s in v]) for v in by.values()]
+        out = [
+            Trajectory.sorted_unique(
+                [s.stamp_ns for s in v], [s.world_T_body.t for s in v], [quat_from_rot(s.world_T_body.R) for s in v]
+            )
+            for v in by.values()
+        ]
         return sorted(out, key=lambda tr: -(int(tr.stamps_ns[-1]) - int(tr.stamps_ns[0])))
 
 
-def run_vo(recording: Path, cfg: OasisConfig, *, end_ns: int | None = None,
-           progress: Callable[[int, int], None] | None = None) -> VoRun:
+def run_vo(
+    recording: Path, cfg: OasisConfig, *, end_ns: int | None = None, progress: Callable[[int, int], None] | None = None
+) -> VoRun:
     """ORB VO over the frames of ``recording`` with the configuration's ``[vo]`` settings and camera extrinsics."""
     t0, c0 = time.perf_counter(), time.process_time()
     inputs = read_inputs(recording, end_ns=end_ns)
@@ -148,7 +164,7 @@ def run_vo(recording: Path, cfg: OasisConfig, *, end_ns: int | None = None,
     for k, (stamp, jpeg) in enumerate(inputs.frames):
         img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
         if img is None:
-            bad += 1      # counted, skipped: the next frame pairs with the last good one
+            bad += 1  # counted, skipped: the next frame pairs with the last good one
             continue
         ref = vo.reference_stamp_ns
         travelled = scale.travelled_m(ref, stamp) if ref is not None else None
@@ -161,8 +177,12 @@ def run_vo(recording: Path, cfg: OasisConfig, *, end_ns: int | None = None,
 def _percentiles(x: np.ndarray) -> dict[str, float | None]:
     if x.size == 0:
         return {"median": None, "p10": None, "p90": None, "mean": None}
-    return {"median": float(np.median(x)), "p10": float(np.percentile(x, 10)), "p90": float(np.percentile(x, 90)),
-            "mean": float(np.mean(x))}
+    return {
+        "median": float(np.median(x)),
+        "p10": float(np.percentile(x, 10)),
+        "p90": float(np.percentile(x, 90)),
+        "mean": float(np.mean(x)),
+    }
 
 
 def visual_summary(run: VoRun, truth: Trajectory, settings: EvalConfig) -> dict[str, Any]:
@@ -170,7 +190,7 @@ def visual_summary(run: VoRun, truth: Trajectory, settings: EvalConfig) -> dict[
     and the APE of the longest tracked segment (aligned on itself)."""
     pairs = [s for s in run.steps if s.status != "first"]
     tracked = [s for s in pairs if s.tracked]
-    moving = [s for s in pairs if s.status != "static"]    # static pairs fit nothing: no inlier count
+    moving = [s for s in pairs if s.status != "static"]  # static pairs fit nothing: no inlier count
     inl = np.array([s.inliers for s in moving], dtype=float)
     matches = np.array([s.matches for s in pairs], dtype=float)
     kps = np.array([s.keypoints for s in run.steps], dtype=float)
@@ -187,10 +207,14 @@ def visual_summary(run: VoRun, truth: Trajectory, settings: EvalConfig) -> dict[
             sel = (rel >= b * BIN_S) & (rel < (b + 1) * BIN_S)
             if sel.any():
                 fitted = inl_all[sel][~np.isnan(inl_all[sel])]
-                series.append({"t_s": b * BIN_S,
-                               "inliers_median": float(np.median(fitted)) if fitted.size else None,
-                               "matches_median": float(np.median(matches[sel])),
-                               "tracked_share": float(np.mean([pairs[i].tracked for i in np.flatnonzero(sel)]))})
+                series.append(
+                    {
+                        "t_s": b * BIN_S,
+                        "inliers_median": float(np.median(fitted)) if fitted.size else None,
+                        "matches_median": float(np.median(matches[sel])),
+                        "tracked_share": float(np.mean([pairs[i].tracked for i in np.flatnonzero(sel)])),
+                    }
+                )
     segs = run.segments()
     longest: dict[str, Any] = {"duration_s": None, "poses": 0, "ape_rmse_m": None, "path_m": None}
     if segs:
@@ -199,51 +223,78 @@ def visual_summary(run: VoRun, truth: Trajectory, settings: EvalConfig) -> dict[
         longest["poses"] = len(seg)
         if len(seg) >= 3:
             try:
-                ape = ape_translation(truth, seg, align=settings.align, max_diff_s=settings.max_time_diff_s,
-                                      sync=settings.sync)
+                ape = ape_translation(
+                    truth, seg, align=settings.align, max_diff_s=settings.max_time_diff_s, sync=settings.sync
+                )
                 longest["ape_rmse_m"] = float(ape.rmse)
                 longest["path_m"] = float(ape.association.ref.path_length_m())
             except ValueError:
                 pass
     dur = (truth.stamps_ns[-1] - truth.stamps_ns[0]) * 1e-9 if len(truth) > 1 else 0.0
     return {
-        "frames": len(run.steps), "pairs": len(pairs), "tracked_pairs": len(tracked),
+        "frames": len(run.steps),
+        "pairs": len(pairs),
+        "tracked_pairs": len(tracked),
         "tracked_fraction": len(tracked) / len(pairs) if pairs else 0.0,
         "static_pairs": sum(1 for s in pairs if s.status == "static"),
-        "segments": len(segs), "reinitialisations": sum(1 for s in pairs if s.status == LOST),
-        "lost_reasons": reasons, "scale_source": run.scale, "intrinsics": run.intrinsics_from,
+        "segments": len(segs),
+        "reinitialisations": sum(1 for s in pairs if s.status == LOST),
+        "lost_reasons": reasons,
+        "scale_source": run.scale,
+        "intrinsics": run.intrinsics_from,
         "undecodable_frames": run.undecodable,
-        "keypoints": _percentiles(kps), "matches": _percentiles(matches), "inliers": _percentiles(inl),
+        "keypoints": _percentiles(kps),
+        "matches": _percentiles(matches),
+        "inliers": _percentiles(inl),
         "inliers_tracked": _percentiles(np.array([s.inliers for s in tracked], dtype=float)),
-        "series": series, "longest_segment": longest,
-        "pair_t_s": [round((s.stamp_ns - t0) * 1e-9, 3) for s in pairs], "pair_inliers": [s.inliers for s in pairs],
-        "pair_matches": [s.matches for s in pairs], "pair_tracked": [s.tracked for s in pairs],
+        "series": series,
+        "longest_segment": longest,
+        "pair_t_s": [round((s.stamp_ns - t0) * 1e-9, 3) for s in pairs],
+        "pair_inliers": [s.inliers for s in pairs],
+        "pair_matches": [s.matches for s in pairs],
+        "pair_tracked": [s.tracked for s in pairs],
         "longest_segment_share": (longest["duration_s"] / dur) if longest["duration_s"] and dur > 0 else 0.0,
         "vo_s": run.wall_s,
     }
 
 
-def score_visual(key: str, label: str, recording: Path, cfg: OasisConfig, truth: Trajectory,
-                 log: Callable[[str], None], title: str = "") -> MethodScore:
+def score_visual(
+    key: str,
+    label: str,
+    recording: Path,
+    cfg: OasisConfig,
+    truth: Trajectory,
+    log: Callable[[str], None],
+    title: str = "",
+) -> MethodScore:
     """Run the VO on a dive's recording and score it: APE/RPE over the tracked part, and ``visual`` (the summary)."""
     try:
         run = run_vo(recording, cfg)
-    except ValueError as exc:     # no scale source, or no frames: the method has no result, the others go on
-        sc = score_method(key, label, truth, Trajectory(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 4))),
-                          LandmarkArrays.empty(), None, cfg.eval)
+    except ValueError as exc:  # no scale source, or no frames: the method has no result, the others go on
+        sc = score_method(
+            key,
+            label,
+            truth,
+            Trajectory(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 4))),
+            LandmarkArrays.empty(),
+            None,
+            cfg.eval,
+        )
         sc.notes = [f"{label} not run: {exc}"]
         log(f"[eval] WARNING {title} {label}: not run: {exc}")
         return sc
     est = run.trajectory()
     sc = score_method(key, label, truth, est, LandmarkArrays.empty(), None, cfg.eval)
-    sc.notes = [n for n in sc.notes if "ground-truth objects" not in n]   # a VO makes no map
+    sc.notes = [n for n in sc.notes if "ground-truth objects" not in n]  # a VO makes no map
     sc.visual = visual_summary(run, truth, cfg.eval)
     sc.wall_s, sc.cpu_s = run.wall_s, run.cpu_s
     sc.component_s = {"orb_vo": run.wall_s}
     v = sc.visual
     ape = "–" if sc.ape is None else f"{sc.ape.rmse:.2f}"
-    log(f"[eval] {title} {label:<20} APE {ape} m over the tracked {100 * v['tracked_fraction']:.0f} % "
+    log(
+        f"[eval] {title} {label:<20} APE {ape} m over the tracked {100 * v['tracked_fraction']:.0f} % "
         f"({v['tracked_pairs']}/{v['pairs']} frame pairs, {v['segments']} segments, scale {v['scale_source']}); "
         f"inliers median {v['inliers']['median']} (p10 {v['inliers']['p10']}); lost: {v['lost_reasons']}; "
-        f"{run.wall_s:.1f} s")
+        f"{run.wall_s:.1f} s"
+    )
     return sc

@@ -63,7 +63,7 @@ class CameraModel:
         r_img = float(np.max(np.hypot(self.rays[..., 0] / self.rays[..., 2], self.rays[..., 1] / self.rays[..., 2])))
         r = np.linspace(0.0, 4.0 * r_img, 2000)
         k1, k2, _p1, _p2, k3 = self.D
-        rd = r * (1 + k1 * r ** 2 + k2 * r ** 4 + k3 * r ** 6)
+        rd = r * (1 + k1 * r**2 + k2 * r**4 + k3 * r**6)
         bad = np.flatnonzero(np.diff(rd) <= 0)
         self.r_monotonic = float(r[bad[0]]) if bad.size else math.inf
 
@@ -85,7 +85,7 @@ class CameraModel:
             y = p[:, 1] / z
         k1, k2, p1, p2, k3 = self.D
         r2 = x * x + y * y
-        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2**3
         xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         uv = np.stack([self.fx * xd + self.cx, self.fy * yd + self.cy], axis=1)
@@ -100,7 +100,9 @@ class Frame:
     bgr: np.ndarray
     ids: np.ndarray  # (H, W) int16 object index, -1 = no object (holes filled)
     depth: np.ndarray  # (H, W) float32 range along the ray to the first opaque surface, m
-    boxes: dict[int, tuple[int, int, int, int]] = field(default_factory=dict)  # object -> (x0, y0, x1, y1) bounding its pixels
+    boxes: dict[int, tuple[int, int, int, int]] = field(
+        default_factory=dict
+    )  # object -> (x0, y0, x1, y1) bounding its pixels
 
 
 def lighting_gain(lighting: LightingSpec, t_s: float) -> float:
@@ -157,9 +159,10 @@ class Renderer:
         lo = m.rays_at(uu, vv)
         self.rays_lo = np.ascontiguousarray(lo.reshape(-1, 3).T)  # (3, P_lo)
         self.cone_lo = np.exp(-(1.0 - self.rays_lo[2]) / 0.16).astype(np.float32)
-        self.atten = (np.asarray(self.water.attenuation_rgb, dtype=np.float32) * self.water.turbidity)
-        self.veil_rgb = (np.asarray(self.water.backscatter_rgb, dtype=np.float32)
-                         * min(1.0, 0.35 + 0.65 * self.water.turbidity))
+        self.atten = np.asarray(self.water.attenuation_rgb, dtype=np.float32) * self.water.turbidity
+        self.veil_rgb = np.asarray(self.water.backscatter_rgb, dtype=np.float32) * min(
+            1.0, 0.35 + 0.65 * self.water.turbidity
+        )
         self.caustics = caustic_texture()
         self.noise = noise_bank()
         self._albedo = np.zeros((h, w, 3), dtype=np.float32)
@@ -175,8 +178,18 @@ class Renderer:
         c = p_body + R_body @ self.body_T_cam.t
         return c, R_wc
 
-    def _irradiance(self, up: np.ndarray, px: np.ndarray, py: np.ndarray, pz: np.ndarray, cos_lamp: np.ndarray,
-                    t: np.ndarray, cone: np.ndarray, t_s: float, amb_gain: float) -> np.ndarray:
+    def _irradiance(
+        self,
+        up: np.ndarray,
+        px: np.ndarray,
+        py: np.ndarray,
+        pz: np.ndarray,
+        cos_lamp: np.ndarray,
+        t: np.ndarray,
+        cone: np.ndarray,
+        t_s: float,
+        amb_gain: float,
+    ) -> np.ndarray:
         """Irradiance factor (N,): ambient from above (+ caustics on up-facing surfaces) + lamps.
 
         ``up`` = how much the surface faces up (0..1), ``p*`` world point (m), ``cos_lamp`` =
@@ -219,8 +232,18 @@ class Renderer:
         veil_gain = self.lighting.ambient * amb_gain * 1.25 + 0.15 * self.lighting.vehicle_lights
         veil = (self.veil_rgb * np.float32(veil_gain)).astype(np.float32)
         img, zbuf = self._background(cam, R_wc, t_s, amb_gain, veil)
-        tgt = _Target(img.reshape(-1, 3), zbuf.reshape(-1), zbuf, np.full(self._pix, -1, dtype=np.int16), {},
-                      cam, R_wc, t_s, amb_gain, veil)
+        tgt = _Target(
+            img.reshape(-1, 3),
+            zbuf.reshape(-1),
+            zbuf,
+            np.full(self._pix, -1, dtype=np.int16),
+            {},
+            cam,
+            R_wc,
+            t_s,
+            amb_gain,
+            veil,
+        )
         R_cw = R_wc.T
         for prim in self.world.opaque:
             fp = self._footprint(prim, cam, R_cw)
@@ -238,8 +261,9 @@ class Renderer:
         bgr = self._sensor(img, frame_index)
         return Frame(bgr=bgr, ids=fill_holes(ids, tgt.boxes), depth=zbuf, boxes=tgt.boxes)
 
-    def _background(self, cam: np.ndarray, R_wc: np.ndarray, t_s: float, amb_gain: float,
-                    veil: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _background(
+        self, cam: np.ndarray, R_wc: np.ndarray, t_s: float, amb_gain: float, veil: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The pool as seen from ``cam``: (linear RGB (H, W, 3) with water, range (H, W)) float32."""
         m = self.model
         h, w = m.height, m.width
@@ -266,7 +290,9 @@ class Renderer:
         size = (w, h)
         lit_img = cv2.resize(cv2.merge([c.reshape(hl, wl) for c in lit]), size, interpolation=cv2.INTER_LINEAR)
         add_img = cv2.resize(cv2.merge([c.reshape(hl, wl) for c in add]), size, interpolation=cv2.INTER_LINEAR)
-        fields = cv2.resize(cv2.merge([pm.z_wall.reshape(hl, wl), t.reshape(hl, wl)]), size, interpolation=cv2.INTER_LINEAR)
+        fields = cv2.resize(
+            cv2.merge([pm.z_wall.reshape(hl, wl), t.reshape(hl, wl)]), size, interpolation=cv2.INTER_LINEAR
+        )
         z_wall = fields[..., 0]
         zbuf = np.ascontiguousarray(fields[..., 1])
         albedo = self._albedo
@@ -277,11 +303,15 @@ class Renderer:
         fmap = wmap = None
         if floor_rows is not None:
             uv = pm.floor_uv * F32(1.0 / world.floor_texel)
-            fmap = cv2.resize(cv2.merge([uv[0].reshape(hl, wl), uv[1].reshape(hl, wl)]), size, interpolation=cv2.INTER_LINEAR)
+            fmap = cv2.resize(
+                cv2.merge([uv[0].reshape(hl, wl), uv[1].reshape(hl, wl)]), size, interpolation=cv2.INTER_LINEAR
+            )
         if wall_rows is not None:
             uv = pm.wall_uv * F32(1.0 / world.wall_texel)
-            wmap = cv2.resize(cv2.merge([uv[0].reshape(hl, wl), uv[1].reshape(hl, wl)]), size, interpolation=cv2.INTER_LINEAR)
-            zw = z_wall[wall_rows[0]:wall_rows[1]]
+            wmap = cv2.resize(
+                cv2.merge([uv[0].reshape(hl, wl), uv[1].reshape(hl, wl)]), size, interpolation=cv2.INTER_LINEAR
+            )
+            zw = z_wall[wall_rows[0] : wall_rows[1]]
             is_wall = ((zw >= 0.0) & (zw <= world.depth))[..., None]
         if self._atlas is not None and fmap is not None and wmap is not None:
             # one lookup into the stacked floor + wall textures (each with a wrap row below it)
@@ -312,8 +342,9 @@ class Renderer:
         s = h / self.h_lo
         return max(0, int(math.floor(rows[0] * s - s))), min(h, int(math.ceil((rows[-1] + 2) * s + 1)))
 
-    def _footprint(self, prim: Primitive, cam: np.ndarray,
-                   R_cw: np.ndarray) -> tuple[tuple[int, int, int, int], np.ndarray | None] | None:
+    def _footprint(
+        self, prim: Primitive, cam: np.ndarray, R_cw: np.ndarray
+    ) -> tuple[tuple[int, int, int, int], np.ndarray | None] | None:
         """Where the primitive can appear: (pixel rectangle x0, y0, x1, y1, flat pixel indices inside it or
         None for all of it), or None when it is out of view.
 
@@ -334,7 +365,10 @@ class Renderer:
         boxes = prim.cull_boxes
         k = boxes.shape[0]
         corners = (boxes[:, None, 0, :] + _CUBE[None, :, :] * boxes[:, None, 1, :]).reshape(-1, 3) @ R_cl.T + c[None, :]
-        if corners[:, 2].min() > 1.5 * NEAR_M and np.hypot(corners[:, 0], corners[:, 1]).max() < corners[:, 2].min() * m.r_monotonic:
+        if (
+            corners[:, 2].min() > 1.5 * NEAR_M
+            and np.hypot(corners[:, 0], corners[:, 1]).max() < corners[:, 2].min() * m.r_monotonic
+        ):
             uv = m.project(corners).reshape(k, 8, 2)
             lo = np.floor(uv.min(axis=1)) - RECT_MARGIN_PX
             hi = np.ceil(uv.max(axis=1)) + RECT_MARGIN_PX + 1
@@ -377,8 +411,15 @@ class Renderer:
         local = np.flatnonzero(mask)
         return rect, (local // bw + y0) * self.model.width + (local % bw + x0)
 
-    def _draw(self, prim: Primitive, footprint: tuple[tuple[int, int, int, int], np.ndarray | None], tgt: _Target,
-              *, mesh: bool, zmask: np.ndarray | None = None) -> None:
+    def _draw(
+        self,
+        prim: Primitive,
+        footprint: tuple[tuple[int, int, int, int], np.ndarray | None],
+        tgt: _Target,
+        *,
+        mesh: bool,
+        zmask: np.ndarray | None = None,
+    ) -> None:
         """Ray cast one primitive over its footprint and write what it wins into the frame."""
         rect, pix = footprint
         x0, y0, x1, y1 = rect
@@ -422,11 +463,13 @@ class Renderer:
     @staticmethod
     def _grow_box(tgt: _Target, obj: int, rect: tuple[int, int, int, int]) -> None:
         b = tgt.boxes.get(obj)
-        tgt.boxes[obj] = rect if b is None else (min(b[0], rect[0]), min(b[1], rect[1]), max(b[2], rect[2]),
-                                                 max(b[3], rect[3]))
+        tgt.boxes[obj] = (
+            rect if b is None else (min(b[0], rect[0]), min(b[1], rect[1]), max(b[2], rect[2]), max(b[3], rect[3]))
+        )
 
-    def _shade(self, prim: Primitive, p_l: np.ndarray, d_l: np.ndarray, t: np.ndarray, cone: np.ndarray,
-               tgt: _Target) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _shade(
+        self, prim: Primitive, p_l: np.ndarray, d_l: np.ndarray, t: np.ndarray, cone: np.ndarray, tgt: _Target
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Seen colour (N, 3) through the water, surface coordinates and |cos| to the ray of local hits ``p_l``."""
         n_l = outward_normal(prim, p_l)
         ndotd = (n_l * d_l).sum(axis=0)
@@ -445,7 +488,7 @@ class Renderer:
         lit = alb * irr[:, None]
         if mat.name in _SHINY:
             # a little specular sheen from the lamps
-            spec = cos_v ** 24 * F32(self.lighting.vehicle_lights) * cone / (F32(0.35) + t * t)
+            spec = cos_v**24 * F32(self.lighting.vehicle_lights) * cone / (F32(0.35) + t * t)
             lit += (F32(0.5) * spec)[:, None]
         tr = self._transmittance(t)
         return lit * tr + tgt.veil[None, :] * (F32(1.0) - tr), u, v, cos_v
@@ -482,7 +525,7 @@ class Renderer:
             s = np.maximum(x, F32(0.0))
             s += F32(0.05)
             s = cv2.sqrt(s)
-            s *= nb[oy:oy + h, ox:ox + w]
+            s *= nb[oy : oy + h, ox : ox + w]
             s *= F32(spec.noise_sigma)
             x += s
         np.clip(x, 0.0, 1.0, out=x)
@@ -514,6 +557,8 @@ def clip_near(corners: np.ndarray, near: float) -> np.ndarray:
     kept = corners.copy()
     kept[z < near] = np.nan
     return np.concatenate([kept, cut], axis=1)
+
+
 _SHINY = frozenset({"aluminium", "steel", "yellow_paint", "orange_paint", "pvc_white", "pvc_grey"})
 
 
@@ -548,7 +593,7 @@ def fill_holes(ids: np.ndarray, boxes: dict[int, tuple[int, int, int, int]] | No
         flood = np.pad(sub, 1)
         cv2.floodFill(flood, None, (0, 0), 1)
         holes = flood[1:-1, 1:-1] == 0
-        region = out[by0 + y0:by0 + y1, bx0 + x0:bx0 + x1]
+        region = out[by0 + y0 : by0 + y1, bx0 + x0 : bx0 + x1]
         region[holes & (region < 0)] = k
     return out
 

@@ -115,8 +115,11 @@ def _star_cage(s: float, _d: float) -> list[PrimSpec]:
         a = 2 * math.pi * k / 5
         R = rot_z(a)
         c = 0.27 * s
-        prims.append(PrimSpec("box", (0.17 * s, 0.065 * s, h * 0.8), R, (c * math.cos(a), c * math.sin(a), -h * 0.8),
-                              "wire_yellow"))
+        prims.append(
+            PrimSpec(
+                "box", (0.17 * s, 0.065 * s, h * 0.8), R, (c * math.cos(a), c * math.sin(a), -h * 0.8), "wire_yellow"
+            )
+        )
     prims.append(PrimSpec("annulus", (0.19 * s, 0.165 * s, 0.012 * s), I3, (0, 0, -2 * h), "ring_black"))
     return prims
 
@@ -134,6 +137,7 @@ def _seaweed(name: str, blade_w: float, n: int) -> Callable[[float, float], list
             centre = np.array([rad * math.cos(a), rad * math.sin(a), 0.0]) + R @ np.array([0, 0, -hgt])
             prims.append(PrimSpec("ellipsoid", (blade_w * s, 0.014 * s, hgt), R, tuple(centre), name))
         return prims
+
     return build
 
 
@@ -243,11 +247,13 @@ def _stairs(s: float, _d: float) -> list[PrimSpec]:
     prims = []
     for k in range(3):
         half_x = (0.75 - 0.25 * k) / 2 * s
-        prims.append(PrimSpec("box", (half_x, 0.3 * s, 0.08 * s), I3, (0.125 * k * s, 0, -(0.16 * k + 0.08) * s),
-                              "step_white"))
+        prims.append(
+            PrimSpec("box", (half_x, 0.3 * s, 0.08 * s), I3, (0.125 * k * s, 0, -(0.16 * k + 0.08) * s), "step_white")
+        )
     for sy in (-1, 1):
-        prims.append(PrimSpec("cylinder", (0.02 * s, 0.02 * s, 0.3 * s), I3, (0.3 * s, sy * 0.32 * s, -0.3 * s),
-                              "steel"))
+        prims.append(
+            PrimSpec("cylinder", (0.02 * s, 0.02 * s, 0.3 * s), I3, (0.3 * s, sy * 0.32 * s, -0.3 * s), "steel")
+        )
     return prims
 
 
@@ -308,8 +314,15 @@ def _algae_marking(s: float, depth: float) -> list[PrimSpec]:
     prims = [PrimSpec("ellipsoid", (0.012, 0.3 * s, 0.22 * s), I3, (0.108, 0, -h), "algae_wall")]
     for _ in range(3):
         dy, dz = rng.uniform(-0.22, 0.22) * s, rng.uniform(-0.16, 0.16) * s
-        prims.append(PrimSpec("ellipsoid", (0.01, rng.uniform(0.08, 0.16) * s, rng.uniform(0.06, 0.12) * s), I3,
-                              (0.11, dy, -h + dz), "algae_wall"))
+        prims.append(
+            PrimSpec(
+                "ellipsoid",
+                (0.01, rng.uniform(0.08, 0.16) * s, rng.uniform(0.06, 0.12) * s),
+                I3,
+                (0.11, dy, -h + dz),
+                "algae_wall",
+            )
+        )
     return prims
 
 

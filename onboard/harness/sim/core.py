@@ -52,8 +52,9 @@ class Simulation:
         self.body_T_sonar = RigidTransform.from_config(sensor_mount_transform(scenario.sonar.mount))
         self.start_ns = int(round(scenario.start_time_s * 1e9))
         self.duration_s = scenario.run_duration_s()
-        self.speed_of_sound = speed_of_sound(scenario.water.temperature_c, scenario.water.salinity_ppt,
-                                             scenario.trajectory.depth_m)
+        self.speed_of_sound = speed_of_sound(
+            scenario.water.temperature_c, scenario.water.salinity_ppt, scenario.trajectory.depth_m
+        )
 
     @property
     def objects(self) -> list[TruthObject]:
@@ -90,19 +91,39 @@ class Simulation:
             obj = self.world.objects[k]
             c_cam = R_wc.T @ (np.asarray(obj.position) - cam)
             uv = self.camera.model.project(c_cam[None, :])[0]
-            out.append(VisibleObject(obj.id, obj.class_id, obj.class_name, mask, cu + x0, cv + y0,
-                                     (bx + x0, by + y0, bw, bh), area, (float(uv[0]), float(uv[1]))))
+            out.append(
+                VisibleObject(
+                    obj.id,
+                    obj.class_id,
+                    obj.class_name,
+                    mask,
+                    cu + x0,
+                    cv + y0,
+                    (bx + x0, by + y0, bw, bh),
+                    area,
+                    (float(uv[0]), float(uv[1])),
+                )
+            )
         return out
 
     # --- sonar ----------------------------------------------------------------------------------
 
     def sonar_settings(self) -> SonarSettings:
         s = self.scenario.sonar
-        return SonarSettings(model=s.model, master_mode=s.frequency_mode, range_m=s.range_m,
-                             range_resolution_m=s.range_resolution_m, beams=s.beams, gain_percent=s.gain_percent,
-                             gamma=s.gamma, speckle=s.speckle, noise_floor=s.noise_floor,
-                             absorption_db_per_m=s.absorption_db_per_m, multipath_gain=s.multipath_gain,
-                             elevation_samples=s.elevation_samples)
+        return SonarSettings(
+            model=s.model,
+            master_mode=s.frequency_mode,
+            range_m=s.range_m,
+            range_resolution_m=s.range_resolution_m,
+            beams=s.beams,
+            gain_percent=s.gain_percent,
+            gamma=s.gamma,
+            speckle=s.speckle,
+            noise_floor=s.noise_floor,
+            absorption_db_per_m=s.absorption_db_per_m,
+            multipath_gain=s.multipath_gain,
+            elevation_samples=s.elevation_samples,
+        )
 
     def sonar_pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(sonar origin in world, world_R_sonar) at time t."""

@@ -111,25 +111,42 @@ class CoverageReport:
         return _share(sum(any(s.in_aperture for s in p) for p in ps), len(ps))
 
     def as_dict(self) -> dict:
-        return {"scenario": self.scenario, "frames": self.frames, "visible_pairs": self.visible,
-                "pair_share": self.pair_share, "full_pair_share": self.full_pair_share,
-                "pass_share": self.pass_share, "part_pass_share": self.part_pass_share, "passes": len(self.passes()),
-                "passes_covered": self.passes_covered}
+        return {
+            "scenario": self.scenario,
+            "frames": self.frames,
+            "visible_pairs": self.visible,
+            "pair_share": self.pair_share,
+            "full_pair_share": self.full_pair_share,
+            "pass_share": self.pass_share,
+            "part_pass_share": self.part_pass_share,
+            "passes": len(self.passes()),
+            "passes_covered": self.passes_covered,
+        }
 
     def summary(self) -> str:
-        return (f"{self.scenario}: {self.frames} frames, {self.visible} visible pairs: in aperture "
-                f"{self.pair_share:.0%} of visible, {self.full_pair_share:.0%} of fully visible; "
-                f"ranged during the pass: {self.pass_share:.0%} of fully visible pairs "
-                f"({self.part_pass_share:.0%} with a part of the object in the aperture), "
-                f"{self.passes_covered:.0%} of {len(self.passes())} passes")
+        return (
+            f"{self.scenario}: {self.frames} frames, {self.visible} visible pairs: in aperture "
+            f"{self.pair_share:.0%} of visible, {self.full_pair_share:.0%} of fully visible; "
+            f"ranged during the pass: {self.pass_share:.0%} of fully visible pairs "
+            f"({self.part_pass_share:.0%} with a part of the object in the aperture), "
+            f"{self.passes_covered:.0%} of {len(self.passes())} passes"
+        )
 
 
 def _share(a: int, b: int) -> float:
     return a / b if b else float("nan")
 
 
-def coverage(sim: Simulation, rate_hz: float = 2.0, *, rendered: bool = False, min_area_px: int = 400,
-             gap_frames: int = 1, t0_s: float | None = None, t1_s: float | None = None) -> CoverageReport:
+def coverage(
+    sim: Simulation,
+    rate_hz: float = 2.0,
+    *,
+    rendered: bool = False,
+    min_area_px: int = 400,
+    gap_frames: int = 1,
+    t0_s: float | None = None,
+    t1_s: float | None = None,
+) -> CoverageReport:
     """Camera/sonar overlap over a scenario's dive (camera frames at ``rate_hz``)."""
     sc = sim.scenario
     settings = sim.sonar_settings()
@@ -181,8 +198,9 @@ def coverage(sim: Simulation, rate_hz: float = 2.0, *, rendered: bool = False, m
             dp = (parts[i] - o_s) @ R_ws  # sonar frame
             b_p = np.arctan2(dp[:, 1], dp[:, 0])
             e_p = np.arctan2(dp[:, 2], np.hypot(dp[:, 0], dp[:, 1]))
-            part = bool(((np.abs(b_p) <= h_ap) & (np.abs(e_p) <= v_ap)
-                         & (np.linalg.norm(dp, axis=1) <= max_range)).any())
+            part = bool(
+                ((np.abs(b_p) <= h_ap) & (np.abs(e_p) <= v_ap) & (np.linalg.norm(dp, axis=1) <= max_range)).any()
+            )
             c_cam = R_wc.T @ (np.asarray(obj.position) - cam)
             row = float(model.project(c_cam[None, :])[0, 1])
             report.sightings.append(Sighting(k, i, area, bool(full), bool(inside), math.degrees(elev), row, part))
@@ -201,8 +219,9 @@ def _object_part_points(obj) -> np.ndarray:
     axis and 8 points on each of 2 rings): conservative for boxy objects, close to round ones."""
     size = np.asarray(obj.size, dtype=float)
     size[2] = max(size[2], 0.02)
-    ring = [(0.0, 0.0)] + [(f * math.cos(a), f * math.sin(a)) for f in (0.25, 0.5)
-                           for a in np.linspace(0, 2 * math.pi, 8, endpoint=False)]
+    ring = [(0.0, 0.0)] + [
+        (f * math.cos(a), f * math.sin(a)) for f in (0.25, 0.5) for a in np.linspace(0, 2 * math.pi, 8, endpoint=False)
+    ]
     local = np.array([[x, y, z] for x, y in ring for z in np.linspace(-0.5, 0.5, 5)])
     return np.asarray(obj.position)[None, :] + (local * size[None, :]) @ rot_z(obj.yaw_rad).T
 
@@ -211,7 +230,6 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m onboard.harness.sim.coverage [--rendered] [run1 ...]``: print the overlap of scenarios."""
     import argparse
     import json
-
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scenarios", nargs="*", default=list(BUILTIN))
@@ -222,8 +240,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     for name in args.scenarios:
-        rep = coverage(Simulation(load_scenario(name, args.overrides)), args.rate, rendered=args.rendered,
-                       min_area_px=args.min_area)
+        rep = coverage(
+            Simulation(load_scenario(name, args.overrides)),
+            args.rate,
+            rendered=args.rendered,
+            min_area_px=args.min_area,
+        )
         print(json.dumps(rep.as_dict()) if args.json else rep.summary())
     return 0
 

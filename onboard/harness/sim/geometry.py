@@ -62,7 +62,9 @@ class Primitive:
     obj: int  # index of the object it belongs to
     bound_r: float = field(init=False)
     half_extent: np.ndarray = field(init=False)  # local axis-aligned half extents (bounding box), m
-    cull_boxes: np.ndarray = field(init=False)  # (K, 2, 3) local (centre, half extent) boxes whose union holds the solid
+    cull_boxes: np.ndarray = field(
+        init=False
+    )  # (K, 2, 3) local (centre, half extent) boxes whose union holds the solid
 
     def __post_init__(self) -> None:
         self.size = np.asarray(self.size, dtype=np.float64)
@@ -98,8 +100,12 @@ def cull_boxes(kind: str, size: np.ndarray, half_extent: np.ndarray) -> np.ndarr
         out = []
         for k in range(n):
             a = np.linspace(2 * np.pi * k / n, 2 * np.pi * (k + 1) / n, 9)
-            pts = np.concatenate([np.stack([r_out * np.cos(a), r_out * np.sin(a)], axis=1),
-                                  np.stack([r_in * np.cos(a), r_in * np.sin(a)], axis=1)])
+            pts = np.concatenate(
+                [
+                    np.stack([r_out * np.cos(a), r_out * np.sin(a)], axis=1),
+                    np.stack([r_in * np.cos(a), r_in * np.sin(a)], axis=1),
+                ]
+            )
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             # the chord between samples bulges outward by at most r (1 - cos(step / 2))
             pad = r_out * (1 - np.cos(np.pi / n / 8)) + 1e-4

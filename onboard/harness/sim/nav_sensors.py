@@ -110,9 +110,16 @@ class AttitudeModel:
         self.rng = sensor_rng(scenario.seed, name)
         s = self.spec
         # the field belongs to the pool (its own seed), not to the run or one sensor instance
-        self.field = (MagneticDisturbance(s.magnetic_disturbance_deg, s.magnetic_wavelength_m, s.magnetic_components,
-                                          sensor_rng(s.magnetic_seed, "magnetic_field"))
-                      if s.magnetic_disturbance_deg > 0 else None)
+        self.field = (
+            MagneticDisturbance(
+                s.magnetic_disturbance_deg,
+                s.magnetic_wavelength_m,
+                s.magnetic_components,
+                sensor_rng(s.magnetic_seed, "magnetic_field"),
+            )
+            if s.magnetic_disturbance_deg > 0
+            else None
+        )
         self.walk_rng = sensor_rng(scenario.seed, name + ".heading_walk")
         self.walk_rad = 0.0
         self.t_last: float | None = None
@@ -152,11 +159,13 @@ class AttitudeModel:
         p, rpy = self.traj.pose(t)
         s = self.spec
         n = rpy.shape[0]
-        noise = np.column_stack([
-            self.rng.normal(0, math.radians(s.roll_pitch_sigma_deg), n),
-            self.rng.normal(0, math.radians(s.roll_pitch_sigma_deg), n),
-            self.rng.normal(0, math.radians(s.heading_sigma_deg), n) + math.radians(s.heading_bias_deg),
-        ])
+        noise = np.column_stack(
+            [
+                self.rng.normal(0, math.radians(s.roll_pitch_sigma_deg), n),
+                self.rng.normal(0, math.radians(s.roll_pitch_sigma_deg), n),
+                self.rng.normal(0, math.radians(s.heading_sigma_deg), n) + math.radians(s.heading_bias_deg),
+            ]
+        )
         noise[:, 2] += self.heading_error(t, p)
         out = rpy + noise
         out[:, 2] = (out[:, 2] + math.pi) % (2 * math.pi) - math.pi
@@ -215,11 +224,17 @@ class DvlModel:
         self.body_T_dvl = RigidTransform.from_config(sensor_mount_transform(self.spec.mount))
         err = math.radians(self.spec.mount_yaw_error_deg)
         c, s_ = math.cos(err), math.sin(err)
-        self.body_T_dvl_true = RigidTransform(self.body_T_dvl.R @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]),
-                                              self.body_T_dvl.t.copy())
+        self.body_T_dvl_true = RigidTransform(
+            self.body_T_dvl.R @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]), self.body_T_dvl.t.copy()
+        )
         self.scale = 1.0 + self.spec.scale_error_percent / 100.0
-        b = np.column_stack([np.sin(A50_BEAM_TILT) * np.cos(A50_BEAM_AZ), np.sin(A50_BEAM_TILT) * np.sin(A50_BEAM_AZ),
-                             np.full(4, np.cos(A50_BEAM_TILT))])
+        b = np.column_stack(
+            [
+                np.sin(A50_BEAM_TILT) * np.cos(A50_BEAM_AZ),
+                np.sin(A50_BEAM_TILT) * np.sin(A50_BEAM_AZ),
+                np.full(4, np.cos(A50_BEAM_TILT)),
+            ]
+        )
         self.beams_dvl = b  # unit vectors in the DVL frame
         self._drop_end = -1.0
         self._next_drop = self._draw_gap(0.0)
@@ -250,7 +265,12 @@ class DvlModel:
                 self._drop_end = self._next_drop + self.rng.exponential(self.spec.dropout_mean_s)
                 self._next_drop = self._draw_gap(self._drop_end)
             dropped[i] = ti < self._drop_end
-        valid = ok_beam.all(axis=1) & ~dropped & (altitude > self.spec.min_altitude_m) & (altitude < self.spec.max_altitude_m)
+        valid = (
+            ok_beam.all(axis=1)
+            & ~dropped
+            & (altitude > self.spec.min_altitude_m)
+            & (altitude < self.spec.max_altitude_m)
+        )
         sigma = self.spec.sigma_mps * (1.0 + 0.05 * np.nan_to_num(altitude, nan=0.0))
         noise = self.rng.standard_normal((n, 3)) * sigma[:, None]
         # what the device measures (its true frame, scale error), rotated into the body by the nominal mount
@@ -261,8 +281,9 @@ class DvlModel:
         fom = np.where(valid, fom, 2.0 * 0.4)
         v_dvl = v_body @ self.body_T_dvl.R  # body -> DVL frame
         beam_v = v_dvl @ self.beams_dvl.T
-        return DvlSample(t, v_body, v_dvl, valid, fom, np.where(valid, altitude, -1.0),
-                         np.where(ok_beam, dist, -1.0), beam_v, sigma)
+        return DvlSample(
+            t, v_body, v_dvl, valid, fom, np.where(valid, altitude, -1.0), np.where(ok_beam, dist, -1.0), beam_v, sigma
+        )
 
 
 class FixModel:

@@ -67,11 +67,22 @@ class Summary:
 
     def as_dict(self) -> dict[str, Any]:
         med = lambda xs: float(np.median(xs)) if xs else float("nan")  # noqa: E731
-        return {"scenario": self.scenario, "path": self.path, "duration_s": self.duration_s, "counts": self.counts,
-                "wall_s": self.wall_s, "camera_ms_median": med(self.camera_ms), "sonar_ms_median": med(self.sonar_ms),
-                "camera_cpu_ms_median": med(self.camera_cpu_ms), "sonar_cpu_ms_median": med(self.sonar_cpu_ms),
-                "sonar_coverage": self.sonar_coverage, "bytes": self.bytes, "cpu_s": self.cpu_s,
-                "camera_rate_hz": self.camera_rate_hz, "sonar_rate_hz": self.sonar_rate_hz}
+        return {
+            "scenario": self.scenario,
+            "path": self.path,
+            "duration_s": self.duration_s,
+            "counts": self.counts,
+            "wall_s": self.wall_s,
+            "camera_ms_median": med(self.camera_ms),
+            "sonar_ms_median": med(self.sonar_ms),
+            "camera_cpu_ms_median": med(self.camera_cpu_ms),
+            "sonar_cpu_ms_median": med(self.sonar_cpu_ms),
+            "sonar_coverage": self.sonar_coverage,
+            "bytes": self.bytes,
+            "cpu_s": self.cpu_s,
+            "camera_rate_hz": self.camera_rate_hz,
+            "sonar_rate_hz": self.sonar_rate_hz,
+        }
 
 
 def _times(rate_hz: float, duration_s: float, phase_s: float = 0.0) -> np.ndarray:
@@ -88,7 +99,7 @@ def _chunks(times: np.ndarray) -> Iterator[np.ndarray]:
         if b > a:
             yield times[a:b]
     if idx[-1] < times.size:
-        yield times[idx[-1]:]
+        yield times[idx[-1] :]
 
 
 class _Events:
@@ -129,8 +140,9 @@ def offline_camera_rate_hz(scenario: Scenario) -> float:
     return cam.offline_rate_hz if cam.offline_rate_hz > 0 else cam.rate_hz
 
 
-def nav_generators(sc: Scenario, traj: Trajectory, world: World, T: float,
-                   stamp: Callable[[float], int]) -> list[Iterator[tuple[int, str, Any]]]:
+def nav_generators(
+    sc: Scenario, traj: Trajectory, world: World, T: float, stamp: Callable[[float], int]
+) -> list[Iterator[tuple[int, str, Any]]]:
     """Message generators of the navigation streams, each ``(stamp_ns, stream, msg)`` in stamp order.
 
     autopilot/imu, autopilot/attitude, autopilot/pressure, then dvl/velocity + dvl/dead_reckoning
@@ -140,8 +152,8 @@ def nav_generators(sc: Scenario, traj: Trajectory, world: World, T: float,
     """
     # --- autopilot ---------------------------------------------------------------------------------
     imu_model = ImuModel(sc, traj)
-    g_var = sc.imu.gyro_noise_rps ** 2 * sc.imu.rate_hz
-    a_var = sc.imu.accel_noise_mps2 ** 2 * sc.imu.rate_hz
+    g_var = sc.imu.gyro_noise_rps**2 * sc.imu.rate_hz
+    a_var = sc.imu.accel_noise_mps2**2 * sc.imu.rate_hz
 
     def imu_gen():
         for chunk in _chunks(_times(sc.imu.rate_hz, T, 0.002)):
@@ -180,14 +192,28 @@ def nav_generators(sc: Scenario, traj: Trajectory, world: World, T: float,
             Rs = rot_from_rpy_batch(rpy[:, 0], rpy[:, 1], rpy[:, 2])
             for i, t in enumerate(chunk):
                 s = stamp(float(t))
-                yield s, "dvl/velocity", sm.dvl_velocity(s, smp.velocity_body[i], bool(smp.valid[i]), float(smp.fom[i]),
-                                                          float(smp.altitude[i]), float(smp.sigma[i]))
+                yield (
+                    s,
+                    "dvl/velocity",
+                    sm.dvl_velocity(
+                        s,
+                        smp.velocity_body[i],
+                        bool(smp.valid[i]),
+                        float(smp.fom[i]),
+                        float(smp.altitude[i]),
+                        float(smp.sigma[i]),
+                    ),
+                )
                 pos, att = dr.update(float(t), smp.velocity_dvl[i], bool(smp.valid[i]), Rs[i] @ model.body_T_dvl.R)
                 if t + 1e-9 >= next_dr:
                     next_dr += dr_period
                     q = quat_from_rot(rot_from_rpy_batch(att[0:1], att[1:2], att[2:3])[0])
                     std = 0.01 + 0.002 * float(t)
-                    yield s, "dvl/dead_reckoning", sm.pose_cov(s, "dvl_odom", pos, q, np.array([std, std, std]) ** 2, 1e-4)
+                    yield (
+                        s,
+                        "dvl/dead_reckoning",
+                        sm.pose_cov(s, "dvl_odom", pos, q, np.array([std, std, std]) ** 2, 1e-4),
+                    )
 
     def fix_gen():
         model = FixModel(sc, traj)
@@ -208,9 +234,16 @@ def nav_generators(sc: Scenario, traj: Trajectory, world: World, T: float,
     return gens
 
 
-def write_recording(scenario: Scenario, out_path: str | Path, *, progress: Callable[[float, float], None] | None = None,
-                    truth_files: bool = False, vehicle: str = "bluerov2", camera_rate_hz: float | None = None,
-                    sonar_rate_hz: float | None = None) -> Summary:
+def write_recording(
+    scenario: Scenario,
+    out_path: str | Path,
+    *,
+    progress: Callable[[float, float], None] | None = None,
+    truth_files: bool = False,
+    vehicle: str = "bluerov2",
+    camera_rate_hz: float | None = None,
+    sonar_rate_hz: float | None = None,
+) -> Summary:
     """Generate a scenario into an MCAP file; returns a :class:`Summary` (counts, timings, coverage).
 
     ``camera_rate_hz`` / ``sonar_rate_hz`` override the scenario's offline frame and ping rates
@@ -273,8 +306,19 @@ def write_recording(scenario: Scenario, out_path: str | Path, *, progress: Calla
             summary.sonar_ms.append((time.perf_counter() - t0) * 1e3)
             summary.sonar_cpu_ms.append((time.process_time() - c0) * 1e3)
             s = stamp(float(t))
-            yield s, "sonar/ping", sm.sonar_ping(s, settings, img, bearings, ping_id=k + 1, device_id=sc.sonar.device_id,
-                                                 speed_of_sound_mps=sim.speed_of_sound)
+            yield (
+                s,
+                "sonar/ping",
+                sm.sonar_ping(
+                    s,
+                    settings,
+                    img,
+                    bearings,
+                    ping_id=k + 1,
+                    device_id=sc.sonar.device_id,
+                    speed_of_sound_mps=sim.speed_of_sound,
+                ),
+            )
 
     # --- ground truth ----------------------------------------------------------------------------
     tum_lines: list[str] = []
@@ -293,20 +337,35 @@ def write_recording(scenario: Scenario, out_path: str | Path, *, progress: Calla
             s = stamp(float(t))
             yield s, "sim/truth_objects", sm.truth_objects(s, sim.objects)
 
-    gens: list[Iterator] = [truth_objects_gen(), camera_info_gen(), truth_gen(),
-                            *nav_generators(sc, sim.traj, sim.world, T, stamp), sonar_gen(), camera_gen()]
+    gens: list[Iterator] = [
+        truth_objects_gen(),
+        camera_info_gen(),
+        truth_gen(),
+        *nav_generators(sc, sim.traj, sim.world, T, stamp),
+        sonar_gen(),
+        camera_gen(),
+    ]
     for prio, g in enumerate(gens):
         events.add(g, prio)
 
-    meta = {"sim": {"scenario": sc.name, "description": sc.description, "seed": str(sc.seed),
-                    "duration_s": f"{T:.3f}", "start_ns": str(sim.start_ns)}}
+    meta = {
+        "sim": {
+            "scenario": sc.name,
+            "description": sc.description,
+            "seed": str(sc.seed),
+            "duration_s": f"{T:.3f}",
+            "start_ns": str(sim.start_ns),
+        }
+    }
     writer = RecordingWriter(out_path, vehicle=vehicle, metadata=meta)
     try:
         for s, stream_name, msg in events:
             writer.write(stream_name, msg, s)
             summary.counts[stream_name] = summary.counts.get(stream_name, 0) + 1
         objects_json = objects_document(sim)
-        writer.add_attachment("truth_trajectory.tum", ("\n".join(tum_lines) + "\n").encode(), "text/plain", sim.start_ns)
+        writer.add_attachment(
+            "truth_trajectory.tum", ("\n".join(tum_lines) + "\n").encode(), "text/plain", sim.start_ns
+        )
         writer.add_attachment("truth_objects.json", objects_json.encode(), "application/json", sim.start_ns)
         writer.add_attachment("scenario.toml", scenario_to_toml(sc).encode(), "application/toml", sim.start_ns)
         summary.bytes = writer.bytes
@@ -324,8 +383,16 @@ def write_recording(scenario: Scenario, out_path: str | Path, *, progress: Calla
 def objects_document(sim: Simulation) -> str:
     """Ground-truth objects as JSON (world NED, metres, radians)."""
     sc = sim.scenario
-    doc = {"scenario": sc.name, "frame": "world (local NED, origin at the pool centre on the surface)",
-           "pool": {"shape": sc.pool.shape, "length_m": sc.pool.length_m, "width_m": sc.pool.width_m,
-                    "diameter_m": sc.pool.diameter_m, "depth_m": sc.pool.depth_m},
-           "objects": [o.as_dict() for o in sim.objects]}
+    doc = {
+        "scenario": sc.name,
+        "frame": "world (local NED, origin at the pool centre on the surface)",
+        "pool": {
+            "shape": sc.pool.shape,
+            "length_m": sc.pool.length_m,
+            "width_m": sc.pool.width_m,
+            "diameter_m": sc.pool.diameter_m,
+            "depth_m": sc.pool.depth_m,
+        },
+        "objects": [o.as_dict() for o in sim.objects],
+    }
     return json.dumps(doc, indent=2, sort_keys=True) + "\n"

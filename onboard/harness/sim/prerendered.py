@@ -166,7 +166,10 @@ def ping_matches(ping: Any, settings: Any, bits: int) -> bool:
     """Whether a recorded ping answers a fire request's ``settings`` at ``bits``: the same mode, range,
     beams, gain and sample size (what the driver asks for; the range resolution is the recording's, as
     the ping message states it). Otherwise the emulator must render that ping live."""
-    return (int(ping.master_mode) == int(settings.master_mode) and int(ping.n_beams) == int(settings.beams)
-            and abs(float(ping.range_m) - float(settings.range_m)) < 1e-6
-            and abs(float(ping.gain_percent) - float(settings.gain_percent)) < 1e-6
-            and int(ping.bytes_per_sample) == (2 if bits > 8 else 1))
+    return (
+        int(ping.master_mode) == int(settings.master_mode)
+        and int(ping.n_beams) == int(settings.beams)
+        and abs(float(ping.range_m) - float(settings.range_m)) < 1e-6
+        and abs(float(ping.gain_percent) - float(settings.gain_percent)) < 1e-6
+        and int(ping.bytes_per_sample) == (2 if bits > 8 else 1)
+    )

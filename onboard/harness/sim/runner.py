@@ -67,9 +67,18 @@ class Ports:
 class SimulationRunner:
     """Owns the simulated clock and the emulators; start/stop all or one."""
 
-    def __init__(self, scenario: Scenario, ports: Ports | None = None, *, rate: float = 1.0,
-                 enable: tuple[str, ...] = EMULATORS, bus: Any = None, status_period_s: float = 1.0,
-                 loop: bool = False, prerendered: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        ports: Ports | None = None,
+        *,
+        rate: float = 1.0,
+        enable: tuple[str, ...] = EMULATORS,
+        bus: Any = None,
+        status_period_s: float = 1.0,
+        loop: bool = False,
+        prerendered: str | Path | None = None,
+    ) -> None:
         self.scenario = scenario
         if prerendered is not None and loop:
             raise ValueError("a pre-rendered dive covers one pass: it cannot loop")
@@ -85,9 +94,15 @@ class SimulationRunner:
         if unknown:
             raise ValueError(f"unknown emulators {sorted(unknown)}; known: {', '.join(EMULATORS)}")
         if "oculus" in enable:
-            self.emulators["oculus"] = OculusEmulator(self.sim, self.clock, host=p.host, tcp_port=p.oculus_tcp,
-                                                      status_addr=(p.oculus_status_host, p.oculus_status_port),
-                                                      status_period_s=status_period_s, prerendered=self.feed)
+            self.emulators["oculus"] = OculusEmulator(
+                self.sim,
+                self.clock,
+                host=p.host,
+                tcp_port=p.oculus_tcp,
+                status_addr=(p.oculus_status_host, p.oculus_status_port),
+                status_period_s=status_period_s,
+                prerendered=self.feed,
+            )
         if "dvl" in enable and scenario.dvl.enabled:
             self.emulators["dvl"] = A50Emulator(self.sim, self.clock, host=p.host, port=p.dvl_tcp)
         if "mavlink" in enable:
@@ -95,10 +110,15 @@ class SimulationRunner:
 
             self.emulators["mavlink"] = ArduSubEmulator(self.sim, self.clock, endpoint=p.mavlink)
         if "camera" in enable:
-            self.emulators["camera"] = MjpegCamera(self.sim, self.clock, host=p.host, port=p.camera_http,
-                                                   on_frame=self._publish_masks if bus is not None else None,
-                                                   prerendered=self.feed,
-                                                   on_recorded_masks=self._publish_recorded_masks if bus is not None else None)
+            self.emulators["camera"] = MjpegCamera(
+                self.sim,
+                self.clock,
+                host=p.host,
+                port=p.camera_http,
+                on_frame=self._publish_masks if bus is not None else None,
+                prerendered=self.feed,
+                on_recorded_masks=self._publish_recorded_masks if bus is not None else None,
+            )
         self._stop = threading.Event()
         self._truth_thread: threading.Thread | None = None
         self._pubs: dict[str, Any] = {}
@@ -207,8 +227,9 @@ class SimulationRunner:
             st = self.sim.traj.state(np.array([t]))
             stamp = self.bus.clock.now_ns()
             try:
-                self._pubs["sim/truth_pose"].put(sm.truth_pose(stamp, st.position[0], st.R[0], st.velocity_body[0],
-                                                               st.omega_body[0]))
+                self._pubs["sim/truth_pose"].put(
+                    sm.truth_pose(stamp, st.position[0], st.R[0], st.velocity_body[0], st.omega_body[0])
+                )
                 if t >= next_objects:
                     next_objects = t + 5.0
                     self._pubs["sim/truth_objects"].put(sm.truth_objects(stamp, self.sim.objects))

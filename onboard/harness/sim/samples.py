@@ -1,6 +1,6 @@
 """Sample images for the documentation: camera frames, masks and sonar fans of each scenario.
 
-    python -m onboard.harness.sim.samples docs/sim
+python -m onboard.harness.sim.samples docs/sim
 """
 
 from __future__ import annotations
@@ -26,8 +26,16 @@ def _overlay(bgr: np.ndarray, ids: np.ndarray, sim: Simulation) -> np.ndarray:
         colour = tuple(int(c) for c in cv2.applyColorMap(np.uint8([[37 * (k + 1) % 255]]), cv2.COLORMAP_HSV)[0, 0])
         cv2.drawContours(out, contours, -1, colour, 1)
         ys, xs = np.nonzero(m)
-        cv2.putText(out, sim.objects[int(k)].class_name, (int(xs.min()), max(10, int(ys.min()) - 3)),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.38, colour, 1, cv2.LINE_AA)
+        cv2.putText(
+            out,
+            sim.objects[int(k)].class_name,
+            (int(xs.min()), max(10, int(ys.min()) - 3)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.38,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
     return out
 
 

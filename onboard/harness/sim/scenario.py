@@ -72,10 +72,15 @@ class ObjectSpec:
     east_m: float = opt(0.0, "centre, world y", "m")
     yaw_deg: float = opt(0.0, "heading of the object's long axis", "deg", min=-360, max=360)
     scale: float = opt(1.0, "size factor on the class' nominal size", min=0.2, max=5.0)
-    lean_against_wall: bool = opt(False, "stand against the nearest wall instead of lying free (ladders, wall markings)")
-    excluded_from_score: bool = opt(False, "a distractor (e.g. algae on a wall) that the front end may detect but the map "
-                                           "score ignores: neither a ground-truth object nor, when a landmark lands on it, "
-                                           "a false positive (as the paper scored its Run 5)")
+    lean_against_wall: bool = opt(
+        False, "stand against the nearest wall instead of lying free (ladders, wall markings)"
+    )
+    excluded_from_score: bool = opt(
+        False,
+        "a distractor (e.g. algae on a wall) that the front end may detect but the map "
+        "score ignores: neither a ground-truth object nor, when a landmark lands on it, "
+        "a false positive (as the paper scored its Run 5)",
+    )
 
 
 @dataclass
@@ -88,7 +93,9 @@ class TrajectorySpec:
     center_east_m: float = opt(0.0, "loop centre, world y", "m")
     length_m: float = opt(10.0, "loop extent along its heading", "m", min=0.5, max=500)
     width_m: float = opt(4.0, "loop extent across its heading", "m", min=0.5, max=500)
-    corner_radius_m: float = opt(1.5, "corner radius (width/2 with length = width gives a circle)", "m", min=0.1, max=250)
+    corner_radius_m: float = opt(
+        1.5, "corner radius (width/2 with length = width gives a circle)", "m", min=0.1, max=250
+    )
     heading_deg: float = opt(0.0, "direction of the loop's long side", "deg", min=-360, max=360)
     clockwise: bool = opt(True, "travel direction seen from above (north up, east right)")
     speed_mps: float = opt(0.3, "cruise speed along the path", "m/s", min=0.02, max=3.0)
@@ -109,16 +116,27 @@ class WaterSpec:
     salinity_ppt: float = opt(0.0, "salinity (0 fresh, 35 sea)", "ppt", min=0.0, max=50.0)
     density_kgm3: float = opt(997.0, "density used for pressure", "kg/m^3", min=900, max=1100)
     temperature_c: float = opt(26.0, "water temperature (speed of sound)", "degC", min=-2, max=40)
-    attenuation_rgb: list[float] = opt([0.30, 0.085, 0.07], "light attenuation coefficient per channel (R, G, B); red: pure "
-                                 "water's absorption over a camera's red band (~0.22-0.34 /m at 600-650 nm)", "1/m",
-                                 length=3)
-    backscatter_rgb: list[float] = opt([0.05, 0.48, 0.70], "veiling light colour (R, G, B), linear 0..1 (the far "
-                                 "water colour of real pool frames, docs/sim/README.md)", length=3)
+    attenuation_rgb: list[float] = opt(
+        [0.30, 0.085, 0.07],
+        "light attenuation coefficient per channel (R, G, B); red: pure "
+        "water's absorption over a camera's red band (~0.22-0.34 /m at 600-650 nm)",
+        "1/m",
+        length=3,
+    )
+    backscatter_rgb: list[float] = opt(
+        [0.05, 0.48, 0.70],
+        "veiling light colour (R, G, B), linear 0..1 (the far water colour of real pool frames, docs/sim/README.md)",
+        length=3,
+    )
     turbidity: float = opt(1.0, "scale on attenuation and backscatter", min=0.0, max=10.0)
     forward_scatter_per_m: float = opt(
-        0.12, "forward-scatter coefficient: the share of the light from a surface at range r that reaches the camera "
+        0.12,
+        "forward-scatter coefficient: the share of the light from a surface at range r that reaches the camera "
         "blurred is 1 - exp(-k r) (scaled by turbidity; docs/sim/README.md: measured sharpness of real pool frames)",
-        "1/m", min=0.0, max=5.0)
+        "1/m",
+        min=0.0,
+        max=5.0,
+    )
     forward_scatter_sigma_px: float = opt(3.0, "width (1-sigma) of the forward-scatter blur", "px", min=0.5, max=30.0)
     atmospheric_pressure_pa: float = opt(101325.0, "pressure at the surface", "Pa", min=50000, max=120000)
 
@@ -176,15 +194,30 @@ class CameraSpec:
     cx: float = opt(320.0, "principal point x", "px")
     cy: float = opt(240.0, "principal point y", "px")
     distortion: list[float] = opt([-0.05, 0.01, 0.0, 0.0, 0.0], "plumb-bob k1, k2, p1, p2, k3", length=5)
-    rate_hz: float = opt(5.0, "frames per second served live (and written offline unless offline_rate_hz is set)", "Hz", min=0.1, max=60)
-    offline_rate_hz: float = opt(0.0, "frames per second written offline; 0 = rate_hz (perception processes ~2 Hz, so 2 is "
-                                 "all an offline evaluation uses)", "Hz", min=0.0, max=60)
+    rate_hz: float = opt(
+        5.0, "frames per second served live (and written offline unless offline_rate_hz is set)", "Hz", min=0.1, max=60
+    )
+    offline_rate_hz: float = opt(
+        0.0,
+        "frames per second written offline; 0 = rate_hz (perception processes ~2 Hz, so 2 is "
+        "all an offline evaluation uses)",
+        "Hz",
+        min=0.0,
+        max=60,
+    )
     jpeg_quality: int = opt(88, "JPEG quality", min=10, max=100)
     noise_sigma: float = opt(0.012, "sensor noise 1-sigma, fraction of full scale", min=0.0, max=0.5)
     blur_sigma_px: float = opt(0.7, "optical blur 1-sigma", "px", min=0.0, max=10)
-    vignetting: float = opt(0.12, "light lost in the image corners (0 = none): gain 1 - v (1 - cos^3) of the ray angle "
-                            "(real pool frames: corners as bright as the centre, docs/sim/README.md)", min=0.0, max=1.0)
-    mount: MountSpec = field(default_factory=_camera_mount, metadata={"doc": "camera centre and tilt in body FRD", "section": True})
+    vignetting: float = opt(
+        0.12,
+        "light lost in the image corners (0 = none): gain 1 - v (1 - cos^3) of the ray angle "
+        "(real pool frames: corners as bright as the centre, docs/sim/README.md)",
+        min=0.0,
+        max=1.0,
+    )
+    mount: MountSpec = field(
+        default_factory=_camera_mount, metadata={"doc": "camera centre and tilt in body FRD", "section": True}
+    )
 
 
 @dataclass
@@ -204,7 +237,9 @@ class SonarSpec:
     absorption_db_per_m: float = opt(0.25, "two-way residual absorption after the sonar's TVG", "dB/m", min=0.0, max=10)
     multipath_gain: float = opt(0.25, "strength of surface-bounce ghosts relative to the direct echo", min=0.0, max=2.0)
     device_id: int = opt(7892, "Oculus srcDeviceId", min=0, max=65535)
-    mount: MountSpec = field(default_factory=_sonar_mount, metadata={"doc": "sonar acoustic centre and tilt in body FRD", "section": True})
+    mount: MountSpec = field(
+        default_factory=_sonar_mount, metadata={"doc": "sonar acoustic centre and tilt in body FRD", "section": True}
+    )
 
 
 @dataclass
@@ -226,19 +261,42 @@ class AttitudeSpec:
     heading_bias_deg: float = opt(1.5, "constant compass heading error", "deg", min=-45, max=45)
     # Pool compasses read the rebar and steel of the building: the heading error depends on where the
     # vehicle is (onboard/harness/sim/nav_sensors.py MagneticDisturbance), a few degrees in an indoor pool.
-    magnetic_disturbance_deg: float = opt(3.0, "RMS heading error from the pool's magnetic disturbance (rebar, steel): a "
-                                               "smooth seeded field over the horizontal position; 0 = none", "deg",
-                                          min=0.0, max=45)
-    magnetic_wavelength_m: float = opt(9.0, "typical spatial wavelength of the magnetic disturbance field", "m",
-                                       min=0.5, max=1000)
-    magnetic_components: int = opt(4, "seeded plane-wave sinusoids summed into the magnetic disturbance field", min=1, max=64)
-    magnetic_seed: int = opt(3, "seed of the magnetic disturbance field: it belongs to the pool, so scenarios in the same "
-                                "pool share it (the scenario seed drives the noise)", min=0)
-    heading_walk_deg_per_sqrt_min: float = opt(0.5, "random walk of the heading error (gyro-bias-like drift the disturbed "
-                                                    "compass does not pin down); 0 = none", "deg/sqrt(min)", min=0.0, max=30)
-    heading_walk_correlation_min: float = opt(10.0, "correlation time of the heading walk: a first-order Gauss-Markov "
-                                                    "process (the compass bounds its RMS at walk x sqrt(this / 2)); 0 = a "
-                                                    "pure random walk", "min", min=0.0, max=10000)
+    magnetic_disturbance_deg: float = opt(
+        3.0,
+        "RMS heading error from the pool's magnetic disturbance (rebar, steel): a "
+        "smooth seeded field over the horizontal position; 0 = none",
+        "deg",
+        min=0.0,
+        max=45,
+    )
+    magnetic_wavelength_m: float = opt(
+        9.0, "typical spatial wavelength of the magnetic disturbance field", "m", min=0.5, max=1000
+    )
+    magnetic_components: int = opt(
+        4, "seeded plane-wave sinusoids summed into the magnetic disturbance field", min=1, max=64
+    )
+    magnetic_seed: int = opt(
+        3,
+        "seed of the magnetic disturbance field: it belongs to the pool, so scenarios in the same "
+        "pool share it (the scenario seed drives the noise)",
+        min=0,
+    )
+    heading_walk_deg_per_sqrt_min: float = opt(
+        0.5,
+        "random walk of the heading error (gyro-bias-like drift the disturbed compass does not pin down); 0 = none",
+        "deg/sqrt(min)",
+        min=0.0,
+        max=30,
+    )
+    heading_walk_correlation_min: float = opt(
+        10.0,
+        "correlation time of the heading walk: a first-order Gauss-Markov "
+        "process (the compass bounds its RMS at walk x sqrt(this / 2)); 0 = a "
+        "pure random walk",
+        "min",
+        min=0.0,
+        max=10000,
+    )
 
 
 @dataclass
@@ -260,11 +318,26 @@ class DvlSpec:
     # Water Linked give the A50's long-term velocity accuracy as +-1 % (standard edition; +-0.1 % for the
     # Performance edition), see discuss.bluerobotics.com/t/dvl-a50-accuracy/14873: a sound-speed/beam-angle
     # scale error of that order, not modelled by OASIS' EKF
-    scale_error_percent: float = opt(0.8, "velocity scale-factor error: reports are (1 + this/100) x the true velocity "
-                                          "(A50 long-term accuracy about +-1 %); 0 = none", "%", min=-10, max=10)
-    mount_yaw_error_deg: float = opt(1.0, "the transducer is really rotated this much further about body z than dvl.mount "
-                                          "(which is what the OASIS config is given); 0 = none", "deg", min=-20, max=20)
-    mount: MountSpec = field(default_factory=_dvl_mount, metadata={"doc": "transducer centre in body FRD (yaw = mounting rotation)", "section": True})
+    scale_error_percent: float = opt(
+        0.8,
+        "velocity scale-factor error: reports are (1 + this/100) x the true velocity "
+        "(A50 long-term accuracy about +-1 %); 0 = none",
+        "%",
+        min=-10,
+        max=10,
+    )
+    mount_yaw_error_deg: float = opt(
+        1.0,
+        "the transducer is really rotated this much further about body z than dvl.mount "
+        "(which is what the OASIS config is given); 0 = none",
+        "deg",
+        min=-20,
+        max=20,
+    )
+    mount: MountSpec = field(
+        default_factory=_dvl_mount,
+        metadata={"doc": "transducer centre in body FRD (yaw = mounting rotation)", "section": True},
+    )
 
 
 @dataclass
@@ -309,34 +382,57 @@ class Scenario:
 
         data = asdict(base) if base is not None else {}
         cam = self.camera
-        data.setdefault("camera", {}).update({
-            "width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
-            "distortion": list(cam.distortion), "jpeg_quality": cam.jpeg_quality,
-        })
+        data.setdefault("camera", {}).update(
+            {
+                "width": cam.width,
+                "height": cam.height,
+                "fx": cam.fx,
+                "fy": cam.fy,
+                "cx": cam.cx,
+                "cy": cam.cy,
+                "distortion": list(cam.distortion),
+                "jpeg_quality": cam.jpeg_quality,
+            }
+        )
         frames = data.setdefault("frames", {})
         frames["body_T_camera"] = _transform_dict(camera_mount_transform(cam.mount))
         frames["body_T_sonar"] = _transform_dict(sensor_mount_transform(self.sonar.mount))
         frames["body_T_dvl"] = _transform_dict(sensor_mount_transform(self.dvl.mount))
-        data.setdefault("sonar", {}).update({
-            "model": self.sonar.model, "frequency_mode": self.sonar.frequency_mode, "range_m": self.sonar.range_m,
-            "gain_percent": self.sonar.gain_percent, "bits": self.sonar.bits, "beams": self.sonar.beams,
-            "gamma": self.sonar.gamma, "salinity_ppt": self.water.salinity_ppt,
-        })
-        data.setdefault("water", {}).update({
-            "fluid_density_kgm3": self.water.density_kgm3,
-            "atmospheric_pressure_pa": self.water.atmospheric_pressure_pa,
-        })
+        data.setdefault("sonar", {}).update(
+            {
+                "model": self.sonar.model,
+                "frequency_mode": self.sonar.frequency_mode,
+                "range_m": self.sonar.range_m,
+                "gain_percent": self.sonar.gain_percent,
+                "bits": self.sonar.bits,
+                "beams": self.sonar.beams,
+                "gamma": self.sonar.gamma,
+                "salinity_ppt": self.water.salinity_ppt,
+            }
+        )
+        data.setdefault("water", {}).update(
+            {
+                "fluid_density_kgm3": self.water.density_kgm3,
+                "atmospheric_pressure_pa": self.water.atmospheric_pressure_pa,
+            }
+        )
         ekf = data.setdefault("ekf", {})
-        ekf.update({
-            "mode": "absolute" if (self.fix.enabled and not self.dvl.enabled) else "dvl",
-            "gyro_noise_rps": self.imu.gyro_noise_rps, "accel_noise_mps2": self.imu.accel_noise_mps2,
-            "gyro_bias_walk": self.imu.gyro_bias_walk, "accel_bias_walk": self.imu.accel_bias_walk,
-            "fix_sigma_m": max(self.fix.sigma_m, 0.001),
-            "heading_bias_sigma_deg": self.heading_error_magnitude_deg(
-                ekf.get("heading_bias_sigma_deg", EkfConfig().heading_bias_sigma_deg)),
-        })
-        data.setdefault("dvl", {}).update({"kind": "a50" if self.dvl.enabled else "none",
-                                           "velocity_sigma_mps": max(self.dvl.sigma_mps, 1e-5)})
+        ekf.update(
+            {
+                "mode": "absolute" if (self.fix.enabled and not self.dvl.enabled) else "dvl",
+                "gyro_noise_rps": self.imu.gyro_noise_rps,
+                "accel_noise_mps2": self.imu.accel_noise_mps2,
+                "gyro_bias_walk": self.imu.gyro_bias_walk,
+                "accel_bias_walk": self.imu.accel_bias_walk,
+                "fix_sigma_m": max(self.fix.sigma_m, 0.001),
+                "heading_bias_sigma_deg": self.heading_error_magnitude_deg(
+                    ekf.get("heading_bias_sigma_deg", EkfConfig().heading_bias_sigma_deg)
+                ),
+            }
+        )
+        data.setdefault("dvl", {}).update(
+            {"kind": "a50" if self.dvl.enabled else "none", "velocity_sigma_mps": max(self.dvl.sigma_mps, 1e-5)}
+        )
         return config_from_dict(data)
 
     def heading_error_magnitude_deg(self, floor_deg: float = 0.0) -> float:
@@ -350,8 +446,9 @@ class Scenario:
         walk) as unmodelled, as it would on a real dive.
         """
         a, d = self.attitude, self.dvl
-        rss = math.sqrt(a.heading_bias_deg ** 2 + a.magnetic_disturbance_deg ** 2
-                        + (d.mount_yaw_error_deg ** 2 if d.enabled else 0.0))
+        rss = math.sqrt(
+            a.heading_bias_deg**2 + a.magnetic_disturbance_deg**2 + (d.mount_yaw_error_deg**2 if d.enabled else 0.0)
+        )
         return round(max(floor_deg, rss), 1)
 
     @property
@@ -376,7 +473,9 @@ def camera_mount_transform(m: MountSpec) -> Transform:
     R = rot_z(math.radians(m.yaw_deg)) @ rot_y(-math.radians(m.tilt_down_deg)) @ rot_z(math.pi / 2) @ rot_x(math.pi / 2)
     roll, pitch, yaw = rpy_from_rot(R)
     assert np.allclose(rot_from_rpy(roll, pitch, yaw), R, atol=1e-9)
-    return Transform(x=m.x, y=m.y, z=m.z, roll_deg=_clean_deg(roll), pitch_deg=_clean_deg(pitch), yaw_deg=_clean_deg(yaw))
+    return Transform(
+        x=m.x, y=m.y, z=m.z, roll_deg=_clean_deg(roll), pitch_deg=_clean_deg(pitch), yaw_deg=_clean_deg(yaw)
+    )
 
 
 def sensor_mount_transform(m: MountSpec) -> Transform:
@@ -431,21 +530,28 @@ def _check(sc: Scenario) -> None:
     pool = sc.pool
     for i, obj in enumerate(sc.objects):
         if obj.cls not in CLASSES:
-            raise ScenarioError(f"scenario key 'objects[{i}].class': got {obj.cls!r}, expected one of "
-                                + ", ".join(repr(c) for c in CLASSES))
+            raise ScenarioError(
+                f"scenario key 'objects[{i}].class': got {obj.cls!r}, expected one of "
+                + ", ".join(repr(c) for c in CLASSES)
+            )
         if pool.shape == "rectangle":
             inside = abs(obj.north_m) < pool.length_m / 2 and abs(obj.east_m) < pool.width_m / 2
         else:
             inside = math.hypot(obj.north_m, obj.east_m) < pool.diameter_m / 2
         if not inside:
-            raise ScenarioError(f"scenario key 'objects[{i}]': position ({obj.north_m}, {obj.east_m}) m is outside the pool")
+            raise ScenarioError(
+                f"scenario key 'objects[{i}]': position ({obj.north_m}, {obj.east_m}) m is outside the pool"
+            )
     tr = sc.trajectory
     if tr.depth_m >= pool.depth_m - 0.2:
-        raise ScenarioError(f"scenario key 'trajectory.depth_m': got {tr.depth_m!r}, expected < pool depth "
-                            f"{pool.depth_m} m minus 0.2 m")
+        raise ScenarioError(
+            f"scenario key 'trajectory.depth_m': got {tr.depth_m!r}, expected < pool depth {pool.depth_m} m minus 0.2 m"
+        )
     if 2 * tr.corner_radius_m > min(tr.length_m, tr.width_m) + 1e-9:
-        raise ScenarioError(f"scenario key 'trajectory.corner_radius_m': got {tr.corner_radius_m!r}, expected "
-                            f"<= half of min(length_m, width_m) = {min(tr.length_m, tr.width_m) / 2}")
+        raise ScenarioError(
+            f"scenario key 'trajectory.corner_radius_m': got {tr.corner_radius_m!r}, expected "
+            f"<= half of min(length_m, width_m) = {min(tr.length_m, tr.width_m) / 2}"
+        )
     if not tr.lap_offsets_m or not tr.lap_depth_offsets_m:
         raise ScenarioError("scenario key 'trajectory.lap_offsets_m': expected at least one value")
     if not (sc.dvl.enabled or sc.fix.enabled):
@@ -469,8 +575,9 @@ def read_scenario_toml(name_or_path: str | os.PathLike) -> tuple[dict, str]:
     if not text_path.suffix and not text_path.exists():
         text_path = builtin_path(str(name_or_path))
         if not text_path.is_file():
-            raise ScenarioError(f"unknown scenario {str(name_or_path)!r}: not a file and not a built-in "
-                                f"({', '.join(BUILTIN)})")
+            raise ScenarioError(
+                f"unknown scenario {str(name_or_path)!r}: not a file and not a built-in ({', '.join(BUILTIN)})"
+            )
     try:
         text = text_path.read_text(encoding="utf-8")
     except OSError as exc:

@@ -39,8 +39,9 @@ MODES: dict[tuple[str, int], tuple[float, float, float, float, float]] = {
     ("M1200d", 2): (60.0, 12.0, 2.1e6, 0.4, 10.0),
 }
 #: the status datagram's part number of each simulated model, from the one table (docs/protocols.md 1.9)
-PART_NUMBERS: dict[str, int] = {name: part for part, name in DEVICE_PART_NUMBERS.items()
-                                if name in {model for model, _mode in MODES}}
+PART_NUMBERS: dict[str, int] = {
+    name: part for part, name in DEVICE_PART_NUMBERS.items() if name in {model for model, _mode in MODES}
+}
 MAX_RANGE_BINS = 700
 
 
@@ -53,8 +54,17 @@ def speckle_bank(n: int = 1024) -> np.ndarray:
 def speed_of_sound(temperature_c: float, salinity_ppt: float, depth_m: float = 1.0) -> float:
     """Speed of sound in water (Mackenzie 1981), m/s."""
     T, S, D = temperature_c, salinity_ppt, depth_m
-    return (1448.96 + 4.591 * T - 5.304e-2 * T * T + 2.374e-4 * T ** 3 + 1.340 * (S - 35) + 1.630e-2 * D
-            + 1.675e-7 * D * D - 1.025e-2 * T * (S - 35) - 7.139e-13 * T * D ** 3)
+    return (
+        1448.96
+        + 4.591 * T
+        - 5.304e-2 * T * T
+        + 2.374e-4 * T**3
+        + 1.340 * (S - 35)
+        + 1.630e-2 * D
+        + 1.675e-7 * D * D
+        - 1.025e-2 * T * (S - 35)
+        - 7.139e-13 * T * D**3
+    )
 
 
 def bearing_table_cdeg(n_beams: int, horizontal_aperture_deg: float) -> np.ndarray:
@@ -138,15 +148,24 @@ class SonarRenderer:
             weight = np.exp(-0.5 * (elev / sigma) ** 2)
             weight *= (2 * half / settings.elevation_samples) / (math.sqrt(2 * math.pi) * sigma)
             n_b = bear.size
-            g = _Grid(elev, weight, bear, np.cos(bear).astype(np.float32), np.sin(bear).astype(np.float32),
-                      math.radians(v_deg) * 1.6 / settings.elevation_samples,
-                      np.repeat(weight.astype(np.float32), n_b), np.tile(np.arange(n_b), elev.size),
-                      elev.tolist(), bear.tolist())
+            g = _Grid(
+                elev,
+                weight,
+                bear,
+                np.cos(bear).astype(np.float32),
+                np.sin(bear).astype(np.float32),
+                math.radians(v_deg) * 1.6 / settings.elevation_samples,
+                np.repeat(weight.astype(np.float32), n_b),
+                np.tile(np.arange(n_b), elev.size),
+                elev.tolist(),
+                bear.tolist(),
+            )
             self._grid_cache[key] = g
         return g
 
-    def _windows(self, origin: np.ndarray, R_ws: np.ndarray, g: _Grid, max_range: float
-                 ) -> list[tuple[int, int, int, int, int]]:
+    def _windows(
+        self, origin: np.ndarray, R_ws: np.ndarray, g: _Grid, max_range: float
+    ) -> list[tuple[int, int, int, int, int]]:
         """(primitive index, first row, end row, first beam, end beam) of the ray blocks that may hit each primitive.
 
         A primitive's bounding sphere seen from the sonar spans an angular radius ``a`` around
@@ -183,8 +202,9 @@ class SonarRenderer:
                 out.append((int(i), e0, e1, b0, b1))
         return out
 
-    def render(self, origin: np.ndarray, R_ws: np.ndarray, settings: SonarSettings,
-               rng: np.random.Generator) -> np.ndarray:
+    def render(
+        self, origin: np.ndarray, R_ws: np.ndarray, settings: SonarSettings, rng: np.random.Generator
+    ) -> np.ndarray:
         """Linear echo intensity (n_ranges, n_beams) float32, ~[0, 1.5], for a sonar at ``origin`` with ``world_R_sonar``."""
         g = self._grid(settings)
         world = self.world
@@ -199,8 +219,11 @@ class SonarRenderer:
         alpha = settings.absorption_db_per_m * math.log(10) / 10.0
         origin = np.asarray(origin, dtype=np.float64)
         t, kind, cosi = world.pool_first(origin, d)
-        refl = np.where(kind == FLOOR, np.float32(world.floor_reflectivity),
-                        np.where(kind == WALL, np.float32(world.wall_reflectivity), np.float32(0.0)))
+        refl = np.where(
+            kind == FLOOR,
+            np.float32(world.floor_reflectivity),
+            np.where(kind == WALL, np.float32(world.wall_reflectivity), np.float32(0.0)),
+        )
         is_obj = np.zeros(t.shape, dtype=bool)
         windows = self._windows(origin, R_ws, g, settings.range_m)
         prims = world.primitives
@@ -290,7 +313,7 @@ class SonarRenderer:
             return cv2.sqrt(rng.standard_exponential(shape, dtype=np.float32))
         oy = int(rng.integers(0, bank.shape[0] - h + 1))
         ox = int(rng.integers(0, bank.shape[1] - w + 1))
-        return bank[oy:oy + h, ox:ox + w]
+        return bank[oy : oy + h, ox : ox + w]
 
     def _ring(self, n_r: int, res: float) -> np.ndarray:
         """Ring-down of the transducer near the array, per range bin."""
@@ -303,8 +326,9 @@ class SonarRenderer:
         return ring  # type: ignore[return-value]
 
     @staticmethod
-    def _block(prim: Primitive, origin: np.ndarray, d3: np.ndarray, e0: int, e1: int, b0: int, b1: int,
-               n_b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _block(
+        prim: Primitive, origin: np.ndarray, d3: np.ndarray, e0: int, e1: int, b0: int, b1: int, n_b: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Flat ray indices, local origin (3, 1) and local directions (3, M) of a block of the ray grid."""
         idx = (np.arange(e0, e1)[:, None] * n_b + np.arange(b0, b1)[None, :]).ravel()
         o_l = (prim.R.T @ (origin - prim.t)).astype(np.float32)[:, None]
@@ -353,6 +377,14 @@ def fan_image(image: np.ndarray, bearings_rad: np.ndarray, range_resolution_m: f
     u8 = np.clip(out, 0, 255).astype(np.uint8)
     colour = cv2.applyColorMap(u8, cv2.COLORMAP_INFERNO)
     for k in range(1, int(r_max) + 1):
-        cv2.ellipse(colour, (width // 2, height), (int(k * scale), int(k * scale)), -90,
-                    -math.degrees(half), math.degrees(half), (80, 80, 80), 1)
+        cv2.ellipse(
+            colour,
+            (width // 2, height),
+            (int(k * scale), int(k * scale)),
+            -90,
+            -math.degrees(half),
+            math.degrees(half),
+            (80, 80, 80),
+            1,
+        )
     return colour

@@ -218,8 +218,9 @@ def object_texture(name: str) -> tuple[np.ndarray, float]:
         rib = (np.abs((y % 32) - 16) < 2).astype(np.float32)
         img = _mix(img, _rgb((12, 45, 120)), rib * 0.6)
         cx, cy = x - 128, y - 128
-        emblem = ((np.abs(cx) < 40 - 0.6 * np.abs(cy + 20)) & (np.abs(cy) < 34)
-                  & ~(np.abs(cx) < 22 - 0.6 * np.abs(cy + 20))).astype(np.float32)
+        emblem = (
+            (np.abs(cx) < 40 - 0.6 * np.abs(cy + 20)) & (np.abs(cy) < 34) & ~(np.abs(cx) < 22 - 0.6 * np.abs(cy + 20))
+        ).astype(np.float32)
         img = _mix(img, _rgb((235, 238, 240)), emblem)
         return img.astype(np.float32), 0.002
     if name == "bin_grey":
@@ -268,8 +269,12 @@ def caustic_texture(n: int = 256) -> np.ndarray:
     k = 0.55 * (n / 10.0) ** 2 / 6.0
     hxx = np.roll(h, -1, 1) - 2 * h + np.roll(h, 1, 1)
     hyy = np.roll(h, -1, 0) - 2 * h + np.roll(h, 1, 0)
-    hxy = 0.25 * (np.roll(np.roll(h, -1, 0), -1, 1) - np.roll(np.roll(h, -1, 0), 1, 1)
-                  - np.roll(np.roll(h, 1, 0), -1, 1) + np.roll(np.roll(h, 1, 0), 1, 1))
+    hxy = 0.25 * (
+        np.roll(np.roll(h, -1, 0), -1, 1)
+        - np.roll(np.roll(h, -1, 0), 1, 1)
+        - np.roll(np.roll(h, 1, 0), -1, 1)
+        + np.roll(np.roll(h, 1, 0), 1, 1)
+    )
     det = (1 + k * hxx) * (1 + k * hyy) - (k * hxy) ** 2
     inten = 1.0 / np.maximum(np.abs(det), 0.18)
     padded = np.pad(inten, 4, mode="wrap")

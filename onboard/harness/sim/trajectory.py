@@ -67,8 +67,10 @@ class Trajectory:
         self.ta = tr.accel_time_s
         self.total_s = tr.laps * self.perimeter
         rng = np.random.default_rng([scenario.seed, 7071])
-        self.wobble = {k: (rng.uniform(0.02, 0.22, 3), rng.uniform(0, 2 * np.pi, 3), rng.uniform(0.5, 1.0, 3))
-                       for k in ("roll", "pitch", "yaw", "heave", "sway")}
+        self.wobble = {
+            k: (rng.uniform(0.02, 0.22, 3), rng.uniform(0, 2 * np.pi, 3), rng.uniform(0.5, 1.0, 3))
+            for k in ("roll", "pitch", "yaw", "heave", "sway")
+        }
         self.offsets = np.array(tr.lap_offsets_m, dtype=float)
         self.depth_offsets = np.array(tr.lap_depth_offsets_m, dtype=float)
         # the speed profile is along the flown (offset) path: its length as a function of the base loop's s
@@ -87,8 +89,15 @@ class Trajectory:
         laps = np.arange(int(math.ceil(self.total_s / self.perimeter)))
         junctions = (laps[:, None] * self.perimeter + self.seg_start[None, :]).ravel()
         # grid cells must not straddle an arc/straight junction, where the stretch jumps
-        s = np.unique(np.concatenate([np.linspace(0.0, self.total_s, n), junctions[junctions < self.total_s],
-                                      junctions[junctions < self.total_s] - 1e-6]))
+        s = np.unique(
+            np.concatenate(
+                [
+                    np.linspace(0.0, self.total_s, n),
+                    junctions[junctions < self.total_s],
+                    junctions[junctions < self.total_s] - 1e-6,
+                ]
+            )
+        )
         off = self._lap_blend(s, self.offsets, None) + self._sway(s)
         mid = 0.5 * (s[1:] + s[:-1])  # the stretch of each cell, evaluated inside it
         seg = np.clip(np.searchsorted(self.seg_start, np.mod(mid, self.perimeter), side="right") - 1, 0, 7)
@@ -114,7 +123,9 @@ class Trajectory:
         cruise = v * ta / 2 + v * (tm - ta)
         t_end = t - self.t_cruise_end
         decel = v * ta / 2 + v * (self.t_cruise_end - self.t_move0 - ta) + v * t_end - v * t_end * t_end / (2 * ta)
-        ell = np.where(tm < ta, ramp, np.where(t < self.t_cruise_end, cruise, np.where(t < self.t_move_end, decel, self.total_len)))
+        ell = np.where(
+            tm < ta, ramp, np.where(t < self.t_cruise_end, cruise, np.where(t < self.t_move_end, decel, self.total_len))
+        )
         return np.clip(ell, 0.0, self.total_len)
 
     def _distance(self, t: np.ndarray) -> np.ndarray:
@@ -129,10 +140,18 @@ class Trajectory:
         # corners of the rounded rectangle, start at the beginning of the left side heading +a
         half_a, half_b, rc = self.L / 2, self.W / 2, self.rc
         # straight starts (a, b) and headings (angle in the a-b plane, 0 = +a, +pi/2 = +b)
-        starts = np.array([[-half_a + rc, -half_b], [half_a, -half_b + rc], [half_a - rc, half_b], [-half_a, half_b - rc]])
+        starts = np.array(
+            [[-half_a + rc, -half_b], [half_a, -half_b + rc], [half_a - rc, half_b], [-half_a, half_b - rc]]
+        )
         heads = np.array([0.0, np.pi / 2, np.pi, 3 * np.pi / 2])
-        centres = np.array([[half_a - rc, -half_b + rc], [half_a - rc, half_b - rc], [-half_a + rc, half_b - rc],
-                            [-half_a + rc, -half_b + rc]])
+        centres = np.array(
+            [
+                [half_a - rc, -half_b + rc],
+                [half_a - rc, half_b - rc],
+                [-half_a + rc, half_b - rc],
+                [-half_a + rc, -half_b + rc],
+            ]
+        )
         side = seg // 2
         is_arc = (seg % 2) == 1
         h0 = heads[side]
@@ -204,8 +223,14 @@ class Trajectory:
         c, sn = math.cos(self.psi0), math.sin(self.psi0)
         north = self.centre[0] + c * a - sn * b
         east = self.centre[1] + sn * a + c * b
-        depth = tr.depth_m + self._lap_blend(s, self.depth_offsets, t) + self._wob("heave", t, tr.heave_amplitude_m) * calm
-        yaw = self.psi0 + heading + math.radians(tr.yaw_wobble_deg) * self._wob("yaw", t, 1.0) * (0.3 + 0.7 * moving) * calm
+        depth = (
+            tr.depth_m + self._lap_blend(s, self.depth_offsets, t) + self._wob("heave", t, tr.heave_amplitude_m) * calm
+        )
+        yaw = (
+            self.psi0
+            + heading
+            + math.radians(tr.yaw_wobble_deg) * self._wob("yaw", t, 1.0) * (0.3 + 0.7 * moving) * calm
+        )
         rp = math.radians(tr.roll_pitch_amplitude_deg)
         roll = self._wob("roll", t, rp) * calm
         pitch = self._wob("pitch", t, rp) * 0.7 * calm

@@ -38,9 +38,15 @@ class TruthObject:
     scored: bool = True  # False: a distractor the map score ignores (ObjectSpec.excluded_from_score)
 
     def as_dict(self) -> dict:
-        return {"id": self.id, "class_id": self.class_id, "class_name": self.class_name,
-                "position_ned_m": list(self.position), "size_m": list(self.size), "yaw_rad": self.yaw_rad,
-                "scored": self.scored}
+        return {
+            "id": self.id,
+            "class_id": self.class_id,
+            "class_name": self.class_name,
+            "position_ned_m": list(self.position),
+            "size_m": list(self.size),
+            "yaw_rad": self.yaw_rad,
+            "scored": self.scored,
+        }
 
 
 BIG_M = 1.0e4  # stand-in for "never" along a ray, metres (finite so that it interpolates)
@@ -104,13 +110,23 @@ class World:
         R_obj = rot_z(yaw)
         origin = np.array([n, e, self.depth])
         for ps in cls.build(spec.scale, self.depth):
-            self.primitives.append(Primitive(
-                kind=ps.kind, size=np.array(ps.size), R=R_obj @ ps.R, t=origin + R_obj @ np.array(ps.t, dtype=float),
-                material=material(ps.material), obj=index))
+            self.primitives.append(
+                Primitive(
+                    kind=ps.kind,
+                    size=np.array(ps.size),
+                    R=R_obj @ ps.R,
+                    t=origin + R_obj @ np.array(ps.t, dtype=float),
+                    material=material(ps.material),
+                    obj=index,
+                )
+            )
         size = class_size(spec.cls, spec.scale, self.depth)
         centre = (n, e, self.depth - centre_height(spec.cls, spec.scale, self.depth))
-        self.objects.append(TruthObject(index, cls.class_id, cls.name, centre, size, yaw, cls.compact,
-                                        scored=not spec.excluded_from_score))
+        self.objects.append(
+            TruthObject(
+                index, cls.class_id, cls.name, centre, size, yaw, cls.compact, scored=not spec.excluded_from_score
+            )
+        )
 
     def _against_wall(self, n: float, e: float) -> tuple[float, float, float]:
         """Snap a position to 0.12 m from the nearest wall, object x axis facing the wall."""
@@ -119,8 +135,12 @@ class World:
             a = math.atan2(e, n)
             r = self.radius - gap
             return r * math.cos(a), r * math.sin(a), a
-        cands = [(self.half_l - n, (self.half_l - gap, e, 0.0)), (n + self.half_l, (-self.half_l + gap, e, math.pi)),
-                 (self.half_w - e, (n, self.half_w - gap, math.pi / 2)), (e + self.half_w, (n, -self.half_w + gap, -math.pi / 2))]
+        cands = [
+            (self.half_l - n, (self.half_l - gap, e, 0.0)),
+            (n + self.half_l, (-self.half_l + gap, e, math.pi)),
+            (self.half_w - e, (n, self.half_w - gap, math.pi / 2)),
+            (e + self.half_w, (n, -self.half_w + gap, -math.pi / 2)),
+        ]
         return min(cands, key=lambda c: c[0])[1]
 
     # --- pool -----------------------------------------------------------------------------------
@@ -167,14 +187,18 @@ class World:
             t_floor = np.where(dz > 1e-9, t_fplane, big)
             t_surf = np.where(dz < -1e-9, -oz / np.minimum(dz, ft(-1e-9)), big)
             if self.shape == "rectangle":
-                tx = np.where(dx > 1e-9, (ft(self.half_l) - ox) / dx, np.where(dx < -1e-9, (ft(-self.half_l) - ox) / dx, big))
-                ty = np.where(dy > 1e-9, (ft(self.half_w) - oy) / dy, np.where(dy < -1e-9, (ft(-self.half_w) - oy) / dy, big))
+                tx = np.where(
+                    dx > 1e-9, (ft(self.half_l) - ox) / dx, np.where(dx < -1e-9, (ft(-self.half_l) - ox) / dx, big)
+                )
+                ty = np.where(
+                    dy > 1e-9, (ft(self.half_w) - oy) / dy, np.where(dy < -1e-9, (ft(-self.half_w) - oy) / dy, big)
+                )
                 t_wall = np.minimum(np.minimum(tx, ty), big)
                 on_x = tx <= ty
             else:
                 a = dx * dx + dy * dy
                 b = 2 * (ox * dx + oy * dy)
-                c = ox * ox + oy * oy - self.radius ** 2
+                c = ox * ox + oy * oy - self.radius**2
                 disc = np.maximum(b * b - 4 * a * c, 0.0)
                 t_wall = np.where(a > 1e-12, (-b + np.sqrt(disc)) / (2 * np.maximum(a, 1e-12)), big)
                 t_wall = np.minimum(t_wall, big)
@@ -226,7 +250,7 @@ class World:
             else:
                 a = dx * dx + dy * dy
                 b = 2 * (ox * dx + oy * dy)
-                c = ox * ox + oy * oy - self.radius ** 2
+                c = ox * ox + oy * oy - self.radius**2
                 disc = np.maximum(b * b - 4 * a * c, 0.0)
                 t_wall = np.minimum(np.where(a > 1e-12, (-b + np.sqrt(disc)) / (2 * np.maximum(a, 1e-12)), big), big)
                 cos_wall = np.abs((ox + dx * t_wall) * dx + (oy + dy * t_wall) * dy) * ft(1.0 / self.radius)
@@ -253,16 +277,18 @@ class World:
 
     # --- generic casting ------------------------------------------------------------------------
 
-    def cast(self, origin: np.ndarray, dirs: np.ndarray, *, include_mesh: bool = False
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def cast(
+        self, origin: np.ndarray, dirs: np.ndarray, *, include_mesh: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Nearest hit along rays (dirs (3, N), origin (3,) or (3, N)):
         (t, world normal (3, N), object index or -1, acoustic reflectivity)."""
         ph = self.pool_hit(origin, dirs)
         t = ph.t.astype(np.float64)
         normal = ph.normal.astype(np.float64)
         obj = np.full(t.shape, -1, dtype=np.int32)
-        refl = np.where(ph.kind == FLOOR, self.floor_reflectivity,
-                        np.where(ph.kind == WALL, self.wall_reflectivity, 0.0)).astype(np.float64)
+        refl = np.where(
+            ph.kind == FLOOR, self.floor_reflectivity, np.where(ph.kind == WALL, self.wall_reflectivity, 0.0)
+        ).astype(np.float64)
         prims = self.primitives if include_mesh else self.opaque
         multi = np.ndim(origin) > 1
         for prim in prims:

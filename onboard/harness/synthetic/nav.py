@@ -29,16 +29,16 @@ P_ATM = 101325.0
 class SensorNoise:
     """Noise of the synthetic sensors (densities like the EKF config; biases are constant)."""
 
-    gyro_density: float = 0.002          # rad/s/sqrt(Hz)
-    accel_density: float = 0.02          # m/s^2/sqrt(Hz)
-    gyro_bias: tuple[float, float, float] = (0.002, -0.0015, 0.001)   # rad/s
-    accel_bias: tuple[float, float, float] = (0.03, -0.02, 0.04)      # m/s^2
-    dvl_sigma: float = 0.01              # m/s
-    depth_sigma: float = 0.02            # m
+    gyro_density: float = 0.002  # rad/s/sqrt(Hz)
+    accel_density: float = 0.02  # m/s^2/sqrt(Hz)
+    gyro_bias: tuple[float, float, float] = (0.002, -0.0015, 0.001)  # rad/s
+    accel_bias: tuple[float, float, float] = (0.03, -0.02, 0.04)  # m/s^2
+    dvl_sigma: float = 0.01  # m/s
+    depth_sigma: float = 0.02  # m
     attitude_sigma: float = math.radians(1.0)
     heading_sigma: float = math.radians(3.0)
-    heading_bias_sigma: float = math.radians(2.0)   # a constant compass error drawn once per dive
-    fix_sigma: float = 0.3               # m
+    heading_bias_sigma: float = math.radians(2.0)  # a constant compass error drawn once per dive
+    fix_sigma: float = 0.3  # m
 
 
 def smoothstep(x: float) -> float:
@@ -69,7 +69,9 @@ class Lawnmower:
 
     def body_velocity(self, t: float) -> np.ndarray:
         u = self.speed * smoothstep(t / self.ramp_s) if self.ramp_s > 0 else self.speed
-        return np.array([u, self.sway_amp * math.sin(2 * math.pi * t / 13.0), self.heave_amp * math.sin(2 * math.pi * t / 40.0)])
+        return np.array(
+            [u, self.sway_amp * math.sin(2 * math.pi * t / 13.0), self.heave_amp * math.sin(2 * math.pi * t / 40.0)]
+        )
 
     def body_rate(self, t: float) -> np.ndarray:
         a = self.tilt_rate_amp
@@ -82,9 +84,9 @@ class SyntheticDive:
 
     messages: list[tuple[str, int, object]]
     truth_t_ns: np.ndarray
-    truth_p: np.ndarray          # (N, 3) world NED
-    truth_v: np.ndarray          # (N, 3) world NED
-    truth_R: np.ndarray          # (N, 3, 3) world_R_body
+    truth_p: np.ndarray  # (N, 3) world NED
+    truth_v: np.ndarray  # (N, 3) world NED
+    truth_R: np.ndarray  # (N, 3, 3) world_R_body
     distance_m: float
     heading_bias_rad: float = 0.0
 
@@ -99,8 +101,9 @@ def _inside(t: float, windows: list[tuple[float, float]]) -> bool:
     return any(a <= t < b for a, b in windows)
 
 
-def _integrate(motion: Lawnmower, p: np.ndarray, R: np.ndarray, t: float, t_end: float, h: float,
-               distance: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+def _integrate(
+    motion: Lawnmower, p: np.ndarray, R: np.ndarray, t: float, t_end: float, h: float, distance: float
+) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Midpoint-rule truth integration from t to t_end (position with the mid-step attitude)."""
     while t < t_end - 1e-12:
         step = min(h, t_end - t)
@@ -119,15 +122,28 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def simulate(duration_s: float = 60.0, *, seed: int = 0, noise: SensorNoise = SensorNoise(),
-             motion: Lawnmower = Lawnmower(), imu_hz: float = 100.0, dvl_hz: float = 10.0, depth_hz: float = 10.0,
-             attitude_hz: float = 20.0, fix_hz: float = 0.0, start_depth_m: float = 5.0, start_yaw_rad: float = 0.5,
-             dvl_lever_m: tuple[float, float, float] = (-0.05, 0.0, 0.15),
-             dvl_lost: list[tuple[float, float]] | None = None, dvl_bad_fom: list[float] | None = None,
-             imu_gaps: list[tuple[float, float]] | None = None, fix_outliers: dict[int, float] | None = None,
-             attitude: bool = True, truth_stream: bool = False,
-             extra: Callable[[float, np.ndarray, np.ndarray, np.ndarray], list[tuple[str, int, object]]] | None = None,
-             ) -> SyntheticDive:
+def simulate(
+    duration_s: float = 60.0,
+    *,
+    seed: int = 0,
+    noise: SensorNoise = SensorNoise(),
+    motion: Lawnmower = Lawnmower(),
+    imu_hz: float = 100.0,
+    dvl_hz: float = 10.0,
+    depth_hz: float = 10.0,
+    attitude_hz: float = 20.0,
+    fix_hz: float = 0.0,
+    start_depth_m: float = 5.0,
+    start_yaw_rad: float = 0.5,
+    dvl_lever_m: tuple[float, float, float] = (-0.05, 0.0, 0.15),
+    dvl_lost: list[tuple[float, float]] | None = None,
+    dvl_bad_fom: list[float] | None = None,
+    imu_gaps: list[tuple[float, float]] | None = None,
+    fix_outliers: dict[int, float] | None = None,
+    attitude: bool = True,
+    truth_stream: bool = False,
+    extra: Callable[[float, np.ndarray, np.ndarray, np.ndarray], list[tuple[str, int, object]]] | None = None,
+) -> SyntheticDive:
     """Generate a dive. Times in seconds; windows are [start, end). ``fix_outliers`` maps a fix index to an
     offset in metres added to that fix (north)."""
     rng = np.random.default_rng(seed)
@@ -139,7 +155,7 @@ def simulate(duration_s: float = 60.0, *, seed: int = 0, noise: SensorNoise = Se
     heading_bias = float(rng.normal(0.0, noise.heading_bias_sigma)) if noise.heading_bias_sigma > 0 else 0.0
     bg, ba = np.array(noise.gyro_bias), np.array(noise.accel_bias)
     g = np.array([0.0, 0.0, G])
-    h = 5e-3   # truth step (midpoint rule; a few times finer than the EKF's own integration)
+    h = 5e-3  # truth step (midpoint rule; a few times finer than the EKF's own integration)
     sub = max(1, int(math.ceil(1.0 / (imu_hz * h))))
     dt_imu = 1.0 / imu_hz
     h = dt_imu / sub
@@ -159,8 +175,12 @@ def simulate(duration_s: float = 60.0, *, seed: int = 0, noise: SensorNoise = Se
     def schedule(rate: float, offset: float) -> list[float]:
         return [] if rate <= 0 else list(np.arange(offset, duration_s, 1.0 / rate))
 
-    dvl_t, depth_t, att_t, fix_t = (schedule(dvl_hz, 0.0037), schedule(depth_hz, 0.0061),
-                                    schedule(attitude_hz, 0.0023) if attitude else [], schedule(fix_hz, 0.5))
+    dvl_t, depth_t, att_t, fix_t = (
+        schedule(dvl_hz, 0.0037),
+        schedule(depth_hz, 0.0061),
+        schedule(attitude_hz, 0.0023) if attitude else [],
+        schedule(fix_hz, 0.5),
+    )
     queues = {"dvl": dvl_t, "depth": depth_t, "att": att_t, "fix": fix_t}
     idx = {k: 0 for k in queues}
     fix_count = 0
@@ -185,60 +205,117 @@ def simulate(duration_s: float = 60.0, *, seed: int = 0, noise: SensorNoise = Se
                 v_meas = vb + _cross(wb, lever) + rng.normal(0.0, noise.dvl_sigma, 3)
                 if bad:
                     v_meas = v_meas + np.array([1.5, -1.0, 0.5])
-                cov = np.eye(3) * (noise.dvl_sigma ** 2 if not lost else 100.0)
-                out.append(("dvl/velocity", stamp, msgs.DvlVelocity(
-                    header=msgs.header(stamp, "body"), velocity=msgs.vector3(np.zeros(3) if lost else v_meas),
-                    covariance=msgs.f64(cov, 9), valid=not lost, figure_of_merit_mps=0.5 if bad else 0.002,
-                    altitude_m=3.0, source="sim")))
+                cov = np.eye(3) * (noise.dvl_sigma**2 if not lost else 100.0)
+                out.append(
+                    (
+                        "dvl/velocity",
+                        stamp,
+                        msgs.DvlVelocity(
+                            header=msgs.header(stamp, "body"),
+                            velocity=msgs.vector3(np.zeros(3) if lost else v_meas),
+                            covariance=msgs.f64(cov, 9),
+                            valid=not lost,
+                            figure_of_merit_mps=0.5 if bad else 0.002,
+                            altitude_m=3.0,
+                            source="sim",
+                        ),
+                    )
+                )
             elif q == "depth":
                 pressure = P_ATM + RHO * G * (p[2] + rng.normal(0.0, noise.depth_sigma))
-                out.append(("autopilot/pressure", stamp, msgs.FluidPressure(
-                    header=msgs.header(stamp, "body"), fluid_pressure=float(pressure), variance=0.0)))
+                out.append(
+                    (
+                        "autopilot/pressure",
+                        stamp,
+                        msgs.FluidPressure(
+                            header=msgs.header(stamp, "body"), fluid_pressure=float(pressure), variance=0.0
+                        ),
+                    )
+                )
             elif q == "att":
                 r, pi, y = rpy_from_rot(R)
-                qm = quat_from_rpy(r + rng.normal(0, noise.attitude_sigma), pi + rng.normal(0, noise.attitude_sigma),
-                                   y + heading_bias + rng.normal(0, noise.heading_sigma))
-                out.append(("autopilot/attitude", stamp, msgs.QuaternionStamped(
-                    header=msgs.header(stamp, "world"), quaternion=msgs.quaternion(qm))))
+                qm = quat_from_rpy(
+                    r + rng.normal(0, noise.attitude_sigma),
+                    pi + rng.normal(0, noise.attitude_sigma),
+                    y + heading_bias + rng.normal(0, noise.heading_sigma),
+                )
+                out.append(
+                    (
+                        "autopilot/attitude",
+                        stamp,
+                        msgs.QuaternionStamped(header=msgs.header(stamp, "world"), quaternion=msgs.quaternion(qm)),
+                    )
+                )
             elif q == "fix":
                 pf = p + rng.normal(0.0, noise.fix_sigma, 3)
                 if fix_count in fix_outliers:
                     pf = pf + np.array([fix_outliers[fix_count], 0.0, 0.0])
                 fix_count += 1
                 cov = np.full(36, 0.0)
-                cov[0] = cov[7] = cov[14] = noise.fix_sigma ** 2
+                cov[0] = cov[7] = cov[14] = noise.fix_sigma**2
                 cov[21] = cov[28] = cov[35] = -1.0
-                out.append(("nav/fix", stamp, msgs.PoseWithCovarianceStamped(
-                    header=msgs.header(stamp, "world"),
-                    pose=msgs.PoseWithCovariance(pose=msgs.Pose(position=msgs.point(pf), orientation=msgs.quaternion((1, 0, 0, 0))),
-                                                 covariance=msgs.f64(cov, 36)))))
+                out.append(
+                    (
+                        "nav/fix",
+                        stamp,
+                        msgs.PoseWithCovarianceStamped(
+                            header=msgs.header(stamp, "world"),
+                            pose=msgs.PoseWithCovariance(
+                                pose=msgs.Pose(position=msgs.point(pf), orientation=msgs.quaternion((1, 0, 0, 0))),
+                                covariance=msgs.f64(cov, 36),
+                            ),
+                        ),
+                    )
+                )
         p, R, t, distance = _integrate(motion, p, R, t, t_k, h, distance)
         stamp = int(round(t_k * NS))
         vb, wb = motion.body_velocity(t_k), motion.body_rate(t_k)
         tt.append(stamp), tp.append(p.copy()), tv.append(R @ vb), tR.append(R.copy())
         if truth_stream and k % 2 == 0:
-            out.append(("sim/truth_pose", stamp, msgs.Odometry(
-                header=msgs.header(stamp, "world"), child_frame_id="body",
-                pose=msgs.PoseWithCovariance(pose=msgs.Pose(position=msgs.point(p), orientation=msgs.quaternion(quat_from_rot(R))),
-                                             covariance=msgs.f64(np.zeros(36))),
-                twist=msgs.TwistWithCovariance(twist=msgs.Twist(linear=msgs.vector3(vb), angular=msgs.vector3(wb)),
-                                               covariance=msgs.f64(np.zeros(36))))))
+            out.append(
+                (
+                    "sim/truth_pose",
+                    stamp,
+                    msgs.Odometry(
+                        header=msgs.header(stamp, "world"),
+                        child_frame_id="body",
+                        pose=msgs.PoseWithCovariance(
+                            pose=msgs.Pose(position=msgs.point(p), orientation=msgs.quaternion(quat_from_rot(R))),
+                            covariance=msgs.f64(np.zeros(36)),
+                        ),
+                        twist=msgs.TwistWithCovariance(
+                            twist=msgs.Twist(linear=msgs.vector3(vb), angular=msgs.vector3(wb)),
+                            covariance=msgs.f64(np.zeros(36)),
+                        ),
+                    ),
+                )
+            )
         if _inside(t_k, imu_gaps):
             continue
         f_b = _cross(wb, vb) + vdot(t_k) - R.T @ g
         gyro = wb + bg + rng.normal(0.0, noise.gyro_density * math.sqrt(imu_hz), 3)
         accel = f_b + ba + rng.normal(0.0, noise.accel_density * math.sqrt(imu_hz), 3)
-        out.append(("autopilot/imu", stamp, msgs.Imu(
-            header=msgs.header(stamp, "body"), orientation=msgs.quaternion((1, 0, 0, 0)),
-            orientation_covariance=msgs.f64([-1.0] + [0.0] * 8, 9), angular_velocity=msgs.vector3(gyro),
-            angular_velocity_covariance=msgs.f64(np.eye(3).ravel() * (noise.gyro_density ** 2 * imu_hz), 9),
-            linear_acceleration=msgs.vector3(accel),
-            linear_acceleration_covariance=msgs.f64(np.eye(3).ravel() * (noise.accel_density ** 2 * imu_hz), 9))))
+        out.append(
+            (
+                "autopilot/imu",
+                stamp,
+                msgs.Imu(
+                    header=msgs.header(stamp, "body"),
+                    orientation=msgs.quaternion((1, 0, 0, 0)),
+                    orientation_covariance=msgs.f64([-1.0] + [0.0] * 8, 9),
+                    angular_velocity=msgs.vector3(gyro),
+                    angular_velocity_covariance=msgs.f64(np.eye(3).ravel() * (noise.gyro_density**2 * imu_hz), 9),
+                    linear_acceleration=msgs.vector3(accel),
+                    linear_acceleration_covariance=msgs.f64(np.eye(3).ravel() * (noise.accel_density**2 * imu_hz), 9),
+                ),
+            )
+        )
         if extra is not None:
             out.extend(extra(t_k, p, R, vb))
     out.sort(key=lambda m: m[1])
-    return SyntheticDive(out, np.array(tt, dtype=np.int64), np.array(tp), np.array(tv), np.array(tR), distance,
-                         heading_bias)
+    return SyntheticDive(
+        out, np.array(tt, dtype=np.int64), np.array(tp), np.array(tv), np.array(tR), distance, heading_bias
+    )
 
 
 @dataclass
@@ -262,10 +339,19 @@ def run_ekf(component, dive: SyntheticDive, *, on_output: Callable[[object], Non
     return run
 
 
-def synthetic_ping(stamp_ns: int, *, n_ranges: int = 600, range_resolution_m: float = 0.01,
-                   bearings_rad: np.ndarray | None = None, targets: tuple[tuple[float, float, float], ...] = (),
-                   bits: int = 8, vertical_aperture_rad: float = math.radians(20.0), background: float = 0.0,
-                   ping_id: int = 0, spread: int = 0) -> object:
+def synthetic_ping(
+    stamp_ns: int,
+    *,
+    n_ranges: int = 600,
+    range_resolution_m: float = 0.01,
+    bearings_rad: np.ndarray | None = None,
+    targets: tuple[tuple[float, float, float], ...] = (),
+    bits: int = 8,
+    vertical_aperture_rad: float = math.radians(20.0),
+    background: float = 0.0,
+    ping_id: int = 0,
+    spread: int = 0,
+) -> object:
     """A ``SonarPing`` with point returns: ``targets`` = (range m, bearing rad, intensity in [0, 1]) each, put in
     the row containing the range (row i covers [i, i + 1) * resolution) and the nearest beam, and at half
     intensity on the ``spread`` rows/beams around it. Default: 256 beams over +-65 deg (M750d low frequency)."""
@@ -283,8 +369,22 @@ def synthetic_ping(stamp_ns: int, *, n_ranges: int = 600, range_resolution_m: fl
     dtype = np.uint8 if bits == 8 else np.dtype("<u2")
     raw = np.round(img).astype(dtype).tobytes()
     return msgs.SonarPing(
-        header=msgs.header(stamp_ns, "sonar"), device_model="M750d", device_id=1, ping_id=ping_id, master_mode=1,
-        frequency_hz=750e3, speed_of_sound_mps=1500.0, range_m=n_ranges * range_resolution_m,
-        range_resolution_m=range_resolution_m, gain_percent=50.0, horizontal_aperture_rad=float(b[-1] - b[0]),
-        vertical_aperture_rad=vertical_aperture_rad, n_ranges=n_ranges, n_beams=int(b.size),
-        bearings_rad=msgs.f32(b), bytes_per_sample=1 if bits == 8 else 2, image=msgs.u8(raw), row_gains=msgs.f32([]))
+        header=msgs.header(stamp_ns, "sonar"),
+        device_model="M750d",
+        device_id=1,
+        ping_id=ping_id,
+        master_mode=1,
+        frequency_hz=750e3,
+        speed_of_sound_mps=1500.0,
+        range_m=n_ranges * range_resolution_m,
+        range_resolution_m=range_resolution_m,
+        gain_percent=50.0,
+        horizontal_aperture_rad=float(b[-1] - b[0]),
+        vertical_aperture_rad=vertical_aperture_rad,
+        n_ranges=n_ranges,
+        n_beams=int(b.size),
+        bearings_rad=msgs.f32(b),
+        bytes_per_sample=1 if bits == 8 else 2,
+        image=msgs.u8(raw),
+        row_gains=msgs.f32([]),
+    )

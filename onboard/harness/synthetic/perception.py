@@ -101,8 +101,9 @@ def _object_shape(object_id: int, size: int) -> np.ndarray:
     return m
 
 
-def render(placements: list[Placement], *, width: int = 640, height: int = 480, view_seed: int = 0,
-           floor_seed: int = 7) -> SyntheticFrame:
+def render(
+    placements: list[Placement], *, width: int = 640, height: int = 480, view_seed: int = 0, floor_seed: int = 7
+) -> SyntheticFrame:
     """Draw the placements (later ones occlude earlier ones) on the floor and apply the water model."""
     rng = np.random.default_rng(view_seed)
     img = floor_texture(width, height, floor_seed + view_seed)
@@ -137,8 +138,15 @@ def render(placements: list[Placement], *, width: int = 640, height: int = 480, 
     return SyntheticFrame(np.clip(img, 0, 255).astype(np.uint8), masks, {i: class_of(i) for i in masks})
 
 
-def scene_views(object_ids: tuple[int, ...], n_views: int, *, width: int = 640, height: int = 480,
-                size_range: tuple[float, float] = (90.0, 150.0), seed: int = 0) -> list[SyntheticFrame]:
+def scene_views(
+    object_ids: tuple[int, ...],
+    n_views: int,
+    *,
+    width: int = 640,
+    height: int = 480,
+    size_range: tuple[float, float] = (90.0, 150.0),
+    seed: int = 0,
+) -> list[SyntheticFrame]:
     """``n_views`` frames of the same objects at different positions, sizes and rotations, kept
     inside the image (no border contact) and apart from each other."""
     rng = np.random.default_rng(seed)
@@ -146,12 +154,19 @@ def scene_views(object_ids: tuple[int, ...], n_views: int, *, width: int = 640, 
     for v in range(n_views):
         for _attempt in range(200):
             sizes = rng.uniform(*size_range, len(object_ids))
-            centers = [(rng.uniform(s * 0.6 + 8, width - s * 0.6 - 8), rng.uniform(s * 0.6 + 8, height - s * 0.6 - 8))
-                       for s in sizes]
-            ok = all(np.hypot(a[0] - b[0], a[1] - b[1]) > 0.55 * (sa + sb) + 10
-                     for i, (a, sa) in enumerate(zip(centers, sizes)) for b, sb in zip(centers[i + 1:], sizes[i + 1:]))
+            centers = [
+                (rng.uniform(s * 0.6 + 8, width - s * 0.6 - 8), rng.uniform(s * 0.6 + 8, height - s * 0.6 - 8))
+                for s in sizes
+            ]
+            ok = all(
+                np.hypot(a[0] - b[0], a[1] - b[1]) > 0.55 * (sa + sb) + 10
+                for i, (a, sa) in enumerate(zip(centers, sizes))
+                for b, sb in zip(centers[i + 1 :], sizes[i + 1 :])
+            )
             if ok:
                 break
-        placements = [Placement(oid, c, s, float(rng.uniform(-30, 30))) for oid, c, s in zip(object_ids, centers, sizes)]
+        placements = [
+            Placement(oid, c, s, float(rng.uniform(-30, 30))) for oid, c, s in zip(object_ids, centers, sizes)
+        ]
         frames.append(render(placements, width=width, height=height, view_seed=seed * 1000 + v))
     return frames

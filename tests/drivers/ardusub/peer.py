@@ -21,11 +21,21 @@ ml = mavmod.mavlink
 
 
 class FakeAutopilot:
-    def __init__(self, endpoint: str, clock: Clock, boot_s: float = 1234.567891234, *, telemetry_hz: float = 50.0,
-                 heartbeat_hz: float = 10.0, version: tuple[int, int, int] = (4, 5, 2),
-                 slow_timesync_fraction: float = 0.0, seed: int = 1) -> None:
-        self.conn = mavmod.mavutil.mavlink_connection(endpoint, source_system=1, source_component=1,
-                                                      dialect=mavmod.DIALECT)
+    def __init__(
+        self,
+        endpoint: str,
+        clock: Clock,
+        boot_s: float = 1234.567891234,
+        *,
+        telemetry_hz: float = 50.0,
+        heartbeat_hz: float = 10.0,
+        version: tuple[int, int, int] = (4, 5, 2),
+        slow_timesync_fraction: float = 0.0,
+        seed: int = 1,
+    ) -> None:
+        self.conn = mavmod.mavutil.mavlink_connection(
+            endpoint, source_system=1, source_component=1, dialect=mavmod.DIALECT
+        )
         if endpoint.startswith("udpout:"):
             self.conn.port.bind(("127.0.0.1", 0))
         self.clock = clock
@@ -37,11 +47,11 @@ class FakeAutopilot:
         self.rng = random.Random(seed)
         self.lock = threading.Lock()
         self.received: Counter = Counter()
-        self.heartbeats: list = []          # (msg, was_mavlink2)
+        self.heartbeats: list = []  # (msg, was_mavlink2)
         self.interval_requests: list[tuple[int, float]] = []
         self.commands: list = []
         self.vision: list = []
-        self.sent_imu: list[tuple[int, int]] = []   # (time_usec, run-clock send ns)
+        self.sent_imu: list[tuple[int, int]] = []  # (time_usec, run-clock send ns)
         self.paused = threading.Event()
         self._stop = threading.Event()
         self._delayed: list[tuple[float, int, int]] = []
@@ -69,7 +79,9 @@ class FakeAutopilot:
             if not self.paused.is_set():
                 if now >= next_hb:
                     next_hb = now + 1.0 / self.heartbeat_hz
-                    self._send("heartbeat", ml.MAV_TYPE_SUBMARINE, ml.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, ml.MAV_STATE_ACTIVE)
+                    self._send(
+                        "heartbeat", ml.MAV_TYPE_SUBMARINE, ml.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, ml.MAV_STATE_ACTIVE
+                    )
                 if now >= next_tm:
                     next_tm = now + 1.0 / self.telemetry_hz
                     self._telemetry()
@@ -110,11 +122,15 @@ class FakeAutopilot:
                 self.commands.append(msg)
                 if msg.command == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
                     self.interval_requests.append((int(msg.param1), float(msg.param2)))
-            self._send("command_ack", msg.command, ml.MAV_RESULT_ACCEPTED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            self._send(
+                "command_ack", msg.command, ml.MAV_RESULT_ACCEPTED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
             if msg.command == ml.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 major, minor, patch = self.version
                 sw = (major << 24) | (minor << 16) | (patch << 8) | 255
-                self._send("autopilot_version", 0b1110011110100111, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0, [0] * 18)
+                self._send(
+                    "autopilot_version", 0b1110011110100111, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0, [0] * 18
+                )
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             if self.rng.random() < self.slow_timesync_fraction:
                 # a queued answer: made late, so its offset is off by up to the delay

@@ -25,6 +25,7 @@ def test_driver_publishes_streams_and_health(zenoh_pair) -> None:
         def cb(msg) -> None:
             with lock:
                 got.setdefault(name, []).append(msg)
+
         return cb
 
     for name in ("autopilot/imu", "autopilot/attitude", "autopilot/pressure"):
@@ -36,8 +37,13 @@ def test_driver_publishes_streams_and_health(zenoh_pair) -> None:
     th = threading.Thread(target=driver.run_driver, args=(cfg, a, stop, None), daemon=True)
     th.start()
     try:
-        assert wait_until(lambda: all(len(got.get(n, [])) >= 10 for n in ("autopilot/imu", "autopilot/attitude", "autopilot/pressure"))
-                          and len(got.get("health", [])) >= 2, 20.0)
+        assert wait_until(
+            lambda: (
+                all(len(got.get(n, [])) >= 10 for n in ("autopilot/imu", "autopilot/attitude", "autopilot/pressure"))
+                and len(got.get("health", [])) >= 2
+            ),
+            20.0,
+        )
     finally:
         stop.set()
         th.join(5.0)
@@ -45,7 +51,7 @@ def test_driver_publishes_streams_and_health(zenoh_pair) -> None:
     assert not th.is_alive()
     with lock:
         imu = got["autopilot/imu"][-1]
-        assert got["health"][-1].state == 4                          # the last report: STOPPED
+        assert got["health"][-1].state == 4  # the last report: STOPPED
         health = got["health"][-2]
         att = got["autopilot/attitude"][-1]
     assert imu.header.frame_id == "body" and imu.linear_acceleration.z == pytest.approx(-9.80665)

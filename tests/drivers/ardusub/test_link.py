@@ -36,8 +36,14 @@ def wait_until(cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
 
 
 def fast_config(endpoint: str, **kw: object) -> AutopilotConfig:
-    base = dict(endpoint=endpoint, heartbeat_hz=5.0, timesync_hz=10.0, heartbeat_timeout_s=0.6,
-                interval_refresh_s=30.0, reconnect_max_s=0.5)
+    base = dict(
+        endpoint=endpoint,
+        heartbeat_hz=5.0,
+        timesync_hz=10.0,
+        heartbeat_timeout_s=0.6,
+        interval_refresh_s=30.0,
+        reconnect_max_s=0.5,
+    )
     base.update(kw)
     return AutopilotConfig(**base)  # type: ignore[arg-type]
 
@@ -70,8 +76,12 @@ def test_heartbeat_identity_decoded_by_the_autopilot(udp_pair) -> None:
 
 def test_message_intervals_requested_and_acknowledged(udp_pair) -> None:
     link, peer = udp_pair
-    want = {ml.MAVLINK_MSG_ID_RAW_IMU: 100.0, ml.MAVLINK_MSG_ID_ATTITUDE: 50.0,
-            ml.MAVLINK_MSG_ID_SCALED_PRESSURE2: 10.0, ml.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0}
+    want = {
+        ml.MAVLINK_MSG_ID_RAW_IMU: 100.0,
+        ml.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+        ml.MAVLINK_MSG_ID_SCALED_PRESSURE2: 10.0,
+        ml.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    }
     assert wait_until(lambda: want.keys() <= {m for m, _ in peer.interval_requests})
     with peer.lock:
         got = dict(peer.interval_requests)
@@ -133,8 +143,18 @@ def test_send_is_thread_safe_and_identifies_us(udp_pair) -> None:
 
     def worker(k: int) -> None:
         for i in range(per_thread):
-            assert link.send("vision_position_estimate", k * 1000 + i, float(k), float(i), 0.0, 0.0, 0.0, 0.0,
-                             [float("nan")] + [0.0] * 20, 0)
+            assert link.send(
+                "vision_position_estimate",
+                k * 1000 + i,
+                float(k),
+                float(i),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                [float("nan")] + [0.0] * 20,
+                0,
+            )
             time.sleep(0.001)
 
     threads = [threading.Thread(target=worker, args=(k,)) for k in range(n_threads)]
@@ -171,7 +191,7 @@ def test_heartbeat_loss_then_recovery_re_requests_streams(udp_pair) -> None:
     link, peer = udp_pair
     assert link.wait_connected(10.0)
     assert wait_until(lambda: len(peer.interval_requests) >= 4)
-    peer.paused.set()                     # the autopilot goes silent (cable, reboot, router)
+    peer.paused.set()  # the autopilot goes silent (cable, reboot, router)
     assert wait_until(lambda: link.state == LOST, 5.0)
     assert link.counters.heartbeat_losses == 1
     with peer.lock:
@@ -266,7 +286,7 @@ def test_tcp_disconnect_reopens_the_transport() -> None:
     link = ArduSubLink(fast_config(f"tcp:127.0.0.1:{server.port}"), clock).start()
     try:
         assert link.wait_connected(10.0)
-        server.drop()                                   # forced disconnect by the peer
+        server.drop()  # forced disconnect by the peer
         assert wait_until(lambda: server.accepted >= 2, 10.0)
         assert wait_until(lambda: link.counters.connects >= 2)
         n = link.counters.by_type["ATTITUDE"]

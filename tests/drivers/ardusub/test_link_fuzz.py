@@ -36,12 +36,17 @@ def _frames(n: int) -> bytes:
     return b"".join(hb.pack(mav) for _ in range(n))
 
 
-VALID = _frames(20)   # 420 bytes: more than the longest frame (280) a corrupt header can swallow
+VALID = _frames(20)  # 420 bytes: more than the longest frame (280) a corrupt header can swallow
 
 # garbage biased toward MAVLink-looking bytes: magic markers, v1/v2 headers, truncated frames
 _magic = st.sampled_from([b"\xfd", b"\xfe", b"\xfd\xff", b"\xfd\x09\x01\x00", b"\xfe\x09\x00\x01\x01\x00"])
-_chunk = st.one_of(st.binary(max_size=300), _magic, st.builds(lambda a, b: a + b, _magic, st.binary(max_size=64)),
-                   st.just(VALID[:37]), st.just(VALID[5:60]))
+_chunk = st.one_of(
+    st.binary(max_size=300),
+    _magic,
+    st.builds(lambda a, b: a + b, _magic, st.binary(max_size=64)),
+    st.just(VALID[:37]),
+    st.just(VALID[5:60]),
+)
 
 
 def _link() -> ArduSubLink:
@@ -68,7 +73,7 @@ def test_garbage_never_crashes_the_parse_loop(chunks: list[bytes]) -> None:
 @given(st.binary(min_size=1, max_size=2000))
 def test_one_long_burst_of_noise(noise: bytes) -> None:
     link = _link()
-    port = BytesPort([noise[i:i + 64] for i in range(0, len(noise), 64)] + [VALID])
+    port = BytesPort([noise[i : i + 64] for i in range(0, len(noise), 64)] + [VALID])
     while link.pump(port) > 0 or port.chunks:
         pass
     assert link.counters.by_type["HEARTBEAT"] >= 1
@@ -77,7 +82,7 @@ def test_one_long_burst_of_noise(noise: bytes) -> None:
 def test_bad_crc_and_unknown_ids_are_counted() -> None:
     link = _link()
     frame = bytearray(_frames(1))
-    frame[-1] ^= 0xFF                                      # break the CRC
+    frame[-1] ^= 0xFF  # break the CRC
     unknown = bytearray(b"\xfd\x01\x00\x00\x07\x01\x01") + (60000).to_bytes(3, "little") + b"\x00\x00\x00"
     port = BytesPort([bytes(frame), bytes(unknown), VALID])
     while link.pump(port) > 0 or port.chunks:

@@ -28,8 +28,19 @@ ROOT = Path(__file__).resolve().parents[3]
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulation(load_scenario("run3", ["camera.width=160", "camera.height=120", "camera.fx=95.35",
-                                             "camera.fy=96.025", "camera.cx=80.0", "camera.cy=60.0"]))
+    return Simulation(
+        load_scenario(
+            "run3",
+            [
+                "camera.width=160",
+                "camera.height=120",
+                "camera.fx=95.35",
+                "camera.fy=96.025",
+                "camera.cx=80.0",
+                "camera.cy=60.0",
+            ],
+        )
+    )
 
 
 @pytest.fixture

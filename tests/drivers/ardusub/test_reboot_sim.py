@@ -37,8 +37,14 @@ def _free_tcp_port() -> int:
 
 def _corrected(stamp_ns: int, x: float):
     cov = np.diag([0.04, 0.04, 0.01, 1e-4, 1e-4, 1e-3])
-    return odometry_msg(stamp_ns, gtsam.Pose3(gtsam.Rot3(), np.array([x, 1.0, 2.0])), cov,
-                        linear=np.array([0.2, 0.0, 0.0]), angular=np.zeros(3), twist_cov=np.eye(6) * 1e-4)
+    return odometry_msg(
+        stamp_ns,
+        gtsam.Pose3(gtsam.Rot3(), np.array([x, 1.0, 2.0])),
+        cov,
+        linear=np.array([0.2, 0.0, 0.0]),
+        angular=np.zeros(3),
+        twist_cov=np.eye(6) * 1e-4,
+    )
 
 
 class Pump:
@@ -73,10 +79,11 @@ def test_reboot_resends_the_origin_keeps_reset_counter_and_waits_for_the_new_clo
     from onboard.harness.sim.scenario import load_scenario
 
     port = _free_tcp_port()
-    runner = sim_runner.SimulationRunner(load_scenario("run1"), sim_runner.Ports(mavlink=f"tcpin:127.0.0.1:{port}"),
-                                         enable=("mavlink",)).start()
+    runner = sim_runner.SimulationRunner(
+        load_scenario("run1"), sim_runner.Ports(mavlink=f"tcpin:127.0.0.1:{port}"), enable=("mavlink",)
+    ).start()
     emu = runner.mavlink
-    emu.intervals[ml.MAVLINK_MSG_ID_SCALED_IMU3] = 0.05          # a vehicle without a third IMU: zeros
+    emu.intervals[ml.MAVLINK_MSG_ID_SCALED_IMU3] = 0.05  # a vehicle without a third IMU: zeros
     cfg = OasisConfig()
     cfg.run.persist = False
     clock = WallClock()
@@ -86,24 +93,25 @@ def test_reboot_resends_the_origin_keeps_reset_counter_and_waits_for_the_new_clo
     pump = Pump(out, clock).start()
     try:
         assert wait_until(lambda: emu.count("ODOMETRY") >= 5, 30.0), (out.last_reason, link.state)
-        assert wait_until(lambda: emu.origin is not None, 15.0)         # no origin at boot: asked, then set
+        assert wait_until(lambda: emu.origin is not None, 15.0)  # no origin at boot: asked, then set
         first_origins = emu.count("SET_GPS_GLOBAL_ORIGIN")
         r0 = out.reset_counter
         failed_before = link.counters.send_failures
 
-        emu.reboot(down_s=2.5)                                         # power cycle: link down, clock back to 0
+        emu.reboot(down_s=2.5)  # power cycle: link down, clock back to 0
         rebooted_sim_s = emu.clock.now_s()
         assert wait_until(lambda: link.counters.autopilot_reboots >= 1, 20.0)
         n_after = emu.count("ODOMETRY")
         assert wait_until(lambda: emu.count("ODOMETRY") >= n_after + 5, 20.0)
-        assert wait_until(lambda: emu.origin is not None, 15.0)         # the origin again, for the new boot
+        assert wait_until(lambda: emu.origin is not None, 15.0)  # the origin again, for the new boot
         assert emu.count("SET_GPS_GLOBAL_ORIGIN") > first_origins
         # sends failed while the link was down, and none of them moved reset_counter
-        assert link.counters.send_failures > failed_before or out.counters["send failed"] > 0 \
-            or out.suppressed_count > 0
+        assert (
+            link.counters.send_failures > failed_before or out.counters["send failed"] > 0 or out.suppressed_count > 0
+        )
         assert out.reset_counter == r0
         vision = emu.received("ODOMETRY") + emu.received("VISION_POSITION_ESTIMATE")
-        assert not emu.received("VISION_POSITION_ESTIMATE")           # the message choice never fell back
+        assert not emu.received("VISION_POSITION_ESTIMATE")  # the message choice never fell back
         assert {r.fields["reset_counter"] for r in vision} == {r0}
         # every ODOMETRY that arrived after the reboot is stamped on the new boot's clock (it restarted at 0.5 s;
         # the old one ran 29.5 s ahead of it): within 2 s of the new clock at its arrival

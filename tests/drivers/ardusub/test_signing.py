@@ -30,8 +30,19 @@ OTHER = bytes(range(100, 132))
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulation(load_scenario("run3", ["camera.width=160", "camera.height=120", "camera.fx=95.35",
-                                             "camera.fy=96.025", "camera.cx=80.0", "camera.cy=60.0"]))
+    return Simulation(
+        load_scenario(
+            "run3",
+            [
+                "camera.width=160",
+                "camera.height=120",
+                "camera.fx=95.35",
+                "camera.fy=96.025",
+                "camera.cx=80.0",
+                "camera.cy=60.0",
+            ],
+        )
+    )
 
 
 def key_file(tmp_path, key: bytes):
@@ -42,13 +53,25 @@ def key_file(tmp_path, key: bytes):
 
 
 class Pair:
-    def __init__(self, sim, tmp_path, *, oasis_key: bytes | None, ardusub_key: bytes | None, channel0: bool = False,
-                 accept_unsigned: bool = False) -> None:
+    def __init__(
+        self,
+        sim,
+        tmp_path,
+        *,
+        oasis_key: bytes | None,
+        ardusub_key: bytes | None,
+        channel0: bool = False,
+        accept_unsigned: bool = False,
+    ) -> None:
         port = free_tcp_port()
-        self.emu = ArduSubEmulator(sim, SimClock(), endpoint=f"udpout:127.0.0.1:{port}", signing_key=ardusub_key,
-                                   channel0=channel0)
-        cfg = fast_config(f"udpin:127.0.0.1:{port}", signing_key_file=key_file(tmp_path, oasis_key) if oasis_key else "",
-                          signing_accept_unsigned=accept_unsigned)
+        self.emu = ArduSubEmulator(
+            sim, SimClock(), endpoint=f"udpout:127.0.0.1:{port}", signing_key=ardusub_key, channel0=channel0
+        )
+        cfg = fast_config(
+            f"udpin:127.0.0.1:{port}",
+            signing_key_file=key_file(tmp_path, oasis_key) if oasis_key else "",
+            signing_accept_unsigned=accept_unsigned,
+        )
         self.link = ArduSubLink(cfg, WallClock())
 
     def __enter__(self) -> Pair:
@@ -117,8 +140,19 @@ def test_generate_and_provision_with_the_cli(sim, tmp_path, capsys):
     emu = ArduSubEmulator(sim, SimClock(), endpoint=f"udpout:127.0.0.1:{port}")
     emu.start()
     try:
-        rc = main(["autopilot", "signing", "--provision", "--key-file", str(path),
-                   "--endpoint", f"udpin:127.0.0.1:{port}", "--timeout", "20"])
+        rc = main(
+            [
+                "autopilot",
+                "signing",
+                "--provision",
+                "--key-file",
+                str(path),
+                "--endpoint",
+                f"udpin:127.0.0.1:{port}",
+                "--timeout",
+                "20",
+            ]
+        )
         assert rc == 0, capsys.readouterr()
         assert emu.signing_key == path.read_bytes()
         assert "signs with the key" in capsys.readouterr().out

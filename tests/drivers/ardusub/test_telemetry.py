@@ -48,8 +48,11 @@ def test_raw_imu_uses_configured_count_scale() -> None:
 
 
 def test_highres_imu_is_already_si() -> None:
-    msg = _decode(ml.MAVLink_highres_imu_message(7_000_000, 0.1, 0.2, -9.81, 0.01, 0.02, 0.03,
-                                                 0, 0, 0, 1013.0, 0, 0, 20.0, 0x3F, 0))
+    msg = _decode(
+        ml.MAVLink_highres_imu_message(
+            7_000_000, 0.1, 0.2, -9.81, 0.01, 0.02, 0.03, 0, 0, 0, 1013.0, 0, 0, 20.0, 0x3F, 0
+        )
+    )
     s = tm.imu_sample(msg)
     assert s.accel_mps2 == pytest.approx((0.1, 0.2, -9.81), rel=1e-6)
     assert s.gyro_rps == pytest.approx((0.01, 0.02, 0.03), rel=1e-6)
@@ -58,8 +61,14 @@ def test_highres_imu_is_already_si() -> None:
 def test_all_zero_second_imu_and_absurd_values_are_rejected() -> None:
     assert tm.imu_sample(_decode(ml.MAVLink_scaled_imu2_message(1000, 0, 0, 0, 0, 0, 0, -289, 162, 223, 0))) is None
     assert tm.imu_sample(_decode(ml.MAVLink_scaled_imu2_message(1000, 0, 0, -32000, 0, 0, 0, 0, 0, 0, 0))) is not None
-    assert tm.imu_sample(_decode(ml.MAVLink_highres_imu_message(1, math.nan, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))) is None
-    assert tm.imu_sample(_decode(ml.MAVLink_highres_imu_message(1, 0, 0, -1e4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))) is None
+    assert (
+        tm.imu_sample(_decode(ml.MAVLink_highres_imu_message(1, math.nan, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)))
+        is None
+    )
+    assert (
+        tm.imu_sample(_decode(ml.MAVLink_highres_imu_message(1, 0, 0, -1e4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)))
+        is None
+    )
 
 
 def test_attitude_quaternion_is_zyx_body_in_ned() -> None:
@@ -129,25 +138,29 @@ def test_tlog_yields_the_three_streams_at_plausible_rates(tlog_streams) -> None:
     assert rates["autopilot/attitude"] == pytest.approx(20.0, rel=0.05)
     assert rates["autopilot/imu"] == pytest.approx(2.0, rel=0.1)
     assert 2.0 <= rates["autopilot/pressure"] <= 3.0
-    assert tp.imu_source == "RAW_IMU"           # SCALED_IMU2 is all zeros: no second IMU on this vehicle
-    assert tp.absent["SCALED_IMU2"] == 528 and tp.rejected["SCALED_IMU2"] == 0   # absent, not a failure
+    assert tp.imu_source == "RAW_IMU"  # SCALED_IMU2 is all zeros: no second IMU on this vehicle
+    assert tp.absent["SCALED_IMU2"] == 528 and tp.rejected["SCALED_IMU2"] == 0  # absent, not a failure
     assert link.counters.bad_data == 4
 
 
 def test_tlog_accelerometer_reads_gravity_at_rest(tlog_streams) -> None:
     _, _, out = tlog_streams
-    acc = np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m, _ in out["autopilot/imu"]])
-    gyro = np.array([[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z] for m, _ in out["autopilot/imu"]])
+    acc = np.array(
+        [[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m, _ in out["autopilot/imu"]]
+    )
+    gyro = np.array(
+        [[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z] for m, _ in out["autopilot/imu"]]
+    )
     norm = np.linalg.norm(acc, axis=1)
     assert np.median(norm) == pytest.approx(9.81, abs=0.1)
-    assert np.median(acc[:, 2]) < -9.5           # FRD: specific force points up = -z
+    assert np.median(acc[:, 2]) < -9.5  # FRD: specific force points up = -z
     assert np.all(np.abs(np.median(gyro, axis=0)) < 0.05)  # rad/s, not mrad/s
 
 
 def test_tlog_pressure_is_near_surface_in_pascal(tlog_streams) -> None:
     _, _, out = tlog_streams
     p = np.array([m.fluid_pressure for m, _ in out["autopilot/pressure"]])
-    assert 101_500 <= p.min() and p.max() <= 101_900   # 1015-1018 hPa per SOURCE.txt
+    assert 101_500 <= p.min() and p.max() <= 101_900  # 1015-1018 hPa per SOURCE.txt
     depth = tm.depth_m(float(np.median(p)), 997.0, 101_325.0)
     assert -0.1 < depth < 0.1
 
@@ -164,7 +177,7 @@ def test_tlog_attitude_is_unit_quaternion_matching_roll_pitch(tlog_streams) -> N
 def test_tlog_stamps_are_measurement_times_before_arrival(tlog_streams) -> None:
     link, tp, out = tlog_streams
     state = link.timesync.state()
-    assert state.source == "receipt" and state.resets == 0      # no TIMESYNC answers in this log
+    assert state.source == "receipt" and state.resets == 0  # no TIMESYNC answers in this log
     total = 0
     for name, items in out.items():
         lat = np.array([recv - msgs.stamp_ns(m) for m, recv in items]) * 1e-9

@@ -30,12 +30,12 @@ def test_slow_and_asymmetric_outliers_are_rejected() -> None:
     ts = TimeSync(max_rtt_s=0.2)
     for i in range(40):
         t = 10 * NS + i * NS
-        if i % 3 == 0:   # queued answer: 30-90 ms stuck on the way back
+        if i % 3 == 0:  # queued answer: 30-90 ms stuck on the way back
             _trip(ts, t, 1 * MS, rng.randint(30, 90) * MS)
         else:
             _trip(ts, t, 1 * MS + rng.randint(0, 200_000), 1 * MS + rng.randint(0, 200_000))
     assert not _trip(ts, 60 * NS, 150 * MS, 100 * MS)  # rtt 250 ms > max_rtt: discarded
-    assert abs(ts.offset_ns - OFFSET) < 200_000          # within 0.2 ms despite 40-ms-class outliers
+    assert abs(ts.offset_ns - OFFSET) < 200_000  # within 0.2 ms despite 40-ms-class outliers
     assert ts.rejected == 1
 
 
@@ -61,8 +61,8 @@ def test_stamp_never_after_arrival() -> None:
 
 def test_timesync_estimate_is_capped_by_receipt_bound() -> None:
     ts = TimeSync()
-    _trip(ts, 10 * NS, 1 * MS, 9 * MS)               # asymmetric: estimate 4 ms too high
-    ts.observe(10 * NS - OFFSET, 10 * NS + 1 * MS)   # but this arrived 1 ms after it was measured
+    _trip(ts, 10 * NS, 1 * MS, 9 * MS)  # asymmetric: estimate 4 ms too high
+    ts.observe(10 * NS - OFFSET, 10 * NS + 1 * MS)  # but this arrived 1 ms after it was measured
     assert ts.offset_ns == OFFSET + 1 * MS
 
 
@@ -71,7 +71,7 @@ def test_reboot_drops_evidence() -> None:
     _trip(ts, 10 * NS, 1 * MS, 1 * MS)
     ts.observe(700 * NS, 700 * NS + OFFSET)
     assert ts.offset_ns == OFFSET
-    new_offset = OFFSET + 700 * NS                    # rebooted: the boot clock restarted
+    new_offset = OFFSET + 700 * NS  # rebooted: the boot clock restarted
     ts.observe(1 * NS, 1 * NS + new_offset)
     assert ts.state().resets == 1
     assert ts.offset_ns == new_offset
@@ -99,8 +99,8 @@ def test_timesync_on_another_clock_is_ignored() -> None:
     boot_offset = OFFSET
     for i in range(10):
         t_run = 100 * NS + i * 100 * MS
-        ts.observe(t_run - boot_offset - 2 * MS, t_run)         # telemetry: 2 ms latency, boot clock
-        ts.round_trip(t_run, t_run + 1 * MS, t_run + 2 * MS)   # TIMESYNC: tc1 on the run (Unix) clock
+        ts.observe(t_run - boot_offset - 2 * MS, t_run)  # telemetry: 2 ms latency, boot clock
+        ts.round_trip(t_run, t_run + 1 * MS, t_run + 2 * MS)  # TIMESYNC: tc1 on the run (Unix) clock
     s = ts.state()
     assert s.source == "receipt (timesync inconsistent)" and s.resets == 0
     assert ts.offset_ns == boot_offset + 2 * MS

@@ -45,7 +45,7 @@ def video_file(tmp_path) -> Path:
     path = tmp_path / "dive.avi"
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (320, 240))
     assert w.isOpened()
-    for i in range(45):          # 1.5 s at 30 fps
+    for i in range(45):  # 1.5 s at 30 fps
         w.write(frame_with_index(i))
     w.release()
     return path
@@ -93,7 +93,7 @@ def test_video_file_is_decimated_resized_and_looped(video_file) -> None:
     values = [block_value(m.data) for m in images[:12]]
     idx = np.round(np.array(values) / 5).astype(int)
     steps = np.diff(idx)
-    steps = steps[steps > 0]                  # (a negative step is the loop back to frame 0)
+    steps = steps[steps > 0]  # (a negative step is the loop back to frame 0)
     # every third frame on average (single steps vary when a loaded machine delays a read)
     assert np.mean(steps) == pytest.approx(3.0, abs=0.5) and steps.max() <= 6
     infos = out.get("camera/info")
@@ -109,7 +109,7 @@ def test_slow_publisher_drops_oldest_frames_counted(video_file) -> None:
     finally:
         cam.stop()
     k = cam.counters
-    assert cam._queue.qsize() <= 2                       # bounded
+    assert cam._queue.qsize() <= 2  # bounded
     # every queued frame was published, dropped, is still queued, or was in the publisher at stop
     assert k.queued - (k.published + k.dropped + cam._queue.qsize()) in (0, 1)
     assert k.encode_failures == 0
@@ -132,7 +132,9 @@ class MjpegServer:
                     while not outer.stopped.is_set():
                         ok, jpg = cv2.imencode(".jpg", frame_with_index(i, 640, 480))
                         b = jpg.tobytes()
-                        self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n" % len(b) + b + b"\r\n")
+                        self.wfile.write(
+                            b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n" % len(b) + b + b"\r\n"
+                        )
                         outer.frames_sent += 1
                         i += 1
                         time.sleep(1.0 / fps)
@@ -169,11 +171,11 @@ def test_mjpeg_http_stream_and_reconnect_after_it_vanishes() -> None:
         assert wait_until(lambda: len(out.get("camera/image")) >= 5, 15.0)
         n_before = len(out.get("camera/image"))
         port = server.port
-        server.close()                                  # the camera vanishes
+        server.close()  # the camera vanishes
         assert wait_until(lambda: cam.counters.disconnects >= 1, 15.0)
         health = cam.health_message(0)
         assert health.state != 0 or cam.counters.connect_failures == 0
-        server = MjpegServer(port=port)                 # and comes back on the same address
+        server = MjpegServer(port=port)  # and comes back on the same address
         assert wait_until(lambda: len(out.get("camera/image")) >= n_before + 5, 20.0)
     finally:
         cam.stop()
@@ -196,7 +198,9 @@ def test_oasis_driver_camera_publishes_over_zenoh(zenoh_pair, video_file) -> Non
     th = threading.Thread(target=camera_driver.run_driver, args=(cfg, a, stop, None), daemon=True)
     th.start()
     try:
-        assert wait_until(lambda: len(got.get("camera/image", [])) >= 5 and got.get("camera/info") and got.get("health"), 15.0)
+        assert wait_until(
+            lambda: len(got.get("camera/image", [])) >= 5 and got.get("camera/info") and got.get("health"), 15.0
+        )
     finally:
         stop.set()
         th.join(10.0)

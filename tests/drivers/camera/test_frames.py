@@ -31,8 +31,8 @@ def test_decimator_passes_a_slower_source_untouched_and_does_not_burst_after_a_s
     t = [0, 100, 200, 1500, 1533, 1566, 1600, 1633, 1666, 1700, 1733, 1766, 1800]
     kept = [x for x in t if d.keep(x * MS)]
     assert kept[:4] == [0, 100, 200, 1500]
-    assert min(np.diff(kept)) >= 50          # no burst after the stall: at least half a period apart
-    assert len(kept) == 7                     # 1500..1800 at about 10 Hz
+    assert min(np.diff(kept)) >= 50  # no burst after the stall: at least half a period apart
+    assert len(kept) == 7  # 1500..1800 at about 10 Hz
 
 
 def test_fit_to_resizes_and_converts_gray() -> None:

@@ -43,7 +43,7 @@ def _mpeg4_elementary_stream(tmp_path, box=(0, 0, 255)) -> tuple[bytes, list[byt
     vos = data.find(b"\x00\x00\x01\xb0")
     if vos < 0:
         pytest.skip("no MPEG-4 decoder configuration found in the written file")
-    config = data[vos: vos + data[vos - 1]]
+    config = data[vos : vos + data[vos - 1]]
     starts = []
     i = data.find(VOP)
     while i >= 0:
@@ -51,7 +51,7 @@ def _mpeg4_elementary_stream(tmp_path, box=(0, 0, 255)) -> tuple[bytes, list[byt
         i = data.find(VOP, i + 4)
     moov = data.find(b"moov", starts[-1])
     end = moov - 4 if moov > starts[-1] else len(data)
-    frames = [data[s: starts[k + 1] if k + 1 < len(starts) else end] for k, s in enumerate(starts)]
+    frames = [data[s : starts[k + 1] if k + 1 < len(starts) else end] for k, s in enumerate(starts)]
     return config, frames
 
 
@@ -70,12 +70,12 @@ class RtpSender:
         while not self.stop.is_set():
             frame = self.frames[k % len(self.frames)]
             if k % len(self.frames) == 0:
-                frame = self.config + frame           # VOL header in band at every loop start
-            ts = (k * 3600) & 0xFFFFFFFF               # 90 kHz / 25 fps
+                frame = self.config + frame  # VOL header in band at every loop start
+            ts = (k * 3600) & 0xFFFFFFFF  # 90 kHz / 25 fps
             for off in range(0, len(frame), 1200):
                 last = off + 1200 >= len(frame)
                 hdr = struct.pack("!BBHII", 0x80, (0x80 if last else 0) | 96, seq & 0xFFFF, ts, 0x0A5A0A5A)
-                s.sendto(hdr + frame[off: off + 1200], ("127.0.0.1", self.port))
+                s.sendto(hdr + frame[off : off + 1200], ("127.0.0.1", self.port))
                 seq += 1
             k += 1
             time.sleep(0.04)
@@ -88,12 +88,26 @@ def test_camera_from_sdp_rtp_stream(tmp_path) -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sdp = tmp_path / "camera.sdp"
-    sdp.write_text("\n".join(["v=0", "o=- 0 0 IN IP4 127.0.0.1", "s=test", "c=IN IP4 127.0.0.1", "t=0 0",
-                              f"m=video {port} RTP/AVP 96", "a=rtpmap:96 MP4V-ES/90000",
-                              f"a=fmtp:96 profile-level-id=1; config={config.hex()}", ""]))
+    sdp.write_text(
+        "\n".join(
+            [
+                "v=0",
+                "o=- 0 0 IN IP4 127.0.0.1",
+                "s=test",
+                "c=IN IP4 127.0.0.1",
+                "t=0 0",
+                f"m=video {port} RTP/AVP 96",
+                "a=rtpmap:96 MP4V-ES/90000",
+                f"a=fmtp:96 profile-level-id=1; config={config.hex()}",
+                "",
+            ]
+        )
+    )
     sender = RtpSender(port, config, frames)
     out = Collector()
-    cam = CameraDriver(OasisConfig(camera=CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0)), out, WallClock()).start()
+    cam = CameraDriver(
+        OasisConfig(camera=CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0)), out, WallClock()
+    ).start()
     try:
         assert wait_until(lambda: len(out.get("camera/image")) >= 5, 40.0), cam.counters
     finally:
@@ -102,7 +116,7 @@ def test_camera_from_sdp_rtp_stream(tmp_path) -> None:
         sender.thread.join(2.0)
     img = cv2.imdecode(np.asarray(out.get("camera/image")[-1].data), cv2.IMREAD_COLOR)
     assert img.shape == (480, 640, 3)
-    b, g, r = img[240, 300]                                    # the red box, scaled x2
+    b, g, r = img[240, 300]  # the red box, scaled x2
     assert r > 180 and g < 80 and b < 80
 
 
@@ -118,14 +132,29 @@ def test_sdp_source_accepts_only_the_configured_senders(tmp_path) -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sdp = tmp_path / "camera.sdp"
-    sdp.write_text("\n".join(["v=0", "o=- 0 0 IN IP4 127.0.0.1", "s=test", "c=IN IP4 127.0.0.1", "t=0 0",
-                              f"m=video {port} RTP/AVP 96", "a=rtpmap:96 MP4V-ES/90000",
-                              f"a=fmtp:96 profile-level-id=1; config={config.hex()}", ""]))
+    sdp.write_text(
+        "\n".join(
+            [
+                "v=0",
+                "o=- 0 0 IN IP4 127.0.0.1",
+                "s=test",
+                "c=IN IP4 127.0.0.1",
+                "t=0 0",
+                f"m=video {port} RTP/AVP 96",
+                "a=rtpmap:96 MP4V-ES/90000",
+                f"a=fmtp:96 profile-level-id=1; config={config.hex()}",
+                "",
+            ]
+        )
+    )
     intruder = RtpSender(port, config, intruder_frames, source="127.0.0.2")
     sender = RtpSender(port, config, frames, source="127.0.0.1")
     out = Collector()
-    cam = CameraDriver(OasisConfig(camera=CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0,
-                                                     rtp_sources=["127.0.0.1"])), out, WallClock()).start()
+    cam = CameraDriver(
+        OasisConfig(camera=CameraConfig(source=str(sdp), rate_hz=10.0, timeout_s=8.0, rtp_sources=["127.0.0.1"])),
+        out,
+        WallClock(),
+    ).start()
     try:
         assert wait_until(lambda: len(out.get("camera/image")) >= 5, 40.0), cam.counters
     finally:

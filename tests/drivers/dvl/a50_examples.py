@@ -63,9 +63,11 @@ SET_CONFIG_RESPONSE = """{"response_to": "set_config", "success": true, "error_m
 "format": "json_v3.1", "type": "response"}"""
 
 #: Lock lost, as the serial examples show it: velocities 0, altitude -1 (docs dvl-serial-protocol.md).
-LOCK_LOST = ('{"time": 250.1, "vx": 0.0, "vy": 0.0, "vz": 0.0, "fom": 2.5, "covariance": [[0,0,0],[0,0,0],[0,0,0]],'
-             ' "altitude": -1.0, "transducers": [], "velocity_valid": false, "status": 0, "format": "json_v3.2",'
-             ' "type": "velocity", "time_of_validity": 1638191471863017, "time_of_transmission": 1638191471952336}')
+LOCK_LOST = (
+    '{"time": 250.1, "vx": 0.0, "vy": 0.0, "vz": 0.0, "fom": 2.5, "covariance": [[0,0,0],[0,0,0],[0,0,0]],'
+    ' "altitude": -1.0, "transducers": [], "velocity_valid": false, "status": 0, "format": "json_v3.2",'
+    ' "type": "velocity", "time_of_validity": 1638191471863017, "time_of_transmission": 1638191471952336}'
+)
 
 
 def one_line(text: str) -> bytes:

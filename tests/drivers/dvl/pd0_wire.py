@@ -7,8 +7,15 @@ import struct
 DATA_DIR = "pd0_teledyne_dolfyn"
 
 
-def ensemble(*, coord_transform: int = 0x08 | 0x04, system_config: int = 0x424A, bt_velocities_mm_s=(100, 200, -30, 5),
-             bt_ranges_cm=(150, 152, 149, 151), ensemble_number: int = 7, with_bottom_track: bool = True) -> bytes:
+def ensemble(
+    *,
+    coord_transform: int = 0x08 | 0x04,
+    system_config: int = 0x424A,
+    bt_velocities_mm_s=(100, 200, -30, 5),
+    bt_ranges_cm=(150, 152, 149, 151),
+    ensemble_number: int = 7,
+    with_bottom_track: bool = True,
+) -> bytes:
     """One ensemble: fixed leader, variable leader and (optionally) bottom track.
 
     Default system config 0x424A: 300 kHz, convex, head attached, down, 30 deg, 4-beam Janus.
@@ -56,10 +63,10 @@ def split_file(data: bytes) -> tuple[list[bytes], bytes]:
     out = []
     pos = 0
     while pos + 4 <= len(data):
-        assert data[pos:pos + 2] == b"\x7f\x7f", pos
+        assert data[pos : pos + 2] == b"\x7f\x7f", pos
         size = struct.unpack_from("<H", data, pos + 2)[0]
         if pos + size + 2 > len(data):
             return out, data[pos:]
-        out.append(data[pos:pos + size + 2])
+        out.append(data[pos : pos + size + 2])
         pos += size + 2
     return out, data[pos:]

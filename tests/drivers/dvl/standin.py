@@ -20,8 +20,9 @@ Producer = Callable[[int, int], bytes]
 
 
 class StreamServer:
-    def __init__(self, produce: Producer, *, rate_hz: float = 50.0,
-                 respond: Callable[[bytes], bytes | None] | None = None) -> None:
+    def __init__(
+        self, produce: Producer, *, rate_hz: float = 50.0, respond: Callable[[bytes], bytes | None] | None = None
+    ) -> None:
         self.produce = produce
         self.rate_hz = rate_hz
         self.respond = respond
@@ -126,5 +127,16 @@ def a50_respond(line: bytes) -> bytes | None:
         return ex.one_line(ex.GET_CONFIG_RESPONSE)
     if name == "calibrate_gyro":
         return None  # takes up to 15 s on the real unit; never answered here
-    return (json.dumps({"response_to": name, "success": True, "error_message": "", "result": None,
-                        "format": "json_v3.1", "type": "response"}) + "\n").encode()
+    return (
+        json.dumps(
+            {
+                "response_to": name,
+                "success": True,
+                "error_message": "",
+                "result": None,
+                "format": "json_v3.1",
+                "type": "response",
+            }
+        )
+        + "\n"
+    ).encode()

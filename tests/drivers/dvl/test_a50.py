@@ -36,14 +36,26 @@ def test_dead_reckoning_example() -> None:
     assert r.std_m == 0.001959984190762043 and r.yaw_deg == 0.6173566579818726 and r.status == 0
 
 
-@pytest.mark.parametrize("text,name,result", [
-    (ex.RESET_RESPONSE, "reset_dead_reckoning", None),
-    (ex.CALIBRATE_RESPONSE, "calibrate_gyro", None),
-    (ex.SET_CONFIG_RESPONSE, "set_config", None),
-    (ex.GET_CONFIG_RESPONSE, "get_config", {"speed_of_sound": 1475.0, "acoustic_enabled": True,
-                                            "dark_mode_enabled": False, "mounting_rotation_offset": 20.0,
-                                            "range_mode": "auto", "periodic_cycling_enabled": True}),
-])
+@pytest.mark.parametrize(
+    "text,name,result",
+    [
+        (ex.RESET_RESPONSE, "reset_dead_reckoning", None),
+        (ex.CALIBRATE_RESPONSE, "calibrate_gyro", None),
+        (ex.SET_CONFIG_RESPONSE, "set_config", None),
+        (
+            ex.GET_CONFIG_RESPONSE,
+            "get_config",
+            {
+                "speed_of_sound": 1475.0,
+                "acoustic_enabled": True,
+                "dark_mode_enabled": False,
+                "mounting_rotation_offset": 20.0,
+                "range_mode": "auto",
+                "periodic_cycling_enabled": True,
+            },
+        ),
+    ],
+)
 def test_response_examples(text: str, name: str, result: object) -> None:
     r = a50.parse_line(text)
     assert isinstance(r, a50.Response) and r.response_to == name and r.success and r.error_message == ""
@@ -62,20 +74,23 @@ def test_invalid_report_may_carry_non_finite_numbers_but_a_valid_one_may_not() -
         a50.parse_line('{"type":"velocity","vx":Infinity,"vy":0,"vz":0,"velocity_valid":true}')
 
 
-@pytest.mark.parametrize("line", [
-    b"not json at all",
-    b'{"type": "velocity"}',                                   # missing fields
-    b'{"type": "velocity", "vx": "1", "vy": 0, "vz": 0, "velocity_valid": true}',
-    b'{"type": "velocity", "vx": 1, "vy": 0, "vz": 0, "velocity_valid": 1}',
-    b'{"type": "position_local", "x": 1}',
-    b'{"type": "response", "success": true}',
-    b"[1, 2, 3]",
-    b'{"type": "telemetry", "x": 1}',
-    b"\xff\xfe garbage",
-    b"[" * 100000,                                             # recursion bomb
-    b"1" * 5000,                                               # int longer than Python's digit limit
-    b'{"type": "velocity", "vx": 1e999, "vy": 0, "vz": 0, "velocity_valid": true}',
-])
+@pytest.mark.parametrize(
+    "line",
+    [
+        b"not json at all",
+        b'{"type": "velocity"}',  # missing fields
+        b'{"type": "velocity", "vx": "1", "vy": 0, "vz": 0, "velocity_valid": true}',
+        b'{"type": "velocity", "vx": 1, "vy": 0, "vz": 0, "velocity_valid": 1}',
+        b'{"type": "position_local", "x": 1}',
+        b'{"type": "response", "success": true}',
+        b"[1, 2, 3]",
+        b'{"type": "telemetry", "x": 1}',
+        b"\xff\xfe garbage",
+        b"[" * 100000,  # recursion bomb
+        b"1" * 5000,  # int longer than Python's digit limit
+        b'{"type": "velocity", "vx": 1e999, "vy": 0, "vz": 0, "velocity_valid": true}',
+    ],
+)
 def test_bad_lines_raise_a50_error(line: bytes) -> None:
     with pytest.raises(a50.A50Error):
         a50.parse_line(line)
@@ -83,12 +98,21 @@ def test_bad_lines_raise_a50_error(line: bytes) -> None:
 
 def test_stream_counts_garbage_and_keeps_parsing() -> None:
     s = a50.A50Stream(max_line=4096)
-    data = (b"garbage\n" + ex.one_line(ex.VELOCITY)[:300] + b"\r\n" + b'{"type":"odd"}\n' + b'{"type":"velocity"}\n'
-            + b"x" * 10000 + b"\n" + ex.one_line(ex.VELOCITY) + ex.one_line(ex.DEAD_RECKONING)
-            + ex.one_line(ex.RESET_RESPONSE))
+    data = (
+        b"garbage\n"
+        + ex.one_line(ex.VELOCITY)[:300]
+        + b"\r\n"
+        + b'{"type":"odd"}\n'
+        + b'{"type":"velocity"}\n'
+        + b"x" * 10000
+        + b"\n"
+        + ex.one_line(ex.VELOCITY)
+        + ex.one_line(ex.DEAD_RECKONING)
+        + ex.one_line(ex.RESET_RESPONSE)
+    )
     out = []
     for i in range(0, len(data), 97):
-        out += s.feed(data[i:i + 97])
+        out += s.feed(data[i : i + 97])
     assert [type(m) for m in out] == [a50.VelocityReport, a50.DeadReckoningReport, a50.Response]
     c = s.counters
     assert (c.garbage, c.unknown_type, c.invalid, s.overlong) == (2, 1, 1, 1)
@@ -100,7 +124,9 @@ def test_encode_command() -> None:
     assert a50.encode_command("reset_dead_reckoning") == b'{"command":"reset_dead_reckoning"}\n'
     line = a50.encode_command("set_config", {"speed_of_sound": 1480, "dark_mode_enabled": True})
     assert line.endswith(b"\n") and json.loads(line) == {
-        "command": "set_config", "parameters": {"speed_of_sound": 1480, "dark_mode_enabled": True}}
+        "command": "set_config",
+        "parameters": {"speed_of_sound": 1480, "dark_mode_enabled": True},
+    }
     with pytest.raises(ValueError):
         a50.encode_command("set_config", {"warp_drive": 9})
     with pytest.raises(ValueError):

@@ -80,8 +80,9 @@ def test_a50_driver_publishes_on_zenoh_and_survives_a_forced_disconnect(zenoh_pa
         t = threading.Thread(target=lambda: result.append(run_driver(cfg, a, stop, args)), daemon=True)
         t.start()
         try:
-            assert _wait(lambda: sum(m.valid for m, _ in vel) >= 3 and sum(not m.valid for m, _ in vel) >= 1
-                         and len(dr) >= 1), f"velocities {len(vel)}, dead reckoning {len(dr)}"
+            assert _wait(
+                lambda: sum(m.valid for m, _ in vel) >= 3 and sum(not m.valid for m, _ in vel) >= 1 and len(dr) >= 1
+            ), f"velocities {len(vel)}, dead reckoning {len(dr)}"
             good = [(m, t_rx) for m, t_rx in vel if m.valid]
             m, t_rx = good[-1]
             # the DVL faces backwards (yaw 180): forward 0.5 m/s on the DVL is aft in the body frame
@@ -98,7 +99,8 @@ def test_a50_driver_publishes_on_zenoh_and_survives_a_forced_disconnect(zenoh_pa
             assert np.allclose(lost.covariance.reshape(3, 3), np.eye(3) * cfg.dvl.lost_sigma_mps**2)
             assert (lost.velocity.x, lost.altitude_m, lost.figure_of_merit_mps) == (0.0, -1.0, -1.0)
             assert dr[0].header.frame_id == "dvl_odom" and dr[0].pose.covariance[0] == pytest.approx(
-                0.001959984190762043**2)
+                0.001959984190762043**2
+            )
             assert dev.received_lines[0] == b'{"command":"reset_dead_reckoning"}'
             # forced disconnect -> reconnect, startup command re-sent, publishing resumes
             n = len(vel)
@@ -172,8 +174,11 @@ def test_pd0_over_a_socket_url_with_the_real_capture(shared_data: Path) -> None:
     # pyserial's socket:// open() discards what is already waiting, so the stream may start at any
     # ensemble: find where, then every following message must be the next ensemble's solution
     first = vels[0]
-    k = next(i for i, ref in enumerate(expected)
-             if ref is not None and (first.velocity.x, first.velocity.y, first.velocity.z) == pytest.approx(body(ref)))
+    k = next(
+        i
+        for i, ref in enumerate(expected)
+        if ref is not None and (first.velocity.x, first.velocity.y, first.velocity.z) == pytest.approx(body(ref))
+    )
     for j, m in enumerate(vels[:15]):
         ref = expected[(k + j) % len(expected)]
         assert ref is not None and m.valid == ref.valid

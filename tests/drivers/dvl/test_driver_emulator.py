@@ -43,13 +43,23 @@ def emulator() -> Iterator[SimulationRunner]:
 
 
 def _config(runner: SimulationRunner) -> oconfig.OasisConfig:
-    return oconfig.from_dict({"dvl": {"kind": "a50", "address": "127.0.0.1", "port": runner.dvl.port,
-                                      "data_timeout_s": 2.0, "reconnect_max_s": 1.0}})
+    return oconfig.from_dict(
+        {
+            "dvl": {
+                "kind": "a50",
+                "address": "127.0.0.1",
+                "port": runner.dvl.port,
+                "data_timeout_s": 2.0,
+                "reconnect_max_s": 1.0,
+            }
+        }
+    )
 
 
 @pytest.mark.slow  # builds the simulated world (~3 s) and runs it live
-def test_a50_driver_against_the_emulator_over_zenoh_with_a_power_cycle(zenoh_pair: tuple[Any, Any],
-                                                                       emulator: SimulationRunner) -> None:
+def test_a50_driver_against_the_emulator_over_zenoh_with_a_power_cycle(
+    zenoh_pair: tuple[Any, Any], emulator: SimulationRunner
+) -> None:
     a, b = zenoh_pair
     vel: list[tuple[Any, int]] = []
     dr: list[Any] = []
@@ -74,8 +84,9 @@ def test_a50_driver_against_the_emulator_over_zenoh_with_a_power_cycle(zenoh_pai
         n = len(vel)
         emulator.restart("dvl", down_s=0.5)
         assert _wait(lambda: len(vel) >= n + 5)
-        assert _wait(lambda: sum(c.get("command") == "reset_dead_reckoning"
-                             for c in emulator.dvl.commands_received) >= 2)  # re-sent after the reconnect
+        assert _wait(
+            lambda: sum(c.get("command") == "reset_dead_reckoning" for c in emulator.dvl.commands_received) >= 2
+        )  # re-sent after the reconnect
     finally:
         stop.set()
         t.join(8.0)

@@ -18,18 +18,48 @@ SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[Heal
 chunks = st.lists(st.binary(max_size=700), max_size=10)
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-2**64, 2**64) | st.floats(allow_nan=True) | st.text(max_size=10),
+    st.none() | st.booleans() | st.integers(-(2**64), 2**64) | st.floats(allow_nan=True) | st.text(max_size=10),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-    max_leaves=10)
-a50_keys = st.sampled_from(["type", "vx", "vy", "vz", "velocity_valid", "covariance", "fom", "altitude",
-                            "time_of_validity", "time_of_transmission", "transducers", "x", "y", "z", "ts", "roll",
-                            "pitch", "yaw", "std", "status", "response_to", "success", "result"])
+    max_leaves=10,
+)
+a50_keys = st.sampled_from(
+    [
+        "type",
+        "vx",
+        "vy",
+        "vz",
+        "velocity_valid",
+        "covariance",
+        "fom",
+        "altitude",
+        "time_of_validity",
+        "time_of_transmission",
+        "transducers",
+        "x",
+        "y",
+        "z",
+        "ts",
+        "roll",
+        "pitch",
+        "yaw",
+        "std",
+        "status",
+        "response_to",
+        "success",
+        "result",
+    ]
+)
 a50_types = st.sampled_from(["velocity", "velocity_water", "position_local", "response", "other"])
-hostile_objects = st.builds(lambda t, d: {**d, "type": t}, a50_types, st.dictionaries(a50_keys, json_values, max_size=12))
+hostile_objects = st.builds(
+    lambda t, d: {**d, "type": t}, a50_types, st.dictionaries(a50_keys, json_values, max_size=12)
+)
 
 A50_LINES = [ex.one_line(t) for t in (ex.VELOCITY, ex.DEAD_RECKONING, ex.GET_CONFIG_RESPONSE, ex.LOCK_LOST)]
-PD0_ENSEMBLES = [pd0_wire.ensemble(), pd0_wire.ensemble(coord_transform=0, ensemble_number=9),
-                 pd0_wire.ensemble(with_bottom_track=False)]
+PD0_ENSEMBLES = [
+    pd0_wire.ensemble(),
+    pd0_wire.ensemble(coord_transform=0, ensemble_number=9),
+    pd0_wire.ensemble(with_bottom_track=False),
+]
 
 
 # --- A50 ------------------------------------------------------------------------------------
@@ -69,7 +99,7 @@ def test_a50_valid_line_in_garbage_is_recovered(before: bytes, after: bytes, lin
     s = a50.A50Stream()
     out = []
     for i in range(0, len(stream), chunk):
-        out += s.feed(stream[i:i + chunk])
+        out += s.feed(stream[i : i + chunk])
     assert a50.parse_line(line.strip()) in out
 
 
@@ -104,13 +134,16 @@ def test_pd0_ensemble_in_garbage_is_recovered(before: bytes, after: bytes, ens: 
     f = pd0.Pd0Framer()
     out = []
     for i in range(0, len(stream), chunk):
-        out += [e for e, _ in f.feed(stream[i:i + chunk])]
+        out += [e for e, _ in f.feed(stream[i : i + chunk])]
     assert ens in out
 
 
 @SETTINGS
-@given(st.sampled_from(PD0_ENSEMBLES), st.lists(st.tuples(st.integers(0, 300), st.integers(0, 255)), max_size=6),
-       st.integers(0, 400))
+@given(
+    st.sampled_from(PD0_ENSEMBLES),
+    st.lists(st.tuples(st.integers(0, 300), st.integers(0, 255)), max_size=6),
+    st.integers(0, 400),
+)
 def test_pd0_mutated_or_truncated_ensembles_decode_or_raise_pd0_error(ens: bytes, flips: list, cut: int) -> None:
     data = bytearray(ens[:cut] if cut < len(ens) else ens)
     for i, v in flips:
@@ -164,6 +197,6 @@ def test_pd6_block_after_garbage_is_recovered(before: bytes, chunk: int) -> None
     s = pd6.Pd6Stream()
     out = []
     for i in range(0, len(stream), chunk):
-        out += s.feed(stream[i:i + chunk])
+        out += s.feed(stream[i : i + chunk])
     sols = [pd6.bottom_velocity(e, "waterlinked") for e in out]
     assert any(sol is not None and sol.valid and abs(sol.velocity[0] - 0.123) < 1e-9 for sol in sols)

@@ -84,7 +84,11 @@ def test_workhorse_file_has_23_ensembles_without_bottom_track(workhorse: bytes) 
     assert (f.n_beams, f.n_cells, f.cell_size_m, f.coordinate_frame) == (4, 36, 0.5, "beam")
     assert f.system.frequency_khz == 600 and f.system.beam_angle_deg == 20.0 and f.system.up_facing
     v = ens[0].variable
-    assert v.heading_deg == pytest.approx(286.37) and v.pitch_deg == pytest.approx(0.69) and v.roll_deg == pytest.approx(1.91)
+    assert (
+        v.heading_deg == pytest.approx(286.37)
+        and v.pitch_deg == pytest.approx(0.69)
+        and v.roll_deg == pytest.approx(1.91)
+    )
     # pressure (daPa on the wire) agrees with the depth sensor: p = rho g h
     assert v.pressure_pa is not None and v.pressure_pa / (1025 * 9.81) == pytest.approx(v.depth_m, rel=0.01)
     assert np.isnan(ens[0].velocity_mps).sum() < ens[0].velocity_mps.size
@@ -110,7 +114,7 @@ def test_framing_recovers_every_ensemble_from_garbage_and_random_chunks(vmdas: b
     pos = 0
     while pos < len(stream):
         n = int(rng.integers(1, 3000))
-        out += framer.feed(stream[pos:pos + n])
+        out += framer.feed(stream[pos : pos + n])
         pos += n
     assert [raw for raw, _ in out] == reference
     c = framer.counters
@@ -152,13 +156,17 @@ def test_beam_frame_bottom_track_goes_through_janus() -> None:
 
 
 def test_lost_bottom_and_unsupported_frames() -> None:
-    lost = pd0.bottom_track_solution(pd0.parse_ensemble(pd0_wire.ensemble(
-        bt_velocities_mm_s=(-32768, -32768, -32768, -32768), bt_ranges_cm=(0, 0, 0, 0))))
+    lost = pd0.bottom_track_solution(
+        pd0.parse_ensemble(
+            pd0_wire.ensemble(bt_velocities_mm_s=(-32768, -32768, -32768, -32768), bt_ranges_cm=(0, 0, 0, 0))
+        )
+    )
     assert lost is not None and not lost.valid and math.isnan(lost.altitude_m)
     earth = pd0.bottom_track_solution(pd0.parse_ensemble(pd0_wire.ensemble(coord_transform=0x18)))
     assert earth is not None and not earth.valid and "earth" in earth.reason
-    ship = pd0.bottom_track_solution(pd0.parse_ensemble(pd0_wire.ensemble(coord_transform=0x10,
-                                                                          bt_velocities_mm_s=(10, 20, 0, -32768))))
+    ship = pd0.bottom_track_solution(
+        pd0.parse_ensemble(pd0_wire.ensemble(coord_transform=0x10, bt_velocities_mm_s=(10, 20, 0, -32768)))
+    )
     assert ship is not None and ship.valid and ship.velocity == pytest.approx([-0.02, -0.01, 0.0])
     assert ship.error_mps == 0.0  # 3-beam solution
 

@@ -60,8 +60,10 @@ def test_ship_frame_is_used_when_instrument_line_is_bad() -> None:
 
 
 def test_no_bottom_lock() -> None:
-    block = (b":BI,-32768,-32768,-32768,-32768,V\r\n:BS,-32768,-32768,-32768,V\r\n"
-             b":BD,  +0.00,  +0.00,  +0.00,   0.00,  0.00\r\n")
+    block = (
+        b":BI,-32768,-32768,-32768,-32768,V\r\n:BS,-32768,-32768,-32768,V\r\n"
+        b":BD,  +0.00,  +0.00,  +0.00,   0.00,  0.00\r\n"
+    )
     sol = pd6.bottom_velocity(_one(block))
     assert sol is not None and not sol.valid and math.isnan(sol.altitude_m) and np.all(np.isnan(sol.velocity))
 
@@ -75,16 +77,19 @@ def test_blocks_without_bd_are_split_at_the_next_attitude_line() -> None:
     assert isinstance(att, pd6.AttitudeLine) and (att.pitch_deg, att.roll_deg, att.heading_deg) == (1.0, 2.0, 90.0)
 
 
-@pytest.mark.parametrize("line,error", [
-    (b":BI,+1,+2,+3,A", "fields"),
-    (b":BI,+1,+2,+3,+4,X", "status"),
-    (b":BI,+1,abc,+3,+4,A", "number"),
-    (b":BD,1,2,3,4", "fields"),
-    (b":TS,2202081206,0,0,0,1475,0", "timestamp"),
-    (b":ZZ,1,2", "unknown"),
-    (b"BI,1,2,3,4,A", "sentence"),
-    (b":BI,+1,+2,+3,nan,A", "finite"),
-])
+@pytest.mark.parametrize(
+    "line,error",
+    [
+        (b":BI,+1,+2,+3,A", "fields"),
+        (b":BI,+1,+2,+3,+4,X", "status"),
+        (b":BI,+1,abc,+3,+4,A", "number"),
+        (b":BD,1,2,3,4", "fields"),
+        (b":TS,2202081206,0,0,0,1475,0", "timestamp"),
+        (b":ZZ,1,2", "unknown"),
+        (b"BI,1,2,3,4,A", "sentence"),
+        (b":BI,+1,+2,+3,nan,A", "finite"),
+    ],
+)
 def test_malformed_sentences(line: bytes, error: str) -> None:
     with pytest.raises(pd6.Pd6Error, match=error):
         pd6.parse_sentence(line)
@@ -95,7 +100,7 @@ def test_stream_counts_garbage_and_keeps_going() -> None:
     data = b"\x00\xff junk\r\n:ZZ,1\r\n:BI,1,2\r\n" + b"x" * 2000 + b"\r\n" + WL_BLOCK
     out = []
     for i in range(0, len(data), 13):
-        out += s.feed(data[i:i + 13], t_ns=i)
+        out += s.feed(data[i : i + 13], t_ns=i)
     assert len(out) == 1 and out[0].get("BI") is not None
     assert out[0].t_ns > 0  # time of the chunk that completed the block's first sentence
     c = s.counters

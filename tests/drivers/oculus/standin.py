@@ -22,8 +22,15 @@ def free_udp_port() -> int:
 
 
 class OculusStandIn:
-    def __init__(self, pings: list[bytes], status_port: int, *, rate_hz: float = 25.0, part_number: int = 1042,
-                 garbage: bytes = b"SO\x00\x01garbage\x53") -> None:
+    def __init__(
+        self,
+        pings: list[bytes],
+        status_port: int,
+        *,
+        rate_hz: float = 25.0,
+        part_number: int = 1042,
+        garbage: bytes = b"SO\x00\x01garbage\x53",
+    ) -> None:
         self.pings = pings
         self.status_port = status_port
         self.rate_hz = rate_hz
@@ -45,8 +52,10 @@ class OculusStandIn:
         self._server.listen(4)
         self._server.settimeout(0.1)
         self.tcp_port = int(self._server.getsockname()[1])
-        self._threads = [threading.Thread(target=self._status_loop, daemon=True),
-                         threading.Thread(target=self._accept_loop, daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._status_loop, daemon=True),
+            threading.Thread(target=self._accept_loop, daemon=True),
+        ]
 
     def __enter__(self) -> OculusStandIn:
         for t in self._threads:

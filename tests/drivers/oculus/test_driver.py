@@ -37,18 +37,28 @@ def capture(shared_data: Path) -> list[bytes]:
     return wire.capture_messages(shared_data)
 
 
-
 def _pings(got: list[Any]) -> Any:
     """publish(stream, msg) of the driver: every message is a sonar/ping, collected in ``got``."""
+
     def publish(stream: str, msg: Any) -> None:
         assert stream == "sonar/ping"
         got.append(msg)
+
     return publish
 
+
 def _config(standin: OculusStandIn, **sonar: Any) -> oconfig.OasisConfig:
-    values = {"address": "", "status_port": standin.status_port, "tcp_port": standin.tcp_port,
-              "model": "M1200d", "frequency_mode": 2, "range_m": 2.0, "data_timeout_s": 0.5,
-              "status_timeout_s": 0.5, "reconnect_max_s": 1.0}
+    values = {
+        "address": "",
+        "status_port": standin.status_port,
+        "tcp_port": standin.tcp_port,
+        "model": "M1200d",
+        "frequency_mode": 2,
+        "range_m": 2.0,
+        "data_timeout_s": 0.5,
+        "status_timeout_s": 0.5,
+        "reconnect_max_s": 1.0,
+    }
     values.update(sonar)
     return oconfig.from_dict({"sonar": values})
 
@@ -67,7 +77,8 @@ def _running(driver: OculusDriver) -> Iterator[threading.Thread]:
 
 
 def test_driver_publishes_real_pings_on_zenoh_and_survives_a_forced_disconnect(
-        zenoh_pair: tuple[Any, Any], capture: list[bytes]) -> None:
+    zenoh_pair: tuple[Any, Any], capture: list[bytes]
+) -> None:
     a, b = zenoh_pair
     pings: list[Any] = []
     health: list[Any] = []
@@ -77,8 +88,10 @@ def test_driver_publishes_real_pings_on_zenoh_and_survives_a_forced_disconnect(
         cfg = _config(dev)
         stop = threading.Event()
         result: list[int] = []
-        t = threading.Thread(target=lambda: result.append(
-            run_driver(cfg, a, stop, argparse.Namespace(status_bind="127.0.0.1"))), daemon=True)
+        t = threading.Thread(
+            target=lambda: result.append(run_driver(cfg, a, stop, argparse.Namespace(status_bind="127.0.0.1"))),
+            daemon=True,
+        )
         t.start()
         try:
             assert _wait(lambda: len(pings) >= 3), f"got {len(pings)} pings"
@@ -111,8 +124,12 @@ def test_driver_publishes_real_pings_on_zenoh_and_survives_a_forced_disconnect(
 def test_fire_message_reaches_the_sonar_and_garbage_is_counted(capture: list[bytes]) -> None:
     got: list[Any] = []
     with OculusStandIn(capture, free_udp_port()) as dev:
-        drv = OculusDriver(_config(dev, fire_version=1, bits=16, gain_rows=True, beams=512), _pings(got),
-                           WallClock(), status_bind="127.0.0.1")
+        drv = OculusDriver(
+            _config(dev, fire_version=1, bits=16, gain_rows=True, beams=512),
+            _pings(got),
+            WallClock(),
+            status_bind="127.0.0.1",
+        )
         with _running(drv):
             assert _wait(lambda: len(got) >= 2)
         f = wire.fire_fields(dev.fire_messages[0])

@@ -38,7 +38,9 @@ def _wait(pred: Callable[[], bool], timeout: float = 15.0) -> bool:
 def emulator() -> Iterator[SimulationRunner]:
     ports = Ports(oculus_tcp=free_tcp_port(), oculus_status_port=free_udp_port(), dvl_tcp=0, camera_http=0)
     # the driver is tested against an M750d (130/70 deg apertures); Run 3 itself carries the paper's M1200d
-    runner = SimulationRunner(load_scenario("run3", ["sonar.model=M750d"]), ports, enable=("oculus",), status_period_s=0.2)
+    runner = SimulationRunner(
+        load_scenario("run3", ["sonar.model=M750d"]), ports, enable=("oculus",), status_period_s=0.2
+    )
     runner.start()
     try:
         yield runner
@@ -46,33 +48,45 @@ def emulator() -> Iterator[SimulationRunner]:
         runner.stop()
 
 
-
 def _pings(got: list[Any]) -> Any:
     """publish(stream, msg) of the driver: every message is a sonar/ping, collected in ``got``."""
+
     def publish(stream: str, msg: Any) -> None:
         assert stream == "sonar/ping"
         got.append(msg)
+
     return publish
 
+
 def _config(runner: SimulationRunner, **sonar: Any) -> oconfig.OasisConfig:
-    values = {"address": "", "status_port": runner.ports.oculus_status_port, "tcp_port": runner.oculus.port,
-              "model": "M750d", "data_timeout_s": 2.0, "status_timeout_s": 2.0, "reconnect_max_s": 1.0}
+    values = {
+        "address": "",
+        "status_port": runner.ports.oculus_status_port,
+        "tcp_port": runner.oculus.port,
+        "model": "M750d",
+        "data_timeout_s": 2.0,
+        "status_timeout_s": 2.0,
+        "reconnect_max_s": 1.0,
+    }
     values.update(sonar)
     return oconfig.from_dict({"sonar": values})
 
 
 @pytest.mark.slow  # builds the simulated world (~3 s) and runs it live
-def test_driver_against_the_emulator_over_zenoh_with_a_power_cycle(zenoh_pair: tuple[Any, Any],
-                                                                   emulator: SimulationRunner) -> None:
+def test_driver_against_the_emulator_over_zenoh_with_a_power_cycle(
+    zenoh_pair: tuple[Any, Any], emulator: SimulationRunner
+) -> None:
     a, b = zenoh_pair
     pings: list[Any] = []
     b.subscribe("sonar/ping", pings.append)
-    cfg = _config(emulator, fire_version=2, frequency_mode=1, range_m=6.0, bits=16, beams=512, gain_rows=True,
-                  ping_rate=1)
+    cfg = _config(
+        emulator, fire_version=2, frequency_mode=1, range_m=6.0, bits=16, beams=512, gain_rows=True, ping_rate=1
+    )
     stop = threading.Event()
     result: list[int] = []
-    t = threading.Thread(target=lambda: result.append(
-        run_driver(cfg, a, stop, argparse.Namespace(status_bind="127.0.0.1"))), daemon=True)
+    t = threading.Thread(
+        target=lambda: result.append(run_driver(cfg, a, stop, argparse.Namespace(status_bind="127.0.0.1"))), daemon=True
+    )
     t.start()
     try:
         assert _wait(lambda: len(pings) >= 3), f"got {len(pings)} pings"

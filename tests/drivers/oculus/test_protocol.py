@@ -109,11 +109,23 @@ def test_unknown_model_takes_the_bearing_span_and_no_elevation(capture: list[byt
 
 @pytest.mark.parametrize("version", [1, 2])
 @pytest.mark.parametrize("bits,gain_rows,beams,assist", [(8, False, 256, False), (16, True, 512, True)])
-def test_fire_message_from_config_matches_the_spec(version: int, bits: int, gain_rows: bool, beams: int,
-                                                   assist: bool) -> None:
-    cfg = SonarConfig(fire_version=version, frequency_mode=2, range_m=7.5, gain_percent=35.0, gamma=200,
-                      ping_rate=2, bits=bits, gain_rows=gain_rows, beams=beams, gain_assist=assist,
-                      speed_of_sound_mps=1480.0, salinity_ppt=35.0)
+def test_fire_message_from_config_matches_the_spec(
+    version: int, bits: int, gain_rows: bool, beams: int, assist: bool
+) -> None:
+    cfg = SonarConfig(
+        fire_version=version,
+        frequency_mode=2,
+        range_m=7.5,
+        gain_percent=35.0,
+        gamma=200,
+        ping_rate=2,
+        bits=bits,
+        gain_rows=gain_rows,
+        beams=beams,
+        gain_assist=assist,
+        speed_of_sound_mps=1480.0,
+        salinity_ppt=35.0,
+    )
     msg = P.encode_fire(P.FireConfig.from_config(cfg), dst_device_id=0x1ED4)
     f = wire.fire_fields(msg)
     assert f["length"] == (53 if version == 1 else 89)
@@ -150,8 +162,9 @@ def test_fire_round_trip_and_config_defaults() -> None:
 @pytest.mark.parametrize("gain_rows", [False, True])
 def test_synthetic_pings_decode(version: int, bits: int, gain_rows: bool) -> None:
     gains = np.linspace(0.5, 3.0, 12).astype("<f4") if gain_rows else None
-    msg, image, bearings = wire.simple_ping(version=version, bits=bits, gain_rows=gain_rows, gains=gains,
-                                            n_beams=16, n_ranges=12, ping_id=99)
+    msg, image, bearings = wire.simple_ping(
+        version=version, bits=bits, gain_rows=gain_rows, gains=gains, n_beams=16, n_ranges=12, ping_id=99
+    )
     ping = P.decode_simple_ping(msg)
     assert ping.version == version and ping.ping_id == 99
     assert ping.image.shape == (12, 16) and ping.image.dtype == (np.uint8 if bits == 8 else np.uint16)
@@ -187,12 +200,15 @@ def test_512_beams() -> None:
     assert ping.n_beams == 512 and np.array_equal(ping.image, image)
 
 
-@pytest.mark.parametrize("field_offset,value,what", [
-    (198, 1, "messageSize"),          # v2 messageSize != 16 + payloadSize
-    (190, 50, "imageOffset"),         # overlaps the bearing table
-    (194, 7, "imageSize"),            # not a whole number of rows
-    (161, 9, "dataSize"),
-])
+@pytest.mark.parametrize(
+    "field_offset,value,what",
+    [
+        (198, 1, "messageSize"),  # v2 messageSize != 16 + payloadSize
+        (190, 50, "imageOffset"),  # overlaps the bearing table
+        (194, 7, "imageSize"),  # not a whole number of rows
+        (161, 9, "dataSize"),
+    ],
+)
 def test_inconsistent_layouts_are_rejected(field_offset: int, value: int, what: str) -> None:
     msg = bytearray(wire.simple_ping(version=2)[0])
     if what == "dataSize":
@@ -214,8 +230,14 @@ def test_truncated_ping_is_rejected(capture: list[bytes]) -> None:
 
 
 def test_status_datagram_decodes() -> None:
-    dg = wire.status_datagram(device_id=0x1ED4, part_number=1032, ip="192.168.2.4", status=0x4003,
-                              temperatures=(20.0, 21.0, 22.0, 23.0, 24.0, 25.0, 26.0, 27.0), pressure=1.25)
+    dg = wire.status_datagram(
+        device_id=0x1ED4,
+        part_number=1032,
+        ip="192.168.2.4",
+        status=0x4003,
+        temperatures=(20.0, 21.0, 22.0, 23.0, 24.0, 25.0, 26.0, 27.0),
+        pressure=1.25,
+    )
     assert len(dg) == P.STATUS_SIZE == 142
     s = P.decode_status(dg)
     assert s.device_id == 0x1ED4 and s.device_type == 1 and s.part_number == 1032 and s.model == "M750d"

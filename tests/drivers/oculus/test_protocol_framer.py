@@ -24,7 +24,7 @@ def _feed_chunked(framer: P.OculusFramer, data: bytes, rng: np.random.Generator,
     t = 0
     while pos < len(data):
         n = int(rng.integers(1, max_chunk + 1))
-        frames += framer.feed(data[pos:pos + n], t)
+        frames += framer.feed(data[pos : pos + n], t)
         pos += n
         t += 1
     return frames
@@ -63,12 +63,12 @@ def _hostile_pieces(rng: np.random.Generator) -> list[bytes]:
     struct.pack_into("<I", bad_ping, 198, 123)  # messageSize contradicts payloadSize
     return [
         rng.integers(0, 256, 333).astype(np.uint8).tobytes(),
-        b"SO" * 9 + b"S",                                   # magics with nothing valid after them
-        wire.header(0x99, 0, 10) + b"x" * 10,               # unknown msgId
-        wire.header(0x23, 2, 0xFFFFFFF0),                   # oversize
-        bytes(bad_ping),                                    # a ping whose layout is inconsistent
-        wire.header(0x23, 0, 40) + bytes(40),               # shorter than a ping's fixed part
-        b"\x53",                                            # half a magic right before a message
+        b"SO" * 9 + b"S",  # magics with nothing valid after them
+        wire.header(0x99, 0, 10) + b"x" * 10,  # unknown msgId
+        wire.header(0x23, 2, 0xFFFFFFF0),  # oversize
+        bytes(bad_ping),  # a ping whose layout is inconsistent
+        wire.header(0x23, 0, 40) + bytes(40),  # shorter than a ping's fixed part
+        b"\x53",  # half a magic right before a message
     ]
 
 

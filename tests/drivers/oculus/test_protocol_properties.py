@@ -15,8 +15,10 @@ from . import wire
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SMALL_CAP = 4096  # a small max_payload so hypothesis can reach the limits
 
-PINGS = [wire.simple_ping(version=v, bits=b, gain_rows=g, n_beams=8, n_ranges=5, ping_id=i)[0]
-         for i, (v, b, g) in enumerate([(1, 8, False), (2, 8, False), (2, 16, True), (1, 16, True)])]
+PINGS = [
+    wire.simple_ping(version=v, bits=b, gain_rows=g, n_beams=8, n_ranges=5, ping_id=i)[0]
+    for i, (v, b, g) in enumerate([(1, 8, False), (2, 8, False), (2, 16, True), (1, 16, True)])
+]
 
 chunks = st.lists(st.binary(max_size=600), max_size=12)
 
@@ -26,16 +28,20 @@ def _magic_soup() -> st.SearchStrategy[bytes]:
     piece = st.one_of(
         st.binary(max_size=64),
         st.just(b"SO"),
-        st.builds(lambda mid, ver, size, tail: wire.header(mid, ver, size) + tail,
-                  st.sampled_from([0x23, 0x15, 0x22, 0x80, 0x99, 0x00, 0x4F53]), st.integers(0, 3),
-                  st.integers(0, 2**32 - 1), st.binary(max_size=250)),
+        st.builds(
+            lambda mid, ver, size, tail: wire.header(mid, ver, size) + tail,
+            st.sampled_from([0x23, 0x15, 0x22, 0x80, 0x99, 0x00, 0x4F53]),
+            st.integers(0, 3),
+            st.integers(0, 2**32 - 1),
+            st.binary(max_size=250),
+        ),
     )
     return st.lists(piece, max_size=8).map(b"".join)
 
 
 def _acceptable_non_ping_header_at(data: bytes, i: int) -> bool:
     """Would a framer take a non-ping message starting at i (test-side reading of the rules)?"""
-    if data[i:i + 2] != b"SO" or len(data) - i < 16:
+    if data[i : i + 2] != b"SO" or len(data) - i < 16:
         return False
     msg_id = struct.unpack_from("<H", data, i + 6)[0]
     size = struct.unpack_from("<I", data, i + 10)[0]
@@ -60,7 +66,7 @@ def test_framer_on_header_soup_stays_bounded(soup: bytes, chunk: int) -> None:
     framer = P.OculusFramer(max_payload=SMALL_CAP)
     frames = []
     for i in range(0, len(soup), chunk):
-        frames += framer.feed(soup[i:i + chunk])
+        frames += framer.feed(soup[i : i + chunk])
         assert framer.pending_bytes <= 16 + SMALL_CAP
     for f in frames:  # whatever came out is internally consistent
         assert len(f.data) == 16 + f.header.payload_size
@@ -77,7 +83,7 @@ def test_valid_ping_in_garbage_is_recovered(before: bytes, after: bytes, ping: b
     framer = P.OculusFramer(max_payload=SMALL_CAP)
     frames = []
     for i in range(0, len(stream), chunk):
-        frames += framer.feed(stream[i:i + chunk])
+        frames += framer.feed(stream[i : i + chunk])
     assert ping in [f.data for f in frames]
 
 
@@ -116,12 +122,31 @@ def test_any_142_byte_status_with_the_id_decodes(body: bytes) -> None:
 
 
 @SETTINGS
-@given(st.integers(1, 2), st.integers(1, 2), st.integers(0, 5), st.integers(0, 255), st.integers(0, 255),
-       st.floats(0.1, 200.0), st.floats(0.0, 100.0), st.floats(0.0, 1700.0), st.floats(0.0, 50.0))
-def test_fire_encode_decode_round_trip(version: int, mode: int, rate: int, gamma: int, flags: int, rng: float,
-                                       gain: float, sos: float, sal: float) -> None:
-    fire = P.FireConfig(master_mode=mode, ping_rate=rate, gamma=gamma, flags=flags, range_m=rng, gain_percent=gain,
-                        speed_of_sound_mps=sos, salinity_ppt=sal, version=version)
+@given(
+    st.integers(1, 2),
+    st.integers(1, 2),
+    st.integers(0, 5),
+    st.integers(0, 255),
+    st.integers(0, 255),
+    st.floats(0.1, 200.0),
+    st.floats(0.0, 100.0),
+    st.floats(0.0, 1700.0),
+    st.floats(0.0, 50.0),
+)
+def test_fire_encode_decode_round_trip(
+    version: int, mode: int, rate: int, gamma: int, flags: int, rng: float, gain: float, sos: float, sal: float
+) -> None:
+    fire = P.FireConfig(
+        master_mode=mode,
+        ping_rate=rate,
+        gamma=gamma,
+        flags=flags,
+        range_m=rng,
+        gain_percent=gain,
+        speed_of_sound_mps=sos,
+        salinity_ppt=sal,
+        version=version,
+    )
     msg = P.encode_fire(fire)
     f = wire.fire_fields(msg)
     assert (f["master_mode"], f["ping_rate"], f["gamma"], f["flags"]) == (mode, rate, gamma, flags)

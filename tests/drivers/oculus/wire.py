@@ -21,26 +21,41 @@ def capture_messages(shared_data: Path) -> list[bytes]:
     out = []
     pos = 0
     while pos < len(raw):
-        payload = int.from_bytes(raw[pos + 10:pos + 14], "little")
-        out.append(raw[pos:pos + 16 + payload])
+        payload = int.from_bytes(raw[pos + 10 : pos + 14], "little")
+        out.append(raw[pos : pos + 16 + payload])
         pos += 16 + payload
     return out
 
 
 def header(msg_id: int, version: int, payload: int, src: int = 0, dst: int = 0) -> bytes:
-    return (struct.pack("<H", 0x4F53) + struct.pack("<H", src) + struct.pack("<H", dst) + struct.pack("<H", msg_id)
-            + struct.pack("<H", version) + struct.pack("<I", payload) + struct.pack("<H", 0))
+    return (
+        struct.pack("<H", 0x4F53)
+        + struct.pack("<H", src)
+        + struct.pack("<H", dst)
+        + struct.pack("<H", msg_id)
+        + struct.pack("<H", version)
+        + struct.pack("<I", payload)
+        + struct.pack("<H", 0)
+    )
 
 
 def fire_fields(message: bytes) -> dict:
     """Read a simple-fire message (v1 53 B or v2 89 B) field by field."""
     out = {
-        "oculus_id": struct.unpack_from("<H", message, 0)[0], "msg_id": struct.unpack_from("<H", message, 6)[0],
-        "version": struct.unpack_from("<H", message, 8)[0], "payload": struct.unpack_from("<I", message, 10)[0],
-        "master_mode": message[16], "ping_rate": message[17], "network_speed": message[18], "gamma": message[19],
-        "flags": message[20], "range": struct.unpack_from("<d", message, 21)[0],
-        "gain": struct.unpack_from("<d", message, 29)[0], "sos": struct.unpack_from("<d", message, 37)[0],
-        "salinity": struct.unpack_from("<d", message, 45)[0], "length": len(message),
+        "oculus_id": struct.unpack_from("<H", message, 0)[0],
+        "msg_id": struct.unpack_from("<H", message, 6)[0],
+        "version": struct.unpack_from("<H", message, 8)[0],
+        "payload": struct.unpack_from("<I", message, 10)[0],
+        "master_mode": message[16],
+        "ping_rate": message[17],
+        "network_speed": message[18],
+        "gamma": message[19],
+        "flags": message[20],
+        "range": struct.unpack_from("<d", message, 21)[0],
+        "gain": struct.unpack_from("<d", message, 29)[0],
+        "sos": struct.unpack_from("<d", message, 37)[0],
+        "salinity": struct.unpack_from("<d", message, 45)[0],
+        "length": len(message),
     }
     if len(message) >= 89:
         out["ext_flags"] = struct.unpack_from("<I", message, 53)[0]
@@ -52,21 +67,49 @@ def dummy(src: int = 0x1ED4) -> bytes:
     return header(0xFF, 0, 0, src)
 
 
-def status_datagram(*, device_id: int = 0x1ED4, part_number: int = 1042, ip: str = "127.0.0.1",
-                    status: int = 3, temperatures: tuple[float, ...] = (21.5,) * 8, pressure: float = 1.01) -> bytes:
-    body = (struct.pack("<I", device_id) + struct.pack("<H", 1) + struct.pack("<H", part_number)
-            + struct.pack("<I", status) + struct.pack("<6I", 0x01020003, 20200101, 0x01020004, 20200102, 7, 20200103)
-            + socket.inet_aton(ip) + socket.inet_aton("255.255.255.0") + socket.inet_aton("127.0.0.1")
-            + bytes([0x00, 0x11, 0x22, 0x33, 0x44, 0x55]) + struct.pack("<8d", *temperatures)
-            + struct.pack("<d", pressure))
+def status_datagram(
+    *,
+    device_id: int = 0x1ED4,
+    part_number: int = 1042,
+    ip: str = "127.0.0.1",
+    status: int = 3,
+    temperatures: tuple[float, ...] = (21.5,) * 8,
+    pressure: float = 1.01,
+) -> bytes:
+    body = (
+        struct.pack("<I", device_id)
+        + struct.pack("<H", 1)
+        + struct.pack("<H", part_number)
+        + struct.pack("<I", status)
+        + struct.pack("<6I", 0x01020003, 20200101, 0x01020004, 20200102, 7, 20200103)
+        + socket.inet_aton(ip)
+        + socket.inet_aton("255.255.255.0")
+        + socket.inet_aton("127.0.0.1")
+        + bytes([0x00, 0x11, 0x22, 0x33, 0x44, 0x55])
+        + struct.pack("<8d", *temperatures)
+        + struct.pack("<d", pressure)
+    )
     assert len(body) == 126
     return header(0, 0, len(body), device_id & 0xFFFF) + body
 
 
-def simple_ping(*, version: int = 2, n_beams: int = 16, n_ranges: int = 12, bits: int = 8, gain_rows: bool = False,
-                gains: np.ndarray | None = None, ping_id: int = 7, resolution: float = 0.01, range_m: float = 1.2,
-                master_mode: int = 1, src: int = 0x1ED4, image: np.ndarray | None = None, gap: int = 6,
-                seed: int = 0) -> tuple[bytes, np.ndarray, np.ndarray]:
+def simple_ping(
+    *,
+    version: int = 2,
+    n_beams: int = 16,
+    n_ranges: int = 12,
+    bits: int = 8,
+    gain_rows: bool = False,
+    gains: np.ndarray | None = None,
+    ping_id: int = 7,
+    resolution: float = 0.01,
+    range_m: float = 1.2,
+    master_mode: int = 1,
+    src: int = 0x1ED4,
+    image: np.ndarray | None = None,
+    gap: int = 6,
+    seed: int = 0,
+) -> tuple[bytes, np.ndarray, np.ndarray]:
     """A simple ping result; returns (message, image (n_ranges, n_beams), bearings in 0.01 deg)."""
     rng = np.random.default_rng(seed)
     bps = bits // 8
@@ -87,13 +130,25 @@ def simple_ping(*, version: int = 2, n_beams: int = 16, n_ranges: int = 12, bits
     message_size = image_offset + image_size
     data_size = 0 if bits == 8 else 1
     if version == 2:
-        tail = (struct.pack("<II", ping_id, 0) + struct.pack("<8d", 1.2e6, 18.0, 1.5, 90.0, 1.0, -2.0, 1499.0, 12.5)
-                + bytes([data_size]) + struct.pack("<d", resolution) + struct.pack("<HH", n_ranges, n_beams)
-                + bytes(16) + struct.pack("<III", image_offset, image_size, message_size))
+        tail = (
+            struct.pack("<II", ping_id, 0)
+            + struct.pack("<8d", 1.2e6, 18.0, 1.5, 90.0, 1.0, -2.0, 1499.0, 12.5)
+            + bytes([data_size])
+            + struct.pack("<d", resolution)
+            + struct.pack("<HH", n_ranges, n_beams)
+            + bytes(16)
+            + struct.pack("<III", image_offset, image_size, message_size)
+        )
     else:
-        tail = (struct.pack("<II", ping_id, 0) + struct.pack("<4d", 1.2e6, 18.0, 1.5, 1499.0) + struct.pack("<I", 99)
-                + bytes([data_size]) + struct.pack("<d", resolution) + struct.pack("<HH", n_ranges, n_beams)
-                + struct.pack("<III", image_offset, image_size, message_size))
+        tail = (
+            struct.pack("<II", ping_id, 0)
+            + struct.pack("<4d", 1.2e6, 18.0, 1.5, 1499.0)
+            + struct.pack("<I", 99)
+            + bytes([data_size])
+            + struct.pack("<d", resolution)
+            + struct.pack("<HH", n_ranges, n_beams)
+            + struct.pack("<III", image_offset, image_size, message_size)
+        )
     head = header(0x23, version, message_size - 16, src)
     rows = []
     for r in range(n_ranges):

@@ -21,16 +21,34 @@ ROOT = Path(__file__).resolve().parents[3]
 
 
 def _oasis(*args: str, listen: int, connect: int) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "onboard.cli.main", *args,
-           "--set", f'zenoh.listen=["tcp/127.0.0.1:{listen}"]', "--set", f'zenoh.connect=["tcp/127.0.0.1:{connect}"]',
-           "--set", "zenoh.shared_memory=false"]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "onboard.cli.main",
+        *args,
+        "--set",
+        f'zenoh.listen=["tcp/127.0.0.1:{listen}"]',
+        "--set",
+        f'zenoh.connect=["tcp/127.0.0.1:{connect}"]',
+        "--set",
+        "zenoh.shared_memory=false",
+    ]
+    return subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 def _pressure(i: int) -> object:
-    return msgs.FluidPressure(header=msgs.header(1_700_000_000_000_000_000 + i * 10_000_000, "body"),
-                              fluid_pressure=100_000.0 + i, variance=0.0)
+    return msgs.FluidPressure(
+        header=msgs.header(1_700_000_000_000_000_000 + i * 10_000_000, "body"),
+        fluid_pressure=100_000.0 + i,
+        variance=0.0,
+    )
 
 
 @pytest.mark.slow
@@ -54,7 +72,7 @@ def test_record_ctrl_c_then_replay(tmp_path) -> None:
         assert tail is not None, "the recorder never wrote anything"
         last = i - 1
         time.sleep(0.5)
-        rec.send_signal(signal.SIGINT)                 # Ctrl-C
+        rec.send_signal(signal.SIGINT)  # Ctrl-C
         text, _ = rec.communicate(timeout=20)
         assert rec.returncode == 0, text
         assert "wrote" in text
@@ -62,7 +80,7 @@ def test_record_ctrl_c_then_replay(tmp_path) -> None:
             values = [int(m.decode().fluid_pressure - 100_000.0) for m in r.messages()]
             assert r.streams()["autopilot/pressure"][1] == len(values)
         assert values, text
-        assert values == list(range(values[0], last + 1))   # contiguous up to the very last message
+        assert values == list(range(values[0], last + 1))  # contiguous up to the very last message
 
         got: list[bytes] = []
         lock = threading.Lock()

@@ -48,9 +48,19 @@ RECORDER_SCRIPT = textwrap.dedent("""
 
 
 def health(i: int) -> object:
-    return msgs.Health(header=msgs.header(T0 + i * 1_000_000), component="probe", state=0, status=f"message {i:06d}",
-                       input_names=[], input_rates_hz=msgs.f32([]), latency_ms=0.0, processed=i, dropped=0,
-                       failed=0, last_error="")
+    return msgs.Health(
+        header=msgs.header(T0 + i * 1_000_000),
+        component="probe",
+        state=0,
+        status=f"message {i:06d}",
+        input_names=[],
+        input_rates_hz=msgs.f32([]),
+        latency_ms=0.0,
+        processed=i,
+        dropped=0,
+        failed=0,
+        last_error="",
+    )
 
 
 def indices(path: Path) -> list[int]:
@@ -60,8 +70,14 @@ def indices(path: Path) -> list[int]:
 
 def test_recorder_killed_with_sigkill_keeps_everything_fsynced(tmp_path: Path) -> None:
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", RECORDER_SCRIPT, str(path)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.Popen(
+        [sys.executable, "-c", RECORDER_SCRIPT, str(path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     synced = 0
     try:
         deadline = time.monotonic() + 60.0

@@ -36,23 +36,72 @@ def sample_messages(n_imu: int = 40) -> list[tuple[str, object]]:
     ok, jpg = cv2.imencode(".jpg", img)
     for i in range(n_imu):
         t = T0 + i * 10_000_000
-        out.append(("autopilot/imu", msgs.Imu(
-            header=msgs.header(t, "body"), orientation=msgs.quaternion((1, 0, 0, 0)),
-            orientation_covariance=msgs.f64([-1.0] + [0.0] * 8), angular_velocity=msgs.vector3(rng.normal(size=3)),
-            angular_velocity_covariance=msgs.f64(np.zeros(9)), linear_acceleration=msgs.vector3((0.0, 0.0, -9.8)),
-            linear_acceleration_covariance=msgs.f64(np.zeros(9)))))
+        out.append(
+            (
+                "autopilot/imu",
+                msgs.Imu(
+                    header=msgs.header(t, "body"),
+                    orientation=msgs.quaternion((1, 0, 0, 0)),
+                    orientation_covariance=msgs.f64([-1.0] + [0.0] * 8),
+                    angular_velocity=msgs.vector3(rng.normal(size=3)),
+                    angular_velocity_covariance=msgs.f64(np.zeros(9)),
+                    linear_acceleration=msgs.vector3((0.0, 0.0, -9.8)),
+                    linear_acceleration_covariance=msgs.f64(np.zeros(9)),
+                ),
+            )
+        )
         if i % 10 == 0:
-            out.append(("camera/image", msgs.CompressedImage(header=msgs.header(t + 1, "camera"), format="jpeg",
-                                                             data=msgs.u8(jpg.tobytes()))))
-            out.append(("sonar/ping", msgs.SonarPing(
-                header=msgs.header(t + 2, "sonar"), device_model="M750d", device_id=7, ping_id=i, master_mode=1,
-                frequency_hz=750e3, speed_of_sound_mps=1500.0, range_m=10.0, range_resolution_m=0.014,
-                gain_percent=50.0, horizontal_aperture_rad=2.27, vertical_aperture_rad=0.35, n_ranges=700,
-                n_beams=256, bearings_rad=msgs.f32(np.linspace(-1.1, 1.1, 256)), bytes_per_sample=1,
-                image=msgs.u8(rng.integers(0, 255, 700 * 256, dtype=np.uint8)), row_gains=msgs.f32([]))))
-            out.append(("health/{component}", msgs.Health(
-                header=msgs.header(t + 3), component="mapper", state=0, status="ok", input_names=["a"],
-                input_rates_hz=msgs.f32([1.0]), latency_ms=1.0, processed=i, dropped=0, failed=0, last_error="")))
+            out.append(
+                (
+                    "camera/image",
+                    msgs.CompressedImage(
+                        header=msgs.header(t + 1, "camera"), format="jpeg", data=msgs.u8(jpg.tobytes())
+                    ),
+                )
+            )
+            out.append(
+                (
+                    "sonar/ping",
+                    msgs.SonarPing(
+                        header=msgs.header(t + 2, "sonar"),
+                        device_model="M750d",
+                        device_id=7,
+                        ping_id=i,
+                        master_mode=1,
+                        frequency_hz=750e3,
+                        speed_of_sound_mps=1500.0,
+                        range_m=10.0,
+                        range_resolution_m=0.014,
+                        gain_percent=50.0,
+                        horizontal_aperture_rad=2.27,
+                        vertical_aperture_rad=0.35,
+                        n_ranges=700,
+                        n_beams=256,
+                        bearings_rad=msgs.f32(np.linspace(-1.1, 1.1, 256)),
+                        bytes_per_sample=1,
+                        image=msgs.u8(rng.integers(0, 255, 700 * 256, dtype=np.uint8)),
+                        row_gains=msgs.f32([]),
+                    ),
+                )
+            )
+            out.append(
+                (
+                    "health/{component}",
+                    msgs.Health(
+                        header=msgs.header(t + 3),
+                        component="mapper",
+                        state=0,
+                        status="ok",
+                        input_names=["a"],
+                        input_rates_hz=msgs.f32([1.0]),
+                        latency_ms=1.0,
+                        processed=i,
+                        dropped=0,
+                        failed=0,
+                        last_error="",
+                    ),
+                )
+            )
     return out
 
 
@@ -71,10 +120,30 @@ def test_record_replay_round_trip_is_bit_identical(zenoh_pair, tmp_path) -> None
     rec = Recorder(b, path, fsync_interval_s=0.2).start()
     hs = a.publisher("health/{component}", component="handshake")
     # Zenoh needs a moment to connect: publish a handshake until the recorder has seen it
-    assert wait_until(lambda: (hs.put(msgs.Health(header=msgs.header(1), component="handshake", state=0, status="",
-                                                 input_names=[], input_rates_hz=msgs.f32([]), latency_ms=0.0,
-                                                 processed=0, dropped=0, failed=0, last_error="")) or True)
-                      and "health/handshake" in rec.stats, 10.0)
+    assert wait_until(
+        lambda: (
+            (
+                hs.put(
+                    msgs.Health(
+                        header=msgs.header(1),
+                        component="handshake",
+                        state=0,
+                        status="",
+                        input_names=[],
+                        input_rates_hz=msgs.f32([]),
+                        latency_ms=0.0,
+                        processed=0,
+                        dropped=0,
+                        failed=0,
+                        last_error="",
+                    )
+                )
+                or True
+            )
+            and "health/handshake" in rec.stats
+        ),
+        10.0,
+    )
     messages = sample_messages()
     pubs = {}
     sent: dict[str, list[bytes]] = {}
@@ -123,11 +192,23 @@ def _write_recording(path, n: int = 40, dt_ms: int = 50) -> list[int]:
         for i in range(n):
             t = T0 + i * dt_ms * 1_000_000
             stamps.append(t)
-            w.write("autopilot/pressure", msgs.FluidPressure(header=msgs.header(t, "body"), fluid_pressure=1e5 + i, variance=0.0))
+            w.write(
+                "autopilot/pressure",
+                msgs.FluidPressure(header=msgs.header(t, "body"), fluid_pressure=1e5 + i, variance=0.0),
+            )
             if i % 4 == 0:
-                w.write("dvl/velocity", msgs.DvlVelocity(header=msgs.header(t, "body"), velocity=msgs.vector3((i, 0, 0)),
-                                                         covariance=msgs.f64(np.eye(3).reshape(-1)), valid=True,
-                                                         figure_of_merit_mps=0.01, altitude_m=2.0, source="a50"))
+                w.write(
+                    "dvl/velocity",
+                    msgs.DvlVelocity(
+                        header=msgs.header(t, "body"),
+                        velocity=msgs.vector3((i, 0, 0)),
+                        covariance=msgs.f64(np.eye(3).reshape(-1)),
+                        valid=True,
+                        figure_of_merit_mps=0.01,
+                        altitude_m=2.0,
+                        source="a50",
+                    ),
+                )
     return stamps
 
 
@@ -160,6 +241,7 @@ class FakeBus:
 
                     def undeclare(self):
                         pass
+
                 return P()
 
         self.session = _Session()
@@ -170,7 +252,7 @@ class FakeBus:
 
 def test_original_timing_scaled_by_rate(tmp_path) -> None:
     path = tmp_path / "t.mcap"
-    stamps = _write_recording(path)              # 1.95 s of recording
+    stamps = _write_recording(path)  # 1.95 s of recording
     bus = FakeBus()
     rp = Replayer(bus, path, rate=4.0, warmup_s=0.0)
     stats = rp.run()
@@ -180,7 +262,7 @@ def test_original_timing_scaled_by_rate(tmp_path) -> None:
     assert t[-1] - t[0] >= (stamps[-1] - stamps[0]) * 1e-9 / 4.0 * 0.98
     gaps = np.diff(t)
     assert np.median(gaps) == pytest.approx(0.05 / 4.0, abs=0.01)
-    assert bus.clock.now_ns() == stamps[-1]      # the replay clock followed the recording
+    assert bus.clock.now_ns() == stamps[-1]  # the replay clock followed the recording
 
 
 def test_seek_duration_and_stream_filters(tmp_path) -> None:
@@ -202,14 +284,17 @@ def test_recover_a_recording_cut_off_mid_write(tmp_path) -> None:
     path = tmp_path / "live.mcap"
     w = RecordingWriter(path, chunk_size=4096)
     for i in range(300):
-        w.write("autopilot/pressure", msgs.FluidPressure(header=msgs.header(T0 + i, "body"), fluid_pressure=float(i), variance=0.0))
+        w.write(
+            "autopilot/pressure",
+            msgs.FluidPressure(header=msgs.header(T0 + i, "body"), fluid_pressure=float(i), variance=0.0),
+        )
         if i == 199:
-            w.flush()                               # what the recorder does every second
+            w.flush()  # what the recorder does every second
     # the process dies here: no summary, no footer; copy the file as the disk has it
     size_at_crash = path.stat().st_size
     broken = tmp_path / "broken.mcap"
     shutil.copyfile(path, broken)
-    with open(broken, "r+b") as f:                  # and the last write was torn
+    with open(broken, "r+b") as f:  # and the last write was torn
         f.truncate(size_at_crash - 7)
     w.close()
     with pytest.raises(Exception):  # noqa: B017 (whichever error the MCAP reader gives, as long as it raises)

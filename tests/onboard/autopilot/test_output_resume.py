@@ -20,8 +20,8 @@ def test_reset_counter_and_the_declared_reset_base_survive_a_restart(tmp_path, m
     first = AutopilotOutput(cfg, NullSender())
     assert first.reset_counter == 0 and "no checkpoint" in first.resume_note
     first.reset_counter, first._declared_resets = 7, 3
-    first.tick(1_000_000_000)                     # the first tick checkpoints (due at once)
+    first.tick(1_000_000_000)  # the first tick checkpoints (due at once)
     second = AutopilotOutput(cfg, NullSender())
     assert second.reset_counter == 7 and second._declared_resets == 3 and second.resume_note.startswith("resumed")
     monkeypatch.setenv("OASIS_DIVE_ID", "another-dive")
-    assert AutopilotOutput(cfg, NullSender()).reset_counter == 0   # a new dive starts again at 0
+    assert AutopilotOutput(cfg, NullSender()).reset_counter == 0  # a new dive starts again at 0

@@ -26,9 +26,15 @@ from onboard.service.factories import autopilot_output
 
 
 def _dvl(altitude: float, valid: bool = True):
-    return m.DvlVelocity(header=m.header(time.time_ns(), "body"), velocity=m.vector3((0.2, 0.0, 0.0)),
-                         covariance=m.f64(np.eye(3).reshape(-1) * 1e-4, 9), valid=valid, figure_of_merit_mps=0.004,
-                         altitude_m=altitude, source="test")
+    return m.DvlVelocity(
+        header=m.header(time.time_ns(), "body"),
+        velocity=m.vector3((0.2, 0.0, 0.0)),
+        covariance=m.f64(np.eye(3).reshape(-1) * 1e-4, 9),
+        valid=valid,
+        figure_of_merit_mps=0.004,
+        altitude_m=altitude,
+        source="test",
+    )
 
 
 class _Recorder:
@@ -56,7 +62,11 @@ def test_only_valid_finite_in_range_altitudes_go_out_at_most_at_the_rate():
     assert [s.current_distance for s in rec.sent] == [483, 491]
     s = rec.sent[0]
     assert (s.orientation, s.min_distance, s.max_distance, s.type) == (
-        ML.MAV_SENSOR_ROTATION_PITCH_270, 5, 5000, ML.MAV_DISTANCE_SENSOR_ULTRASOUND)
+        ML.MAV_SENSOR_ROTATION_PITCH_270,
+        5,
+        5000,
+        ML.MAV_DISTANCE_SENSOR_ULTRASOUND,
+    )
 
 
 def _serve(body: dict) -> HTTPServer:
@@ -102,8 +112,19 @@ def test_auto_stays_quiet_while_the_water_linked_extension_runs():
 @pytest.mark.slow
 def test_the_output_unit_sends_distance_sensor_that_the_autopilot_decodes():
     port = free_tcp_port()
-    sim = Simulation(load_scenario("run3", ["camera.width=160", "camera.height=120", "camera.fx=95.35",
-                                            "camera.fy=96.025", "camera.cx=80.0", "camera.cy=60.0"]))
+    sim = Simulation(
+        load_scenario(
+            "run3",
+            [
+                "camera.width=160",
+                "camera.height=120",
+                "camera.fx=95.35",
+                "camera.fy=96.025",
+                "camera.cx=80.0",
+                "camera.cy=60.0",
+            ],
+        )
+    )
     emu = ArduSubEmulator(sim, SimClock(), endpoint=f"udpout:127.0.0.1:{port}")
     emu.start()
     cfg = OasisConfig()

@@ -19,7 +19,7 @@ from onboard.config import AutopilotConfig  # noqa: E402
 class UdpLink(ArduSubLink):
     """An ArduSubLink whose autopilot is taken as present with its clock known (``blocker`` says otherwise)."""
 
-    has_odometry: bool | None = None      # set by a test (the real link derives it from AUTOPILOT_VERSION)
+    has_odometry: bool | None = None  # set by a test (the real link derives it from AUTOPILOT_VERSION)
     blocker: str | None = None
 
     def __init__(self, url: str, source_system: int = 1, source_component: int = 197) -> None:
@@ -27,8 +27,11 @@ class UdpLink(ArduSubLink):
         module = sys.modules.get(type(conn.mav).__module__)
         if getattr(module, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
             raise ValueError("the pymavlink connection is MAVLink 1: set MAVLINK20=1 before importing pymavlink")
-        super().__init__(AutopilotConfig(endpoint=url, source_system=source_system,
-                                         source_component=source_component), ManualClock(0), connection=conn)
+        super().__init__(
+            AutopilotConfig(endpoint=url, source_system=source_system, source_component=source_component),
+            ManualClock(0),
+            connection=conn,
+        )
         self.state = CONNECTED
 
     @property

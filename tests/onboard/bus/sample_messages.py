@@ -10,9 +10,19 @@ from rosbags.typesys.store import Nodetype
 from onboard.bus.types import msg_class, typestore
 
 _NUMPY = {
-    "bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
-    "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32,
-    "int64": np.int64, "uint64": np.uint64, "float32": np.float32, "float64": np.float64,
+    "bool": np.bool_,
+    "byte": np.uint8,
+    "char": np.uint8,
+    "int8": np.int8,
+    "uint8": np.uint8,
+    "int16": np.int16,
+    "uint16": np.uint16,
+    "int32": np.int32,
+    "uint32": np.uint32,
+    "int64": np.int64,
+    "uint64": np.uint64,
+    "float32": np.float32,
+    "float64": np.float64,
 }
 
 
@@ -67,5 +77,6 @@ def equal(a: Any, b: Any) -> bool:
         return len(a) == len(b) and all(equal(x, y) for x, y in zip(a, b))
     if hasattr(a, "__dataclass_fields__"):
         return type(a).__name__ == type(b).__name__ and all(
-            equal(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+            equal(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__
+        )
     return a == b

@@ -60,8 +60,11 @@ def test_stalled_subscriber_does_not_delay_nav_corrected() -> None:
         topside.subscribe_all(on_anything, decode=False)
         nav = vehicle.publisher("nav/corrected")
         image = vehicle.publisher("camera/image")
-        frame = t.CompressedImage(header=sample("std_msgs/msg/Header"), format="jpeg",
-                                  data=np.random.default_rng(0).integers(0, 255, FRAME_BYTES, dtype=np.uint8))
+        frame = t.CompressedImage(
+            header=sample("std_msgs/msg/Header"),
+            format="jpeg",
+            data=np.random.default_rng(0).integers(0, 255, FRAME_BYTES, dtype=np.uint8),
+        )
         odom = sample("nav_msgs/msg/Odometry", np.random.default_rng(1))
         put_s: list[float] = []
 
@@ -90,7 +93,9 @@ def test_stalled_subscriber_does_not_delay_nav_corrected() -> None:
         with lock:
             during = [d for (at, d) in delays if stall_start + 0.5 <= at <= stall_end]
         sent_during = STALL_S * 15
-        assert len(during) >= 0.8 * (sent_during - 15), f"output got {len(during)} of ~{sent_during:.0f} during the stall"
+        assert len(during) >= 0.8 * (sent_during - 15), (
+            f"output got {len(during)} of ~{sent_during:.0f} during the stall"
+        )
         during.sort()
         median, worst = during[len(during) // 2], during[-1]
         # BLOCK gives ~5 s here (then the stalled link is closed); DROP: a few ms. The bounds leave room for a

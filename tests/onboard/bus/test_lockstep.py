@@ -32,13 +32,20 @@ class SlowEkf:
         time.sleep(self.delay_s)
         t = msgs.stamp_ns(msg)
         self.stamps.append(t)
-        odo = msgs.Odometry(header=msgs.header(t, "world"), child_frame_id="body",
-                            pose=msgs.PoseWithCovariance(pose=msgs.Pose(position=msgs.point((len(self.stamps), 0, 0)),
-                                                                        orientation=msgs.quaternion((1, 0, 0, 0))),
-                                                         covariance=msgs.f64(np.zeros(36))),
-                            twist=msgs.TwistWithCovariance(twist=msgs.Twist(linear=msgs.vector3((0, 0, 0)),
-                                                                            angular=msgs.vector3((0, 0, 0))),
-                                                           covariance=msgs.f64(np.zeros(36))))
+        odo = msgs.Odometry(
+            header=msgs.header(t, "world"),
+            child_frame_id="body",
+            pose=msgs.PoseWithCovariance(
+                pose=msgs.Pose(
+                    position=msgs.point((len(self.stamps), 0, 0)), orientation=msgs.quaternion((1, 0, 0, 0))
+                ),
+                covariance=msgs.f64(np.zeros(36)),
+            ),
+            twist=msgs.TwistWithCovariance(
+                twist=msgs.Twist(linear=msgs.vector3((0, 0, 0)), angular=msgs.vector3((0, 0, 0))),
+                covariance=msgs.f64(np.zeros(36)),
+            ),
+        )
         return [("nav/odometry", odo)]
 
     def tick(self, now_ns: int) -> list:
@@ -63,29 +70,41 @@ class SlowMapper:
 
 def _recording(path) -> None:
     with RecordingWriter(path) as w:
-        for i in range(N_IMU):   # 100 Hz for 1.2 s
+        for i in range(N_IMU):  # 100 Hz for 1.2 s
             t = T0 + i * 10_000_000
-            w.write("autopilot/imu", msgs.Imu(
-                header=msgs.header(t, "body"), orientation=msgs.quaternion((1, 0, 0, 0)),
-                orientation_covariance=msgs.f64([-1.0] + [0.0] * 8), angular_velocity=msgs.vector3((0, 0, 0)),
-                angular_velocity_covariance=msgs.f64(np.zeros(9)), linear_acceleration=msgs.vector3((0, 0, -9.8)),
-                linear_acceleration_covariance=msgs.f64(np.zeros(9))))
+            w.write(
+                "autopilot/imu",
+                msgs.Imu(
+                    header=msgs.header(t, "body"),
+                    orientation=msgs.quaternion((1, 0, 0, 0)),
+                    orientation_covariance=msgs.f64([-1.0] + [0.0] * 8),
+                    angular_velocity=msgs.vector3((0, 0, 0)),
+                    angular_velocity_covariance=msgs.f64(np.zeros(9)),
+                    linear_acceleration=msgs.vector3((0, 0, -9.8)),
+                    linear_acceleration_covariance=msgs.f64(np.zeros(9)),
+                ),
+            )
             if i % 20 == 0:
-                w.write("autopilot/pressure", msgs.FluidPressure(header=msgs.header(t, "body"), fluid_pressure=1e5, variance=0.0))
+                w.write(
+                    "autopilot/pressure",
+                    msgs.FluidPressure(header=msgs.header(t, "body"), fluid_pressure=1e5, variance=0.0),
+                )
 
 
 def test_lockstep_replay_delivers_everything_to_slow_consumers(zenoh_pair, tmp_path) -> None:
     a, b = zenoh_pair
-    a.clock = ManualClock()                     # the pipeline side runs on replay time
+    a.clock = ManualClock()  # the pipeline side runs on replay time
     path = tmp_path / "imu.mcap"
     _recording(path)
     ekf, mapper = SlowEkf(), SlowMapper()
-    nodes = [BusNode(a, ekf, queue_size=2, tick_hz=10.0, lockstep=True).start(),
-             BusNode(a, mapper, queue_size=2, lockstep=True).start()]
+    nodes = [
+        BusNode(a, ekf, queue_size=2, tick_hz=10.0, lockstep=True).start(),
+        BusNode(a, mapper, queue_size=2, lockstep=True).start(),
+    ]
     coord = LockstepCoordinator(b, timeout_s=10.0)
     try:
         assert coord.wait_for_nodes(["slow_ekf", "slow_mapper"], timeout_s=10.0)
-        time.sleep(0.3)   # the nodes' data subscriptions reach the replayer's session
+        time.sleep(0.3)  # the nodes' data subscriptions reach the replayer's session
         coord.begin()
         rp = Replayer(b, path, rate=0.0, lockstep=coord, warmup_s=0.3)
         stats = rp.run()
@@ -97,7 +116,7 @@ def test_lockstep_replay_delivers_everything_to_slow_consumers(zenoh_pair, tmp_p
     assert stats.published["autopilot/imu"] == N_IMU
     assert stats.lockstep_timeouts == 0
     expected = [T0 + i * 10_000_000 for i in range(N_IMU)]
-    assert ekf.stamps == expected                       # every IMU message, in order
+    assert ekf.stamps == expected  # every IMU message, in order
     assert mapper.positions == [float(i + 1) for i in range(N_IMU)]  # and every EKF output downstream
     assert nodes[0].health.dropped == 0 and nodes[1].health.dropped == 0
     # ticks at 10 Hz of replay time over 1.19 s of recording: 12 of them, on the 100 ms grid

@@ -35,8 +35,10 @@ def test_write_then_read_is_bit_identical(tmp_path: Path) -> None:
         for name, msg in written:
             w.write(name, msg)
     with RecordingReader(path) as r:
-        assert r.streams() == {"sonar/ping": ("oasis_msgs/msg/SonarPing", 20),
-                               "health/mapper": ("oasis_msgs/msg/Health", 20)}
+        assert r.streams() == {
+            "sonar/ping": ("oasis_msgs/msg/SonarPing", 20),
+            "health/mapper": ("oasis_msgs/msg/Health", 20),
+        }
         meta = r.metadata()
         assert meta["oasis"]["vehicle"] == "rov7" and meta["scenario"]["value"] == "run3"
         got = list(r.messages())

@@ -26,11 +26,15 @@ def test_type_names_and_hashes_are_the_ros2_ones():
 
 
 def test_data_key():
-    assert ros2.topic_key(0, "/robot1/chatter", "std_msgs/msg/String") == \
-        "0/robot1/chatter/std_msgs::msg::dds_::String_/" + STRING_HASH
+    assert (
+        ros2.topic_key(0, "/robot1/chatter", "std_msgs/msg/String")
+        == "0/robot1/chatter/std_msgs::msg::dds_::String_/" + STRING_HASH
+    )
     topic = ros2.topic_name("bluerov2", "nav/odometry")
     assert topic == "/bluerov2/nav/odometry"
-    assert ros2.topic_key(7, topic, "nav_msgs/msg/Odometry").startswith("7/bluerov2/nav/odometry/nav_msgs::msg::dds_::Odometry_/RIHS01_")
+    assert ros2.topic_key(7, topic, "nav_msgs/msg/Odometry").startswith(
+        "7/bluerov2/nav/odometry/nav_msgs::msg::dds_::Odometry_/RIHS01_"
+    )
 
 
 def test_attachment_is_33_bytes_in_zenoh_serializer_layout():
@@ -50,18 +54,33 @@ def test_attachment_is_33_bytes_in_zenoh_serializer_layout():
 def test_qos_field_leaves_rmw_zenoh_defaults_empty():
     assert ros2.qos_field(ros2.Qos()) == "::,:,:,:,,"
     assert ros2.qos_field(ros2.Qos(depth=10)) == "::,10:,:,:,,"
-    assert ros2.qos_field(ros2.Qos(reliability=ros2.BEST_EFFORT, durability=ros2.TRANSIENT_LOCAL, depth=1)) == "2:1:,1:,:,:,,"
+    assert (
+        ros2.qos_field(ros2.Qos(reliability=ros2.BEST_EFFORT, durability=ros2.TRANSIENT_LOCAL, depth=1))
+        == "2:1:,1:,:,:,,"
+    )
 
 
 def test_liveliness_tokens():
     assert ros2.node_token(0, ZID, 0, "", "oasis") == f"@ros2_lv/0/{ZID}/0/0/NN/%/%/oasis"
     assert ros2.node_token(0, ZID, 3, "bluerov2", "oasis") == f"@ros2_lv/0/{ZID}/3/3/NN/%/%bluerov2/oasis"
-    token = ros2.publisher_token(0, ZID, 0, 4, "bluerov2", "oasis", "/bluerov2/map/landmarks",
-                                 "oasis_msgs/msg/LandmarkMap", ros2.Qos(durability=ros2.TRANSIENT_LOCAL, depth=1))
+    token = ros2.publisher_token(
+        0,
+        ZID,
+        0,
+        4,
+        "bluerov2",
+        "oasis",
+        "/bluerov2/map/landmarks",
+        "oasis_msgs/msg/LandmarkMap",
+        ros2.Qos(durability=ros2.TRANSIENT_LOCAL, depth=1),
+    )
     parts = token.split("/")
     assert parts[:9] == ["@ros2_lv", "0", ZID, "0", "4", "MP", "%", "%bluerov2", "oasis"]
-    assert parts[9:12] == ["%bluerov2%map%landmarks", "oasis_msgs::msg::dds_::LandmarkMap_",
-                           ros2.type_hash("oasis_msgs/msg/LandmarkMap")]
+    assert parts[9:12] == [
+        "%bluerov2%map%landmarks",
+        "oasis_msgs::msg::dds_::LandmarkMap_",
+        ros2.type_hash("oasis_msgs/msg/LandmarkMap"),
+    ]
     assert parts[12] == ":1:,1:,:,:,," and len(parts) == 13
     assert len(ros2.gid_of(token)) == 16 and ros2.gid_of(token) != ros2.gid_of(token.replace("/4/", "/5/"))
 
@@ -76,9 +95,23 @@ def test_mcap_channels_offer_their_qos_and_the_map_is_transient_local(tmp_path):
     path = tmp_path / "qos.mcap"
     with RecordingWriter(path) as w:
         w.write("map/landmarks", m.LandmarkMap(header=m.header(1, "world"), keyframe_count=0, landmarks=[]), 1)
-        w.write("health/ekf", m.Health(header=m.header(2), component="ekf", state=0, status="", input_names=[],
-                                       input_rates_hz=m.f32([]), latency_ms=0.0, processed=0, dropped=0, failed=0,
-                                       last_error=""), 2)
+        w.write(
+            "health/ekf",
+            m.Health(
+                header=m.header(2),
+                component="ekf",
+                state=0,
+                status="",
+                input_names=[],
+                input_rates_hz=m.f32([]),
+                latency_ms=0.0,
+                processed=0,
+                dropped=0,
+                failed=0,
+                last_error="",
+            ),
+            2,
+        )
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     channels = {c.topic: c for c in summary.channels.values()}
@@ -88,6 +121,15 @@ def test_mcap_channels_offer_their_qos_and_the_map_is_transient_local(tmp_path):
     assert latched[0]["durability"] == "transient_local" and latched[0]["depth"] == 1
     assert latched[0]["reliability"] == "reliable" and latched[0]["history"] == "keep_last"
     assert health[0]["durability"] == "volatile" and health[0]["depth"] == ros2.STREAM_DEPTH
-    keys = {"history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
-            "liveliness_lease_duration", "avoid_ros_namespace_conventions"}
+    keys = {
+        "history",
+        "depth",
+        "reliability",
+        "durability",
+        "deadline",
+        "lifespan",
+        "liveliness",
+        "liveliness_lease_duration",
+        "avoid_ros_namespace_conventions",
+    }
     assert set(latched[0]) == keys and latched[0]["deadline"] == {"sec": ros2.INFINITE_S, "nsec": ros2.INFINITE_NS}

@@ -43,16 +43,31 @@ def pki(tmp_path_factory):
 @pytest.fixture()
 def vehicle_cfg(pki) -> OasisConfig:
     port = free_tcp_port()
-    return config_mod.from_dict({"zenoh": {
-        "mode": "peer", "listen": [f"tls/127.0.0.1:{port}"], "tls": True, "shared_memory": False,
-        "ca_certificate": str(pki.ca_pem), "certificate": str(pki.vehicle_pem), "private_key": str(pki.vehicle_key)},
-        "run": {"bus": "router"}})
+    return config_mod.from_dict(
+        {
+            "zenoh": {
+                "mode": "peer",
+                "listen": [f"tls/127.0.0.1:{port}"],
+                "tls": True,
+                "shared_memory": False,
+                "ca_certificate": str(pki.ca_pem),
+                "certificate": str(pki.vehicle_pem),
+                "private_key": str(pki.vehicle_key),
+            },
+            "run": {"bus": "router"},
+        }
+    )
 
 
 def topside_cfg(pki, vehicle: OasisConfig, **zenoh_overrides) -> OasisConfig:
     """The topside's own config file: topside identity, [monitor] connect = the vehicle's listen."""
-    z = {"tls": True, "ca_certificate": str(pki.ca_pem), "certificate": str(pki.topside_pem),
-         "private_key": str(pki.topside_key), **zenoh_overrides}
+    z = {
+        "tls": True,
+        "ca_certificate": str(pki.ca_pem),
+        "certificate": str(pki.topside_pem),
+        "private_key": str(pki.topside_key),
+        **zenoh_overrides,
+    }
     return config_mod.from_dict({"zenoh": z, "monitor": {"connect": list(vehicle.zenoh.listen)}})
 
 
@@ -84,20 +99,31 @@ def test_client_without_valid_certificate_cannot_connect(vehicle_cfg, pki, tmp_p
         ep = vehicle_cfg.zenoh.listen[0]
         # 1. TLS that trusts our CA but presents no certificate.
         zc = zenoh.Config()
-        for k, v in (("mode", '"client"'), ("connect/endpoints", f'["{ep}"]'), ("scouting/multicast/enabled", "false"),
-                     ("transport/link/tls", f'{{"root_ca_certificate": "{pki.ca_pem}"}}')):
+        for k, v in (
+            ("mode", '"client"'),
+            ("connect/endpoints", f'["{ep}"]'),
+            ("scouting/multicast/enabled", "false"),
+            ("transport/link/tls", f'{{"root_ca_certificate": "{pki.ca_pem}"}}'),
+        ):
             zc.insert_json5(k, v)
         with pytest.raises(zenoh.ZError):
             zenoh.open(zc)
         # 2. A certificate of the right name, signed by another CA.
         rogue = create_pki(tmp_path / "rogue")
-        other = dataclasses.replace(vehicle_cfg.zenoh, mode="client", listen=[], connect=[ep],
-                                    certificate=str(rogue.vehicle_pem), private_key=str(rogue.vehicle_key))
+        other = dataclasses.replace(
+            vehicle_cfg.zenoh,
+            mode="client",
+            listen=[],
+            connect=[ep],
+            certificate=str(rogue.vehicle_pem),
+            private_key=str(rogue.vehicle_key),
+        )
         with pytest.raises(zenoh.ZError):
             open_session(other)
         # 3. Plain TCP to the TLS port.
-        plain = dataclasses.replace(vehicle_cfg.zenoh, mode="client", listen=[], tls=False,
-                                    connect=[ep.replace("tls/", "tcp/")])
+        plain = dataclasses.replace(
+            vehicle_cfg.zenoh, mode="client", listen=[], tls=False, connect=[ep.replace("tls/", "tcp/")]
+        )
         with pytest.raises(zenoh.ZError):
             open_session(plain)
     finally:
@@ -107,8 +133,9 @@ def test_client_without_valid_certificate_cannot_connect(vehicle_cfg, pki, tmp_p
 def test_topside_receives_but_cannot_publish(vehicle_cfg, pki):
     router = Bus(open_session(router_zenoh(vehicle_cfg.zenoh)), vehicle_cfg.vehicle.id)
     # A worker: the vehicle's [zenoh] plus the supervisor's overrides (client of the router).
-    worker_cfg = config_mod.from_dict(config_mod.apply_overrides({"zenoh": dataclasses.asdict(vehicle_cfg.zenoh)},
-                                                                 worker_overrides(vehicle_cfg)))
+    worker_cfg = config_mod.from_dict(
+        config_mod.apply_overrides({"zenoh": dataclasses.asdict(vehicle_cfg.zenoh)}, worker_overrides(vehicle_cfg))
+    )
     assert worker_cfg.zenoh.mode == "client" and worker_cfg.zenoh.connect[0].startswith("tls/")
     top = topside_cfg(pki, vehicle_cfg)
     buses = [router]
@@ -125,6 +152,7 @@ def test_topside_receives_but_cannot_publish(vehicle_cfg, pki):
             def cb(msg):
                 with lock:
                     into.append(float(msg.pose.pose.position.x))
+
             return cb
 
         output.subscribe("nav/corrected", tag(at_output))
@@ -159,14 +187,20 @@ def test_topside_receives_but_cannot_publish(vehicle_cfg, pki):
         assert "mapper" in health_seen and "forged" not in health_seen
         # keys outside oasis/** (the ROS 2 bridge's rmw_zenoh keys) follow the same rule
         ros_at_output: list[bytes] = []
-        output.session.declare_subscriber("0/chatter/**", lambda smp: ros_at_output.append(bytes(smp.payload.to_bytes())))
-        assert wait_for(lambda: (mapper.session.put("0/chatter/x", b"vehicle"), topside.session.put("0/chatter/x", b"forged"),
-                                 ros_at_output.count(b"vehicle") >= 5)[-1])
+        output.session.declare_subscriber(
+            "0/chatter/**", lambda smp: ros_at_output.append(bytes(smp.payload.to_bytes()))
+        )
+        assert wait_for(
+            lambda: (
+                mapper.session.put("0/chatter/x", b"vehicle"),
+                topside.session.put("0/chatter/x", b"forged"),
+                ros_at_output.count(b"vehicle") >= 5,
+            )[-1]
+        )
         assert b"forged" not in ros_at_output
     finally:
         for b in reversed(buses):
             b.close()
-
 
 
 def test_security_init_cli_writes_the_set_and_prints_the_topside_lines(tmp_path, capsys):
@@ -178,7 +212,11 @@ def test_security_init_cli_writes_the_set_and_prints_the_topside_lines(tmp_path,
     from cryptography import x509
 
     cert = x509.load_pem_x509_certificate((tmp_path / "pki" / "vehicle.pem").read_bytes())
-    ips = {str(ip) for ip in cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-           .get_values_for_type(x509.IPAddress)}
+    ips = {
+        str(ip)
+        for ip in cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value.get_values_for_type(
+            x509.IPAddress
+        )
+    }
     assert {"10.1.2.3", "127.0.0.1", "192.168.2.2"} <= ips
     assert main(["security", "init", "--dir", str(tmp_path / "pki")]) == 1  # never replaced silently

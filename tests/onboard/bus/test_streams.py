@@ -14,8 +14,17 @@ def test_every_stream_type_is_known_to_the_typestore() -> None:
 
 
 def test_names_follow_the_conventions() -> None:
-    for name in ("sonar/ping", "camera/image", "dvl/velocity", "autopilot/imu", "nav/odometry",
-                 "perception/objects", "map/landmarks", "nav/corrected", "health/{component}"):
+    for name in (
+        "sonar/ping",
+        "camera/image",
+        "dvl/velocity",
+        "autopilot/imu",
+        "nav/odometry",
+        "perception/objects",
+        "map/landmarks",
+        "nav/corrected",
+        "health/{component}",
+    ):
         assert name in STREAMS
     for s in STREAMS.values():
         assert s.rate_hz >= 0 and s.description and s.producer

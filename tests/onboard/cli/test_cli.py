@@ -60,7 +60,7 @@ def test_config_show_is_valid_toml_that_check_accepts(tmp_path: Path) -> None:
 
 def test_config_check_reports_key_value_and_form(tmp_path: Path) -> None:
     p = tmp_path / "bad.toml"
-    p.write_text("[dvl]\nkind = \"nortek\"\n")
+    p.write_text('[dvl]\nkind = "nortek"\n')
     out = _run("config", "check", str(p))
     assert out.returncode == 2
     assert "dvl.kind" in out.stderr and "'nortek'" in out.stderr and "one of" in out.stderr

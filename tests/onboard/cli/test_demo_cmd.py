@@ -20,8 +20,20 @@ def test_demo_command_is_registered(capsys):
 @pytest.mark.slow
 def test_short_live_dive_reaches_the_autopilot_and_is_scored(tmp_path, capsys):
     out = tmp_path / "demo"
-    code = main(["demo", "run3", "--duration", "15", "--in-process", "--out", str(out), "--no-figures",
-                 "--cache", str(tmp_path / "cache")])
+    code = main(
+        [
+            "demo",
+            "run3",
+            "--duration",
+            "15",
+            "--in-process",
+            "--out",
+            str(out),
+            "--no-figures",
+            "--cache",
+            str(tmp_path / "cache"),
+        ]
+    )
     captured = capsys.readouterr()
     err = captured.err
     assert code == 0, err[-3000:]
@@ -37,6 +49,7 @@ def test_short_live_dive_reaches_the_autopilot_and_is_scored(tmp_path, capsys):
 
 
 # --- the demo's own behaviour, without the live stack ---------------------------------------------
+
 
 def _scenario():
     from onboard.harness.sim.scenario import load_scenario
@@ -73,9 +86,10 @@ def test_a_stack_that_does_not_start_fails_the_demo_with_its_log(tmp_path, monke
 
     _script_stack(monkeypatch, "import sys; print('router: address in use'); sys.exit(3)")
     lines: list[str] = []
-    code = demo.run_demo(demo.DemoOptions(scenario="run3", duration_s=10, out=tmp_path, startup_timeout_s=20,
-                                          prerendered=False),
-                         log=lines.append)
+    code = demo.run_demo(
+        demo.DemoOptions(scenario="run3", duration_s=10, out=tmp_path, startup_timeout_s=20, prerendered=False),
+        log=lines.append,
+    )
     text = "\n".join(lines)
     assert code == 2
     assert "FAILED" in text and "exited with code 3" in text and "router: address in use" in text
@@ -90,11 +104,15 @@ def test_the_stack_and_its_workers_are_stopped_when_the_demo_fails(tmp_path, mon
 
     pids = tmp_path / "pids"
     # a "supervisor" with one worker in its process group; both would run for minutes
-    _script_stack(monkeypatch, (
-        "import os, subprocess, sys, time\n"
-        "w = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(300)'])\n"
-        f"open({str(pids)!r}, 'w').write(f'{{os.getpid()}} {{w.pid}}')\n"
-        "time.sleep(300)\n"))
+    _script_stack(
+        monkeypatch,
+        (
+            "import os, subprocess, sys, time\n"
+            "w = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(300)'])\n"
+            f"open({str(pids)!r}, 'w').write(f'{{os.getpid()}} {{w.pid}}')\n"
+            "time.sleep(300)\n"
+        ),
+    )
     monkeypatch.setattr(demo, "_wait_port", lambda port, timeout_s, proc: True)
 
     def no_router(*args, **kwargs):
@@ -106,15 +124,16 @@ def test_the_stack_and_its_workers_are_stopped_when_the_demo_fails(tmp_path, mon
 
     monkeypatch.setattr(busmod.Bus, "open", staticmethod(no_router))
     lines: list[str] = []
-    code = demo.run_demo(demo.DemoOptions(scenario="run3", duration_s=10, out=tmp_path, prerendered=False),
-                         log=lines.append)
+    code = demo.run_demo(
+        demo.DemoOptions(scenario="run3", duration_s=10, out=tmp_path, prerendered=False), log=lines.append
+    )
     assert code == 1
     assert any("FAILED" in line and "no Zenoh router" in line for line in lines), lines
     for pid in map(int, pids.read_text().split()):
         try:
             os.kill(pid, 0)
             with open(f"/proc/{pid}/stat") as f:
-                alive = f.read().split(")")[-1].split()[0] != "Z"   # a zombie has exited
+                alive = f.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
         except (ProcessLookupError, FileNotFoundError):
             alive = False
         assert not alive, f"process {pid} of the stack survived the demo"
@@ -131,9 +150,13 @@ def test_the_prerendered_demo_runs_at_the_vehicle_rates():
     assert cfg.perception.rate_hz == OasisConfig().perception.rate_hz == 2.0
     assert PING_RATE_HZ[cfg.sonar.ping_rate] == sc.sonar.rate_hz == 10.0
     assert cfg.fusion.ping_buffer_size >= 10.0 * demo.DEMO_MAX_LATENCY_S
-    assert demo.demo_scenario_overrides(demo.DemoOptions(duration_s=20)) == ["camera.offline_rate_hz=2", "duration_s=20"]
+    assert demo.demo_scenario_overrides(demo.DemoOptions(duration_s=20)) == [
+        "camera.offline_rate_hz=2",
+        "duration_s=20",
+    ]
     assert demo.demo_scenario_overrides(demo.DemoOptions(scenario_overrides=["camera.offline_rate_hz=5"])) == [
-        "camera.offline_rate_hz=5"]
+        "camera.offline_rate_hz=5"
+    ]
 
 
 def test_the_camera_emulator_serves_the_perception_rate_unless_told_otherwise():
@@ -145,11 +168,17 @@ def test_the_camera_emulator_serves_the_perception_rate_unless_told_otherwise():
     assert cfg.perception.rate_hz == demo.DEMO_CAMERA_HZ < OasisConfig().perception.rate_hz  # sized for 2 cores
     assert PING_RATE_HZ[cfg.sonar.ping_rate] == 10.0
     assert cfg.fusion.ping_buffer_size >= 10.0 * demo.DEMO_MAX_LATENCY_S
-    told = demo.demo_config(_scenario(), ports, demo.DemoOptions(config_overrides=["perception.rate_hz=2",
-                                                                                   "sonar.ping_rate=2"], prerendered=False))
+    told = demo.demo_config(
+        _scenario(),
+        ports,
+        demo.DemoOptions(config_overrides=["perception.rate_hz=2", "sonar.ping_rate=2"], prerendered=False),
+    )
     assert told.perception.rate_hz == 2.0 and PING_RATE_HZ[told.sonar.ping_rate] == 40.0
-    assert told.fusion.ping_buffer_size >= 40.0 * demo.DEMO_MAX_LATENCY_S   # buffered for the rate asked for
+    assert told.fusion.ping_buffer_size >= 40.0 * demo.DEMO_MAX_LATENCY_S  # buffered for the rate asked for
     assert demo.demo_scenario_overrides(demo.DemoOptions(duration_s=20, prerendered=False)) == [
-        f"camera.rate_hz={demo.DEMO_CAMERA_HZ:g}", "duration_s=20"]
-    assert demo.demo_scenario_overrides(demo.DemoOptions(scenario_overrides=["camera.rate_hz=10"], prerendered=False)) == [
-        "camera.rate_hz=10"]
+        f"camera.rate_hz={demo.DEMO_CAMERA_HZ:g}",
+        "duration_s=20",
+    ]
+    assert demo.demo_scenario_overrides(
+        demo.DemoOptions(scenario_overrides=["camera.rate_hz=10"], prerendered=False)
+    ) == ["camera.rate_hz=10"]

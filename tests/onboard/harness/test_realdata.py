@@ -22,11 +22,20 @@ def _coco_folder(tmp_path: Path, annotations: list[dict], images: list[dict]) ->
 
 
 def test_coco_boxes_tracks_sequences_and_polygon_masks(tmp_path):
-    images = [{"id": 7, "file_name": "images/a.jpg", "width": 64, "height": 48, "clip_id": 3, "upstream_index": 120},
-              {"id": 2, "file_name": "images/b.jpg", "width": 64, "height": 48}]
-    anns = [{"image_id": 7, "category_id": 1, "bbox": [10, 5, 20, 10], "track_id": 4,
-             "segmentation": [[10, 5, 30, 5, 30, 15, 10, 15]]},
-            {"image_id": 2, "category_id": 1, "bbox": [1, 2, 3, 4]}]
+    images = [
+        {"id": 7, "file_name": "images/a.jpg", "width": 64, "height": 48, "clip_id": 3, "upstream_index": 120},
+        {"id": 2, "file_name": "images/b.jpg", "width": 64, "height": 48},
+    ]
+    anns = [
+        {
+            "image_id": 7,
+            "category_id": 1,
+            "bbox": [10, 5, 20, 10],
+            "track_id": 4,
+            "segmentation": [[10, 5, 30, 5, 30, 15, 10, 15]],
+        },
+        {"image_id": 2, "category_id": 1, "bbox": [1, 2, 3, 4]},
+    ]
     s = load_image_set(_coco_folder(tmp_path, anns, images))
     assert s.kind == "coco" and len(s.images) == 2 and s.has_tracks and s.has_masks
     b, a = s.images  # sorted by image id
@@ -41,7 +50,9 @@ def test_coco_boxes_tracks_sequences_and_polygon_masks(tmp_path):
 def test_coco_uncompressed_rle_is_column_major(tmp_path):
     images = [{"id": 1, "file_name": "images/a.jpg", "width": 4, "height": 3}]
     # column-major runs: 3 background (column 0), 2 object (column 1, rows 0-1), rest background
-    anns = [{"image_id": 1, "category_id": 1, "bbox": [1, 0, 1, 2], "segmentation": {"counts": [3, 2, 7], "size": [3, 4]}}]
+    anns = [
+        {"image_id": 1, "category_id": 1, "bbox": [1, 0, 1, 2], "segmentation": {"counts": [3, 2, 7], "size": [3, 4]}}
+    ]
     mask = load_image_set(_coco_folder(tmp_path, anns, images)).images[0].objects[0].mask
     assert np.argwhere(mask).tolist() == [[0, 1], [1, 1]]
 
@@ -51,21 +62,22 @@ def test_bad_folders_give_a_clear_error(tmp_path):
         load_image_set(tmp_path / "missing")
     with pytest.raises(DatasetError, match="neither a COCO set"):
         load_image_set(tmp_path)
-    (tmp_path / "annotations_coco.json").write_text("{\"images\": [{\"id\": 1}]}")
+    (tmp_path / "annotations_coco.json").write_text('{"images": [{"id": 1}]}')
     with pytest.raises(DatasetError, match="not a COCO detection file"):
         load_image_set(tmp_path)
-    (tmp_path / "annotations_coco.json").write_text(json.dumps(
-        {"images": [{"id": 1, "file_name": "images/none.jpg", "width": 4, "height": 4}], "annotations": []}))
+    (tmp_path / "annotations_coco.json").write_text(
+        json.dumps({"images": [{"id": 1, "file_name": "images/none.jpg", "width": 4, "height": 4}], "annotations": []})
+    )
     with pytest.raises(DatasetError, match="missing"):
         load_image_set(tmp_path)
 
 
 def test_suim_object_regions_are_connected_components_of_the_object_classes(tmp_path):
     rgb = np.zeros((60, 80, 3), np.uint8)
-    rgb[5:25, 5:30] = (0, 0, 255)        # diver
-    rgb[30:55, 45:75] = (255, 255, 0)    # fish, 750 px
-    rgb[40:55, 5:20] = (255, 255, 255)   # sea floor: background
-    rgb[0:3, 70:73] = (255, 0, 0)        # robot, 9 px: below the minimum region
+    rgb[5:25, 5:30] = (0, 0, 255)  # diver
+    rgb[30:55, 45:75] = (255, 255, 0)  # fish, 750 px
+    rgb[40:55, 5:20] = (255, 255, 255)  # sea floor: background
+    rgb[0:3, 70:73] = (255, 0, 0)  # robot, 9 px: below the minimum region
     objs = suim_objects(rgb, min_region_px=50)
     assert sorted(o.label for o in objs) == ["diver", "fish"]
     diver = next(o for o in objs if o.label == "diver")

@@ -9,8 +9,16 @@ import numpy as np
 import pytest
 
 from onboard.config import AssociationConfig
-from onboard.mapping.association import (Associator, Candidate, FramePose, Measurement, chi2_threshold, pose_jacobian,
-                                         predict, world_point)
+from onboard.mapping.association import (
+    Associator,
+    Candidate,
+    FramePose,
+    Measurement,
+    chi2_threshold,
+    pose_jacobian,
+    predict,
+    world_point,
+)
 
 
 def test_chi2_thresholds_3_and_6_dof():
@@ -40,8 +48,12 @@ def test_world_point_covariance_is_first_order_exact():
     Pc = np.diag([1e-4, 1e-4, 4e-4, 1e-2, 1e-2, 4e-3])
     Rc = np.diag([1e-2, 2e-2, 1e-2])
     T = gtsam.Pose3(gtsam.Rot3(R), t)
-    pts = [T.compose(gtsam.Pose3.Expmap(rng.multivariate_normal(np.zeros(6), Pc))).transformFrom(
-        p + rng.multivariate_normal(np.zeros(3), Rc)) for _ in range(5000)]
+    pts = [
+        T.compose(gtsam.Pose3.Expmap(rng.multivariate_normal(np.zeros(6), Pc))).transformFrom(
+            p + rng.multivariate_normal(np.zeros(3), Rc)
+        )
+        for _ in range(5000)
+    ]
     mean, cov = world_point(R, t, p, Pc, Rc)
     assert np.allclose(np.mean(pts, axis=0), mean, atol=0.01)
     assert np.allclose(np.cov(np.array(pts).T), cov, atol=0.1 * np.abs(cov).max())
@@ -65,11 +77,11 @@ def _frame(d2: float, dof: int) -> tuple[list[Measurement], FramePose, list[Cand
 
 
 def test_dof_switch_changes_the_gate():
-    meas, pose, cands = _frame(10.0, 3)            # between 7.815 and 12.592
+    meas, pose, cands = _frame(10.0, 3)  # between 7.815 and 12.592
     joint = lambda ids: np.zeros((6 + 3 * len(ids),) * 2) + np.eye(6 + 3 * len(ids)) * 1e-12  # noqa: E731
     three = Associator(_cfg("uncertainty", chi2_dof=3)).associate(meas, pose, cands, joint)
     six = Associator(_cfg("uncertainty", chi2_dof=6)).associate(meas, pose, cands, joint)
-    assert not three.matches and three.uncertain == [0]   # failed the gate, yet too close to be a new object
+    assert not three.matches and three.uncertain == [0]  # failed the gate, yet too close to be a new object
     assert [m.landmark for m in six.matches] == [0]
     assert six.matches[0].d2 == pytest.approx(10.0, rel=1e-6)
     far = Associator(_cfg("uncertainty")).associate(*_frame(40.0, 3), joint)
@@ -95,10 +107,10 @@ class Scene:
         self.truth = np.array(pts)
         self.look = np.array(looks)
         self.emb = _normalised(self.looks[self.look] + 0.15 * _normalised(rng.normal(size=(len(pts), 32))))
-        self.lm_cov = np.eye(3) * 0.05 ** 2
+        self.lm_cov = np.eye(3) * 0.05**2
         self.lm_est = self.truth + rng.normal(scale=0.05, size=self.truth.shape)
         # the pose: truth at the origin facing north; the estimate is off by a draw from its covariance
-        self.pose_cov = np.diag([np.radians(1) ** 2, np.radians(1) ** 2, np.radians(2) ** 2, 0.6 ** 2, 0.6 ** 2, 0.05 ** 2])
+        self.pose_cov = np.diag([np.radians(1) ** 2, np.radians(1) ** 2, np.radians(2) ** 2, 0.6**2, 0.6**2, 0.05**2])
         xi = rng.multivariate_normal(np.zeros(6), self.pose_cov)
         self.T_true = gtsam.Pose3()
         self.T_est = self.T_true.compose(gtsam.Pose3.Expmap(-xi))
@@ -114,14 +126,17 @@ class Scene:
         return out, idx
 
     def candidates(self) -> list[Candidate]:
-        return [Candidate(j, self.lm_est[j], self.lm_cov, self.emb[j][None], int(self.look[j])) for j in range(len(self.truth))]
+        return [
+            Candidate(j, self.lm_est[j], self.lm_cov, self.emb[j][None], int(self.look[j]))
+            for j in range(len(self.truth))
+        ]
 
     def joint(self, ids: list[int]) -> np.ndarray:
         n = len(ids)
         J = np.zeros((6 + 3 * n, 6 + 3 * n))
         J[:6, :6] = self.pose_cov
         for k in range(n):
-            J[6 + 3 * k:9 + 3 * k, 6 + 3 * k:9 + 3 * k] = self.lm_cov
+            J[6 + 3 * k : 9 + 3 * k, 6 + 3 * k : 9 + 3 * k] = self.lm_cov
         return J
 
     def pose(self) -> FramePose:
@@ -146,7 +161,7 @@ def _scores(method: str, trials: int = 40) -> tuple[float, float]:
                 tp += 1
             else:
                 fp += 1
-        assert len({m.landmark for m in res.matches}) == len(res.matches)    # one-to-one
+        assert len({m.landmark for m in res.matches}) == len(res.matches)  # one-to-one
     return tp / max(tp + fp, 1), tp / n
 
 
@@ -175,9 +190,9 @@ def test_semantic_rejects_a_close_but_different_looking_object():
     pose = FramePose(np.eye(3), np.zeros(3), np.eye(6) * 1e-6)
     R = np.eye(3) * 0.02
     cand = [Candidate(7, np.array([5.0, 0.0, 0.0]), np.eye(3) * 0.01, a[None], 1)]
-    z = Measurement(np.array([5.1, 0.05, 0.0]), R, b[None], "pa", 2)      # 11 cm away, another look
+    z = Measurement(np.array([5.1, 0.05, 0.0]), R, b[None], "pa", 2)  # 11 cm away, another look
     joint = lambda ids: np.diag([1e-6] * 6 + [0.01] * 3 * len(ids))  # noqa: E731
-    assert Associator(_cfg("uncertainty")).associate([z], pose, cand, joint).matches      # geometry alone: same
+    assert Associator(_cfg("uncertainty")).associate([z], pose, cand, joint).matches  # geometry alone: same
     res = Associator(_cfg("semantic")).associate([z], pose, cand, joint)
     assert not res.matches and res.new == [0] and res.stats["semantic_rejected"] == 1
     res = Associator(_cfg("oracle")).associate([z], pose, cand, joint)
@@ -195,14 +210,17 @@ def test_oracle_drops_measurements_without_a_class():
 def test_hungarian_gives_each_landmark_one_measurement():
     pose = FramePose(np.eye(3), np.zeros(3), np.eye(6) * 1e-8)
     R = np.eye(3) * 0.04
-    cand = [Candidate(1, np.array([5.0, 0, 0]), np.eye(3) * 1e-4), Candidate(2, np.array([5.0, 0.5, 0]), np.eye(3) * 1e-4)]
+    cand = [
+        Candidate(1, np.array([5.0, 0, 0]), np.eye(3) * 1e-4),
+        Candidate(2, np.array([5.0, 0.5, 0]), np.eye(3) * 1e-4),
+    ]
     # both measurements gate to both landmarks; nearest-neighbour alone would give landmark 1 twice
     meas = [Measurement(np.array([5.05, 0.1, 0]), R), Measurement(np.array([5.0, 0.2, 0]), R)]
     joint = lambda ids: np.diag([1e-8] * 6 + [1e-4] * 3 * len(ids))  # noqa: E731
     res = Associator(_cfg("uncertainty")).associate(meas, pose, cand, joint)
     assert sorted(m.landmark for m in res.matches) == [1, 2]
     by_meas = {m.measurement: m.landmark for m in res.matches}
-    assert by_meas == {0: 1, 1: 2}          # the assignment minimising the summed cost
+    assert by_meas == {0: 1, 1: 2}  # the assignment minimising the summed cost
     # three measurements, two landmarks: the third gated but lost -> ambiguous, not a new landmark
     meas.append(Measurement(np.array([5.0, 0.1, 0]), R))
     res = Associator(_cfg("uncertainty")).associate(meas, pose, cand, joint)
@@ -220,7 +238,7 @@ def test_maximum_likelihood_prefers_the_certain_landmark():
     def joint(ids):
         J = np.eye(6 + 3 * len(ids)) * 1e-10
         for k, i in enumerate(ids):
-            J[6 + 3 * k:9 + 3 * k, 6 + 3 * k:9 + 3 * k] = (c_tight if i == 1 else c_loose).cov
+            J[6 + 3 * k : 9 + 3 * k, 6 + 3 * k : 9 + 3 * k] = (c_tight if i == 1 else c_loose).cov
         return J
 
     res = Associator(_cfg("uncertainty")).associate([z], pose, [c_loose, c_tight], joint)
@@ -246,7 +264,7 @@ def test_a_near_measurement_that_looks_different_is_new_only_when_clearly_anothe
     """+Semantics: failing the cosine gate next to a landmark the measurement resembles must not split the object."""
     pose = FramePose(np.eye(3), np.zeros(3), np.eye(6) * 1e-8)
     e_lm = np.array([[1.0, 0.0, 0.0]])
-    e_meas = np.array([[cosine, np.sqrt(1 - cosine ** 2), 0.0]])
+    e_meas = np.array([[cosine, np.sqrt(1 - cosine**2), 0.0]])
     cand = Candidate(0, np.array([3.0, 0.0, 0.0]), np.eye(3) * 0.01, e_lm, in_graph=False)
     meas = Measurement(np.array([3.05, 0.0, 0.0]), np.eye(3) * 0.01, e_meas, "pa")
     res = Associator(_cfg("semantic", cosine_min=0.8, uncertain_cosine_min=0.6)).associate([meas], pose, [cand])

@@ -64,7 +64,7 @@ def test_semantic_groups_are_components_labelled_by_the_smallest_id():
         lm = t.create(0, np.zeros(3), np.eye(3))
         e = looks[k] + 0.1 * rng.normal(size=16)
         lm.observe(0, 0, (e / np.linalg.norm(e))[None], "pa", k, -1)
-    t.create(0, np.zeros(3), np.eye(3))            # no embedding: its own group
+    t.create(0, np.zeros(3), np.eye(3))  # no embedding: its own group
     g = t.semantic_groups()
     assert g == {0: 0, 1: 1, 2: 0, 3: 1, 4: 0, 5: 5}
     assert t.semantic_groups(use_class=True)[3] == 1
@@ -79,8 +79,17 @@ def test_map_message_round_trips():
     m = msgs.decode(msgs.encode(t.to_msg(42, 7)), "oasis_msgs/msg/LandmarkMap")
     assert m.keyframe_count == 7 and msgs.stamp_ns(m) == 42 and m.header.frame_id == "world"
     a, b = m.landmarks
-    assert (a.id, a.tentative, a.class_id, a.observation_count, a.embedding_kind, a.embedding_rows) == (0, False, 2, 1, "pa", 1)
-    assert np.allclose(a.embedding, [0.6, 0.8]) and np.allclose(np.asarray(a.covariance).reshape(3, 3), np.eye(3) * 0.04)
+    assert (a.id, a.tentative, a.class_id, a.observation_count, a.embedding_kind, a.embedding_rows) == (
+        0,
+        False,
+        2,
+        1,
+        "pa",
+        1,
+    )
+    assert np.allclose(a.embedding, [0.6, 0.8]) and np.allclose(
+        np.asarray(a.covariance).reshape(3, 3), np.eye(3) * 0.04
+    )
     assert b.tentative and b.embedding_rows == 0 and len(b.embedding) == 0
 
 
@@ -91,7 +100,7 @@ def test_baseline_is_the_diagonal_of_the_view_box():
     assert lm.baseline_m == 0.0
     lm.note_view(np.array([1.0, 2.0, 3.0]))
     assert lm.baseline_m == 0.0
-    lm.note_view(np.array([4.0, 2.0, 3.0]))        # 3 m north
+    lm.note_view(np.array([4.0, 2.0, 3.0]))  # 3 m north
     assert lm.baseline_m == pytest.approx(3.0)
-    lm.note_view(np.array([2.0, 6.0, 3.0]))        # box 3 x 4 x 0: diagonal 5
+    lm.note_view(np.array([2.0, 6.0, 3.0]))  # box 3 x 4 x 0: diagonal 5
     assert lm.baseline_m == pytest.approx(5.0)

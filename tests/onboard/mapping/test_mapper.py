@@ -54,8 +54,13 @@ def test_bearing_range_noise_reproduces_the_point_mahalanobis_distance():
     A = np.array([[0.02, 0.005, 0.0], [0.005, 0.03, 0.004], [0.0, 0.004, 0.01]])
     C = A @ A.T * 10
     T = gtsam.Pose3(gtsam.Rot3.Ypr(0.2, 0.05, -0.1), np.array([1.0, 2.0, 3.0]))
-    f = gtsam.BearingRangeFactor3D(X(0), L(0), gtsam.Unit3(p), float(np.linalg.norm(p)),
-                                   gtsam.noiseModel.Gaussian.Covariance(bearing_range_noise(p, C)))
+    f = gtsam.BearingRangeFactor3D(
+        X(0),
+        L(0),
+        gtsam.Unit3(p),
+        float(np.linalg.norm(p)),
+        gtsam.noiseModel.Gaussian.Covariance(bearing_range_noise(p, C)),
+    )
     for d in (np.array([0.01, 0.0, 0.0]), np.array([0.0, -0.008, 0.004]), np.array([0.003, 0.003, -0.01])):
         v = gtsam.Values()
         v.insert(X(0), T)
@@ -100,17 +105,30 @@ def test_depth_and_attitude_priors_constrain_only_depth_and_roll_pitch():
 # --- tentative landmarks ----------------------------------------------------------------------------------------------
 
 
-def _object_frame(stamp: int, pose: gtsam.Pose3, world_point: np.ndarray, emb: np.ndarray, truth_id: int = 0,
-                  rng=None):
+def _object_frame(stamp: int, pose: gtsam.Pose3, world_point: np.ndarray, emb: np.ndarray, truth_id: int = 0, rng=None):
     p = pose.transformTo(world_point)
     if rng is not None:
         p = p + rng.normal(scale=0.03, size=3)
-    m = msgs.ObjectMeasurement(observation_index=0, truth_id=truth_id, class_id=1, bearing_rad=0.0, elevation_rad=0.0,
-                               range_m=float(np.linalg.norm(p)), point_body=msgs.point(p),
-                               covariance_body=msgs.f64(np.eye(3) * 0.05 ** 2, 9), embedding_kind="pa",
-                               embedding_rows=1, embedding=msgs.f32(emb))
-    return ("perception/measurements", stamp,
-            msgs.ObjectMeasurements(header=msgs.header(stamp, "body"), sonar_stamp_ns=stamp, unranged_count=0, measurements=[m]))
+    m = msgs.ObjectMeasurement(
+        observation_index=0,
+        truth_id=truth_id,
+        class_id=1,
+        bearing_rad=0.0,
+        elevation_rad=0.0,
+        range_m=float(np.linalg.norm(p)),
+        point_body=msgs.point(p),
+        covariance_body=msgs.f64(np.eye(3) * 0.05**2, 9),
+        embedding_kind="pa",
+        embedding_rows=1,
+        embedding=msgs.f32(emb),
+    )
+    return (
+        "perception/measurements",
+        stamp,
+        msgs.ObjectMeasurements(
+            header=msgs.header(stamp, "body"), sonar_stamp_ns=stamp, unranged_count=0, measurements=[m]
+        ),
+    )
 
 
 def _merge(*streams):
@@ -121,7 +139,7 @@ def _merge(*streams):
 
 def test_a_landmark_is_promoted_after_k_consistent_observations():
     cfg = _config()
-    cfg.association = dataclasses.replace(cfg.association, promote_min_baseline_m=0.0)   # a still vehicle
+    cfg.association = dataclasses.replace(cfg.association, promote_min_baseline_m=0.0)  # a still vehicle
     k = cfg.association.promote_after
     m = Mapper(cfg)
     odo, pose = _still_odometry(200)
@@ -136,11 +154,14 @@ def test_a_landmark_is_promoted_after_k_consistent_observations():
             lm = next(iter(m.table.landmarks.values()))
             seen.append((lm.count, lm.tentative, m.isam.valueExists(L(lm.id))))
     assert [s[0] for s in seen] == list(range(1, k + 3))
-    assert all(t and not g for c, t, g in seen[: k - 1])               # tentative, not in the graph
-    assert all(not t and g for c, t, g in seen[k - 1:])                # promoted with all its observations
+    assert all(t and not g for c, t, g in seen[: k - 1])  # tentative, not in the graph
+    assert all(not t and g for c, t, g in seen[k - 1 :])  # promoted with all its observations
     lm = next(iter(m.table.landmarks.values()))
-    n_factors = sum(1 for i in range(m.isam.getFactorsUnsafe().size())
-                    if isinstance(m.isam.getFactorsUnsafe().at(i), gtsam.BearingRangeFactor3D))
+    n_factors = sum(
+        1
+        for i in range(m.isam.getFactorsUnsafe().size())
+        if isinstance(m.isam.getFactorsUnsafe().at(i), gtsam.BearingRangeFactor3D)
+    )
     assert n_factors == k + 2
     assert np.linalg.norm(lm.position - obj) < 0.05
     assert len(m.table) == 1
@@ -171,8 +192,9 @@ def test_promotion_waits_for_views_the_min_baseline_apart():
     odo = _moving_odometry(200, 0.4)
     m = Mapper(cfg)
     states = []
-    frames = [_object_frame((10 + 10 * i) * 50_000_000, _pose_at(odo, (10 + 10 * i) * 50_000_000), obj, emb)
-              for i in range(5)]
+    frames = [
+        _object_frame((10 + 10 * i) * 50_000_000, _pose_at(odo, (10 + 10 * i) * 50_000_000), obj, emb) for i in range(5)
+    ]
     for item in _merge(odo, frames):
         m.handle(item[0], item[2])
         if item[0] == "perception/measurements":
@@ -183,8 +205,10 @@ def test_promotion_waits_for_views_the_min_baseline_apart():
 
     still, pose = _still_odometry(200)
     m = Mapper(cfg)
-    frames = [_object_frame((10 + 10 * i) * 50_000_000, pose, pose.transformFrom(np.array([5.0, 0.5, 0.5])), emb)
-              for i in range(8)]
+    frames = [
+        _object_frame((10 + 10 * i) * 50_000_000, pose, pose.transformFrom(np.array([5.0, 0.5, 0.5])), emb)
+        for i in range(8)
+    ]
     _run(m, _merge(still, frames))
     (lm,) = m.table.landmarks.values()
     assert lm.count == 8 and lm.tentative and lm.baseline_m == 0.0 and m.counters["promoted"] == 0
@@ -230,16 +254,24 @@ def _evaluate(dive, mapper: Mapper, out) -> dict[str, float]:
     odo = np.array([sample_from_msg(o).pose.translation() for _, o in dive.odometry])
     ref = np.array([p.translation() for _, p in dive.truth])
     kt = mapper.keyframe_trajectory()
-    smoothed = ape_rmse(np.array([p.translation() for _, p in kt]), np.array([dive.truth_at(t).translation() for t, _ in kt]))
+    smoothed = ape_rmse(
+        np.array([p.translation() for _, p in kt]), np.array([dive.truth_at(t).translation() for t, _ in kt])
+    )
     half = dive.stats["duration_s"] / 2 * 1e9
     lap2 = [(msgs.stamp_ns(o), o.pose.pose.position) for o in out["nav/map_estimate"] if msgs.stamp_ns(o) > half]
     odo_by_t = {t: sample_from_msg(o).pose.translation() for t, o in dive.odometry}
     lap2_c = np.sqrt(np.mean([np.sum((np.array([p.x, p.y, p.z]) - truth[t].translation()) ** 2) for t, p in lap2]))
     lap2_o = np.sqrt(np.mean([np.sum((odo_by_t[t] - truth[t].translation()) ** 2) for t, _ in lap2]))
     lms = mapper.table.promoted()
-    return {"odometry": ape_rmse(odo, ref), "smoothed": smoothed, "lap2_corrected": float(lap2_c), "lap2_odometry": float(lap2_o),
-            "landmarks": len(lms), "objects": len({lm.truth_id for lm in lms}),
-            "purity": float(np.mean([lm.truth_counts[lm.truth_id] / lm.count for lm in lms])) if lms else 0.0}
+    return {
+        "odometry": ape_rmse(odo, ref),
+        "smoothed": smoothed,
+        "lap2_corrected": float(lap2_c),
+        "lap2_odometry": float(lap2_o),
+        "landmarks": len(lms),
+        "objects": len({lm.truth_id for lm in lms}),
+        "purity": float(np.mean([lm.truth_counts[lm.truth_id] / lm.count for lm in lms])) if lms else 0.0,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -253,23 +285,23 @@ def test_the_mapper_closes_the_loop_and_beats_odometry(dive, semantic_run):
     m, out, r = semantic_run
     seen = {mm.truth_id for _, f in dive.measurements for mm in f.measurements}
     assert m.counters["loop_closures"] > 0
-    assert r["smoothed"] < 0.6 * r["odometry"], r              # the smoothed trajectory (APE after Umeyama)
+    assert r["smoothed"] < 0.6 * r["odometry"], r  # the smoothed trajectory (APE after Umeyama)
     assert r["lap2_corrected"] < 0.75 * r["lap2_odometry"], r  # the map's estimate, on the revisit
-    assert r["landmarks"] == r["objects"] == len(seen), r       # every object once: no duplicates
+    assert r["landmarks"] == r["objects"] == len(seen), r  # every object once: no duplicates
     assert r["purity"] == 1.0
     final = out["map/landmarks"][-1]
     assert len([lm for lm in final.landmarks if not lm.tentative]) == r["landmarks"]
-    for lm in final.landmarks:                                 # positions within 4 sigma of the truth
+    for lm in final.landmarks:  # positions within 4 sigma of the truth
         obj = dive.objects[m.table.landmarks[lm.id].truth_id]
         err = np.array([lm.position.x, lm.position.y, lm.position.z]) - obj
         cov = np.asarray(lm.covariance).reshape(3, 3)
-        assert err @ np.linalg.solve(cov, err) < 4.0 ** 2 * 3, (lm.id, err, np.sqrt(np.diag(cov)))
+        assert err @ np.linalg.solve(cov, err) < 4.0**2 * 3, (lm.id, err, np.sqrt(np.diag(cov)))
 
 
 def test_map_estimate_stream(dive, semantic_run):
     m, out, _ = semantic_run
     stamps = [msgs.stamp_ns(o) for o in out["nav/map_estimate"]]
-    assert stamps == sorted(set(stamps))                       # no repeats, in order
+    assert stamps == sorted(set(stamps))  # no repeats, in order
     rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / NS)
     assert rate == pytest.approx(m.mcfg.corrected_rate_hz, rel=0.05)
     last = out["nav/map_estimate"][-1]
@@ -302,9 +334,9 @@ def test_the_map_correction_is_valid_only_once_the_map_has_enough_landmarks(dive
                 switched_at = stamp
             gaps.append(gap)
     assert m.correcting and switched_at is not None, len(m.table.promoted())
-    assert max(gaps) > 0.05                                  # after that, the map's correction is carried
+    assert max(gaps) > 0.05  # after that, the map's correction is carried
     assert "correcting" in m.health_status()[1]
-    assert len(corrections) >= len(m.keyframes) - 5          # one per keyframe update
+    assert len(corrections) >= len(m.keyframes) - 5  # one per keyframe update
     invalid = [c for c in corrections if not c.valid]
     assert invalid and all(c.landmarks < need and c.translation.x == c.translation.y == c.yaw == 0.0 for c in invalid)
     assert all(c.landmarks >= need for c in corrections if c.valid)
@@ -320,8 +352,14 @@ def test_the_map_correction_carries_the_keyframe_odometry_onto_the_map_estimate(
     pose = m.isam.calculateEstimatePose3(X(kf.index))
     assert np.allclose(est.correction.position(kf.odom.pose.translation()), pose.translation(), atol=1e-6)
     R = pose.rotation().matrix()
-    assert est.correction.yaw == pytest.approx(math.remainder(math.atan2(R[1, 0], R[0, 0]) - math.atan2(
-        kf.odom.pose.rotation().matrix()[1, 0], kf.odom.pose.rotation().matrix()[0, 0]), 2 * math.pi), abs=1e-9)
+    assert est.correction.yaw == pytest.approx(
+        math.remainder(
+            math.atan2(R[1, 0], R[0, 0])
+            - math.atan2(kf.odom.pose.rotation().matrix()[1, 0], kf.odom.pose.rotation().matrix()[0, 0]),
+            2 * math.pi,
+        ),
+        abs=1e-9,
+    )
     assert np.all(np.linalg.eigvalsh(est.map_cov) > 0) and np.all(np.linalg.eigvalsh(est.odom_cov) > 0)
     # a consistent dive: the map and the odometry agree within the gate's quantile
     assert est.consistency_statistic(0.5) < 16.27
@@ -331,7 +369,7 @@ def test_odometry_method_builds_a_map_but_never_corrects(dive):
     m = Mapper(_config("odometry"))
     out = _run(m, dive.messages())
     odo = {t: sample_from_msg(o).pose for t, o in dive.odometry}
-    assert not out["nav/map_correction"]                      # no graph, no correction
+    assert not out["nav/map_correction"]  # no graph, no correction
     for o in out["nav/map_estimate"][::20]:
         p = o.pose.pose.position
         assert np.allclose([p.x, p.y, p.z], odo[msgs.stamp_ns(o)].translation(), atol=1e-9)
@@ -342,7 +380,9 @@ def test_odometry_method_builds_a_map_but_never_corrects(dive):
 def test_late_measurements_are_attached_by_odometry_composition(dive, semantic_run):
     """Perception latency: every object frame arrives 0.6 s after its stamp, behind the odometry."""
     delay = 600_000_000
-    late = [("nav/odometry", t, o) for t, o in dive.odometry] + [("perception/measurements", t + delay, f) for t, f in dive.measurements]
+    late = [("nav/odometry", t, o) for t, o in dive.odometry] + [
+        ("perception/measurements", t + delay, f) for t, f in dive.measurements
+    ]
     late.sort(key=lambda x: (x[1], x[0] != "nav/odometry"))
     m = Mapper(_config("semantic"))
     out = _run(m, late)
@@ -396,7 +436,7 @@ def test_absolute_odometry_enters_as_keyframe_priors_only_in_absolute_mode():
         cfg = _config("geometric")
         cfg = dataclasses.replace(cfg, ekf=dataclasses.replace(cfg.ekf, mode=mode))
         m = Mapper(cfg)
-        odo = _moving_odometry(80, 0.25)         # 4 s at 20 Hz
+        odo = _moving_odometry(80, 0.25)  # 4 s at 20 Hz
         _run(m, odo)
         assert (m.counters["absolute_priors"] >= 2) is expect
         assert m.counters["absolute_priors"] <= 4
@@ -410,7 +450,7 @@ def test_the_smoother_window_bounds_the_live_graph_and_a_late_loop_closure_still
     re-seeing the landmarks of lap 1 on lap 2 (every pose that saw them marginalised) still corrects the pose as the
     unbounded graph does."""
     m = Mapper(_config("semantic", smoother_window_s=30.0, smoother_batch_keyframes=10, odometry_buffer_s=10.0))
-    sizes: list[tuple[int, int, int]] = []   # (keyframes, live variables, live factors) after each new keyframe
+    sizes: list[tuple[int, int, int]] = []  # (keyframes, live variables, live factors) after each new keyframe
 
     def note(mapper: Mapper) -> None:
         if not sizes or len(mapper.keyframes) > sizes[-1][0]:
@@ -419,15 +459,15 @@ def test_the_smoother_window_bounds_the_live_graph_and_a_late_loop_closure_still
     out = _run(m, dive.messages(), on_message=note)
     assert m.counters["keyframes_marginalised"] > len(m.keyframes) // 2
     n = len(sizes)
-    mid = max(v for k, v, f in sizes[n // 3: 2 * n // 3])
-    late = max(v for k, v, f in sizes[2 * n // 3:])
-    assert late <= mid + len(m.table.landmarks), (mid, late)      # flat: not growing with the keyframes
+    mid = max(v for k, v, f in sizes[n // 3 : 2 * n // 3])
+    late = max(v for k, v, f in sizes[2 * n // 3 :])
+    assert late <= mid + len(m.table.landmarks), (mid, late)  # flat: not growing with the keyframes
     assert max(v for _, v, _ in sizes) < 0.5 * len(m.keyframes)
-    assert max(f for _, _, f in sizes) < 0.5 * sizes[-1][0] * 3   # ~3 factors per live keyframe, not per keyframe
+    assert max(f for _, _, f in sizes) < 0.5 * sizes[-1][0] * 3  # ~3 factors per live keyframe, not per keyframe
     _, _, unbounded = semantic_run
     r = _evaluate(dive, m, out)
     assert m.counters["loop_closures"] > 0
     assert r["lap2_corrected"] < 0.75 * r["lap2_odometry"], r
     assert r["lap2_corrected"] < 1.5 * unbounded["lap2_corrected"] + 0.05, (r, unbounded)
-    assert r["smoothed"] < 0.8 * r["odometry"], r                 # the frozen poses included
+    assert r["smoothed"] < 0.8 * r["odometry"], r  # the frozen poses included
     assert r["landmarks"] == unbounded["landmarks"], (r, unbounded)

@@ -29,7 +29,9 @@ def _pos(m) -> np.ndarray:
 
 
 def test_a_restarted_mapper_resumes_its_map_and_continues_like_the_uninterrupted_one(tmp_path, monkeypatch) -> None:
-    dive = make_dive(DiveSpec(seed=1, laps=1.3, length_m=16.0, width_m=8.0, n_objects=8))   # the loop closes after the restart
+    dive = make_dive(
+        DiveSpec(seed=1, laps=1.3, length_m=16.0, width_m=8.0, n_objects=8)
+    )  # the loop closes after the restart
     messages = list(dive.messages())
     t_end = messages[-1][1]
     kill = messages[0][1] + (t_end - messages[0][1]) * 6 // 10
@@ -53,7 +55,7 @@ def test_a_restarted_mapper_resumes_its_map_and_continues_like_the_uninterrupted
     assert second.resume_note.startswith("resumed"), second.resume_note
     assert len(second.keyframes) == n_kf and len(second.table.promoted()) == n_lm
     out: list = []
-    _feed(second, [m for m in messages if m[1] >= kill + 2 * NS], out)   # 2 s down
+    _feed(second, [m for m in messages if m[1] >= kill + 2 * NS], out)  # 2 s down
     ref_t = np.array([msgs.stamp_ns(m) for _, m in ref_out])
     ref_p = np.array([_pos(m) for _, m in ref_out])
     got = [(msgs.stamp_ns(m), _pos(m)) for _, m in out]
@@ -61,7 +63,9 @@ def test_a_restarted_mapper_resumes_its_map_and_continues_like_the_uninterrupted
     # against the reference's estimate nearest in time (ticks of another phase), corrected for the motion between
     near = [int(np.argmin(np.abs(ref_t - t))) for t, _ in got]
     err = np.array([np.linalg.norm(p - ref_p[i]) for (t, p), i in zip(got, near)])
-    print(f"mapper restart: first {err[0]:.3f} m, max {err.max():.3f} m, last {err[-1]:.3f} m off the uninterrupted run")
+    print(
+        f"mapper restart: first {err[0]:.3f} m, max {err.max():.3f} m, last {err[-1]:.3f} m off the uninterrupted run"
+    )
     assert err[0] < 0.3 and err.max() < 0.5, (err[0], err.max())
     assert len(second.table.promoted()) == len(reference.table.promoted())
     assert second.counters["loop_closures"] >= 1

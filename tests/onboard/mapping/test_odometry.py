@@ -7,8 +7,16 @@ import numpy as np
 import pytest
 
 from onboard.bus import types as msgs
-from onboard.mapping.odometry import (OdometryBuffer, compose_covariance, gtsam_cov_from_ros, interpolate, odometry_msg,
-                                      ros_cov_from_gtsam, sample_from_msg, with_floor)
+from onboard.mapping.odometry import (
+    OdometryBuffer,
+    compose_covariance,
+    gtsam_cov_from_ros,
+    interpolate,
+    odometry_msg,
+    ros_cov_from_gtsam,
+    sample_from_msg,
+    with_floor,
+)
 
 
 def _pose(yaw=0.7, pitch=0.1, roll=-0.05, t=(3.0, -2.0, 5.0)):
@@ -69,11 +77,11 @@ def test_interpolation_is_geodesic_and_buffer_bounded():
     buf = OdometryBuffer(horizon_s=2.0)
     for i in range(400):
         buf.push(sample_from_msg(odometry_msg(i * 50_000_000, _pose(t=(0.05 * i, 0, 0)), np.eye(6))))
-    assert len(buf) < 400 and buf.oldest_ns >= (399 * 50_000_000) - 2 * 2_000_000_000   # horizon + amortised slack
+    assert len(buf) < 400 and buf.oldest_ns >= (399 * 50_000_000) - 2 * 2_000_000_000  # horizon + amortised slack
     s = buf.at(399 * 50_000_000 - 25_000_000)
     assert s.pose.translation()[0] == pytest.approx(0.05 * 398.5)
-    assert buf.at(0) is None                         # older than the horizon
-    assert buf.at(400 * 50_000_000) is None          # newer than the newest sample
+    assert buf.at(0) is None  # older than the horizon
+    assert buf.at(400 * 50_000_000) is None  # newer than the newest sample
     assert not buf.push(sample_from_msg(odometry_msg(10, _pose(), np.eye(6))))  # out of order
 
 
@@ -83,7 +91,7 @@ def test_with_floor_bounds_every_direction():
     C = np.outer(v, v) * 0.01
     F = with_floor(C, np.full(6, 0.01))
     w = np.linalg.eigvalsh(F - np.eye(6) * 1e-4)
-    assert w.min() > -1e-12                          # F >= floor^2 I
+    assert w.min() > -1e-12  # F >= floor^2 I
     assert np.linalg.eigvalsh(F - C).min() > -1e-12  # never below the input either
     assert np.linalg.eigvalsh(F).min() > 0
 

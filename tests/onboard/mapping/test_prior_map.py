@@ -51,10 +51,12 @@ def test_a_returning_vehicle_is_localised_in_the_earlier_dives_map(tmp_path) -> 
     est = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in half])
     truth = np.array([dive.truth_at(msgs.stamp_ns(m)).translation()[:2] for m in half])
     err = np.linalg.norm(est - (truth + offset[:2]), axis=1)
-    print(f"prior map: error in the old map's frame {np.mean(err):.3f} m mean, {np.max(err):.3f} m max "
-          f"(offset {np.linalg.norm(offset):.1f} m); {len(second.table.promoted())} landmarks vs {len(records)}")
-    assert float(np.mean(err)) < 0.8 and float(np.max(err)) < 1.5   # vs 2.5 m without the map
-    assert len(second.table.promoted()) <= len(records) + 1          # the old landmarks re-found, not duplicated
+    print(
+        f"prior map: error in the old map's frame {np.mean(err):.3f} m mean, {np.max(err):.3f} m max "
+        f"(offset {np.linalg.norm(offset):.1f} m); {len(second.table.promoted())} landmarks vs {len(records)}"
+    )
+    assert float(np.mean(err)) < 0.8 and float(np.max(err)) < 1.5  # vs 2.5 m without the map
+    assert len(second.table.promoted()) <= len(records) + 1  # the old landmarks re-found, not duplicated
 
 
 def test_a_broken_map_file_is_refused_clearly_and_load_installs_a_good_one(tmp_path) -> None:
@@ -68,9 +70,21 @@ def test_a_broken_map_file_is_refused_clearly_and_load_installs_a_good_one(tmp_p
         install_map(cfg, bad)
     assert prior_map_path(cfg) is None
     good = tmp_path / "good.npz"
-    save_map(good, [{"id": 0, "position": np.zeros(3), "cov": np.eye(3) * 0.01, "embedding": None,
-                     "embedding_kind": "", "count": 3, "class_counts": []}])
+    save_map(
+        good,
+        [
+            {
+                "id": 0,
+                "position": np.zeros(3),
+                "cov": np.eye(3) * 0.01,
+                "embedding": None,
+                "embedding_kind": "",
+                "count": 3,
+                "class_counts": [],
+            }
+        ],
+    )
     target = install_map(cfg, good)
     assert prior_map_path(cfg) == target and len(load_map(target)) == 1
     cfg.mapper.prior_map = str(bad)
-    assert "prior map not used" in Mapper(cfg).prior_map_note      # counted and said, the dive starts without it
+    assert "prior map not used" in Mapper(cfg).prior_map_note  # counted and said, the dive starts without it

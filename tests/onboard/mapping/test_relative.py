@@ -19,11 +19,17 @@ def odom(stamp_s: float, xyz, rpy, pose_cov=None, twist_cov=None):
     tc = np.eye(6) * 1e-8 if twist_cov is None else twist_cov
     stamp = int(stamp_s * 1e9)
     return msgs.Odometry(
-        header=msgs.header(stamp, "world"), child_frame_id="body",
-        pose=msgs.PoseWithCovariance(pose=msgs.Pose(position=msgs.point(xyz), orientation=msgs.quaternion(quat_from_rot(rot_from_rpy(*rpy)))),
-                                     covariance=msgs.f64(pc, 36)),
-        twist=msgs.TwistWithCovariance(twist=msgs.Twist(linear=msgs.vector3((0, 0, 0)), angular=msgs.vector3((0, 0, 0))),
-                                       covariance=msgs.f64(tc, 36)))
+        header=msgs.header(stamp, "world"),
+        child_frame_id="body",
+        pose=msgs.PoseWithCovariance(
+            pose=msgs.Pose(position=msgs.point(xyz), orientation=msgs.quaternion(quat_from_rot(rot_from_rpy(*rpy)))),
+            covariance=msgs.f64(pc, 36),
+        ),
+        twist=msgs.TwistWithCovariance(
+            twist=msgs.Twist(linear=msgs.vector3((0, 0, 0)), angular=msgs.vector3((0, 0, 0))),
+            covariance=msgs.f64(tc, 36),
+        ),
+    )
 
 
 def test_relative_pose_hand_worked():
@@ -49,7 +55,7 @@ def test_relative_pose_matches_gtsam_between():
 
 def test_covariance_is_gtsam_ordered_rotation_first():
     """Velocity uncertainty only (no attitude or bias uncertainty): the translation block [3:6] carries it."""
-    twist = np.diag([0.01 ** 2] * 3 + [1e-12] * 3)
+    twist = np.diag([0.01**2] * 3 + [1e-12] * 3)
     a = odom(0.0, (0, 0, 0), (0, 0, 0), twist_cov=twist)
     b = odom(1.0, (0.5, 0, 0), (0, 0, 0), twist_cov=twist)
     acc = RelativeMotionAccumulator(gyro_noise_density_rps=1e-6)
@@ -65,9 +71,9 @@ def test_covariance_is_gtsam_ordered_rotation_first():
 
 def test_covariance_is_expressed_in_frame_b():
     """A forward-velocity-only uncertainty, with b turned 90 deg: the large variance moves to b's y axis."""
-    twist = np.diag([0.02 ** 2, 1e-10, 1e-10] + [1e-12] * 3)
+    twist = np.diag([0.02**2, 1e-10, 1e-10] + [1e-12] * 3)
     a = odom(0.0, (0, 0, 0), (0, 0, 0), twist_cov=twist)
-    b = odom(1.0, (0.5, 0, 0), (0, 0, math.pi / 2), twist_cov=np.diag([1e-10, 0.02 ** 2, 1e-10] + [1e-12] * 3))
+    b = odom(1.0, (0.5, 0, 0), (0, 0, math.pi / 2), twist_cov=np.diag([1e-10, 0.02**2, 1e-10] + [1e-12] * 3))
     rel = relative_motion(a, b, gyro_noise_density_rps=1e-6)
     # in a's frame the uncertainty is along a's x; b's y axis points along a's -x
     assert rel.covariance[4, 4] > 100 * rel.covariance[3, 3]
@@ -123,11 +129,13 @@ def test_relative_covariance_is_conservative_on_ekf_output(mode):
                 rel = acc.take()
                 pa, _, Ra = dive.truth_at(start)
                 pb, _, Rb = dive.truth_at(stamp)
-                xi = np.concatenate([so3_log(rel.rotation.T @ Ra.T @ Rb), rel.rotation.T @ (Ra.T @ (pb - pa) - rel.translation)])
+                xi = np.concatenate(
+                    [so3_log(rel.rotation.T @ Ra.T @ Rb), rel.rotation.T @ (Ra.T @ (pb - pa) - rel.translation)]
+                )
                 if mode == "dvl" or 15e9 <= start <= 27e9:
                     values.append(float(xi @ np.linalg.solve(rel.covariance, xi)))
                 start = stamp
     values = np.array(values)
     assert len(values) >= 20
     assert 0.5 < values.mean() < 6.0, values.mean()
-    assert np.percentile(values, 95) < 16.8    # chi2(6) 99 %
+    assert np.percentile(values, 95) < 16.8  # chi2(6) 99 %

@@ -26,10 +26,26 @@ from onboard.config import OasisConfig, ZenohConfig
 from onboard.frames import quat_from_rpy
 
 W, H = 640, 480
-COMPONENTS = ("driver_oculus", "driver_dvl", "driver_camera", "driver_ardusub", "perception", "fusion", "ekf",
-              "mapper", "autopilot_output", "health_alerts")
-LANDMARKS = [(6.0, 2.0, 9.5, 0), (9.0, -3.0, 9.8, 1), (3.0, -6.0, 9.6, 0), (-2.0, -4.0, 9.7, 2),
-             (-4.0, 3.0, 9.9, 1), (1.0, 7.0, 9.4, 2)]
+COMPONENTS = (
+    "driver_oculus",
+    "driver_dvl",
+    "driver_camera",
+    "driver_ardusub",
+    "perception",
+    "fusion",
+    "ekf",
+    "mapper",
+    "autopilot_output",
+    "health_alerts",
+)
+LANDMARKS = [
+    (6.0, 2.0, 9.5, 0),
+    (9.0, -3.0, 9.8, 1),
+    (3.0, -6.0, 9.6, 0),
+    (-2.0, -4.0, 9.7, 2),
+    (-4.0, 3.0, 9.9, 1),
+    (1.0, 7.0, 9.4, 2),
+]
 
 
 def _pose(t: float) -> tuple[tuple[float, float, float], float]:
@@ -41,23 +57,46 @@ def _pose(t: float) -> tuple[tuple[float, float, float], float]:
 def _odometry(t_ns: int, pos: tuple[float, float, float], yaw: float, sigma: float) -> object:
     q = quat_from_rpy(0.01, -0.02, yaw)
     cov = np.zeros(36)
-    cov[0] = cov[7] = sigma ** 2
-    cov[14] = 0.02 ** 2
+    cov[0] = cov[7] = sigma**2
+    cov[14] = 0.02**2
     cov[21] = cov[28] = math.radians(1.0) ** 2
     cov[35] = math.radians(2.5) ** 2
-    return m.Odometry(header=m.header(t_ns, "world"), child_frame_id="body",
-                      pose=m.PoseWithCovariance(pose=m.Pose(position=m.point(pos), orientation=m.quaternion(q)),
-                                                covariance=m.f64(cov, 36)),
-                      twist=m.TwistWithCovariance(twist=m.Twist(linear=m.vector3((0.3, 0.0, 0.0)),
-                                                                angular=m.vector3((0.0, 0.0, 0.025))),
-                                                  covariance=m.f64(np.eye(6).reshape(-1) * 1e-3, 36)))
+    return m.Odometry(
+        header=m.header(t_ns, "world"),
+        child_frame_id="body",
+        pose=m.PoseWithCovariance(
+            pose=m.Pose(position=m.point(pos), orientation=m.quaternion(q)), covariance=m.f64(cov, 36)
+        ),
+        twist=m.TwistWithCovariance(
+            twist=m.Twist(linear=m.vector3((0.3, 0.0, 0.0)), angular=m.vector3((0.0, 0.0, 0.025))),
+            covariance=m.f64(np.eye(6).reshape(-1) * 1e-3, 36),
+        ),
+    )
 
 
-def health(t_ns: int, name: str, state: int = 0, status: str = "running", processed: int = 0,
-           failed: int = 0, last_error: str = "", inputs: tuple[str, ...] = ()) -> object:
-    return m.Health(header=m.header(t_ns), component=name, state=state, status=status, input_names=list(inputs),
-                    input_rates_hz=m.f32([10.0] * len(inputs)), latency_ms=3.5, processed=processed, dropped=0,
-                    failed=failed, last_error=last_error)
+def health(
+    t_ns: int,
+    name: str,
+    state: int = 0,
+    status: str = "running",
+    processed: int = 0,
+    failed: int = 0,
+    last_error: str = "",
+    inputs: tuple[str, ...] = (),
+) -> object:
+    return m.Health(
+        header=m.header(t_ns),
+        component=name,
+        state=state,
+        status=status,
+        input_names=list(inputs),
+        input_rates_hz=m.f32([10.0] * len(inputs)),
+        latency_ms=3.5,
+        processed=processed,
+        dropped=0,
+        failed=failed,
+        last_error=last_error,
+    )
 
 
 def _camera_frame(i: int) -> bytes:
@@ -75,24 +114,50 @@ def _objects(t_ns: int, i: int) -> object:
     objs = []
     for k, (cx, cy, rw, rh) in enumerate(((200 + 3 * (i % 20), 260, 60, 60), (460, 255, 60, 75))):
         mask = np.zeros((H // 2, W // 2), dtype=bool)  # masks on a half-resolution grid
-        yy, xx = np.mgrid[0:H // 2, 0:W // 2]
+        yy, xx = np.mgrid[0 : H // 2, 0 : W // 2]
         mask[((xx - cx / 2) / (rw / 2)) ** 2 + ((yy - cy / 2) / (rh / 2)) ** 2 <= 1.0] = True
-        objs.append(m.ObjectObservation(
-            index=k, truth_id=-1, class_id=-1, class_name="", centroid_u=float(cx), centroid_v=float(cy),
-            bbox_x=int(cx - rw), bbox_y=int(cy - rh), bbox_width=int(2 * rw), bbox_height=int(2 * rh),
-            area_px=int(mask.sum() * 4), score=0.8 - 0.1 * k, mask_width=W // 2, mask_height=H // 2,
-            mask_rle=m.u32(rle_encode(mask)), embedding_kind="pa", embedding_rows=1,
-            embedding=m.f32(np.ones(8) / math.sqrt(8))))
+        objs.append(
+            m.ObjectObservation(
+                index=k,
+                truth_id=-1,
+                class_id=-1,
+                class_name="",
+                centroid_u=float(cx),
+                centroid_v=float(cy),
+                bbox_x=int(cx - rw),
+                bbox_y=int(cy - rh),
+                bbox_width=int(2 * rw),
+                bbox_height=int(2 * rh),
+                area_px=int(mask.sum() * 4),
+                score=0.8 - 0.1 * k,
+                mask_width=W // 2,
+                mask_height=H // 2,
+                mask_rle=m.u32(rle_encode(mask)),
+                embedding_kind="pa",
+                embedding_rows=1,
+                embedding=m.f32(np.ones(8) / math.sqrt(8)),
+            )
+        )
     return m.ObjectObservations(header=m.header(t_ns, "camera"), image_width=W, image_height=H, objects=objs)
 
 
 def _measurements(t_ns: int) -> object:
-    meas = [m.ObjectMeasurement(observation_index=0, truth_id=-1, class_id=-1, bearing_rad=-0.2, elevation_rad=0.05,
-                                range_m=4.2, point_body=m.point((4.1, -0.8, 0.2)),
-                                covariance_body=m.f64(np.eye(3).reshape(-1) * 0.01, 9), embedding_kind="pa",
-                                embedding_rows=1, embedding=m.f32(np.ones(8) / math.sqrt(8)))]
-    return m.ObjectMeasurements(header=m.header(t_ns, "body"), sonar_stamp_ns=t_ns, unranged_count=1,
-                                measurements=meas)
+    meas = [
+        m.ObjectMeasurement(
+            observation_index=0,
+            truth_id=-1,
+            class_id=-1,
+            bearing_rad=-0.2,
+            elevation_rad=0.05,
+            range_m=4.2,
+            point_body=m.point((4.1, -0.8, 0.2)),
+            covariance_body=m.f64(np.eye(3).reshape(-1) * 0.01, 9),
+            embedding_kind="pa",
+            embedding_rows=1,
+            embedding=m.f32(np.ones(8) / math.sqrt(8)),
+        )
+    ]
+    return m.ObjectMeasurements(header=m.header(t_ns, "body"), sonar_stamp_ns=t_ns, unranged_count=1, measurements=meas)
 
 
 def _sonar(t_ns: int, i: int) -> object:
@@ -101,20 +166,46 @@ def _sonar(t_ns: int, i: int) -> object:
     img[180:200, 90:110] = 230
     img[120:130, 170:200] = 180
     bearings = np.linspace(-math.radians(65), math.radians(65), n_b)
-    return m.SonarPing(header=m.header(t_ns, "sonar"), device_model="M750d", device_id=1, ping_id=i, master_mode=1,
-                       frequency_hz=750e3, speed_of_sound_mps=1500.0, range_m=10.0, range_resolution_m=10.0 / n_r,
-                       gain_percent=50.0, horizontal_aperture_rad=math.radians(130), vertical_aperture_rad=math.radians(20),
-                       n_ranges=n_r, n_beams=n_b, bearings_rad=m.f32(bearings), bytes_per_sample=1,
-                       image=m.u8(img.reshape(-1)), row_gains=m.f32([]))
+    return m.SonarPing(
+        header=m.header(t_ns, "sonar"),
+        device_model="M750d",
+        device_id=1,
+        ping_id=i,
+        master_mode=1,
+        frequency_hz=750e3,
+        speed_of_sound_mps=1500.0,
+        range_m=10.0,
+        range_resolution_m=10.0 / n_r,
+        gain_percent=50.0,
+        horizontal_aperture_rad=math.radians(130),
+        vertical_aperture_rad=math.radians(20),
+        n_ranges=n_r,
+        n_beams=n_b,
+        bearings_rad=m.f32(bearings),
+        bytes_per_sample=1,
+        image=m.u8(img.reshape(-1)),
+        row_gains=m.f32([]),
+    )
 
 
 def _landmarks(t_ns: int, n: int, keyframes: int) -> object:
     lms = []
     for k, (x, y, z, g) in enumerate(LANDMARKS[:n]):
         cov = np.diag([0.04 + 0.01 * k, 0.03, 0.02])
-        lms.append(m.Landmark(id=k + 1, position=m.point((x, y, z)), covariance=m.f64(cov.reshape(-1), 9),
-                              semantic_group=g, class_id=-1, observation_count=3 + 2 * k, tentative=k == n - 1,
-                              embedding_kind="pa", embedding_rows=1, embedding=m.f32(np.ones(8) / math.sqrt(8))))
+        lms.append(
+            m.Landmark(
+                id=k + 1,
+                position=m.point((x, y, z)),
+                covariance=m.f64(cov.reshape(-1), 9),
+                semantic_group=g,
+                class_id=-1,
+                observation_count=3 + 2 * k,
+                tentative=k == n - 1,
+                embedding_kind="pa",
+                embedding_rows=1,
+                embedding=m.f32(np.ones(8) / math.sqrt(8)),
+            )
+        )
     return m.LandmarkMap(header=m.header(t_ns, "world"), keyframe_count=keyframes, landmarks=lms)
 
 
@@ -128,26 +219,55 @@ def make_dive(path: Path, seconds: float = 12.0, t0_ns: int = 1_700_000_000_000_
         t_ns = t0_ns + k * dt_ns
         pos, yaw = _pose(t)
         if k % 2 == 0:
-            events.append((t_ns, "autopilot/imu", m.Imu(
-                header=m.header(t_ns, "body"), orientation=m.quaternion((1, 0, 0, 0)),
-                orientation_covariance=m.f64([-1] + [0] * 8, 9), angular_velocity=m.vector3((0, 0, 0.025)),
-                angular_velocity_covariance=m.f64(np.zeros(9), 9), linear_acceleration=m.vector3((0, 0, -9.81)),
-                linear_acceleration_covariance=m.f64(np.zeros(9), 9))))
+            events.append(
+                (
+                    t_ns,
+                    "autopilot/imu",
+                    m.Imu(
+                        header=m.header(t_ns, "body"),
+                        orientation=m.quaternion((1, 0, 0, 0)),
+                        orientation_covariance=m.f64([-1] + [0] * 8, 9),
+                        angular_velocity=m.vector3((0, 0, 0.025)),
+                        angular_velocity_covariance=m.f64(np.zeros(9), 9),
+                        linear_acceleration=m.vector3((0, 0, -9.81)),
+                        linear_acceleration_covariance=m.f64(np.zeros(9), 9),
+                    ),
+                )
+            )
         if k % 5 == 0:
             drift = (0.02 * t, -0.015 * t, 0.0)
-            events.append((t_ns, "nav/odometry", _odometry(t_ns, tuple(p + d for p, d in zip(pos, drift)), yaw,
-                                                           0.05 + 0.01 * t)))
+            events.append(
+                (t_ns, "nav/odometry", _odometry(t_ns, tuple(p + d for p, d in zip(pos, drift)), yaw, 0.05 + 0.01 * t))
+            )
         if k % 10 == 0:
             events.append((t_ns, "nav/corrected", _odometry(t_ns, pos, yaw, 0.12)))
             i = k // 10
-            events.append((t_ns, "camera/image", m.CompressedImage(header=m.header(t_ns, "camera"), format="jpeg",
-                                                                  data=m.u8(frames[i % len(frames)]))))
+            events.append(
+                (
+                    t_ns,
+                    "camera/image",
+                    m.CompressedImage(
+                        header=m.header(t_ns, "camera"), format="jpeg", data=m.u8(frames[i % len(frames)])
+                    ),
+                )
+            )
             events.append((t_ns, "sonar/ping", _sonar(t_ns, i)))
         if k % 12 == 0:
-            events.append((t_ns, "dvl/velocity", m.DvlVelocity(
-                header=m.header(t_ns, "body"), velocity=m.vector3((0.3, 0.0, 0.0)),
-                covariance=m.f64(np.eye(3).reshape(-1) * 1e-4, 9), valid=True, figure_of_merit_mps=0.004,
-                altitude_m=4.8, source="sim")))
+            events.append(
+                (
+                    t_ns,
+                    "dvl/velocity",
+                    m.DvlVelocity(
+                        header=m.header(t_ns, "body"),
+                        velocity=m.vector3((0.3, 0.0, 0.0)),
+                        covariance=m.f64(np.eye(3).reshape(-1) * 1e-4, 9),
+                        valid=True,
+                        figure_of_merit_mps=0.004,
+                        altitude_m=4.8,
+                        source="sim",
+                    ),
+                )
+            )
         if k % 50 == 0:
             i = k // 50
             img_ns = t_ns - 200_000_000 if k >= 20 else t_ns
@@ -156,16 +276,42 @@ def make_dive(path: Path, seconds: float = 12.0, t0_ns: int = 1_700_000_000_000_
             events.append((t_ns, "perception/measurements", _measurements(img_ns)))
         if k % 100 == 0:
             s = k // 100
-            events.append((t_ns, "autopilot/output", m.NavOutputStatus(
-                header=m.header(t_ns), state="sending", message_type="VISION_POSITION_ESTIMATE",
-                sent_count=5 * s, suppressed_count=1, reset_counter=1, last_sent_age_s=0.12,
-                autopilot_version="4.5.1", last_reason="")))
-            events.append((t_ns, "health/supervisor", health(t_ns, "supervisor",
-                                                             status="10/10 processes up; restarts ekf=1",
-                                                             failed=1, last_error="ekf: health of ekf stopped 5.1 s ago")))
+            events.append(
+                (
+                    t_ns,
+                    "autopilot/output",
+                    m.NavOutputStatus(
+                        header=m.header(t_ns),
+                        state="sending",
+                        message_type="VISION_POSITION_ESTIMATE",
+                        sent_count=5 * s,
+                        suppressed_count=1,
+                        reset_counter=1,
+                        last_sent_age_s=0.12,
+                        autopilot_version="4.5.1",
+                        last_reason="",
+                    ),
+                )
+            )
+            events.append(
+                (
+                    t_ns,
+                    "health/supervisor",
+                    health(
+                        t_ns,
+                        "supervisor",
+                        status="10/10 processes up; restarts ekf=1",
+                        failed=1,
+                        last_error="ekf: health of ekf stopped 5.1 s ago",
+                    ),
+                )
+            )
             for name in COMPONENTS:
-                status = {"mapper": "associated 41, new 6, gated out 3, tentative 1; 12 ms/keyframe",
-                          "driver_dvl": "bottom lock, altitude 4.8 m", "ekf": "DVL+IMU+depth, 50 Hz"}.get(name, "running")
+                status = {
+                    "mapper": "associated 41, new 6, gated out 3, tentative 1; 12 ms/keyframe",
+                    "driver_dvl": "bottom lock, altitude 4.8 m",
+                    "ekf": "DVL+IMU+depth, 50 Hz",
+                }.get(name, "running")
                 events.append((t_ns, f"health/{name}", health(t_ns, name, status=status, processed=s * 10)))
             events.append((t_ns, "map/landmarks", _landmarks(t_ns, min(len(LANDMARKS), 2 + s // 2), 10 + 3 * s)))
     events.sort(key=lambda e: e[0])
@@ -205,8 +351,14 @@ class ReplayVehicle:
 
         cfg = OasisConfig()
         cfg.vehicle.id = self.vehicle
-        zc = ZenohConfig(mode="router", listen=[f"tcp/127.0.0.1:{self.port}"], connect=[], multicast_scouting=False,
-                         gossip_scouting=False, shared_memory=False)
+        zc = ZenohConfig(
+            mode="router",
+            listen=[f"tcp/127.0.0.1:{self.port}"],
+            connect=[],
+            multicast_scouting=False,
+            gossip_scouting=False,
+            shared_memory=False,
+        )
         self.bus = Bus.open(cfg, zenoh_cfg=zc)
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, daemon=True)

@@ -25,8 +25,17 @@ from onboard.frames import rot_from_quat
 
 pytestmark = pytest.mark.slow
 
-WANTED = ["/viz/landmarks", "/tf", "/viz/sonar_fan", "/viz/masks", "/viz/camera_overlay", "/viz/trajectory",
-          "/viz/pose_corrected", "/health/ekf", "/camera/image"]
+WANTED = [
+    "/viz/landmarks",
+    "/tf",
+    "/viz/sonar_fan",
+    "/viz/masks",
+    "/viz/camera_overlay",
+    "/viz/trajectory",
+    "/viz/pose_corrected",
+    "/health/ekf",
+    "/camera/image",
+]
 
 
 def protobuf_class(channel: dict):
@@ -38,8 +47,7 @@ def protobuf_class(channel: dict):
 
 
 async def session(port: int, seconds: float) -> tuple[str, dict, dict[str, list[bytes]]]:
-    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
-                                  max_size=None) as ws:
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
         channels: dict[str, dict] = {}
         info: dict = {}
         deadline = time.monotonic() + 10
@@ -57,8 +65,14 @@ async def session(port: int, seconds: float) -> tuple[str, dict, dict[str, list[
             first = max(subs, default=0) + 1
             new = {first + i: t for i, t in enumerate(topics)}
             subs.update(new)
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": i, "channelId": channels[t]["id"]} for i, t in new.items()]}))
+            await ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [{"id": i, "channelId": channels[t]["id"]} for i, t in new.items()],
+                    }
+                )
+            )
 
         await subscribe(WANTED)
         got: dict[str, list[bytes]] = {t: [] for t in WANTED}
@@ -79,15 +93,16 @@ async def session(port: int, seconds: float) -> tuple[str, dict, dict[str, list[
                 got[subs[sub_id]].append(frame[13:])
             elif isinstance(frame, str):
                 msg = json.loads(frame)
-                if msg.get("op") == "advertise":    # (re-)advertised channels replace the old ids
+                if msg.get("op") == "advertise":  # (re-)advertised channels replace the old ids
                     channels.update({c["topic"]: c for c in msg["channels"]})
         return ws.subprotocol, {"info": info, "channels": channels}, got
 
 
 def test_a_foxglove_sdk_v1_client_receives_every_view(vehicle):
     cfg = OasisConfig()
-    app = MonitorApp(cfg, connect=[f"tcp/127.0.0.1:{vehicle.port}"], foxglove=True, foxglove_host="127.0.0.1",
-                     foxglove_port=0).start()
+    app = MonitorApp(
+        cfg, connect=[f"tcp/127.0.0.1:{vehicle.port}"], foxglove=True, foxglove_host="127.0.0.1", foxglove_port=0
+    ).start()
     stop = threading.Event()
     ticker = threading.Thread(target=lambda: [app.poll() for _ in iter(lambda: stop.wait(0.3), True)], daemon=True)
     ticker.start()
@@ -123,7 +138,9 @@ def test_a_foxglove_sdk_v1_client_receives_every_view(vehicle):
 
     # frame tree: map -> world (ENU over NED), world -> body, body -> sensors
     FrameTransforms = protobuf_class(ch["/tf"])
-    pairs = {(t.parent_frame_id, t.child_frame_id) for raw in got["/tf"] for t in FrameTransforms.FromString(raw).transforms}
+    pairs = {
+        (t.parent_frame_id, t.child_frame_id) for raw in got["/tf"] for t in FrameTransforms.FromString(raw).transforms
+    }
     assert {("map", "world"), ("world", "body"), ("body", "camera"), ("body", "sonar"), ("body", "dvl")} <= pairs
 
     # trajectories, images, annotations
@@ -161,7 +178,7 @@ def test_a_client_offering_only_the_old_subprotocol_is_refused(vehicle):
 
 
 def test_covariance_ellipsoid_axes_and_orientation():
-    cov = np.diag([4.0, 1.0, 0.25])        # sigma 2, 1, 0.5 m along x, y, z
+    cov = np.diag([4.0, 1.0, 0.25])  # sigma 2, 1, 0.5 m along x, y, z
     axes, q = covariance_ellipsoid(cov, k=2.0)
     R = rot_from_quat(q)
     # eigh sorts ascending: the axes are z, y, x; the rotation maps the ellipsoid axes onto them

@@ -37,15 +37,18 @@ def test_diagnostics_levels_follow_health_and_silence_is_stale():
     bridge = FoxgloveBridge(cfg, "127.0.0.1", 0)
     try:
         bridge.handle("health/ekf", health(1, "ekf", state=0, status="DVL+IMU+depth", processed=7), 1)
-        bridge.handle("health/driver_dvl", health(1, "driver_dvl", state=1, status="no bottom lock",
-                                                  inputs=("dvl/velocity",)), 1)
+        bridge.handle(
+            "health/driver_dvl", health(1, "driver_dvl", state=1, status="no bottom lock", inputs=("dvl/velocity",)), 1
+        )
         bridge.handle("health/mapper", health(1, "mapper", state=2, status="iSAM2 failed", last_error="boom"), 1)
         arr = bridge.diagnostics_message(5)
         by = {s.name: s for s in arr.status}
         assert by["oasis/ekf"].level == 0 and by["oasis/driver_dvl"].level == 1 and by["oasis/mapper"].level == 2
         assert by["oasis/driver_dvl"].message == "no bottom lock" and by["oasis/ekf"].hardware_id == cfg.vehicle.id
         values = {kv.key: kv.value for kv in by["oasis/mapper"].values}
-        assert values["last_error"] == "boom" and "rate dvl/velocity Hz" in {kv.key for kv in by["oasis/driver_dvl"].values}
+        assert values["last_error"] == "boom" and "rate dvl/velocity Hz" in {
+            kv.key for kv in by["oasis/driver_dvl"].values
+        }
         assert {kv.key: kv.value for kv in by["oasis/ekf"].values}["processed"] == "7"
         later = bridge.diagnostics_message(6, now=time.monotonic() + 60)
         assert {s.level for s in later.status} == {3} and all("no health" in s.message for s in later.status)
@@ -63,8 +66,14 @@ async def _collect(port: int, topics: list[str], feed, seconds: float = 15.0) ->
             if msg["op"] == "advertise":
                 channels.update({c["topic"]: c for c in msg["channels"]})
         subs = {i + 1: t for i, t in enumerate(topics)}
-        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))
+        await ws.send(
+            json.dumps(
+                {
+                    "op": "subscribe",
+                    "subscriptions": [{"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()],
+                }
+            )
+        )
         got: dict[str, list[bytes]] = {t: [] for t in topics}
         end = time.monotonic() + seconds
         while time.monotonic() < end and not all(got.values()):
@@ -103,5 +112,5 @@ def test_a_client_gets_diagnostics_and_the_location_fix():
     assert (fix.latitude, fix.longitude, fix.altitude) == pytest.approx((lat, lon, alt))
     assert fix.latitude > 43.1 and fix.longitude < 5.9 and alt == -5.0
     cov = np.array(fix.position_covariance).reshape(3, 3)
-    assert cov[0, 0] == pytest.approx(0.3 ** 2) and cov[1, 1] == pytest.approx(0.3 ** 2)  # east, north (m^2)
+    assert cov[0, 0] == pytest.approx(0.3**2) and cov[1, 1] == pytest.approx(0.3**2)  # east, north (m^2)
     assert not math.isnan(cov[2, 2])

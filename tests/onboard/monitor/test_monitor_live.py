@@ -32,8 +32,9 @@ class Terminal:
         master, slave = os.openpty()
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", ROWS, COLS, 0, 0))
         self.master = master
-        self.proc = subprocess.Popen(argv, cwd=cwd, env=env, stdin=slave, stdout=slave, stderr=slave,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            argv, cwd=cwd, env=env, stdin=slave, stdout=slave, stderr=slave, start_new_session=True
+        )
         os.close(slave)
         self.raw = bytearray()
         self._lock = threading.Lock()
@@ -82,23 +83,60 @@ def test_the_dashboard_renders_a_live_replay_and_survives_the_vehicle_restarting
     vehicle = ReplayVehicle(dive, port).start()
     env = dict(os.environ, TERM="xterm-256color")
     env.pop("NO_COLOR", None)
-    term = Terminal([sys.executable, "-m", "onboard.cli.main", "monitor", "--connect", f"tcp/127.0.0.1:{port}",
-                     "--set", "monitor.stale_after_s=1.5", "--set", "monitor.refresh_hz=4"], project_root, env)
+    term = Terminal(
+        [
+            sys.executable,
+            "-m",
+            "onboard.cli.main",
+            "monitor",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--set",
+            "monitor.stale_after_s=1.5",
+            "--set",
+            "monitor.refresh_hz=4",
+        ],
+        project_root,
+        env,
+    )
     try:
         # (a frame may be half drawn when the screen is read: every check is part of a wait)
-        expected = ("[connected]", "landmarks (+", "mapper           OK", "sending", "CORRECTED N", "1-sigma N  0.12",
-                    "VISION_POSITION_ESTIMATE", "ArduSub 4.5.1", "supervisor       OK", "restarts ekf=1", "sonar/ping",
-                    "health/* (11)", "associated 41, new 6")  # the last: the mapper's association stats
+        expected = (
+            "[connected]",
+            "landmarks (+",
+            "mapper           OK",
+            "sending",
+            "CORRECTED N",
+            "1-sigma N  0.12",
+            "VISION_POSITION_ESTIMATE",
+            "ArduSub 4.5.1",
+            "supervisor       OK",
+            "restarts ekf=1",
+            "sonar/ping",
+            "health/* (11)",
+            "associated 41, new 6",
+        )  # the last: the mapper's association stats
         term.wait(lambda t: all(e in t for e in expected), 40, f"all of {expected}")
         assert b"\x1b[32m" in term.raw  # it is in colour on a terminal
 
         vehicle.stop()  # the vehicle disappears
-        term.wait(lambda t: "NO DATA FROM THE VEHICLE" in t and "STALE" in t and "no data from the vehicle" in t,
-                  30, "the lost-vehicle banner, stale components and the warning event")
+        term.wait(
+            lambda t: "NO DATA FROM THE VEHICLE" in t and "STALE" in t and "no data from the vehicle" in t,
+            30,
+            "the lost-vehicle banner, stale components and the warning event",
+        )
 
         vehicle = ReplayVehicle(dive, port).start()  # ... and comes back on the same endpoint
-        term.wait(lambda t: "NO DATA FROM THE VEHICLE" not in t and "back 1x" in t and "mapper           OK" in t
-                  and "vehicle data back" in t, 40, "the vehicle back")
+        term.wait(
+            lambda t: (
+                "NO DATA FROM THE VEHICLE" not in t
+                and "back 1x" in t
+                and "mapper           OK" in t
+                and "vehicle data back" in t
+            ),
+            40,
+            "the vehicle back",
+        )
     finally:
         vehicle.stop()
         rc = term.close()

@@ -16,9 +16,25 @@ pytestmark = pytest.mark.slow
 
 def test_record_from_topside_keeps_payloads_and_measurement_stamps(vehicle, tmp_path, project_root):
     out = tmp_path / "topside.mcap"
-    r = subprocess.run([sys.executable, "-m", "onboard.cli.main", "monitor", "--connect", f"tcp/127.0.0.1:{vehicle.port}",
-                        "--record", str(out), "--headless", "--duration", "3"], cwd=project_root,
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "onboard.cli.main",
+            "monitor",
+            "--connect",
+            f"tcp/127.0.0.1:{vehicle.port}",
+            "--record",
+            str(out),
+            "--headless",
+            "--duration",
+            "3",
+        ],
+        cwd=project_root,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     with RecordingReader(out) as rec:
         streams = rec.streams()
@@ -33,7 +49,7 @@ def test_record_from_topside_keeps_payloads_and_measurement_stamps(vehicle, tmp_
     recorded = {(m.stream, m.payload) for m in msgs}
     published = {(s, p) for s, _, p in vehicle.messages}
     for m in msgs[:50]:
-        assert m.log_time_ns == cdr_stamp_ns(m.payload)        # log time = the measurement stamp
+        assert m.log_time_ns == cdr_stamp_ns(m.payload)  # log time = the measurement stamp
         assert abs(m.publish_time_ns - time.time_ns()) < 60e9  # publish time = topside receive time
         decoded = m.decode()
         assert hasattr(decoded, "header")

@@ -15,22 +15,40 @@ from onboard.monitor.state import MonitorState, PoseView, StreamTable, cdr_stamp
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK
 
 
-def odometry(stamp_ns: int, ned=(1.0, 2.0, 3.0), rpy_deg=(5.0, -10.0, 120.0), sigma=(0.3, 0.4, 0.05), sigma_yaw_deg=2.0):
+def odometry(
+    stamp_ns: int, ned=(1.0, 2.0, 3.0), rpy_deg=(5.0, -10.0, 120.0), sigma=(0.3, 0.4, 0.05), sigma_yaw_deg=2.0
+):
     q = quat_from_rpy(*(math.radians(a) for a in rpy_deg))
     cov = np.zeros(36)
     cov[0], cov[7], cov[14] = (s * s for s in sigma)
     cov[35] = math.radians(sigma_yaw_deg) ** 2
-    return m.Odometry(header=m.header(stamp_ns, "world"), child_frame_id="body",
-                      pose=m.PoseWithCovariance(pose=m.Pose(position=m.point(ned), orientation=m.quaternion(q)),
-                                                covariance=m.f64(cov, 36)),
-                      twist=m.TwistWithCovariance(twist=m.Twist(linear=m.vector3((0.3, 0.4, 0.0)),
-                                                                angular=m.vector3((0, 0, 0))),
-                                                  covariance=m.f64(np.zeros(36), 36)))
+    return m.Odometry(
+        header=m.header(stamp_ns, "world"),
+        child_frame_id="body",
+        pose=m.PoseWithCovariance(
+            pose=m.Pose(position=m.point(ned), orientation=m.quaternion(q)), covariance=m.f64(cov, 36)
+        ),
+        twist=m.TwistWithCovariance(
+            twist=m.Twist(linear=m.vector3((0.3, 0.4, 0.0)), angular=m.vector3((0, 0, 0))),
+            covariance=m.f64(np.zeros(36), 36),
+        ),
+    )
 
 
 def health(name: str, state: int = HEALTH_OK, status: str = "running", failed: int = 0, last_error: str = "") -> object:
-    return m.Health(header=m.header(0), component=name, state=state, status=status, input_names=[],
-                    input_rates_hz=m.f32([]), latency_ms=2.0, processed=1, dropped=0, failed=failed, last_error=last_error)
+    return m.Health(
+        header=m.header(0),
+        component=name,
+        state=state,
+        status=status,
+        input_names=[],
+        input_rates_hz=m.f32([]),
+        latency_ms=2.0,
+        processed=1,
+        dropped=0,
+        failed=failed,
+        last_error=last_error,
+    )
 
 
 def test_the_stamp_is_read_from_raw_cdr_without_decoding():
@@ -66,11 +84,11 @@ def test_pose_view_from_odometry_hand_worked():
 
 def test_events_on_transitions_only():
     s = MonitorState(stale_after_s=2.0)
-    s.update("health/ekf", health("ekf"), 0.0)                         # first sighting OK: silent
+    s.update("health/ekf", health("ekf"), 0.0)  # first sighting OK: silent
     s.update("health/ekf", health("ekf", HEALTH_DEGRADED, "DVL silent"), 1.0)
     s.update("health/ekf", health("ekf", HEALTH_DEGRADED, "DVL silent"), 2.0)  # no repeat
     s.update("health/ekf", health("ekf"), 3.0)
-    s.update("health/supervisor", health("supervisor", failed=2), 3.0)          # baseline, not an event
+    s.update("health/supervisor", health("supervisor", failed=2), 3.0)  # baseline, not an event
     s.update("health/supervisor", health("supervisor", failed=3, last_error="mapper: exited with code 1"), 4.0)
     texts = [e.text for e in s.snapshot()["events"]]
     assert texts == ["ekf DEGRADED: DVL silent", "ekf OK again", "supervisor restarted mapper: exited with code 1"]
@@ -83,17 +101,43 @@ def test_events_on_transitions_only():
 
 def test_map_association_and_output_summaries():
     s = MonitorState()
-    lms = [m.Landmark(id=i, position=m.point((i, 0, 0)), covariance=m.f64(np.eye(3).reshape(-1), 9),
-                      semantic_group=i % 2, class_id=-1, observation_count=4, tentative=i == 3, embedding_kind="",
-                      embedding_rows=0, embedding=m.f32([])) for i in range(4)]
+    lms = [
+        m.Landmark(
+            id=i,
+            position=m.point((i, 0, 0)),
+            covariance=m.f64(np.eye(3).reshape(-1), 9),
+            semantic_group=i % 2,
+            class_id=-1,
+            observation_count=4,
+            tentative=i == 3,
+            embedding_kind="",
+            embedding_rows=0,
+            embedding=m.f32([]),
+        )
+        for i in range(4)
+    ]
     s.update("map/landmarks", m.LandmarkMap(header=m.header(1), keyframe_count=17, landmarks=lms), 1.0)
-    s.update("perception/measurements", m.ObjectMeasurements(header=m.header(1), sonar_stamp_ns=1, unranged_count=1,
-                                                             measurements=[]), 1.0)
+    s.update(
+        "perception/measurements",
+        m.ObjectMeasurements(header=m.header(1), sonar_stamp_ns=1, unranged_count=1, measurements=[]),
+        1.0,
+    )
     for k, (sent, t) in enumerate(((10, 1.0), (15, 2.0))):
-        s.update("autopilot/output", m.NavOutputStatus(header=m.header(1), state="sending" if k == 0 else "holding",
-                                                       message_type="ODOMETRY", sent_count=sent, suppressed_count=0,
-                                                       reset_counter=0, last_sent_age_s=0.1, autopilot_version="4.5.1",
-                                                       last_reason="sigma 6.1 m > 5 m"), t)
+        s.update(
+            "autopilot/output",
+            m.NavOutputStatus(
+                header=m.header(1),
+                state="sending" if k == 0 else "holding",
+                message_type="ODOMETRY",
+                sent_count=sent,
+                suppressed_count=0,
+                reset_counter=0,
+                last_sent_age_s=0.1,
+                autopilot_version="4.5.1",
+                last_reason="sigma 6.1 m > 5 m",
+            ),
+            t,
+        )
     snap = s.snapshot()
     mv = snap["map"][0]
     assert (mv.confirmed, mv.tentative, mv.groups, mv.keyframes, mv.mean_observations) == (3, 1, 2, 17, 4.0)
@@ -108,9 +152,18 @@ def test_render_gives_exact_geometry_with_and_without_colour():
     s.update("health/ekf", health("ekf", HEALTH_DEGRADED, "DVL silent"), 99.8)
     streams = StreamTable()
     streams.observe("nav/corrected", m.encode(odometry(5)), 99.5)
-    d = DashboardInput(vehicle="bluerov2", endpoint="tcp/1.2.3.4:7448", link_state="connected", link_losses=0,
-                       link_returns=0, state=s.snapshot(), streams=streams.snapshot(), now=100.0, started=90.0,
-                       last_rx=99.5)
+    d = DashboardInput(
+        vehicle="bluerov2",
+        endpoint="tcp/1.2.3.4:7448",
+        link_state="connected",
+        link_losses=0,
+        link_returns=0,
+        state=s.snapshot(),
+        streams=streams.snapshot(),
+        now=100.0,
+        started=90.0,
+        last_rx=99.5,
+    )
     plain = render(d, 100, 40, color=False)
     assert len(plain) == 40 and all(len(line) == 100 for line in plain)
     text = "\n".join(plain)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[3]
 HEAVY = ("gtsam", "onnxruntime", "onnx")
-BLOCKER = f'''
+BLOCKER = f"""
 import importlib.abc, sys
 class _Block(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
@@ -20,7 +20,7 @@ class _Block(importlib.abc.MetaPathFinder):
             raise ModuleNotFoundError(f"No module named {{name!r}} (topside install)", name=name)
         return None
 sys.meta_path.insert(0, _Block())
-'''
+"""
 
 
 def _run(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
@@ -34,9 +34,13 @@ def test_the_heavy_packages_are_the_vehicle_extra_and_dev_still_gets_them():
     core = " ".join(project["dependencies"])
     extras = project["optional-dependencies"]
     for name in HEAVY:
-        assert f'"{name}' not in repr(project["dependencies"]) and not any(d.startswith(name + ">") for d in project["dependencies"]), core
+        assert f'"{name}' not in repr(project["dependencies"]) and not any(
+            d.startswith(name + ">") for d in project["dependencies"]
+        ), core
         assert any(d.startswith(name + ">") for d in extras["vehicle"])
-    assert "oasis-slam[vehicle]" in extras["dev"]  # ./run.sh installs .[dev]: the vehicle, demo and tests keep everything
+    assert (
+        "oasis-slam[vehicle]" in extras["dev"]
+    )  # ./run.sh installs .[dev]: the vehicle, demo and tests keep everything
     assert {"foxglove-sdk", "websockets"} <= {d.split(">")[0] for d in extras["topside"]}
 
 
@@ -48,9 +52,11 @@ def test_monitor_help_and_topside_modules_work_where_gtsam_onnxruntime_onnx_are_
     assert "--foxglove" in r.stdout
     r = _run(tmp_path, "-m", "onboard.cli.main", "record", "--help")
     assert r.returncode == 0, r.stderr
-    code = ("import sys; import onboard.monitor.app, onboard.monitor.foxglove_bridge, onboard.monitor.recorder, "
-            "onboard.monitor.web, drivers.record.recorder, onboard.cli.main as m; m.build_parser(); "
-            f"print(sorted(n for n in sys.modules if n.split('.')[0] in {HEAVY!r}))")
+    code = (
+        "import sys; import onboard.monitor.app, onboard.monitor.foxglove_bridge, onboard.monitor.recorder, "
+        "onboard.monitor.web, drivers.record.recorder, onboard.cli.main as m; m.build_parser(); "
+        f"print(sorted(n for n in sys.modules if n.split('.')[0] in {HEAVY!r}))"
+    )
     r = _run(tmp_path, "-c", code)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"

@@ -17,18 +17,34 @@ from onboard.monitor.overlay import draw_overlay, mask_outlines, object_mask
 from onboard.monitor.sonar_fan import _maps, fan_image, ping_intensity
 
 
-def ping(n_r: int = 101, n_b: int = 64, half_deg: float = 60.0, bright: tuple[int, int] | None = None,
-         bits: int = 8) -> object:
+def ping(
+    n_r: int = 101, n_b: int = 64, half_deg: float = 60.0, bright: tuple[int, int] | None = None, bits: int = 8
+) -> object:
     img = np.zeros((n_r, n_b), dtype=np.uint16 if bits == 16 else np.uint8)
     if bright:
         img[bright] = 60000 if bits == 16 else 255
     data = img.astype("<u2").tobytes() if bits == 16 else img.tobytes()
     bearings = np.linspace(-math.radians(half_deg), math.radians(half_deg), n_b)
-    return m.SonarPing(header=m.header(0, "sonar"), device_model="M750d", device_id=1, ping_id=1, master_mode=1,
-                       frequency_hz=750e3, speed_of_sound_mps=1500.0, range_m=10.0, range_resolution_m=0.1,
-                       gain_percent=50.0, horizontal_aperture_rad=math.radians(2 * half_deg),
-                       vertical_aperture_rad=math.radians(20), n_ranges=n_r, n_beams=n_b, bearings_rad=m.f32(bearings),
-                       bytes_per_sample=2 if bits == 16 else 1, image=m.u8(data), row_gains=m.f32([]))
+    return m.SonarPing(
+        header=m.header(0, "sonar"),
+        device_model="M750d",
+        device_id=1,
+        ping_id=1,
+        master_mode=1,
+        frequency_hz=750e3,
+        speed_of_sound_mps=1500.0,
+        range_m=10.0,
+        range_resolution_m=0.1,
+        gain_percent=50.0,
+        horizontal_aperture_rad=math.radians(2 * half_deg),
+        vertical_aperture_rad=math.radians(20),
+        n_ranges=n_r,
+        n_beams=n_b,
+        bearings_rad=m.f32(bearings),
+        bytes_per_sample=2 if bits == 16 else 1,
+        image=m.u8(data),
+        row_gains=m.f32([]),
+    )
 
 
 def test_fan_geometry_puts_a_return_at_its_range_and_bearing():
@@ -44,8 +60,8 @@ def test_fan_geometry_puts_a_return_at_its_range_and_bearing():
     assert map_x[int(round(v)), int(round(u))] == pytest.approx(63 * 59 / 60 / 2 + 31.5, abs=0.8)
     img = fan_image(p, height=h)
     assert img.shape == (h, width, 3)
-    right = img[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3].mean()
-    left = img[int(v) - 2:int(v) + 3, int(width - 1 - u) - 2:int(width - 1 - u) + 3].mean()
+    right = img[int(v) - 2 : int(v) + 3, int(u) - 2 : int(u) + 3].mean()
+    left = img[int(v) - 2 : int(v) + 3, int(width - 1 - u) - 2 : int(width - 1 - u) + 3].mean()
     assert right > 100 > left  # starboard is to the right
 
 
@@ -61,15 +77,31 @@ def test_outside_the_fan_is_background_and_16_bit_pings_scale():
 
 def observation(mask: np.ndarray, index: int = 0) -> object:
     h, w = mask.shape
-    return m.ObjectObservation(index=index, truth_id=-1, class_id=-1, class_name="", centroid_u=0.0, centroid_v=0.0,
-                               bbox_x=0, bbox_y=0, bbox_width=0, bbox_height=0, area_px=int(mask.sum()), score=0.5,
-                               mask_width=w, mask_height=h, mask_rle=m.u32(rle_encode(mask)), embedding_kind="",
-                               embedding_rows=0, embedding=m.f32([]))
+    return m.ObjectObservation(
+        index=index,
+        truth_id=-1,
+        class_id=-1,
+        class_name="",
+        centroid_u=0.0,
+        centroid_v=0.0,
+        bbox_x=0,
+        bbox_y=0,
+        bbox_width=0,
+        bbox_height=0,
+        area_px=int(mask.sum()),
+        score=0.5,
+        mask_width=w,
+        mask_height=h,
+        mask_rle=m.u32(rle_encode(mask)),
+        embedding_kind="",
+        embedding_rows=0,
+        embedding=m.f32([]),
+    )
 
 
 def test_a_downsampled_mask_lands_on_the_right_image_pixels():
     grid = np.zeros((24, 32), dtype=bool)
-    grid[6:12, 8:16] = True                      # on a 4x downsampled grid of a 128x96 image
+    grid[6:12, 8:16] = True  # on a 4x downsampled grid of a 128x96 image
     obj = observation(grid)
     full = object_mask(obj, 128, 96)
     assert full.shape == (96, 128)
@@ -80,8 +112,8 @@ def test_a_downsampled_mask_lands_on_the_right_image_pixels():
     image = np.full((96, 128, 3), 100, np.uint8)
     drawn, bad = draw_overlay(image, [obj])
     assert bad == 0
-    assert not np.array_equal(drawn[36, 48], image[36, 48])   # inside: tinted
-    assert np.array_equal(drawn[90, 5], image[90, 5])         # far outside: untouched
+    assert not np.array_equal(drawn[36, 48], image[36, 48])  # inside: tinted
+    assert np.array_equal(drawn[90, 5], image[90, 5])  # far outside: untouched
 
 
 def test_a_malformed_mask_is_skipped_and_counted():
@@ -95,7 +127,7 @@ def test_a_malformed_mask_is_skipped_and_counted():
 def test_trail_decimates_and_stays_bounded():
     t = Trail(max_points=100, min_step_m=0.1, min_dt_s=1.0)
     for k in range(1000):
-        t.add(k * 10_000_000, (k * 0.001, 0.0, 0.0))   # 0.1 m/s at 100 Hz
+        t.add(k * 10_000_000, (k * 0.001, 0.0, 0.0))  # 0.1 m/s at 100 Hz
     assert len(t.points) <= 100
     assert t.points[0] == (0.0, 0.0, 0.0) and t.points[-1][0] >= 0.89
     t.add(0, (float("nan"), 0.0, 0.0))
@@ -110,7 +142,9 @@ def test_the_shipped_layout_is_the_generated_one_and_uses_served_topics(project_
     served = set(VIZ_TOPICS) | {"/" + s.name for s in STREAMS.values() if "{" not in s.name}
     served |= {f"/health/{c}" for c in ("supervisor", "perception", "fusion", "ekf", "mapper")}
     assert layout.topics(data) <= served
+
     # the mosaic names every panel exactly once
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
     assert sorted(leaves(data["layout"])) == sorted(data["configById"])

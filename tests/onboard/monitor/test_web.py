@@ -41,9 +41,15 @@ def _fed_view(dive: Path, cfg: OasisConfig) -> WebView:
     view = WebView(cfg)
     with RecordingReader(dive) as r:
         for rm in r.messages():
-            if rm.stream.startswith("health/") or rm.stream in ("nav/odometry", "nav/corrected", "map/landmarks",
-                                                                 "autopilot/output", "perception/objects",
-                                                                 "camera/image", "dvl/velocity"):
+            if rm.stream.startswith("health/") or rm.stream in (
+                "nav/odometry",
+                "nav/corrected",
+                "map/landmarks",
+                "autopilot/output",
+                "perception/objects",
+                "camera/image",
+                "dvl/velocity",
+            ):
                 view.update(rm.stream, m.decode(rm.payload, rm.msgtype), now=time.monotonic())
     return view
 
@@ -69,26 +75,42 @@ def test_the_view_shows_every_unit_the_output_and_sends_each_trajectory_point_on
     assert first["objects"]["boxes"] and first["camera"]["seq"] > 0
     again = view.snapshot(cursors)
     assert again["trajectories"]["corrected"] == {"reset": False, "points": []}
-    view.update("nav/corrected", m.decode(m.encode(_odom((1.5, -2.0, 3.0)), "nav_msgs/msg/Odometry"),
-                                          "nav_msgs/msg/Odometry"))
+    view.update(
+        "nav/corrected", m.decode(m.encode(_odom((1.5, -2.0, 3.0)), "nav_msgs/msg/Odometry"), "nav_msgs/msg/Odometry")
+    )
     assert view.snapshot(cursors)["trajectories"]["corrected"]["points"] == [[1.5, -2.0, 3.0]]
     json.dumps(first, allow_nan=False)  # what the page gets must be strict JSON
 
 
 def _odom(ned: tuple[float, float, float]):
-    return m.Odometry(header=m.header(1, "world"), child_frame_id="body",
-                      pose=m.PoseWithCovariance(pose=m.Pose(position=m.point(ned), orientation=m.quaternion((1, 0, 0, 0))),
-                                                covariance=m.f64([0.0] * 36, 36)),
-                      twist=m.TwistWithCovariance(twist=m.Twist(linear=m.vector3((0, 0, 0)), angular=m.vector3((0, 0, 0))),
-                                                  covariance=m.f64([0.0] * 36, 36)))
+    return m.Odometry(
+        header=m.header(1, "world"),
+        child_frame_id="body",
+        pose=m.PoseWithCovariance(
+            pose=m.Pose(position=m.point(ned), orientation=m.quaternion((1, 0, 0, 0))), covariance=m.f64([0.0] * 36, 36)
+        ),
+        twist=m.TwistWithCovariance(
+            twist=m.Twist(linear=m.vector3((0, 0, 0)), angular=m.vector3((0, 0, 0))), covariance=m.f64([0.0] * 36, 36)
+        ),
+    )
 
 
 def test_output_held_back_says_why_nothing_reaches_ardusub(dive):
     view = _fed_view(dive, _config())
-    view.update("autopilot/output", m.NavOutputStatus(header=m.header(1), state="holding",
-                                                       message_type="VISION_POSITION_ESTIMATE", sent_count=9,
-                                                       suppressed_count=4, reset_counter=1, last_sent_age_s=2.0,
-                                                       autopilot_version="4.5.1", last_reason="position 1-sigma 6.2 m"))
+    view.update(
+        "autopilot/output",
+        m.NavOutputStatus(
+            header=m.header(1),
+            state="holding",
+            message_type="VISION_POSITION_ESTIMATE",
+            sent_count=9,
+            suppressed_count=4,
+            reset_counter=1,
+            last_sent_age_s=2.0,
+            autopilot_version="4.5.1",
+            last_reason="position 1-sigma 6.2 m",
+        ),
+    )
     why = view.snapshot()["output_explanation"]
     assert "nothing" in why and "position 1-sigma 6.2 m" in why
 
@@ -110,7 +132,7 @@ def test_http_surface_for_blueos_is_discoverable_and_read_only(dive):
         base = f"http://127.0.0.1:{server.port}"
         code, headers, body = _get(base + "/")
         assert code == 200 and b"<title>OASIS</title>" in body and headers["Content-Type"].startswith("text/html")
-        assert b'src="/' not in body and b"EventSource(\"events\")" in body  # relative URLs (BlueOS proxy)
+        assert b'src="/' not in body and b'EventSource("events")' in body  # relative URLs (BlueOS proxy)
         code, _, body = _get(base + "/register_service")
         service = json.loads(body)
         assert code == 200 and set(REQUIRED_SERVICE_FIELDS) <= set(service)
@@ -158,8 +180,17 @@ def test_the_page_in_headless_chromium_shows_live_data_from_a_replay(dive, tmp_p
         dive = make_dive(tmp_path / "long.mcap", seconds=60.0)
     vehicle = ReplayVehicle(dive, port).start()
     cfg = _config()
-    bus = Bus.open(cfg, zenoh_cfg=ZenohConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"],
-                                              multicast_scouting=False, gossip_scouting=False, shared_memory=False))
+    bus = Bus.open(
+        cfg,
+        zenoh_cfg=ZenohConfig(
+            mode="client",
+            listen=[],
+            connect=[f"tcp/127.0.0.1:{port}"],
+            multicast_scouting=False,
+            gossip_scouting=False,
+            shared_memory=False,
+        ),
+    )
     comp = WebComponent(cfg)
     node = BusNode(bus, comp, queue_size=256).start()
     try:
@@ -174,7 +205,9 @@ def test_the_page_in_headless_chromium_shows_live_data_from_a_replay(dive, tmp_p
                      && (document.querySelector('#traj-corrected').getAttribute('d') || '').split('L').length > 5
                      && document.querySelectorAll('#landmarks circle').length >= 2
                      && document.querySelector('#cam').naturalWidth > 0
-                     && Number(document.body.dataset.updates) >= 3""", timeout=60_000)
+                     && Number(document.body.dataset.updates) >= 3""",
+                timeout=60_000,
+            )
             units = page.eval_on_selector_all("#health tr", "rows => rows.map(r => r.dataset.unit)")
             assert set(COMPONENTS) <= set(units)
             assert "ArduSub receives VISION_POSITION_ESTIMATE" in page.text_content("#output-why")
@@ -202,9 +235,18 @@ def test_the_page_in_headless_chromium_shows_live_data_from_a_replay(dive, tmp_p
 
 def test_the_explanation_names_the_correction_state(dive):
     view = _fed_view(dive, _config())
-    status = dict(header=m.header(1), reset_count=2, reset_stamp=m.time_from_ns(1), gate_enter_count=1,
-                  gate_leave_count=1, gate_statistic=30.0, gap_m=1.5, gap_yaw=0.0,
-                  applied_translation=m.vector3((0.6, 0.8, 0.0)), applied_yaw=0.05)
+    status = dict(
+        header=m.header(1),
+        reset_count=2,
+        reset_stamp=m.time_from_ns(1),
+        gate_enter_count=1,
+        gate_leave_count=1,
+        gate_statistic=30.0,
+        gap_m=1.5,
+        gap_yaw=0.0,
+        applied_translation=m.vector3((0.6, 0.8, 0.0)),
+        applied_yaw=0.05,
+    )
     view.update("nav/correction_status", m.NavCorrectionStatus(state="holding", **status))
     why = view.snapshot()["output_explanation"]
     assert "held" in why and "1.00 m" in why and "2 declared reset" in why

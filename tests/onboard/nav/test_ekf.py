@@ -51,6 +51,7 @@ def nees(dive, o, idx=slice(0, 6)) -> float:
 
 # --- drift and consistency ---------------------------------------------------------------------
 
+
 def test_dead_reckoning_drift_is_bounded(lawnmower_dive):
     dive, ekf, run = lawnmower_dive
     assert dive.distance_m > 55.0
@@ -59,7 +60,7 @@ def test_dead_reckoning_drift_is_bounded(lawnmower_dive):
     horizontal = float(np.hypot(err[0], err[1]))
     # DVL sigma 1 cm/s, heading 3 deg: well under 0.5 % of the distance travelled
     assert horizontal < 0.005 * dive.distance_m, horizontal
-    assert abs(err[2]) < 0.05                      # depth from pressure
+    assert abs(err[2]) < 0.05  # depth from pressure
     assert np.degrees(np.abs(err[3:])).max() < 1.0  # attitude
     # and the filter knows how large its error is
     assert horizontal < 3.0 * math.sqrt(max(np.linalg.eigvalsh(pose_cov(final)[:2, :2])))
@@ -70,29 +71,33 @@ def test_dead_reckoning_drift_is_bounded(lawnmower_dive):
 def test_biases_are_estimated(lawnmower_dive):
     _, ekf, _ = lawnmower_dive
     f = ekf.filter
-    for est, true, sl in ((f.gyro_bias, (0.002, -0.0015, 0.001), slice(9, 12)), (f.accel_bias, (0.03, -0.02, 0.04), slice(12, 15))):
+    for est, true, sl in (
+        (f.gyro_bias, (0.002, -0.0015, 0.001), slice(9, 12)),
+        (f.accel_bias, (0.03, -0.02, 0.04), slice(12, 15)),
+    ):
         sigma = np.sqrt(np.diag(f.P[sl, sl]))
         assert np.all(np.abs(est - np.array(true)) < 3.0 * sigma), (est, true, sigma)
-    assert np.sqrt(np.diag(f.P[9:11, 9:11])).max() < 2e-4     # roll/pitch gyro biases pinned by the attitude
-    assert np.sqrt(f.P[14, 14]) < 0.01                        # vertical accel bias pinned by depth + DVL
+    assert np.sqrt(np.diag(f.P[9:11, 9:11])).max() < 2e-4  # roll/pitch gyro biases pinned by the attitude
+    assert np.sqrt(f.P[14, 14]) < 0.01  # vertical accel bias pinned by depth + DVL
 
 
 def test_pose_covariance_is_consistent_nees():
     """Average NEES of the 6-DoF pose over Monte Carlo runs stays near its dof (chi-square consistency)."""
     values = []
     for seed in range(3):
-        dive = simulate(30.0, seed=100 + seed, noise=SensorNoise())      # with a random compass bias
+        dive = simulate(30.0, seed=100 + seed, noise=SensorNoise())  # with a random compass bias
         run = run_ekf(EkfComponent(from_dict({})), dive)
-        values.append([nees(dive, o) for o in run.odometry[250::12]])   # after 10 s of convergence
+        values.append([nees(dive, o) for o in run.odometry[250::12]])  # after 10 s of convergence
     anees = np.mean(values)
     # 6 dof; the filter may be a little conservative (attitude measurements and the Joseph update with
     # the position gain masked), never optimistic by more than the Monte Carlo spread
     assert 2.0 < anees < 9.0, anees
     per_time = np.mean(values, axis=0)
-    assert np.mean(per_time < 16.8) > 0.9   # chi2(6) 99 % for a single run; averaged values sit well below
+    assert np.mean(per_time < 16.8) > 0.9  # chi2(6) 99 % for a single run; averaged values sit well below
 
 
 # --- DVL lock loss ---------------------------------------------------------------------------
+
 
 def test_lock_loss_grows_covariance_without_jumps():
     loss = (30.0, 45.0)
@@ -109,7 +114,7 @@ def test_lock_loss_grows_covariance_without_jumps():
     assert vel_var[during][-1] > 30.0 * vel_var[during][0]
     assert sig_xy[during][-1] > 4.0 * sig_xy[during][0]
     i_end = int(np.searchsorted(t, loss[1]))
-    assert vel_var[i_end - 1] > 10 * vel_var[i_end + 25]     # regaining lock shrinks the velocity covariance
+    assert vel_var[i_end - 1] > 10 * vel_var[i_end + 25]  # regaining lock shrinks the velocity covariance
     # no jump in position when lock returns: steps stay those of a 0.5 m/s vehicle at 25 Hz (2 cm)
     pos = np.array([position(o) for o in run.odometry])
     steps = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)
@@ -119,7 +124,7 @@ def test_lock_loss_grows_covariance_without_jumps():
     # the accumulated error stays inside the (grown) covariance
     final = run.odometry[-1]
     e = pose_error(dive, final)[:2]
-    assert float(e @ np.linalg.solve(pose_cov(final)[:2, :2], e)) < 13.8   # chi2(2) 99.9 %
+    assert float(e @ np.linalg.solve(pose_cov(final)[:2, :2], e)) < 13.8  # chi2(2) 99.9 %
 
 
 def test_lock_loss_reported_in_health():
@@ -148,8 +153,15 @@ def test_dvl_outlier_without_fom_is_gated():
     msgs_list = []
     for stream, stamp, m in dive.messages:
         if stream == "dvl/velocity" and 20e9 < stamp < 20.2e9:
-            m = msgs.DvlVelocity(header=m.header, velocity=msgs.vector3((3.0, -2.0, 1.0)), covariance=m.covariance,
-                                 valid=True, figure_of_merit_mps=-1.0, altitude_m=3.0, source="sim")
+            m = msgs.DvlVelocity(
+                header=m.header,
+                velocity=msgs.vector3((3.0, -2.0, 1.0)),
+                covariance=m.covariance,
+                valid=True,
+                figure_of_merit_mps=-1.0,
+                altitude_m=3.0,
+                source="sim",
+            )
         msgs_list.append((stream, stamp, m))
     dive.messages = msgs_list
     ekf = EkfComponent(from_dict({}))
@@ -168,8 +180,15 @@ def test_dvl_in_device_frame_with_mounting_rotation():
     for stream, stamp, m in dive.messages:
         if stream == "dvl/velocity":
             v = dvl_R_body @ np.array([m.velocity.x, m.velocity.y, m.velocity.z])
-            m = msgs.DvlVelocity(header=msgs.header(stamp, "dvl"), velocity=msgs.vector3(v), covariance=m.covariance,
-                                 valid=m.valid, figure_of_merit_mps=m.figure_of_merit_mps, altitude_m=m.altitude_m, source="sim")
+            m = msgs.DvlVelocity(
+                header=msgs.header(stamp, "dvl"),
+                velocity=msgs.vector3(v),
+                covariance=m.covariance,
+                valid=m.valid,
+                figure_of_merit_mps=m.figure_of_merit_mps,
+                altitude_m=m.altitude_m,
+                source="sim",
+            )
         converted.append((stream, stamp, m))
     ref = EkfComponent(cfg)
     run_ekf(ref, dive)
@@ -195,6 +214,7 @@ def test_lever_arm_is_modelled():
 
 # --- absolute mode ---------------------------------------------------------------------------
 
+
 def test_absolute_mode_converges_to_fixes_and_gates_outliers():
     cfg = from_dict({"ekf": {"mode": "absolute"}})
     dive = simulate(60.0, seed=9, fix_hz=1.0, dvl_hz=0.0, fix_outliers={20: 15.0, 35: -12.0})
@@ -205,8 +225,8 @@ def test_absolute_mode_converges_to_fixes_and_gates_outliers():
     t = np.array(run.stamps) / 1e9
     errs = np.array([np.linalg.norm(pose_error(dive, o)[:2]) for o in run.odometry])
     sig = np.array([math.sqrt(np.trace(pose_cov(o)[:2, :2])) for o in run.odometry])
-    assert sig[0] > 100.0                       # unknown before the first fix
-    assert errs[t > 10].max() < 1.0             # fix sigma 0.3 m, no DVL
+    assert sig[0] > 100.0  # unknown before the first fix
+    assert errs[t > 10].max() < 1.0  # fix sigma 0.3 m, no DVL
     assert np.sqrt(np.mean(errs[t > 10] ** 2)) < 0.4
     assert sig[-1] < 0.6
     # the outliers made no jump: the estimate stayed within a metre of the truth around them
@@ -235,11 +255,12 @@ def test_compass_bias_is_carried_with_dvl_and_estimated_with_fixes():
     def dive(fix_hz: float):
         d = _simulate(60.0, seed=18, imu_hz=50.0, fix_hz=fix_hz, noise=SensorNoise(heading_bias_sigma=0.0))
         msgs_list = []
-        for stream, stamp, m in d.messages:     # add the constant compass error to every attitude message
+        for stream, stamp, m in d.messages:  # add the constant compass error to every attitude message
             if stream == "autopilot/attitude":
                 q = m.quaternion
                 R = so3_exp(np.array([0.0, 0.0, bias])) @ rot_from_quat(np.array([q.w, q.x, q.y, q.z]))
                 from onboard.frames import quat_from_rot
+
                 m = msgs.QuaternionStamped(header=m.header, quaternion=msgs.quaternion(quat_from_rot(R)))
             msgs_list.append((stream, stamp, m))
         d.messages = msgs_list
@@ -252,8 +273,8 @@ def test_compass_bias_is_carried_with_dvl_and_estimated_with_fixes():
     assert math.sqrt(dvl_only.filter.P[15, 15]) == pytest.approx(prior, rel=0.05)
     final = dvl_only.odometry()
     e = pose_error(d, final)[:2]
-    assert np.linalg.norm(e) > 0.1                                            # the bias made it drift
-    assert float(e @ np.linalg.solve(pose_cov(final)[:2, :2], e)) < 13.8    # ... inside the covariance
+    assert np.linalg.norm(e) > 0.1  # the bias made it drift
+    assert float(e @ np.linalg.solve(pose_cov(final)[:2, :2], e)) < 13.8  # ... inside the covariance
 
     d = dive(1.0)
     both = EkfComponent(from_dict({"ekf": {"mode": "absolute"}}))
@@ -272,6 +293,7 @@ def test_fixes_are_ignored_in_dvl_mode():
 
 # --- time handling ---------------------------------------------------------------------------
 
+
 def test_out_of_order_and_stale_messages_are_counted_and_skipped():
     dive = simulate(20.0, seed=12)
     ref = EkfComponent(from_dict({}))
@@ -283,8 +305,15 @@ def test_out_of_order_and_stale_messages_are_counted_and_skipped():
     messy[a], messy[b] = messy[b], messy[a]
     messy.insert(imu_idx[310], messy[imu_idx[300]])
     dvl = next(m for m in messy if m[0] == "dvl/velocity" and m[1] > 15e9)
-    old = msgs.DvlVelocity(header=msgs.header(dvl[1] - 1_000_000_000, "body"), velocity=msgs.vector3((5.0, 5.0, 5.0)),
-                           covariance=dvl[2].covariance, valid=True, figure_of_merit_mps=0.001, altitude_m=2.0, source="sim")
+    old = msgs.DvlVelocity(
+        header=msgs.header(dvl[1] - 1_000_000_000, "body"),
+        velocity=msgs.vector3((5.0, 5.0, 5.0)),
+        covariance=dvl[2].covariance,
+        valid=True,
+        figure_of_merit_mps=0.001,
+        altitude_m=2.0,
+        source="sim",
+    )
     messy.insert(messy.index(dvl) + 1, ("dvl/velocity", dvl[1] - 1_000_000_000, old))
     dive.messages = messy
     ekf = EkfComponent(from_dict({}))
@@ -329,19 +358,20 @@ def test_silent_imu_coasts_on_dvl():
 
 # --- initialisation, output format, bad input --------------------------------------------------
 
+
 def test_initialises_from_accelerometer_without_attitude():
     dive = simulate(10.0, seed=16, attitude=False)
     ekf = EkfComponent(from_dict({}))
     assert ekf.health_status()[0] == HEALTH_STARTING
     run = run_ekf(ekf, dive)
-    assert run.stamps[0] >= 0.5e9           # ekf.init_wait_s of IMU first
+    assert run.stamps[0] >= 0.5e9  # ekf.init_wait_s of IMU first
     roll, pitch = so3_log(dive.truth_at(run.stamps[-1])[2] @ rotation(run.odometry[-1]).T)[:2]
     assert abs(roll) < math.radians(1.0) and abs(pitch) < math.radians(1.0)
 
 
 def test_odometry_message_layout(lawnmower_dive):
     dive, ekf, run = lawnmower_dive
-    assert abs(len(run.odometry) - ekf.stats.imu / 2) <= 1      # ekf.odometry_decimation = 2
+    assert abs(len(run.odometry) - ekf.stats.imu / 2) <= 1  # ekf.odometry_decimation = 2
     o = run.odometry[1500]
     assert o.header.frame_id == "world" and o.child_frame_id == "body"
     for cov in (pose_cov(o), np.asarray(o.twist.covariance).reshape(6, 6)):
@@ -360,10 +390,15 @@ def test_malformed_inputs_are_counted():
     ekf = EkfComponent(from_dict({}))
     dive = simulate(2.0, seed=17)
     run_ekf(ekf, dive)
-    nan_imu = msgs.Imu(header=msgs.header(3_000_000_000, "body"), orientation=msgs.quaternion((1, 0, 0, 0)),
-                       orientation_covariance=msgs.f64([-1.0] + [0.0] * 8), angular_velocity=msgs.vector3((math.nan, 0, 0)),
-                       angular_velocity_covariance=msgs.f64(np.zeros(9)), linear_acceleration=msgs.vector3((0, 0, -9.8)),
-                       linear_acceleration_covariance=msgs.f64(np.zeros(9)))
+    nan_imu = msgs.Imu(
+        header=msgs.header(3_000_000_000, "body"),
+        orientation=msgs.quaternion((1, 0, 0, 0)),
+        orientation_covariance=msgs.f64([-1.0] + [0.0] * 8),
+        angular_velocity=msgs.vector3((math.nan, 0, 0)),
+        angular_velocity_covariance=msgs.f64(np.zeros(9)),
+        linear_acceleration=msgs.vector3((0, 0, -9.8)),
+        linear_acceleration_covariance=msgs.f64(np.zeros(9)),
+    )
     bad_pressure = msgs.FluidPressure(header=msgs.header(1_900_000_000, "body"), fluid_pressure=math.nan, variance=0.0)
     assert ekf.handle("autopilot/imu", nan_imu) == []
     assert ekf.handle("autopilot/pressure", bad_pressure) == []
@@ -377,10 +412,15 @@ def test_non_finite_state_resets_the_filter():
     head = [m for m in dive.messages if m[1] < 2e9]
     tail = [m for m in dive.messages if m[1] >= 2e9]
     run_ekf(ekf, type(dive)(head, dive.truth_t_ns, dive.truth_p, dive.truth_v, dive.truth_R, dive.distance_m))
-    huge = msgs.Imu(header=msgs.header(2_000_000_000 - 1, "body"), orientation=msgs.quaternion((1, 0, 0, 0)),
-                    orientation_covariance=msgs.f64([-1.0] + [0.0] * 8), angular_velocity=msgs.vector3((0, 0, 0)),
-                    angular_velocity_covariance=msgs.f64(np.zeros(9)), linear_acceleration=msgs.vector3((1e308, 0, 0)),
-                    linear_acceleration_covariance=msgs.f64(np.zeros(9)))
+    huge = msgs.Imu(
+        header=msgs.header(2_000_000_000 - 1, "body"),
+        orientation=msgs.quaternion((1, 0, 0, 0)),
+        orientation_covariance=msgs.f64([-1.0] + [0.0] * 8),
+        angular_velocity=msgs.vector3((0, 0, 0)),
+        angular_velocity_covariance=msgs.f64(np.zeros(9)),
+        linear_acceleration=msgs.vector3((1e308, 0, 0)),
+        linear_acceleration_covariance=msgs.f64(np.zeros(9)),
+    )
     with np.errstate(all="ignore"):
         assert ekf.handle("autopilot/imu", huge) == []
     assert ekf.stats.resets == 1 and not ekf.initialised

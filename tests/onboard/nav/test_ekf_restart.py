@@ -14,8 +14,10 @@ NS = 1_000_000_000
 
 
 def _positions(outputs: list) -> dict[int, np.ndarray]:
-    return {msgs.stamp_ns(m): np.array([m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z])
-            for m in outputs}
+    return {
+        msgs.stamp_ns(m): np.array([m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z])
+        for m in outputs
+    }
 
 
 def _feed(ekf: EkfComponent, messages, out: list) -> None:
@@ -35,7 +37,7 @@ def test_a_restarted_ekf_resumes_from_its_checkpoint_and_never_jumps_to_the_orig
     cfg = dive_env
     dive = simulate(45.0, seed=3)
     t0 = dive.messages[0][1]
-    saved_at, killed_at, back_at = t0 + 27 * NS, t0 + 30 * NS, t0 + 33 * NS   # 3 s lost, 3 s down
+    saved_at, killed_at, back_at = t0 + 27 * NS, t0 + 30 * NS, t0 + 33 * NS  # 3 s lost, 3 s down
     reference: list = []
     ref_cfg = OasisConfig()
     ref_cfg.run.persist = False
@@ -47,8 +49,8 @@ def test_a_restarted_ekf_resumes_from_its_checkpoint_and_never_jumps_to_the_orig
     before: list = []
     _feed(first, [m for m in dive.messages if m[1] <= saved_at], before)
     assert first.save_checkpoint()
-    _feed(first, [m for m in dive.messages if saved_at < m[1] <= killed_at], before)   # lost with the process
-    del first                                                                           # kill -9
+    _feed(first, [m for m in dive.messages if saved_at < m[1] <= killed_at], before)  # lost with the process
+    del first  # kill -9
 
     second = EkfComponent(cfg)
     assert second.resume_note.startswith("resumed"), second.resume_note
@@ -58,14 +60,16 @@ def test_a_restarted_ekf_resumes_from_its_checkpoint_and_never_jumps_to_the_orig
     assert got, "the resumed EKF publishes"
     ref_t = np.array(sorted(ref))
 
-    def at(t: int) -> np.ndarray:   # the reference's output nearest in time (same rate, other phase)
+    def at(t: int) -> np.ndarray:  # the reference's output nearest in time (same rate, other phase)
         return ref[int(ref_t[np.argmin(np.abs(ref_t - t))])]
 
     common = sorted(got)
     err = np.array([np.linalg.norm(got[t][:2] - at(t)[:2]) for t in common])
     moved = np.linalg.norm(at(common[0])[:2] - ref[min(ref)][:2])
-    print(f"EKF restart: first output {err[0]:.3f} m, max {err.max():.3f} m, last {err[-1]:.3f} m off the "
-          f"uninterrupted run ({moved:.1f} m from the origin)")
+    print(
+        f"EKF restart: first output {err[0]:.3f} m, max {err.max():.3f} m, last {err[-1]:.3f} m off the "
+        f"uninterrupted run ({moved:.1f} m from the origin)"
+    )
     # the first output after the restart is where the uninterrupted run is (a 6 s coast), never near the origin
     assert moved > 3.0 and err[0] < 0.5, (err[0], moved)
     assert float(np.max(err)) < 1.0 and float(err[-1]) < 1.0, (float(np.max(err)), float(err[-1]))

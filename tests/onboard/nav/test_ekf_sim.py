@@ -12,7 +12,9 @@ from onboard.harness.eval.metrics import Trajectory, ape_translation
 from onboard.nav.ekf import EkfComponent
 from onboard.runtime import HEALTH_OK, LockstepPipeline
 
-offline = pytest.importorskip("onboard.harness.sim.offline", reason="the simulator (onboard/harness/sim) is not available")
+offline = pytest.importorskip(
+    "onboard.harness.sim.offline", reason="the simulator (onboard/harness/sim) is not available"
+)
 scenario_mod = pytest.importorskip("onboard.harness.sim.scenario")
 
 NAV_STREAMS = ["autopilot/imu", "autopilot/attitude", "autopilot/pressure", "dvl/velocity", "nav/fix", "sim/truth_pose"]
@@ -21,21 +23,28 @@ NAV_STREAMS = ["autopilot/imu", "autopilot/attitude", "autopilot/pressure", "dvl
 def _trajectory(odoms: list) -> Trajectory:
     stamps = [o[0] for o in odoms]
     pos = [(m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z) for _, m in odoms]
-    q = [(m.pose.pose.orientation.w, m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z)
-         for _, m in odoms]
+    q = [
+        (m.pose.pose.orientation.w, m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z)
+        for _, m in odoms
+    ]
     return Trajectory.sorted_unique(stamps, pos, q)
 
 
 # the simulator's unmodelled drift sources (pool magnetic field, heading walk, DVL scale and mount yaw errors),
 # switched off where a test checks the EKF against the error model it has (white noise + constant compass error)
-NO_UNMODELLED_DRIFT = ["attitude.magnetic_disturbance_deg=0", "attitude.heading_walk_deg_per_sqrt_min=0",
-                       "dvl.scale_error_percent=0", "dvl.mount_yaw_error_deg=0"]
+NO_UNMODELLED_DRIFT = [
+    "attitude.magnetic_disturbance_deg=0",
+    "attitude.heading_walk_deg_per_sqrt_min=0",
+    "dvl.scale_error_percent=0",
+    "dvl.mount_yaw_error_deg=0",
+]
 
 
 def run_dive(tmp_path, name: str, duration_s: float, overrides: tuple[str, ...] = ()):
     # camera and sonar at their lowest rates: this test is about navigation, they only cost time
-    sc = scenario_mod.load_scenario(name, [f"duration_s={duration_s}", "camera.rate_hz=0.1", "sonar.rate_hz=0.5",
-                                           *overrides])
+    sc = scenario_mod.load_scenario(
+        name, [f"duration_s={duration_s}", "camera.rate_hz=0.1", "sonar.rate_hz=0.5", *overrides]
+    )
     path = tmp_path / f"{name}.mcap"
     offline.write_recording(sc, path)
     ekf = EkfComponent(sc.oasis_config())
@@ -67,7 +76,7 @@ def test_dvl_dead_reckoning_on_a_simulated_pool_dive(tmp_path):
     # the error is inside the filter's own (compass-bias aware) covariance
     C = np.asarray(odoms[-1][1].pose.covariance).reshape(6, 6)[:2, :2]
     e = ape.aligned_est.positions[-1, :2] - ape.association.ref.positions[-1, :2]
-    assert float(e @ np.linalg.solve(C, e)) < 13.8     # chi2(2) 99.9 %
+    assert float(e @ np.linalg.solve(C, e)) < 13.8  # chi2(2) 99.9 %
     assert ekf.health_status()[0] == HEALTH_OK
 
 

@@ -19,22 +19,45 @@ from onboard.runtime import HEALTH_DEGRADED, HEALTH_OK, LockstepPipeline
 S = 1_000_000_000
 
 
-def observation(u: float, v: float, index: int = 0, truth_id: int = 7, class_id: int = 2,
-                bbox: tuple[int, int, int, int] | None = None) -> object:
+def observation(
+    u: float,
+    v: float,
+    index: int = 0,
+    truth_id: int = 7,
+    class_id: int = 2,
+    bbox: tuple[int, int, int, int] | None = None,
+) -> object:
     """An observation at pixel (u, v); without ``bbox`` a point target (zero-width box: nothing between its near face
     and its centre, as the synthetic ping's point targets)."""
     emb = np.linspace(-1, 1, 8).astype(np.float32)
     emb /= np.linalg.norm(emb)
     x, y, w, h = bbox if bbox is not None else (int(u), int(v), 0, 0)
     return msgs.ObjectObservation(
-        index=index, truth_id=truth_id, class_id=class_id, class_name="tyre", centroid_u=u, centroid_v=v,
-        bbox_x=x, bbox_y=y, bbox_width=w, bbox_height=h, area_px=400, score=0.9,
-        mask_width=0, mask_height=0, mask_rle=msgs.u32([]), embedding_kind="pa", embedding_rows=1, embedding=emb)
+        index=index,
+        truth_id=truth_id,
+        class_id=class_id,
+        class_name="tyre",
+        centroid_u=u,
+        centroid_v=v,
+        bbox_x=x,
+        bbox_y=y,
+        bbox_width=w,
+        bbox_height=h,
+        area_px=400,
+        score=0.9,
+        mask_width=0,
+        mask_height=0,
+        mask_rle=msgs.u32([]),
+        embedding_kind="pa",
+        embedding_rows=1,
+        embedding=emb,
+    )
 
 
 def frame(stamp_ns: int, *objects, width: int = 640, height: int = 480) -> object:
-    return msgs.ObjectObservations(header=msgs.header(stamp_ns, "camera"), image_width=width, image_height=height,
-                                   objects=list(objects))
+    return msgs.ObjectObservations(
+        header=msgs.header(stamp_ns, "camera"), image_width=width, image_height=height, objects=list(objects)
+    )
 
 
 def project(cfg: OasisConfig, p_body: np.ndarray, scale: float = 1.0) -> tuple[float, float]:
@@ -54,8 +77,9 @@ def sonar_polar(cfg: OasisConfig, p_body: np.ndarray) -> tuple[float, float]:
 
 
 def ping_with(cfg: OasisConfig, stamp_ns: int, *points: np.ndarray, value: float = 0.9) -> object:
-    return synthetic_ping(stamp_ns, n_ranges=1500, range_resolution_m=0.01,
-                          targets=tuple((*sonar_polar(cfg, p), value) for p in points))
+    return synthetic_ping(
+        stamp_ns, n_ranges=1500, range_resolution_m=0.01, targets=tuple((*sonar_polar(cfg, p), value) for p in points)
+    )
 
 
 def test_object_is_localised_in_the_body_frame():
@@ -67,11 +91,11 @@ def test_object_is_localised_in_the_body_frame():
     u, v = project(cfg, truth)
     assert fusion.handle("sonar/ping", ping_with(cfg, 10 * S + 20_000_000, truth)) == []
     out = fusion.handle("perception/objects", frame(10 * S, observation(u, v)))
-    (name, m), = out
+    ((name, m),) = out
     assert name == "perception/measurements"
     assert m.header.frame_id == "body" and msgs.stamp_ns(m) == 10 * S
     assert m.sonar_stamp_ns == 10 * S + 20_000_000 and m.unranged_count == 0
-    meas, = m.measurements
+    (meas,) = m.measurements
     p = np.array([meas.point_body.x, meas.point_body.y, meas.point_body.z])
     np.testing.assert_allclose(p, truth, atol=0.01)
     assert meas.range_m == pytest.approx(sonar_polar(cfg, truth)[0], abs=0.006)
@@ -95,17 +119,17 @@ def test_nearest_ping_in_time_waits_for_a_later_one():
     # every buffered ping is older than the image: a nearer one may still come
     assert fusion.handle("perception/objects", frame(10 * S, observation(u, v))) == []
     out = fusion.handle("sonar/ping", ping_with(cfg, 10 * S + 40_000_000, truth))
-    (_, m), = out
+    ((_, m),) = out
     assert m.sonar_stamp_ns == 10 * S + 40_000_000 and len(m.measurements) == 1
 
 
 def test_frame_without_ping_within_skew_is_unpaired():
-    cfg = OasisConfig()      # max_skew_s 0.15
+    cfg = OasisConfig()  # max_skew_s 0.15
     fusion = FusionComponent(cfg)
     u, v = project(cfg, np.array([3.0, 0.0, 0.0]))
     fusion.handle("sonar/ping", ping_with(cfg, 10 * S - 300_000_000, np.array([3.0, 0.0, 0.0])))
     assert fusion.handle("perception/objects", frame(10 * S, observation(u, v), observation(u + 5, v, index=1))) == []
-    (_, m), = fusion.tick(10 * S + 200_000_000)         # stream time past image + skew
+    ((_, m),) = fusion.tick(10 * S + 200_000_000)  # stream time past image + skew
     assert m.sonar_stamp_ns == 0 and m.unranged_count == 2 and m.measurements == []
     assert fusion.stats.unpaired_frames == 1 and fusion.stats.unranged == 2
 
@@ -114,18 +138,18 @@ def test_no_return_and_outside_aperture_are_counted():
     cfg = OasisConfig()
     fusion = FusionComponent(cfg)
     far_side = np.array([3.0, -1.5, 0.0])
-    u1, v1 = project(cfg, far_side)                     # no target on its beam
-    high = np.array([2.0, 0.0, -1.2])                   # 31 deg up: outside the 20 deg vertical aperture
+    u1, v1 = project(cfg, far_side)  # no target on its beam
+    high = np.array([2.0, 0.0, -1.2])  # 31 deg up: outside the 20 deg vertical aperture
     u2, v2 = project(cfg, high)
     fusion.handle("sonar/ping", ping_with(cfg, 10 * S, np.array([3.0, 1.0, 0.0]), high))
-    (_, m), = fusion.handle("perception/objects", frame(10 * S, observation(u1, v1), observation(u2, v2, index=1)))
+    ((_, m),) = fusion.handle("perception/objects", frame(10 * S, observation(u1, v1), observation(u2, v2, index=1)))
     assert m.unranged_count == 2 and m.measurements == []
     assert fusion.stats.no_return == 1 and fusion.stats.outside_fov == 1
 
 
 def test_max_versus_first_return():
     truth = np.array([5.0, 0.0, 0.0])
-    near = np.array([2.5, 0.0, 0.0])          # a weaker return nearer on the same ray (e.g. a fish)
+    near = np.array([2.5, 0.0, 0.0])  # a weaker return nearer on the same ray (e.g. a fish)
     results = {}
     for pick in ("max", "first"):
         cfg = from_dict({"fusion": {"range_pick": pick}})
@@ -134,7 +158,7 @@ def test_max_versus_first_return():
         r1, b1 = sonar_polar(cfg, truth)
         r2, b2 = sonar_polar(cfg, near)
         fusion.handle("sonar/ping", synthetic_ping(10 * S, n_ranges=1500, targets=((r1, b1, 1.0), (r2, b2, 0.5))))
-        (_, m), = fusion.handle("perception/objects", frame(10 * S, observation(u, v)))
+        ((_, m),) = fusion.handle("perception/objects", frame(10 * S, observation(u, v)))
         results[pick] = m.measurements[0].range_m
     assert results["max"] == pytest.approx(sonar_polar(OasisConfig(), truth)[0], abs=0.006)
     assert results["first"] == pytest.approx(sonar_polar(OasisConfig(), near)[0], abs=0.006)
@@ -144,9 +168,9 @@ def test_bad_ping_is_counted_and_objects_unranged():
     cfg = OasisConfig()
     fusion = FusionComponent(cfg)
     ping = synthetic_ping(10 * S, n_ranges=100)
-    ping.n_ranges = 99                                    # sizes no longer add up
+    ping.n_ranges = 99  # sizes no longer add up
     fusion.handle("sonar/ping", ping)
-    (_, m), = fusion.handle("perception/objects", frame(10 * S, observation(320.0, 240.0)))
+    ((_, m),) = fusion.handle("perception/objects", frame(10 * S, observation(320.0, 240.0)))
     assert m.unranged_count == 1 and fusion.stats.bad_pings == 1
 
 
@@ -154,9 +178,9 @@ def test_observations_on_a_resized_image_scale_the_intrinsics():
     cfg = OasisConfig()
     fusion = FusionComponent(cfg)
     truth = np.array([4.0, 0.8, 0.3])
-    u, v = project(cfg, truth, scale=0.5)                 # perception ran on a 320x240 copy
+    u, v = project(cfg, truth, scale=0.5)  # perception ran on a 320x240 copy
     fusion.handle("sonar/ping", ping_with(cfg, 10 * S, truth))
-    (_, m), = fusion.handle("perception/objects", frame(10 * S, observation(u, v), width=320, height=240))
+    ((_, m),) = fusion.handle("perception/objects", frame(10 * S, observation(u, v), width=320, height=240))
     p = m.measurements[0].point_body
     np.testing.assert_allclose([p.x, p.y, p.z], truth, atol=0.01)
 
@@ -175,7 +199,7 @@ def test_pending_frames_are_bounded():
     cfg = from_dict({"fusion": {"max_pending_frames": 2}})
     fusion = FusionComponent(cfg)
     outs = []
-    for k in range(5):     # no pings, stream time never passes the skew: frames would wait forever
+    for k in range(5):  # no pings, stream time never passes the skew: frames would wait forever
         outs += fusion.handle("perception/objects", frame(10 * S + k * 10_000_000, observation(320.0, 240.0)))
     assert len(outs) == 3 and fusion.stats.resolved_early == 3
 
@@ -186,10 +210,10 @@ def test_runs_in_the_lockstep_pipeline():
     truth = np.array([3.5, 0.4, 0.2])
     u, v = project(cfg, truth)
     messages = []
-    for k in range(20):                                   # pings at 15 Hz
+    for k in range(20):  # pings at 15 Hz
         t = 10 * S + k * 66_666_667
         messages.append(("sonar/ping", t, ping_with(cfg, t, truth)))
-    for k in range(3):                                    # frames at 2 Hz
+    for k in range(3):  # frames at 2 Hz
         t = 10 * S + 100_000_000 + k * 500_000_000
         messages.append(("perception/objects", t, frame(t, observation(u, v))))
     messages.sort(key=lambda m: m[1])
@@ -199,15 +223,21 @@ def test_runs_in_the_lockstep_pipeline():
     pipe.run(messages)
     assert len(got) == 3
     for m in got:
-        assert abs(m.sonar_stamp_ns - msgs.stamp_ns(m)) <= 33_333_334      # the nearest of 15 Hz pings
+        assert abs(m.sonar_stamp_ns - msgs.stamp_ns(m)) <= 33_333_334  # the nearest of 15 Hz pings
         p = m.measurements[0].point_body
         np.testing.assert_allclose([p.x, p.y, p.z], truth, atol=0.01)
 
 
 def dvl(stamp_ns: int, altitude_m: float, valid: bool = True) -> object:
-    return msgs.DvlVelocity(header=msgs.header(stamp_ns, "body"), velocity=msgs.vector3((0.3, 0.0, 0.0)),
-                            covariance=msgs.f64(np.eye(3) * 1e-4, 9), valid=valid, figure_of_merit_mps=0.001,
-                            altitude_m=float(altitude_m), source="test")
+    return msgs.DvlVelocity(
+        header=msgs.header(stamp_ns, "body"),
+        velocity=msgs.vector3((0.3, 0.0, 0.0)),
+        covariance=msgs.f64(np.eye(3) * 1e-4, 9),
+        valid=valid,
+        figure_of_merit_mps=0.001,
+        altitude_m=float(altitude_m),
+        source="test",
+    )
 
 
 def test_returns_that_would_put_the_object_below_the_seabed_are_ignored():
@@ -225,17 +255,22 @@ def test_returns_that_would_put_the_object_below_the_seabed_are_ignored():
         fusion = FusionComponent(cfg)
         if altitude_stamp_ns is not None:
             fusion.handle("dvl/velocity", dvl(altitude_stamp_ns, 0.6 - cfg.frames.body_T_dvl.z))
-        fusion.handle("sonar/ping", synthetic_ping(10 * S, n_ranges=1500, range_resolution_m=0.01,
-                                                   targets=((*sonar_polar(cfg, obj), 0.5),
-                                                            (*sonar_polar(cfg, ghost), 0.9))))
-        (_, m), = fusion.handle("perception/objects", frame(10 * S, observation(u, v)))
+        fusion.handle(
+            "sonar/ping",
+            synthetic_ping(
+                10 * S,
+                n_ranges=1500,
+                range_resolution_m=0.01,
+                targets=((*sonar_polar(cfg, obj), 0.5), (*sonar_polar(cfg, ghost), 0.9)),
+            ),
+        )
+        ((_, m),) = fusion.handle("perception/objects", frame(10 * S, observation(u, v)))
         p = m.measurements[0].point_body
         return np.array([p.x, p.y, p.z])
 
     np.testing.assert_allclose(measured(None), ghost, atol=0.02)
     np.testing.assert_allclose(measured(10 * S - 100_000_000), obj, atol=0.02)
-    np.testing.assert_allclose(measured(10 * S - 3 * S), ghost, atol=0.02)      # stale altitude: no seabed check
-
+    np.testing.assert_allclose(measured(10 * S - 3 * S), ghost, atol=0.02)  # stale altitude: no seabed check
 
 
 def sphere_view(cfg: OasisConfig, centre: np.ndarray, radius: float) -> tuple[object, list[np.ndarray]]:
@@ -251,17 +286,26 @@ def sphere_view(cfg: OasisConfig, centre: np.ndarray, radius: float) -> tuple[ob
     d = np.column_stack([xy, np.ones(len(xy))])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     b = d @ o
-    disc = b * b - o @ o + radius ** 2
+    disc = b * b - o @ o + radius**2
     hit = disc > 0
     mask = hit.reshape(c.height, c.width)
     t = b[hit] - np.sqrt(disc[hit])
     surface = [b_T_c.apply(p) for p in (d[hit] * t[:, None])[:: max(1, int(hit.sum()) // 400)]]
     ys, xs = np.nonzero(mask)
     obs = observation(float(xs.mean() + 0.5), float(ys.mean() + 0.5))
-    obs = msgs.ObjectObservation(**{**{f: getattr(obs, f) for f in obs.__dataclass_fields__},
-                                    "mask_width": c.width, "mask_height": c.height, "mask_rle": msgs.u32(rle_encode(mask)),
-                                    "bbox_x": int(xs.min()), "bbox_y": int(ys.min()), "area_px": int(mask.sum()),
-                                    "bbox_width": int(xs.max() - xs.min() + 1), "bbox_height": int(ys.max() - ys.min() + 1)})
+    obs = msgs.ObjectObservation(
+        **{
+            **{f: getattr(obs, f) for f in obs.__dataclass_fields__},
+            "mask_width": c.width,
+            "mask_height": c.height,
+            "mask_rle": msgs.u32(rle_encode(mask)),
+            "bbox_x": int(xs.min()),
+            "bbox_y": int(ys.min()),
+            "area_px": int(mask.sum()),
+            "bbox_width": int(xs.max() - xs.min() + 1),
+            "bbox_height": int(ys.max() - ys.min() + 1),
+        }
+    )
     return obs, surface
 
 
@@ -272,19 +316,21 @@ def test_the_median_range_over_the_mask_ignores_a_stronger_echo_behind_the_objec
     within R of the centre."""
     centre, radius = np.array([4.0, 0.3, 0.15]), 0.3
     s0 = RigidTransform.from_config(OasisConfig().frames.body_T_sonar).t
-    wall = s0 + (centre - s0) * (1.0 + 2.5 / np.linalg.norm(centre - s0))      # on the centre's beam, 2.5 m behind
+    wall = s0 + (centre - s0) * (1.0 + 2.5 / np.linalg.norm(centre - s0))  # on the centre's beam, 2.5 m behind
     results = {}
     for samples in (0, 24):
         cfg = from_dict({"fusion": {"consensus_samples": samples}})
         obs, surface = sphere_view(cfg, centre, radius)
         targets = [(*sonar_polar(cfg, p), 0.7) for p in surface] + [(*sonar_polar(cfg, wall), 1.0)]
         fusion = FusionComponent(cfg)
-        fusion.handle("sonar/ping", synthetic_ping(10 * S, n_ranges=1500, range_resolution_m=0.01, targets=tuple(targets)))
-        (_, m), = fusion.handle("perception/objects", frame(10 * S, obs))
-        meas, = m.measurements
+        fusion.handle(
+            "sonar/ping", synthetic_ping(10 * S, n_ranges=1500, range_resolution_m=0.01, targets=tuple(targets))
+        )
+        ((_, m),) = fusion.handle("perception/objects", frame(10 * S, obs))
+        (meas,) = m.measurements
         p = np.array([meas.point_body.x, meas.point_body.y, meas.point_body.z])
         results[samples] = (float(np.linalg.norm(p - centre)),)
-    assert results[0][0] > 2.0                      # the wall behind, put on the centroid ray
+    assert results[0][0] > 2.0  # the wall behind, put on the centroid ray
     assert results[24][0] < radius
 
 
@@ -293,9 +339,11 @@ def test_rays_that_disagree_on_the_range_give_no_measurement():
     cfg = from_dict({"fusion": {"consensus_samples": 24}})
     obs, surface = sphere_view(cfg, np.array([4.0, 0.0, 0.15]), 0.6)
     rng = np.random.default_rng(3)
-    targets = tuple((float(rng.uniform(2.0, 8.0)), sonar_polar(cfg, p)[1], float(rng.uniform(0.5, 1.0))) for p in surface)
+    targets = tuple(
+        (float(rng.uniform(2.0, 8.0)), sonar_polar(cfg, p)[1], float(rng.uniform(0.5, 1.0))) for p in surface
+    )
     fusion = FusionComponent(cfg)
     fusion.handle("sonar/ping", synthetic_ping(10 * S, n_ranges=1500, range_resolution_m=0.01, targets=targets))
-    (_, m), = fusion.handle("perception/objects", frame(10 * S, obs))
+    ((_, m),) = fusion.handle("perception/objects", frame(10 * S, obs))
     assert m.measurements == [] and m.unranged_count == 1
     assert fusion.stats.inconsistent_range == 1

@@ -22,8 +22,16 @@ def make_filter(rot: np.ndarray | None = None, v: np.ndarray | None = None) -> I
     return f
 
 
-@pytest.mark.parametrize("phi", [np.zeros(3), np.array([1e-9, -2e-9, 0.0]), np.array([0.3, -0.2, 0.1]),
-                                 np.array([0.0, 0.0, math.pi - 1e-4]), np.array([2.0, 1.0, -0.5])])
+@pytest.mark.parametrize(
+    "phi",
+    [
+        np.zeros(3),
+        np.array([1e-9, -2e-9, 0.0]),
+        np.array([0.3, -0.2, 0.1]),
+        np.array([0.0, 0.0, math.pi - 1e-4]),
+        np.array([2.0, 1.0, -0.5]),
+    ],
+)
 def test_so3_exp_log_round_trip(phi):
     R = so3_exp(phi)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
@@ -56,7 +64,7 @@ def test_constant_yaw_rate_and_forward_acceleration():
     for _ in range(1000):
         f.propagate(ImuStep(0.01, np.zeros(3), np.array([0.2, 0.0, -G])))
     np.testing.assert_allclose(f.velocity, [2.0, 0.0, 0.0], atol=1e-9)
-    assert f.position[0] == pytest.approx(10.0, abs=1e-9)   # 0.5 a t^2
+    assert f.position[0] == pytest.approx(10.0, abs=1e-9)  # 0.5 a t^2
 
 
 def test_covariance_grows_without_measurements():
@@ -92,7 +100,7 @@ def _numeric_jacobian(fun, f: InsEkf, eps=1e-7) -> np.ndarray:
             g.rot = f.rot @ so3_exp(dx[6:9])
         else:
             g.x = g.x + dx
-            if 9 <= k < 12:   # the rate used by the lever arm is corrected by the bias
+            if 9 <= k < 12:  # the rate used by the lever arm is corrected by the bias
                 g.omega_lp = f.omega_lp - dx[9:12]
         J[:, k] = (fun(g) - base) / eps
     return J
@@ -110,7 +118,7 @@ def test_dvl_jacobian_matches_numerical():
 def test_euler_jacobian_matches_numerical(rpy):
     f = make_filter(rot=rot_from_rpy(*rpy))
     num = _numeric_jacobian(lambda g: euler_from_rot(g.rot), f)
-    num[:, 6:9] = (num[:, 6:9] + np.pi) % (2 * np.pi) - np.pi   # wrap (yaw near +-pi)
+    num[:, 6:9] = (num[:, 6:9] + np.pi) % (2 * np.pi) - np.pi  # wrap (yaw near +-pi)
     np.testing.assert_allclose(_euler_jacobian(f.rot), num[:, 6:9], atol=1e-5)
 
 
@@ -127,14 +135,14 @@ def test_attitude_update_pulls_towards_measurement_and_wraps():
 
 def test_masked_gain_leaves_states_and_keeps_joseph_covariance():
     f = make_filter(v=np.array([0.5, 0.0, 0.0]))
-    f.P[0, 3] = f.P[3, 0] = 0.009      # correlated position and velocity
+    f.P[0, 3] = f.P[3, 0] = 0.009  # correlated position and velocity
     p_before = f.position
     hx, H = f.dvl_model(np.zeros(3))
     mask = np.array([False, False] + [True] * 14)
     f.measure(np.array([0.8, 0.0, 0.0]), hx, H, np.eye(3) * 1e-4, gain_mask=mask)
-    assert f.position[0] == p_before[0]       # x not corrected
-    assert f.velocity[0] > 0.7                # velocity corrected
-    assert f.P[0, 0] == pytest.approx(0.01)   # variance of an uncorrected state is unchanged
+    assert f.position[0] == p_before[0]  # x not corrected
+    assert f.velocity[0] > 0.7  # velocity corrected
+    assert f.P[0, 0] == pytest.approx(0.01)  # variance of an uncorrected state is unchanged
     assert np.linalg.eigvalsh(f.P).min() > 0
 
 
@@ -158,5 +166,5 @@ def test_heading_error_state_is_constant_or_gauss_markov():
         for _ in range(200):  # 2 s = one correlation time
             f.propagate(level)
         assert f.x[HB] == pytest.approx(0.02 * math.exp(-1.0), rel=1e-9)
-        expected = prior ** 2 * math.exp(-2.0) + sigma ** 2 * (1.0 - math.exp(-2.0))
+        expected = prior**2 * math.exp(-2.0) + sigma**2 * (1.0 - math.exp(-2.0))
         assert f.P[HB, HB] == pytest.approx(expected, rel=1e-9)

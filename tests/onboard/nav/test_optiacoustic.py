@@ -9,8 +9,17 @@ import pytest
 
 from onboard.config import CameraConfig, Transform
 from onboard.frames import RigidTransform
-from onboard.nav.optiacoustic import (CameraModel, camera_angles, camera_ray, measurement_covariance, pick_return,
-                                      point_and_jacobian, point_body, ray_at_ranges, rho_of_range)
+from onboard.nav.optiacoustic import (
+    CameraModel,
+    camera_angles,
+    camera_ray,
+    measurement_covariance,
+    pick_return,
+    point_and_jacobian,
+    point_body,
+    ray_at_ranges,
+    rho_of_range,
+)
 from onboard.nav.sonar_image import SonarImage
 from onboard.harness.synthetic.nav import synthetic_ping
 
@@ -34,7 +43,7 @@ def test_undistorted_bearing_uses_the_pinhole_not_the_linear_fov_map():
     The authors' linear map would give (458.82 / 640) * 80 - 40 = 17.35 deg."""
     cam = CameraModel.from_config(CameraConfig(distortion=[0.0] * 5))
     u = 320.0 + 381.4 * math.tan(math.radians(20.0))
-    (x_n, y_n), = cam.undistort(np.array([u]), np.array([240.0]))
+    ((x_n, y_n),) = cam.undistort(np.array([u]), np.array([240.0]))
     theta, phi = camera_angles(x_n, y_n)
     assert math.degrees(theta) == pytest.approx(20.0, abs=1e-9)
     assert phi == pytest.approx(0.0, abs=1e-12)
@@ -49,10 +58,10 @@ def test_distortion_is_removed():
     cam = CameraModel.from_config(cfg)
     ray = np.array([[math.tan(0.5), math.tan(-0.3), 1.0]])
     uv, _ = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), cam.K, cam.distortion)
-    (x_n, y_n), = cam.undistort(uv[:, 0, 0], uv[:, 0, 1])
+    ((x_n, y_n),) = cam.undistort(uv[:, 0, 0], uv[:, 0, 1])
     assert camera_angles(x_n, y_n) == pytest.approx((0.5, -0.3), abs=1e-9)
     naive = math.atan((uv[0, 0, 0] - cfg.cx) / cfg.fx)
-    assert abs(naive - 0.5) > 0.005         # ignoring the (mild) configured distortion would be off by ~0.4 deg
+    assert abs(naive - 0.5) > 0.005  # ignoring the (mild) configured distortion would be off by ~0.4 deg
 
 
 def test_scaled_intrinsics():
@@ -100,19 +109,31 @@ def test_parallax_with_an_offset_sonar():
     d = camera_ray(0.0, 0.0)
     assert rho_of_range(d, s_T_c, math.sqrt(9.25)) == pytest.approx(3.0, abs=1e-12)
     ray = ray_at_ranges(d, s_T_c, np.array([1.0, math.sqrt(9.25), 10.0]))
-    np.testing.assert_allclose(np.degrees(ray.bearing_rad), [np.degrees(np.arctan2(0.5, math.sqrt(0.75))), 9.4623, 2.8660], atol=1e-3)
+    np.testing.assert_allclose(
+        np.degrees(ray.bearing_rad), [np.degrees(np.arctan2(0.5, math.sqrt(0.75))), 9.4623, 2.8660], atol=1e-3
+    )
 
     # the ping: the object's return on the 9.46 deg beam at 3.0414 m (row 304, centre 3.045 m), and a decoy on
     # the 0 deg beam at 3.0 m (what a method ignoring the parallax would read)
-    ping = synthetic_ping(0, n_ranges=1000, range_resolution_m=0.01,
-                          targets=((math.sqrt(9.25), math.radians(9.46), 0.9), (3.005, 0.0, 1.0)))
+    ping = synthetic_ping(
+        0,
+        n_ranges=1000,
+        range_resolution_m=0.01,
+        targets=((math.sqrt(9.25), math.radians(9.46), 0.9), (3.005, 0.0, 1.0)),
+    )
     img = SonarImage.from_msg(ping)
     rows = np.arange(50, 1000)
-    ret, reason = pick_return(img, ray_at_ranges(d, s_T_c, (rows + 0.5) * 0.01), rows, threshold=0.35, mode="max",
-                              vertical_aperture_rad=math.radians(20.0))
+    ret, reason = pick_return(
+        img,
+        ray_at_ranges(d, s_T_c, (rows + 0.5) * 0.01),
+        rows,
+        threshold=0.35,
+        mode="max",
+        vertical_aperture_rad=math.radians(20.0),
+    )
     assert reason == "" and ret.range_m == pytest.approx(3.045)
     p = point_body(0.0, 0.0, ret.range_m, BODY_T_CAMERA, s_T_c)
-    np.testing.assert_allclose(p, [3.2, 0.0, 0.0], atol=0.005)     # 1 cm range bin -> < 5 mm along the ray
+    np.testing.assert_allclose(p, [3.2, 0.0, 0.0], atol=0.005)  # 1 cm range bin -> < 5 mm along the ray
 
 
 def test_first_versus_max_pick_and_range_window():
@@ -124,11 +145,17 @@ def test_first_versus_max_pick_and_range_window():
 
     def pick(mode, lo, hi):
         rows = np.arange(int(lo / 0.01), int(hi / 0.01) + 1)
-        return pick_return(img, ray_at_ranges(d, s_T_c, (rows + 0.5) * 0.01), rows, threshold=0.35, mode=mode,
-                           vertical_aperture_rad=None)[0]
+        return pick_return(
+            img,
+            ray_at_ranges(d, s_T_c, (rows + 0.5) * 0.01),
+            rows,
+            threshold=0.35,
+            mode=mode,
+            vertical_aperture_rad=None,
+        )[0]
 
     # (bin centres: row i stands for (i + 0.5) cm)
-    assert pick("max", 0.5, 7.9).range_m == pytest.approx(5.005)     # the 0.3 m ringdown is outside the window
+    assert pick("max", 0.5, 7.9).range_m == pytest.approx(5.005)  # the 0.3 m ringdown is outside the window
     assert pick("first", 0.5, 7.9).range_m == pytest.approx(2.005)
     assert pick("max", 0.1, 7.9).range_m == pytest.approx(0.305)
     assert pick("max", 0.5, 4.0).range_m == pytest.approx(2.005)
@@ -139,20 +166,34 @@ def test_outside_vertical_aperture_and_no_return():
     s_T_c = sonar_T_camera(body_T_sonar)
     img = SonarImage.from_msg(synthetic_ping(0, n_ranges=600, targets=((3.0, 0.0, 1.0),)))
     rows = np.arange(50, 600)
-    steep = camera_ray(0.0, math.radians(25.0))          # 25 deg down: outside a 20 deg vertical fan
-    ret, reason = pick_return(img, ray_at_ranges(steep, s_T_c, (rows + 0.5) * 0.01), rows, threshold=0.35, mode="max",
-                              vertical_aperture_rad=math.radians(20.0))
+    steep = camera_ray(0.0, math.radians(25.0))  # 25 deg down: outside a 20 deg vertical fan
+    ret, reason = pick_return(
+        img,
+        ray_at_ranges(steep, s_T_c, (rows + 0.5) * 0.01),
+        rows,
+        threshold=0.35,
+        mode="max",
+        vertical_aperture_rad=math.radians(20.0),
+    )
     assert ret is None and reason == "outside the sonar field of view"
-    level = camera_ray(math.radians(30.0), 0.0)          # no target on that beam
-    ret, reason = pick_return(img, ray_at_ranges(level, s_T_c, (rows + 0.5) * 0.01), rows, threshold=0.35, mode="max",
-                              vertical_aperture_rad=math.radians(20.0))
+    level = camera_ray(math.radians(30.0), 0.0)  # no target on that beam
+    ret, reason = pick_return(
+        img,
+        ray_at_ranges(level, s_T_c, (rows + 0.5) * 0.01),
+        rows,
+        threshold=0.35,
+        mode="max",
+        vertical_aperture_rad=math.radians(20.0),
+    )
     assert ret is None and reason == "no return above threshold"
 
 
 @pytest.mark.parametrize("theta,phi,r", [(0.0, 0.0, 3.0), (0.4, -0.2, 2.5), (-0.6, 0.3, 7.0), (0.1, 0.05, 0.8)])
 def test_jacobian_matches_numerical_differentiation(theta, phi, r):
     # a general mount: sonar rotated and offset from the camera
-    body_T_sonar = RigidTransform.from_config(Transform(x=0.3, y=-0.15, z=-0.12, roll_deg=3.0, pitch_deg=-8.0, yaw_deg=5.0))
+    body_T_sonar = RigidTransform.from_config(
+        Transform(x=0.3, y=-0.15, z=-0.12, roll_deg=3.0, pitch_deg=-8.0, yaw_deg=5.0)
+    )
     s_T_c = sonar_T_camera(body_T_sonar)
     _, J = point_and_jacobian(theta, phi, r, BODY_T_CAMERA, s_T_c)
     eps = 1e-6
@@ -161,7 +202,9 @@ def test_jacobian_matches_numerical_differentiation(theta, phi, r):
     for k in range(3):
         dz = np.zeros(3)
         dz[k] = eps
-        num[:, k] = (point_body(*(z + dz), BODY_T_CAMERA, s_T_c) - point_body(*(z - dz), BODY_T_CAMERA, s_T_c)) / (2 * eps)
+        num[:, k] = (point_body(*(z + dz), BODY_T_CAMERA, s_T_c) - point_body(*(z - dz), BODY_T_CAMERA, s_T_c)) / (
+            2 * eps
+        )
     np.testing.assert_allclose(J, num, atol=1e-7)
 
 
@@ -195,10 +238,11 @@ def test_contrast_pick_prefers_the_object_over_a_stronger_seabed_row():
 
     assert pick("max").range_m == pytest.approx(2.505)
     assert pick("contrast").range_m == pytest.approx(4.005)
-    assert pick("contrast", min_contrast=0.7) is None                 # 0.6 above its row's median is not enough
-    near = (rows + 0.5) * 0.01 <= 3.0                                   # rows allowed (e.g. above the seabed)
+    assert pick("contrast", min_contrast=0.7) is None  # 0.6 above its row's median is not enough
+    near = (rows + 0.5) * 0.01 <= 3.0  # rows allowed (e.g. above the seabed)
     assert pick("max", allowed=near).range_m == pytest.approx(2.505)
     assert pick("contrast", allowed=near, min_contrast=0.05) is None  # the seabed row has no contrast
-    ret, reason = pick_return(img, ray, rows, threshold=0.35, mode="max", vertical_aperture_rad=None,
-                              allowed=np.zeros(rows.size, bool))
+    ret, reason = pick_return(
+        img, ray, rows, threshold=0.35, mode="max", vertical_aperture_rad=None, allowed=np.zeros(rows.size, bool)
+    )
     assert ret is None and reason == "outside the sonar field of view"

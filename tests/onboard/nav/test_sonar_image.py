@@ -13,21 +13,25 @@ from onboard.harness.synthetic.nav import synthetic_ping
 
 
 def test_8bit_image_is_range_major_and_normalised():
-    ping = synthetic_ping(5, n_ranges=100, range_resolution_m=0.02, targets=((1.0, 0.0, 1.0), (0.5, math.radians(-30), 0.5)))
+    ping = synthetic_ping(
+        5, n_ranges=100, range_resolution_m=0.02, targets=((1.0, 0.0, 1.0), (0.5, math.radians(-30), 0.5))
+    )
     img = SonarImage.from_msg(ping)
     assert img.intensity.shape == (100, 256) and img.intensity.dtype == np.float32
     j0 = int(np.argmin(np.abs(img.bearings_rad)))
-    assert img.intensity[50, j0] == pytest.approx(1.0)                   # 1.0 m in [50, 51) * 0.02 m: row 50
+    assert img.intensity[50, j0] == pytest.approx(1.0)  # 1.0 m in [50, 51) * 0.02 m: row 50
     j30 = int(np.argmin(np.abs(img.bearings_rad + math.radians(30))))
-    assert img.intensity[25, j30] == pytest.approx(128 / 255)            # round(0.5 * 255)
-    assert img.range_of_bin(50) == pytest.approx(1.01) and img.bin_of_range(1.0) == 50   # row centre
+    assert img.intensity[25, j30] == pytest.approx(128 / 255)  # round(0.5 * 255)
+    assert img.range_of_bin(50) == pytest.approx(1.01) and img.bin_of_range(1.0) == 50  # row centre
     np.testing.assert_allclose(img.ranges_m[:2], [0.01, 0.03])
     assert img.bin_of_range(5.0) == -1
     assert img.stamp_ns == 5
 
 
 def test_16bit_little_endian():
-    ping = synthetic_ping(0, n_ranges=10, bits=16, bearings_rad=np.radians([-1.0, 0.0, 1.0]), targets=((0.05, 0.0, 0.25),))
+    ping = synthetic_ping(
+        0, n_ranges=10, bits=16, bearings_rad=np.radians([-1.0, 0.0, 1.0]), targets=((0.05, 0.0, 0.25),)
+    )
     raw = np.asarray(ping.image)
     # row 5, beam 1: 0.25 * 65535 = 16384 (rounded) = 0x4000 -> bytes 00 40 little-endian
     k = (5 * 3 + 1) * 2
@@ -37,7 +41,9 @@ def test_16bit_little_endian():
 
 
 def test_bearings_are_sorted_with_their_columns():
-    ping = synthetic_ping(0, n_ranges=4, bearings_rad=np.radians([-10.0, 0.0, 10.0]), targets=((0.02, math.radians(10), 1.0),))
+    ping = synthetic_ping(
+        0, n_ranges=4, bearings_rad=np.radians([-10.0, 0.0, 10.0]), targets=((0.02, math.radians(10), 1.0),)
+    )
     # reverse the beams on the wire (starboard first)
     img = np.frombuffer(bytes(ping.image), np.uint8).reshape(4, 3)[:, ::-1].copy()
     ping.bearings_rad = msgs.f32(np.radians([10.0, 0.0, -10.0]))
@@ -54,18 +60,24 @@ def test_beam_lookup_within_half_the_local_resolution():
     res = np.degrees(img.local_resolution())
     np.testing.assert_allclose(res, [2.0, 2.0, 1.5, 1.0, 1.5, 2.0, 2.0], atol=1e-5)
     deg = np.radians
-    assert img.beam_of_bearing(deg(0.4)) == 3          # within 0.5 deg of the 0 deg beam
-    assert img.beam_of_bearing(deg(0.6)) == 4          # nearer to 1 deg (half-res 0.75)
-    assert img.beam_of_bearing(deg(2.1)) == 5          # 3 deg beam, half-res 1 deg
-    assert img.beam_of_bearing(deg(5.9)) == 6          # edge beam, half-res 1 deg
-    assert img.beam_of_bearing(deg(6.1)) == -1         # outside the fan
+    assert img.beam_of_bearing(deg(0.4)) == 3  # within 0.5 deg of the 0 deg beam
+    assert img.beam_of_bearing(deg(0.6)) == 4  # nearer to 1 deg (half-res 0.75)
+    assert img.beam_of_bearing(deg(2.1)) == 5  # 3 deg beam, half-res 1 deg
+    assert img.beam_of_bearing(deg(5.9)) == 6  # edge beam, half-res 1 deg
+    assert img.beam_of_bearing(deg(6.1)) == -1  # outside the fan
     assert img.beam_of_bearing(deg(-7.0)) == -1
     np.testing.assert_array_equal(img.beams_of_bearings(deg(np.array([-5.0, 0.0, 9.0]))), [0, 3, -1])
 
 
-@pytest.mark.parametrize("field,value,match", [
-    ("n_ranges", 99, "bytes"), ("bytes_per_sample", 3, "bytes_per_sample"), ("n_beams", 0, "empty"),
-    ("range_resolution_m", 0.0, "resolution")])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("n_ranges", 99, "bytes"),
+        ("bytes_per_sample", 3, "bytes_per_sample"),
+        ("n_beams", 0, "empty"),
+        ("range_resolution_m", 0.0, "resolution"),
+    ],
+)
 def test_inconsistent_pings_raise(field, value, match):
     ping = synthetic_ping(0, n_ranges=100)
     setattr(ping, field, value)

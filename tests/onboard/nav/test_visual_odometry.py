@@ -10,14 +10,21 @@ import pytest
 
 from onboard.config import VisualOdometryConfig
 from onboard.frames import RigidTransform, rot_from_rpy
-from onboard.nav.visual_odometry import (LOST, STATIC, TRACKED, CameraIntrinsics, OrbVisualOdometry,
-                                         distance_from_positions, distance_from_velocities)
+from onboard.nav.visual_odometry import (
+    LOST,
+    STATIC,
+    TRACKED,
+    CameraIntrinsics,
+    OrbVisualOdometry,
+    distance_from_positions,
+    distance_from_velocities,
+)
 
 W, H = 640, 480
 K = np.array([[380.0, 0.0, 320.0], [0.0, 380.0, 240.0], [0.0, 0.0, 1.0]])
 INTR = CameraIntrinsics(K, np.zeros(5), W, H)
-TEX_M = 20.0          # the texture covers TEX_M x TEX_M metres of each surface
-FLOOR_Y, BACK_Z = 0.9, 5.0           # metres: the floor below and the back wall ahead of the first camera
+TEX_M = 20.0  # the texture covers TEX_M x TEX_M metres of each surface
+FLOOR_Y, BACK_Z = 0.9, 5.0  # metres: the floor below and the back wall ahead of the first camera
 STRIP_M, STRIP_Z = 0.4, (2.0, 2.8, 3.6)  # slabs 0.4 m wide at three depths (m) in front of the back wall
 
 
@@ -54,7 +61,7 @@ def render(world_T_cam: RigidTransform, tex: np.ndarray) -> np.ndarray:
                 ok &= np.floor(p[..., 0] / STRIP_M) % len(STRIP_Z) == strip
             ok &= s < best
             best = np.where(ok, s, best)
-            a, b = p[..., 0], (p[..., 2] if axis == 1 else p[..., 1]) + 3.0 * k   # each surface its own texture part
+            a, b = p[..., 0], (p[..., 2] if axis == 1 else p[..., 1]) + 3.0 * k  # each surface its own texture part
             ua, ub = np.where(ok, a, ua), np.where(ok, b, ub)
     n = tex.shape[0]
     mx = ((ua / TEX_M + 0.5) * n).astype(np.float32)
@@ -66,7 +73,7 @@ def poses(n: int, step: np.ndarray, yaw_deg: float) -> list[RigidTransform]:
     """Camera poses: a constant step (m, camera-optical world) and a yaw about the camera's y axis per frame."""
     out = []
     for k in range(n):
-        R = rot_from_rpy(0.0, math.radians(yaw_deg * k), 0.0)   # rotation about y (optical "down")
+        R = rot_from_rpy(0.0, math.radians(yaw_deg * k), 0.0)  # rotation about y (optical "down")
         out.append(RigidTransform(R, k * step))
     return out
 
@@ -104,7 +111,7 @@ def test_body_pose_through_the_camera_mount() -> None:
     # camera optical z forward = body x; optical x right = body y; optical y down = body z
     body_R_cam = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     body_T_cam = RigidTransform(body_R_cam, np.array([0.2, 0.0, 0.0]))
-    step = np.array([0.0, 0.0, 0.15])          # forward along the optical axis
+    step = np.array([0.0, 0.0, 0.15])  # forward along the optical axis
     cams = poses(3, step, 0.0)
     tex = texture(2)
     vo = OrbVisualOdometry(INTR, settings(), body_T_cam)
@@ -119,19 +126,20 @@ def test_textureless_sequence_is_declared_lost() -> None:
     vo = OrbVisualOdometry(INTR, settings())
     out = []
     for k in range(5):
-        img = np.clip(100 + rng.normal(0, 2.0, size=(H, W)), 0, 255).astype(np.uint8)   # flat water, sensor noise
+        img = np.clip(100 + rng.normal(0, 2.0, size=(H, W)), 0, 255).astype(np.uint8)  # flat water, sensor noise
         out.append(vo.process(k * 500_000_000, img, None if k == 0 else 0.15))
     assert all(s.status == LOST for s in out[1:])
     assert vo.counters.reinitialisations == 4 and out[-1].segment == 4
-    assert np.allclose(out[-1].world_T_body.t, 0.0)   # the pose is held, never moved by a wrong fit
+    assert np.allclose(out[-1].world_T_body.t, 0.0)  # the pose is held, never moved by a wrong fit
 
 
 def test_flickering_texture_is_declared_lost() -> None:
     """Illumination patterns that change completely between frames (caustics) leave no consistent features."""
     cams = poses(5, np.array([0.12, 0.0, 0.0]), 0.0)
     vo = OrbVisualOdometry(INTR, settings())
-    out = [vo.process(k * 500_000_000, render(c, texture(100 + k)), None if k == 0 else 0.12)
-           for k, c in enumerate(cams)]
+    out = [
+        vo.process(k * 500_000_000, render(c, texture(100 + k)), None if k == 0 else 0.12) for k, c in enumerate(cams)
+    ]
     assert all(s.status == LOST for s in out[1:])
     assert all(s.cause in ("matches", "inliers", "fit", "rotation") for s in out[1:])
 
@@ -143,23 +151,23 @@ def test_no_baseline_holds_the_pose_and_no_scale_is_lost() -> None:
     vo.process(0, render(cam, tex), None)
     still = vo.process(500_000_000, render(cam, tex), 0.0)
     assert still.status == STATIC and still.tracked and np.allclose(still.world_T_body.t, 0.0)
-    assert vo.reference_stamp_ns == 0     # the reference is kept while the vehicle does not move
+    assert vo.reference_stamp_ns == 0  # the reference is kept while the vehicle does not move
     unscaled = vo.process(10**9, render(RigidTransform(np.eye(3), np.array([0.1, 0, 0])), tex), None)
     assert unscaled.status == LOST and unscaled.cause == "scale"
 
 
 def test_distance_from_velocities() -> None:
-    t = np.arange(0, 11) * 100_000_000                       # 10 Hz
-    v = np.tile([0.3, 0.4, 0.0], (11, 1))                    # 0.5 m/s
+    t = np.arange(0, 11) * 100_000_000  # 10 Hz
+    v = np.tile([0.3, 0.4, 0.0], (11, 1))  # 0.5 m/s
     assert distance_from_velocities(t, v, 150_000_000, 650_000_000, 1.0) == pytest.approx(0.25)
-    assert distance_from_velocities(t, v, 0, 2_000_000_000, 1.0) is None           # beyond the samples
+    assert distance_from_velocities(t, v, 0, 2_000_000_000, 1.0) is None  # beyond the samples
     gap = np.delete(t, [4, 5, 6, 7])
     assert distance_from_velocities(gap, v[:7], 200_000_000, 900_000_000, 0.2) is None
 
 
 def test_distance_from_noisy_fixes() -> None:
     rng = np.random.default_rng(5)
-    t = np.arange(0, 30) * 1_000_000_000                     # 1 Hz fixes, 0.25 m/s north, 0.15 m noise
+    t = np.arange(0, 30) * 1_000_000_000  # 1 Hz fixes, 0.25 m/s north, 0.15 m noise
     p = np.stack([0.25 * np.arange(30), np.zeros(30), np.zeros(30)], axis=1) + rng.normal(0, 0.15, (30, 3))
     d = distance_from_positions(t, p, 10_000_000_000, 14_000_000_000, 8.0, 2.0)
     assert d == pytest.approx(1.0, abs=0.25)

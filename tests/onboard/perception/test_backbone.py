@@ -58,8 +58,11 @@ def test_select_providers_keeps_the_order_and_always_ends_on_cpu():
     avail = ["CUDAExecutionProvider", "CPUExecutionProvider"]
     assert select_providers(["tensorrt", "cuda"], avail) == (
         ["CUDAExecutionProvider", "CPUExecutionProvider"],
-        ["execution provider tensorrt (TensorrtExecutionProvider) is not in this onnxruntime build "
-         "(available: CUDAExecutionProvider, CPUExecutionProvider): skipped"])
+        [
+            "execution provider tensorrt (TensorrtExecutionProvider) is not in this onnxruntime build "
+            "(available: CUDAExecutionProvider, CPUExecutionProvider): skipped"
+        ],
+    )
     assert select_providers(["cpu", "cuda"], avail)[0] == ["CPUExecutionProvider"]  # nothing after cpu is used
     assert select_providers(["CUDAExecutionProvider", "cuda"], avail) == (avail, [])
     with pytest.raises(ValueError, match="unknown execution provider 'gpu'"):

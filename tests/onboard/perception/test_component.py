@@ -27,7 +27,9 @@ def component(default_discoverer):
 
 @pytest.fixture(scope="module")
 def frame():
-    return synthetic.render([synthetic.Placement(0, (200, 200), 120.0, 10.0), synthetic.Placement(2, (450, 260), 110.0)])
+    return synthetic.render(
+        [synthetic.Placement(0, (200, 200), 120.0, 10.0), synthetic.Placement(2, (450, 260), 110.0)]
+    )
 
 
 def test_is_a_component(component):
@@ -91,9 +93,10 @@ def test_crop_embedding_option(model_dir, frame):
     cfg = OasisConfig()
     cfg.perception.embedding = "crop"
     comp = PerceptionComponent(cfg)
-    (_, obs), = comp.handle("camera/image", jpeg_msg(frame.image, 5))
-    assert obs.objects and all(o.embedding_kind == "crop" and o.embedding_rows == 1 and len(o.embedding) == 384
-                               for o in obs.objects)
+    ((_, obs),) = comp.handle("camera/image", jpeg_msg(frame.image, 5))
+    assert obs.objects and all(
+        o.embedding_kind == "crop" and o.embedding_rows == 1 and len(o.embedding) == 384 for o in obs.objects
+    )
 
 
 class _NoObjects:

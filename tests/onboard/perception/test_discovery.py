@@ -22,8 +22,13 @@ from onboard.perception import embeddings, quality
 from onboard.perception.discovery import ObjectDiscoverer
 
 SUIM_COLOURS = {  # RGB colour code of the SUIM masks
-    "HD": (0, 0, 255), "PF": (0, 255, 0), "WR": (0, 255, 255), "RO": (255, 0, 0),
-    "RI": (255, 0, 255), "FV": (255, 255, 0), "SR": (255, 255, 255),
+    "HD": (0, 0, 255),
+    "PF": (0, 255, 0),
+    "WR": (0, 255, 255),
+    "RO": (255, 0, 0),
+    "RI": (255, 0, 255),
+    "FV": (255, 255, 0),
+    "SR": (255, 255, 255),
 }
 SUIM_OBJECTS = ("HD", "WR", "RO", "FV")  # divers, wrecks/ruins, robots/instruments, fish/vertebrates
 
@@ -83,16 +88,26 @@ def test_same_object_other_view_is_more_similar_than_other_objects(synthetic_res
     auc_pa = quality.roc_auc(same, diff)
     same_c, diff_c = quality.pair_scores(crop, ids, frames)
     auc_crop = quality.roc_auc(same_c, diff_c)
-    print(f"\nre-identification ROC AUC: PA {auc_pa:.3f} (same {np.mean(same):.3f}, different {np.mean(diff):.3f}, "
-          f"{len(same)}/{len(diff)} pairs); crop re-encoding {auc_crop:.3f} "
-          f"(same {np.mean(same_c):.3f}, different {np.mean(diff_c):.3f})")
+    print(
+        f"\nre-identification ROC AUC: PA {auc_pa:.3f} (same {np.mean(same):.3f}, different {np.mean(diff):.3f}, "
+        f"{len(same)}/{len(diff)} pairs); crop re-encoding {auc_crop:.3f} "
+        f"(same {np.mean(same_c):.3f}, different {np.mean(diff_c):.3f})"
+    )
     assert np.mean(same) > np.mean(diff)
     assert auc_pa >= 0.75
     assert auc_crop >= 0.85 and auc_crop > auc_pa
 
 
-SMALL_OBJECTS = [(0, (200, 150)), (1, (420, 300)), (2, (330, 210)), (4, (150, 360)), (5, (300, 400)),
-                 (7, (100, 100)), (8, (550, 380)), (10, (480, 120))]
+SMALL_OBJECTS = [
+    (0, (200, 150)),
+    (1, (420, 300)),
+    (2, (330, 210)),
+    (4, (150, 360)),
+    (5, (300, 400)),
+    (7, (100, 100)),
+    (8, (550, 380)),
+    (10, (480, 120)),
+]
 
 
 def test_objects_of_40_px_are_found_at_the_default_input(default_discoverer):
@@ -114,8 +129,10 @@ def test_objects_of_40_px_are_found_at_the_default_input(default_discoverer):
                 best, dist = v, float(np.hypot(o.centroid[0] - xs.mean(), o.centroid[1] - ys.mean()))
         ok = best >= 0.3 and dist <= 10.0
         found += ok
-        lines.append(f"  {synthetic.class_of(object_id):5s} at {center}: {truth.sum():4d} px, best IoU {best:.2f}, "
-                     f"centroid error {dist:.1f} px, {'found' if ok else 'MISSED'}")
+        lines.append(
+            f"  {synthetic.class_of(object_id):5s} at {center}: {truth.sum():4d} px, best IoU {best:.2f}, "
+            f"centroid error {dist:.1f} px, {'found' if ok else 'MISSED'}"
+        )
     print(f"\n40 px objects at input 448x336: {found}/{len(SMALL_OBJECTS)} found\n" + "\n".join(lines))
     assert found >= len(SMALL_OBJECTS) - 1  # one miss allowed: a 40 px tyre is mostly its hole
 
@@ -124,8 +141,9 @@ def test_non_square_frames_and_inputs(model_dir):
     cfg = OasisConfig()
     cfg.perception.input_width, cfg.perception.input_height = 504, 280  # 36 x 20 patches, 16:9
     d = ObjectDiscoverer(cfg)
-    frame = synthetic.render([synthetic.Placement(2, (300, 220), 120.0), synthetic.Placement(0, (560, 250), 110.0)],
-                             width=800, height=450)
+    frame = synthetic.render(
+        [synthetic.Placement(2, (300, 220), 120.0), synthetic.Placement(0, (560, 250), 110.0)], width=800, height=450
+    )
     objs = d.discover(frame.image)
     assert d.backbone.input_size == (504, 280)
     assert all(o.mask.shape == (450, 800) for o in objs)
@@ -157,18 +175,25 @@ def test_suim_real_photos(shared_data, model_dir):
     for img_path in sorted((folder / "images").glob("*.jpg")):
         image = cv2.imread(str(img_path))
         classes = _suim_class_masks(folder / "masks" / (img_path.stem + ".bmp"))
-        classes = {k: cv2.resize(v.astype(np.uint8), image.shape[1::-1], interpolation=cv2.INTER_NEAREST) > 0
-                   for k, v in classes.items()}
+        classes = {
+            k: cv2.resize(v.astype(np.uint8), image.shape[1::-1], interpolation=cv2.INTER_NEAREST) > 0
+            for k, v in classes.items()
+        }
         objs = d.discover(image)
         best = {k: max((quality.iou(o.mask, m) for o in objs), default=0.0) for k, m in classes.items()}
-        fg = np.any([m for k, m in classes.items() if k in SUIM_OBJECTS], axis=0) if any(
-            k in SUIM_OBJECTS for k in classes) else None
+        fg = (
+            np.any([m for k, m in classes.items() if k in SUIM_OBJECTS], axis=0)
+            if any(k in SUIM_OBJECTS for k in classes)
+            else None
+        )
         union = np.any([o.mask for o in objs], axis=0) if objs else np.zeros(image.shape[:2], bool)
         fg_iou = quality.iou(union, fg) if fg is not None else float("nan")
         for k, v in best.items():
             per_class.setdefault(k, []).append(v)
-        lines.append(f"  {img_path.name}: {len(objs)} masks, best IoU per class "
-                     f"{ {k: round(float(v), 2) for k, v in best.items()} }, union vs object classes {fg_iou:.2f}")
+        lines.append(
+            f"  {img_path.name}: {len(objs)} masks, best IoU per class "
+            f"{ {k: round(float(v), 2) for k, v in best.items()} }, union vs object classes {fg_iou:.2f}"
+        )
     print("\nSUIM sample (border masks kept):\n" + "\n".join(lines))
     print("  median best IoU per class:", {k: round(float(np.median(v)), 2) for k, v in per_class.items()})
     objects = [v for k, vs in per_class.items() if k in SUIM_OBJECTS for v in vs]

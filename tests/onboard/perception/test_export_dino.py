@@ -19,21 +19,30 @@ def _exporter(project_root):
 
 def _tiny_checkpoint(path, dim=48, depth=2, patch=8, grid0=28):
     g = torch.Generator().manual_seed(0)
-    sd = {"cls_token": torch.randn(1, 1, dim, generator=g) * 0.02,
-          "pos_embed": torch.randn(1, grid0 * grid0 + 1, dim, generator=g) * 0.02,
-          "patch_embed.proj.weight": torch.randn(dim, 3, patch, patch, generator=g) * 0.02,
-          "patch_embed.proj.bias": torch.zeros(dim), "norm.weight": torch.ones(dim), "norm.bias": torch.zeros(dim)}
+    sd = {
+        "cls_token": torch.randn(1, 1, dim, generator=g) * 0.02,
+        "pos_embed": torch.randn(1, grid0 * grid0 + 1, dim, generator=g) * 0.02,
+        "patch_embed.proj.weight": torch.randn(dim, 3, patch, patch, generator=g) * 0.02,
+        "patch_embed.proj.bias": torch.zeros(dim),
+        "norm.weight": torch.ones(dim),
+        "norm.bias": torch.zeros(dim),
+    }
     for i in range(depth):
         p = f"blocks.{i}."
         for n in ("norm1", "norm2"):
             sd[p + n + ".weight"], sd[p + n + ".bias"] = torch.ones(dim), torch.zeros(dim)
-        for n, shape in (("attn.qkv", (3 * dim, dim)), ("attn.proj", (dim, dim)), ("mlp.fc1", (4 * dim, dim)),
-                         ("mlp.fc2", (dim, 4 * dim))):
+        for n, shape in (
+            ("attn.qkv", (3 * dim, dim)),
+            ("attn.proj", (dim, dim)),
+            ("mlp.fc1", (4 * dim, dim)),
+            ("mlp.fc2", (dim, 4 * dim)),
+        ):
             sd[p + n + ".weight"] = torch.randn(*shape, generator=g) * 0.05
             sd[p + n + ".bias"] = torch.zeros(shape[0])
     # a training checkpoint layout: teacher weights with prefixes, plus a projection head to drop
-    torch.save({"teacher": {"backbone." + k: v for k, v in sd.items()} | {"head.last_layer.weight": torch.zeros(2, 2)}},
-               path)
+    torch.save(
+        {"teacher": {"backbone." + k: v for k, v in sd.items()} | {"head.last_layer.weight": torch.zeros(2, 2)}}, path
+    )
 
 
 def test_export_matches_torch_and_fits_the_backbone(tmp_path, project_root):

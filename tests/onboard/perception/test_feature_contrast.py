@@ -22,7 +22,7 @@ def _tokens(seed: int = 0) -> np.ndarray:
 
 def _pixel_mask(r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
     m = np.zeros((int(ROWS * PATCH_PX), int(COLS * PATCH_PX)), bool)
-    m[int(r0 * PATCH_PX):int(r1 * PATCH_PX), int(c0 * PATCH_PX):int(c1 * PATCH_PX)] = True
+    m[int(r0 * PATCH_PX) : int(r1 * PATCH_PX), int(c0 * PATCH_PX) : int(c1 * PATCH_PX)] = True
     return m
 
 

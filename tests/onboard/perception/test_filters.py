@@ -22,17 +22,17 @@ def _mask(h: int, w: int, rows: slice, cols: slice) -> np.ndarray:
 
 def test_a_band_across_the_frame_spans_it_and_an_object_does_not():
     h, w = 48, 64
-    band = _mask(h, w, slice(20, 28), slice(0, 64))          # 64 of 64 columns
+    band = _mask(h, w, slice(20, 28), slice(0, 64))  # 64 of 64 columns
     assert spans_frame(band, 0.75)
-    wide = _mask(h, w, slice(20, 28), slice(4, 53))          # 49 columns > 0.75 * 64 = 48
+    wide = _mask(h, w, slice(20, 28), slice(4, 53))  # 49 columns > 0.75 * 64 = 48
     assert spans_frame(wide, 0.75)
-    just = _mask(h, w, slice(20, 28), slice(4, 52))          # 48 columns: not more than 48
+    just = _mask(h, w, slice(20, 28), slice(4, 52))  # 48 columns: not more than 48
     assert not spans_frame(just, 0.75)
-    tall = _mask(h, w, slice(2, 40), slice(30, 34))          # 38 rows > 0.75 * 48 = 36
+    tall = _mask(h, w, slice(2, 40), slice(30, 34))  # 38 rows > 0.75 * 48 = 36
     assert spans_frame(tall, 0.75)
     obj = _mask(h, w, slice(10, 30), slice(10, 40))
     assert not spans_frame(obj, 0.75)
-    assert not spans_frame(band, 1.0)                        # 1 = off
+    assert not spans_frame(band, 1.0)  # 1 = off
     assert not spans_frame(np.zeros((h, w), bool), 0.5)
 
 
@@ -55,24 +55,39 @@ def _cut_with(monkeypatch, cuts: list[PatchCut], **perception) -> tuple[list[np.
     monkeypatch.setattr(discovery, "maskcut", fake_maskcut)
     det = ObjectDiscoverer.__new__(ObjectDiscoverer)
     det.cfg, det.backbone, det.use_saliency, det.params = cfg, _Backbone(), False, None
-    feats = PatchFeatures(tokens=np.ones((rows * cols, 4), np.float32), keys=None, cls=np.ones(4, np.float32),
-                          norms=None, saliency=None, grid=(rows, cols), input_size=(cols * 14, rows * 14),
-                          image_size=(cols * 14, rows * 14), forward_s=0.0)
+    feats = PatchFeatures(
+        tokens=np.ones((rows * cols, 4), np.float32),
+        keys=None,
+        cls=np.ones(4, np.float32),
+        norms=None,
+        saliency=None,
+        grid=(rows, cols),
+        input_size=(cols * 14, rows * 14),
+        image_size=(cols * 14, rows * 14),
+        forward_s=0.0,
+    )
     timing = discovery.DiscoveryTiming()
     kept, _, _ = det._cut(feats, np.zeros((rows * 14, cols * 14, 3), np.uint8), timing)
     return kept, timing.rejected
 
 
 def _pc(mask: np.ndarray, eigenvalue: float) -> PatchCut:
-    return PatchCut(mask=mask, fiedler=mask.astype(float), seed=(0, 0), eigenvalue=eigenvalue, cut=0,
-                    saliency=math.nan, reversed=False)
+    return PatchCut(
+        mask=mask,
+        fiedler=mask.astype(float),
+        seed=(0, 0),
+        eigenvalue=eigenvalue,
+        cut=0,
+        saliency=math.nan,
+        reversed=False,
+    )
 
 
 def test_weak_cuts_and_bands_are_rejected_and_a_separated_object_kept(monkeypatch):
     rows, cols = 24, 32
     obj = _pc(_mask(rows, cols, slice(8, 12), slice(10, 14)), 0.6)
-    weak = _pc(_mask(rows, cols, slice(16, 20), slice(20, 24)), 0.1)        # below min_eigenvalue 0.25
-    band = _pc(_mask(rows, cols, slice(2, 5), slice(1, 31)), 0.6)           # 30 of 32 patch columns
+    weak = _pc(_mask(rows, cols, slice(16, 20), slice(20, 24)), 0.1)  # below min_eigenvalue 0.25
+    band = _pc(_mask(rows, cols, slice(2, 5), slice(1, 31)), 0.6)  # 30 of 32 patch columns
     kept, rejected = _cut_with(monkeypatch, [obj, weak, band], min_eigenvalue=0.25, max_span_fraction=0.75)
     assert len(kept) == 1 and kept[0][8 * 14 + 7, 10 * 14 + 7]
     assert rejected == {"no_cluster": 1, "spans_frame": 1}

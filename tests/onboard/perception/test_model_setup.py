@@ -31,8 +31,10 @@ def test_manifest_records_hashes_that_match(model_dir):
 
 def test_int8_agrees_with_fp32(model_dir):
     agree = ms.read_manifest(model_dir)["agreement_int8_vs_fp32"]
-    print(f"\nint8 vs fp32 at {agree['input_width']}x{agree['input_height']}: tokens {agree['tokens']}, "
-          f"keys {agree['keys']}, saliency max |diff| {agree['saliency_max_abs_diff']}")
+    print(
+        f"\nint8 vs fp32 at {agree['input_width']}x{agree['input_height']}: tokens {agree['tokens']}, "
+        f"keys {agree['keys']}, saliency max |diff| {agree['saliency_max_abs_diff']}"
+    )
     # dynamic int8 MatMuls: per-token cosine stays near 1 (0.9997 measured); 0.99 leaves room for ORT versions
     assert agree["tokens"]["cosine_mean"] > 0.99
     assert agree["tokens"]["cosine_min"] > 0.95

@@ -15,8 +15,10 @@ from onboard.perception.model_setup import MANIFEST_FILE, ModelSetupError, defau
 
 
 def write_manifest(directory: Path, files: dict[str, bytes]) -> None:
-    models = {name: {"file": name, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
-              for name, data in files.items()}
+    models = {
+        name: {"file": name, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+        for name, data in files.items()
+    }
     (directory / MANIFEST_FILE).write_text(json.dumps({"models": models}))
 
 

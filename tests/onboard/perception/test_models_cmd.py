@@ -22,8 +22,21 @@ def test_models_info_verifies_hashes(model_dir, capsys):
 
 
 def test_bench_perception_prints_wall_and_cpu_per_stage_size_model_and_provider(model_dir, capsys):
-    code = main(["bench", "perception", "--frames", "1", "--warmup", "0", "--models", "tokens_int8",
-                 "--input", "448x336,392x294", "--json"])
+    code = main(
+        [
+            "bench",
+            "perception",
+            "--frames",
+            "1",
+            "--warmup",
+            "0",
+            "--models",
+            "tokens_int8",
+            "--input",
+            "448x336,392x294",
+            "--json",
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     for stage in ("decode", "forward", "ncut", "embed", "total"):
@@ -31,7 +44,7 @@ def test_bench_perception_prints_wall_and_cpu_per_stage_size_model_and_provider(
     assert "448x336  24x32" in out and "392x294  21x28" in out  # input size and patch grid per row
     # each row against the first (the reference), measured interleaved in the same run
     assert "tokens_int8@392x294@cpu / tokens_int8@448x336@cpu: wall forward" in out
-    data = __import__("json").loads(out[out.index("{"):out.rindex("}") + 1])
+    data = __import__("json").loads(out[out.index("{") : out.rindex("}") + 1])
     row = data["results"]["tokens_int8@392x294@cpu"]
     assert row["provider"] == "CPUExecutionProvider" and row["file"] == "dino_vits14_tokens_int8.onnx"
     assert row["input"] == [392, 294] and row["grid"] == [21, 28]
@@ -51,7 +64,8 @@ def test_bench_perception_skips_a_provider_the_build_lacks(model_dir, capsys):
 
     if "CUDAExecutionProvider" in ort.get_available_providers():
         pytest.skip("this onnxruntime build has CUDA")
-    code = main(["bench", "perception", "--frames", "1", "--warmup", "0", "--models", "tokens_int8",
-                 "--providers", "cuda"])
+    code = main(
+        ["bench", "perception", "--frames", "1", "--warmup", "0", "--models", "tokens_int8", "--providers", "cuda"]
+    )
     out = capsys.readouterr().out
     assert code == 1 and "skipped tokens_int8 on cuda" in out and "not in this onnxruntime build" in out

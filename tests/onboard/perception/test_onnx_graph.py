@@ -39,8 +39,13 @@ def test_backward_closure_rejects_unknown_tensors():
 
 def test_normaliser_computes_imagenet_normalisation():
     nodes, inits = og.normaliser_nodes("y")
-    graph = helper.make_graph(nodes, "norm", [og.image_input()],
-                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, "height", "width"])], inits)
+    graph = helper.make_graph(
+        nodes,
+        "norm",
+        [og.image_input()],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, "height", "width"])],
+        inits,
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 14)], ir_version=7)
     onnx.checker.check_model(model)
     x = np.random.default_rng(0).uniform(0, 255, (1, 3, 5, 7)).astype(np.float32)
@@ -62,30 +67,48 @@ def _attention_graph(heads: int = 2, head_dim: int = 4, perm_k: tuple[int, ...] 
     d = heads * head_dim
     rng = np.random.default_rng(0)
     inits = [onnx.numpy_helper.from_array(rng.normal(0, 0.5, (d, d)).astype(np.float32), f"w_{n}") for n in "qkv"]
-    c = float(head_dim ** -0.25)
-    consts = {"c_heads": np.array([heads], np.int64), "c_dim": np.array([head_dim], np.int64),
-              "c_zero": np.array([0], np.int64), "c_one": np.array([1], np.int64), "c_d": np.array([d], np.int64),
-              "c_scale": np.array(c, np.float32)}
+    c = float(head_dim**-0.25)
+    consts = {
+        "c_heads": np.array([heads], np.int64),
+        "c_dim": np.array([head_dim], np.int64),
+        "c_zero": np.array([0], np.int64),
+        "c_one": np.array([1], np.int64),
+        "c_d": np.array([d], np.int64),
+        "c_scale": np.array(c, np.float32),
+    }
     inits += [onnx.numpy_helper.from_array(v, k) for k, v in consts.items()]
-    nodes = [helper.make_node("Shape", ["x"], ["shape"]),
-             helper.make_node("Gather", ["shape", "c_zero"], ["b"], axis=0),
-             helper.make_node("Gather", ["shape", "c_one"], ["s"], axis=0),
-             helper.make_node("Concat", ["b", "s", "c_heads", "c_dim"], ["split"], axis=0)]
+    nodes = [
+        helper.make_node("Shape", ["x"], ["shape"]),
+        helper.make_node("Gather", ["shape", "c_zero"], ["b"], axis=0),
+        helper.make_node("Gather", ["shape", "c_one"], ["s"], axis=0),
+        helper.make_node("Concat", ["b", "s", "c_heads", "c_dim"], ["split"], axis=0),
+    ]
     for n, perm in (("q", (0, 2, 1, 3)), ("k", perm_k), ("v", (0, 2, 1, 3))):
-        nodes += [helper.make_node("MatMul", ["x", f"w_{n}"], [n]),
-                  helper.make_node("Reshape", [n, "split"], [f"{n}_r"]),
-                  helper.make_node("Transpose", [f"{n}_r"], [f"{n}_t"], perm=list(perm))]
-    nodes += [helper.make_node("Mul", ["q_t", "c_scale"], ["q_s"]),
-              helper.make_node("Mul", ["k_t", "c_scale"], ["k_s"]),
-              helper.make_node("MatMul", ["q_s", "k_s"], ["logits"]),
-              helper.make_node("Softmax", ["logits"], ["p"], axis=-1),
-              helper.make_node("MatMul", ["p", "v_t"], ["o_h"]),
-              helper.make_node("Transpose", ["o_h"], ["o_t"], perm=[0, 2, 1, 3]),
-              helper.make_node("Concat", ["b", "s", "c_d"], ["merge"], axis=0),
-              helper.make_node("Reshape", ["o_t", "merge"], ["out"])]
-    graph = helper.make_graph(nodes, "attn", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, "n", d])],
-                              [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, "n", d]),
-                               helper.make_tensor_value_info("k", TensorProto.FLOAT, [1, "n", d])], inits)
+        nodes += [
+            helper.make_node("MatMul", ["x", f"w_{n}"], [n]),
+            helper.make_node("Reshape", [n, "split"], [f"{n}_r"]),
+            helper.make_node("Transpose", [f"{n}_r"], [f"{n}_t"], perm=list(perm)),
+        ]
+    nodes += [
+        helper.make_node("Mul", ["q_t", "c_scale"], ["q_s"]),
+        helper.make_node("Mul", ["k_t", "c_scale"], ["k_s"]),
+        helper.make_node("MatMul", ["q_s", "k_s"], ["logits"]),
+        helper.make_node("Softmax", ["logits"], ["p"], axis=-1),
+        helper.make_node("MatMul", ["p", "v_t"], ["o_h"]),
+        helper.make_node("Transpose", ["o_h"], ["o_t"], perm=[0, 2, 1, 3]),
+        helper.make_node("Concat", ["b", "s", "c_d"], ["merge"], axis=0),
+        helper.make_node("Reshape", ["o_t", "merge"], ["out"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "attn",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, "n", d])],
+        [
+            helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, "n", d]),
+            helper.make_tensor_value_info("k", TensorProto.FLOAT, [1, "n", d]),
+        ],
+        inits,
+    )
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 14)], ir_version=8)
 
 

@@ -30,8 +30,14 @@ from onboard.harness.realdata import load_image_set
 # int8 model, 448x336, 52 frames): recall 0.45 / 0.25, 1.69 objects per image, 31 % on a labelled box (these frames'
 # labels are sparse: one box per frame on much of the red-buoy span), re-ID AUC at >= 8 frames 0.99 (170 same-track /
 # 97 other pairs). Before (3 objects, fixed tau): recall 0.17 / 0.10, 0.54 objects per image, 36 % on a box
-REAL_WATER: dict[str, Any] = dict(affinity_tau_quantile=0.5, max_objects=6, max_cuts=12, min_colour_contrast=8.0,
-                  colour_contrast_lightness=0.25, min_feature_contrast=0.05)
+REAL_WATER: dict[str, Any] = dict(
+    affinity_tau_quantile=0.5,
+    max_objects=6,
+    max_cuts=12,
+    min_colour_contrast=8.0,
+    colour_contrast_lightness=0.25,
+    min_feature_contrast=0.05,
+)
 RECALL_03_MIN = 0.3
 RECALL_05_MIN = 0.15
 ON_BOX_MIN = 0.2
@@ -62,9 +68,11 @@ def robosub_score(model_dir, shared_data):
 
 def test_pool_frames_objects_found_and_on_labelled_boxes(robosub_score):
     s = robosub_score
-    print(f"\nrobosub {s.images} frames: recall@0.3 {s.recall[0.3]:.2f} @0.5 {s.recall[0.5]:.2f}, "
-          f"{s.objects_per_image:.2f} objects/image, {100 * s.on_box:.0f} % on a labelled box, "
-          f"re-ID AUC {s.reid_auc} {s.reid_pairs}, >= 8 frames {s.reid_auc_gap} {s.reid_pairs_gap}")
+    print(
+        f"\nrobosub {s.images} frames: recall@0.3 {s.recall[0.3]:.2f} @0.5 {s.recall[0.5]:.2f}, "
+        f"{s.objects_per_image:.2f} objects/image, {100 * s.on_box:.0f} % on a labelled box, "
+        f"re-ID AUC {s.reid_auc} {s.reid_pairs}, >= 8 frames {s.reid_auc_gap} {s.reid_pairs_gap}"
+    )
     assert s.recall[0.3] >= RECALL_03_MIN
     assert s.recall[0.5] >= RECALL_05_MIN
     assert s.on_box >= ON_BOX_MIN

@@ -51,8 +51,13 @@ def sim_messages():
         frame = sim.render_frame(float(t), k)
         visible = sim.visible_objects(float(t), frame)
         s = sim.stamp_ns(float(t))
-        out.append((s, sm.compressed_image(s, encode_jpeg(frame.bgr, sc.camera.jpeg_quality)),
-                    sm.truth_masks(s, sim.camera.model.width, sim.camera.model.height, visible)))
+        out.append(
+            (
+                s,
+                sm.compressed_image(s, encode_jpeg(frame.bgr, sc.camera.jpeg_quality)),
+                sm.truth_masks(s, sim.camera.model.width, sim.camera.model.height, visible),
+            )
+        )
     return out
 
 
@@ -87,9 +92,11 @@ def test_sim_median_iou_per_class(sim_results):
             if _evaluable(m):
                 per_class.setdefault(o.class_name, []).append(max((quality.iou(m, f) for f in masks), default=0.0))
     allv = [v for vs in per_class.values() for v in vs]
-    print(f"\nsimulator run1, {len(sim_results)} frames, {len(allv)} evaluated objects: median IoU per class "
-          f"{ {k: (round(float(np.median(v)), 2), len(v)) for k, v in sorted(per_class.items())} }, "
-          f"overall {np.median(allv):.2f}, found (IoU >= 0.5) {np.mean(np.array(allv) >= 0.5):.0%}")
+    print(
+        f"\nsimulator run1, {len(sim_results)} frames, {len(allv)} evaluated objects: median IoU per class "
+        f"{ {k: (round(float(np.median(v)), 2), len(v)) for k, v in sorted(per_class.items())} }, "
+        f"overall {np.median(allv):.2f}, found (IoU >= 0.5) {np.mean(np.array(allv) >= 0.5):.0%}"
+    )
     assert len(per_class) >= 4 and len(allv) >= 12
     assert float(np.median(allv)) >= 0.4
     assert float(np.mean(np.array(allv) >= 0.5)) >= 0.4
@@ -121,8 +128,10 @@ def test_sim_reidentification_across_views(sim_results, sim_messages, default_di
     auc = quality.roc_auc(same, diff)
     same_c, diff_c = quality.pair_scores(crops, ids, frames)
     auc_c = quality.roc_auc(same_c, diff_c)
-    print(f"\nsimulator re-identification: PA ROC AUC {auc:.3f} (same {np.mean(same):.3f}, {len(same)} pairs; "
-          f"different {np.mean(diff):.3f}, {len(diff)} pairs; {len(set(ids))} identities); crop re-encoding "
-          f"ROC AUC {auc_c:.3f} (same {np.mean(same_c):.3f}, different {np.mean(diff_c):.3f})")
+    print(
+        f"\nsimulator re-identification: PA ROC AUC {auc:.3f} (same {np.mean(same):.3f}, {len(same)} pairs; "
+        f"different {np.mean(diff):.3f}, {len(diff)} pairs; {len(set(ids))} identities); crop re-encoding "
+        f"ROC AUC {auc_c:.3f} (same {np.mean(same_c):.3f}, different {np.mean(diff_c):.3f})"
+    )
     assert np.mean(same) > np.mean(diff)
     assert auc >= 0.8

@@ -16,7 +16,7 @@ class FakeLink:
         self.sent: list[tuple[int, str]] = []
 
     def statustext(self, severity: int, text: str) -> bool:
-        self.sent.append((severity, text))      # TCP: the kernel takes it even when the peer has gone
+        self.sent.append((severity, text))  # TCP: the kernel takes it even when the peer has gone
         return True
 
 
@@ -36,8 +36,8 @@ def test_an_alert_sent_into_a_dead_link_is_sent_again_after_the_reconnect() -> N
     link.clock.advance(2_000_000_000)
     link.state = "lost"
     alerts._flush()
-    assert alerts.resent == 1 and alerts.sent == 0 and len(link.sent) == 1     # queued again, not sent while down
-    link.state, link.session = "connected", 2                                   # reconnected: a new session
+    assert alerts.resent == 1 and alerts.sent == 0 and len(link.sent) == 1  # queued again, not sent while down
+    link.state, link.session = "connected", 2  # reconnected: a new session
     alerts._flush()
     assert len(link.sent) == 2 and link.sent[1] == link.sent[0]
     # a heartbeat well after the send confirms it: nothing is sent a third time

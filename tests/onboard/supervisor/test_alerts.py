@@ -10,25 +10,43 @@ import pytest
 from onboard.bus import types as m
 from onboard.config import OasisConfig
 from onboard.runtime import HEALTH_DEGRADED, HEALTH_ERROR, HEALTH_OK, HEALTH_STARTING, HEALTH_STOPPED
-from onboard.service.alerts import (SEVERITY_CRITICAL, SEVERITY_ERROR, SEVERITY_INFO, SEVERITY_WARNING, AlertPolicy,
-                                    HealthAlerts, fit)
+from onboard.service.alerts import (
+    SEVERITY_CRITICAL,
+    SEVERITY_ERROR,
+    SEVERITY_INFO,
+    SEVERITY_WARNING,
+    AlertPolicy,
+    HealthAlerts,
+    fit,
+)
 
 
 def health(name: str, state: int, status: str = "") -> object:
-    return m.Health(header=m.header(0), component=name, state=state, status=status, input_names=[],
-                    input_rates_hz=m.f32([]), latency_ms=0.0, processed=0, dropped=0, failed=0, last_error="")
+    return m.Health(
+        header=m.header(0),
+        component=name,
+        state=state,
+        status=status,
+        input_names=[],
+        input_rates_hz=m.f32([]),
+        latency_ms=0.0,
+        processed=0,
+        dropped=0,
+        failed=0,
+        last_error="",
+    )
 
 
 def test_a_degradation_is_announced_once_after_the_debounce_and_its_recovery_after_recover_s():
     p = AlertPolicy(debounce_s=2.0, recover_s=3.0)
     assert p.observe("driver_oculus", HEALTH_OK, "pinging", 0.0) == []
-    assert p.observe("driver_oculus", HEALTH_DEGRADED, "no pings for 5 s", 1.0) == []   # not yet 2 s
+    assert p.observe("driver_oculus", HEALTH_DEGRADED, "no pings for 5 s", 1.0) == []  # not yet 2 s
     assert p.observe("driver_oculus", HEALTH_DEGRADED, "no pings for 6 s", 2.5) == []
     out = p.observe("driver_oculus", HEALTH_DEGRADED, "no pings for 7 s", 3.1)
     assert out == [(SEVERITY_WARNING, "OASIS sonar DEGRADED: no pings for 7 s")]
-    assert p.observe("driver_oculus", HEALTH_DEGRADED, "no pings for 8 s", 4.0) == []   # no repeat
+    assert p.observe("driver_oculus", HEALTH_DEGRADED, "no pings for 8 s", 4.0) == []  # no repeat
     assert p.observe("driver_oculus", HEALTH_OK, "pinging", 5.0) == []
-    assert p.check(7.9) == []                                                            # 2.9 s of OK
+    assert p.check(7.9) == []  # 2.9 s of OK
     assert p.check(8.1) == [(SEVERITY_INFO, "OASIS sonar OK again")]
 
 
@@ -68,7 +86,7 @@ def test_estimate_quality_is_left_to_the_output_but_a_dead_estimator_is_announce
         assert p.observe("ekf", HEALTH_DEGRADED, "DVL silent", float(t)) == []
         assert p.observe("autopilot_output", HEALTH_ERROR, "holding", float(t)) == []
         assert p.observe("supervisor", HEALTH_ERROR, "x", float(t)) == []
-    assert p.check(8.5) == []                                   # silent 3.5 s: lost, not yet debounced
+    assert p.check(8.5) == []  # silent 3.5 s: lost, not yet debounced
     assert p.check(9.6) == [(SEVERITY_CRITICAL, "OASIS odometry EKF LOST: no health for 5 s")]
     assert "autopilot_output" not in p.units and "supervisor" not in p.units
 
@@ -84,12 +102,17 @@ def test_the_component_rate_limits_and_keeps_the_newest_backlog():
     now = [0.0]
     sent = []
     cfg = OasisConfig()
-    alerts = HealthAlerts(cfg, send=lambda sev, text: sent.append((sev, text)) or True, clock=lambda: now[0],
-                          min_interval_s=1.0, backlog=1)
+    alerts = HealthAlerts(
+        cfg,
+        send=lambda sev, text: sent.append((sev, text)) or True,
+        clock=lambda: now[0],
+        min_interval_s=1.0,
+        backlog=1,
+    )
     alerts.policy.debounce_s = 0.0
     for name in ("driver_oculus", "driver_dvl", "driver_camera"):
         alerts.handle("health/*", health(name, HEALTH_ERROR, "gone"))
-    assert len(sent) == 1 and alerts.dropped == 1          # one now; of the two waiting the newest is kept
+    assert len(sent) == 1 and alerts.dropped == 1  # one now; of the two waiting the newest is kept
     now[0] = 1.5
     alerts.tick(0)
     assert [t for _, t in sent] == ["OASIS sonar ERROR: gone", "OASIS camera ERROR: gone"]
@@ -108,7 +131,7 @@ def test_statustext_goes_out_on_the_shared_ardusub_link():
     cfg = OasisConfig()
     cfg.autopilot.endpoint = f"udpout:127.0.0.1:{port}"
     driver_link = acquire(cfg.autopilot, WallClock())  # as the ardusub driver would, in the same process
-    alerts = HealthAlerts(cfg, driver_link)             # as the worker hands it over
+    alerts = HealthAlerts(cfg, driver_link)  # as the worker hands it over
     try:
         assert alerts._link is driver_link, "the alerts must share the process's link"
         alerts.policy.debounce_s = 0.0
@@ -144,15 +167,16 @@ def test_an_alert_the_link_cannot_take_yet_is_retried_not_lost():
     up = [False]
     sent = []
     cfg = OasisConfig()
-    alerts = HealthAlerts(cfg, send=lambda sev, text: up[0] and (sent.append(text) or True),
-                          clock=lambda: now[0], min_interval_s=0.5)
+    alerts = HealthAlerts(
+        cfg, send=lambda sev, text: up[0] and (sent.append(text) or True), clock=lambda: now[0], min_interval_s=0.5
+    )
     alerts.policy.debounce_s = 0.0
     alerts.handle("health/*", health("driver_dvl", HEALTH_ERROR, "no DVL"))
-    assert sent == [] and alerts.failed == 1                  # the link is still opening
+    assert sent == [] and alerts.failed == 1  # the link is still opening
     now[0] = 0.6
     up[0] = True
     alerts.tick(0)
     assert sent == ["OASIS DVL ERROR: no DVL"] and alerts.sent == 1
     now[0] = 2.0
     alerts.tick(0)
-    assert len(sent) == 1                                      # delivered once, not repeated
+    assert len(sent) == 1  # delivered once, not repeated

@@ -93,30 +93,59 @@ LONG = os.environ.get("OASIS_LONG_RESTART_TEST", "") not in ("", "0")
 
 def _stack(port: int, state_dir: Path, project_root: Path) -> subprocess.Popen:
     components = '["ekf", "mapper"]' if LONG else '["ekf"]'
-    sets = ["run.drivers=[]", f"run.components={components}", "run.bus=external", "run.health_timeout_s=3.0",
-            "run.restart_backoff_s=0.2", "run.stop_timeout_s=2.0", f'run.state_dir="{state_dir}"',
-            "run.checkpoint_interval_s=0.5", "run.resume_max_age_s=120", "zenoh.mode=client", f'zenoh.connect=["tcp/127.0.0.1:{port}"]',
-            "zenoh.listen=[]", "zenoh.shared_memory=false", "zenoh.multicast_scouting=false"]
+    sets = [
+        "run.drivers=[]",
+        f"run.components={components}",
+        "run.bus=external",
+        "run.health_timeout_s=3.0",
+        "run.restart_backoff_s=0.2",
+        "run.stop_timeout_s=2.0",
+        f'run.state_dir="{state_dir}"',
+        "run.checkpoint_interval_s=0.5",
+        "run.resume_max_age_s=120",
+        "zenoh.mode=client",
+        f'zenoh.connect=["tcp/127.0.0.1:{port}"]',
+        "zenoh.listen=[]",
+        "zenoh.shared_memory=false",
+        "zenoh.multicast_scouting=false",
+    ]
     env = dict(os.environ)
     for key in ("OASIS_CONFIG", "OASIS_DIVE_ID", "OASIS_EPOCH_OFFSET_NS", "OASIS_NEW_DIVE"):
         env.pop(key, None)
     argv = [sys.executable, "-m", "onboard.cli.main", "run"] + [a for s in sets for a in ("--set", s)]
-    return subprocess.Popen(argv, cwd=project_root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    return subprocess.Popen(
+        argv, cwd=project_root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
 
 
 def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_path, project_root) -> None:
     port = free_tcp_port()
-    hub = Bus.open(OasisConfig(), zenoh_cfg=ZenohConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"], connect=[],
-                                                        multicast_scouting=False, gossip_scouting=False,
-                                                        shared_memory=False))
-    odo: list[tuple[float, int, np.ndarray, np.ndarray]] = []   # (arrival monotonic, stamp, position, xy covariance)
+    hub = Bus.open(
+        OasisConfig(),
+        zenoh_cfg=ZenohConfig(
+            mode="router",
+            listen=[f"tcp/127.0.0.1:{port}"],
+            connect=[],
+            multicast_scouting=False,
+            gossip_scouting=False,
+            shared_memory=False,
+        ),
+    )
+    odo: list[tuple[float, int, np.ndarray, np.ndarray]] = []  # (arrival monotonic, stamp, position, xy covariance)
     health: dict[str, str] = {}
-    hub.subscribe("nav/odometry", lambda m: odo.append((time.monotonic(), msgs.stamp_ns(m), np.array(
-        [m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]),
-        np.asarray(m.pose.covariance, dtype=float).reshape(6, 6)[:2, :2])))
+    hub.subscribe(
+        "nav/odometry",
+        lambda m: odo.append(
+            (
+                time.monotonic(),
+                msgs.stamp_ns(m),
+                np.array([m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]),
+                np.asarray(m.pose.covariance, dtype=float).reshape(6, 6)[:2, :2],
+            )
+        ),
+    )
     hub.subscribe("health/{component}", lambda m: health.__setitem__(str(m.component), str(m.status)), component="*")
-    feed = Feed(hub, simulate(200.0, seed=5)).start()   # long enough for slow restarts on a loaded machine
+    feed = Feed(hub, simulate(200.0, seed=5)).start()  # long enough for slow restarts on a loaded machine
     stacks: list[subprocess.Popen] = []
     try:
         stacks.append(_stack(port, tmp_path / "state", project_root))
@@ -130,16 +159,18 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
 
         def check(stamp: int, pos: np.ndarray, cov: np.ndarray, last_stamp: int) -> None:
             before = [o for o in odo if o[1] <= last_stamp][-1]
-            err_before = before[2][:2] - feed.truth_at(before[1])[:2]            # the EKF's own drift until the kill
+            err_before = before[2][:2] - feed.truth_at(before[1])[:2]  # the EKF's own drift until the kill
             truth = feed.truth_at(stamp)
             err = pos[:2] - truth[:2]
-            added = err - err_before                                             # what the restart added
+            added = err - err_before  # what the restart added
             nees = float(added @ np.linalg.solve(cov, added))
-            print(f"resumed {(stamp - last_stamp) / 1e9:.1f} s after the last output: error {np.linalg.norm(err):.2f} m "
-                  f"(before the kill {np.linalg.norm(err_before):.2f} m; added {np.linalg.norm(added):.2f} m, "
-                  f"{nees:.1f} in its own covariance), {np.linalg.norm(truth[:2]):.1f} m from the origin")
-            assert stamp > last_stamp                                            # one time line, going on
-            assert np.linalg.norm(truth[:2]) > 3.0                                # far from the dive origin ...
+            print(
+                f"resumed {(stamp - last_stamp) / 1e9:.1f} s after the last output: error {np.linalg.norm(err):.2f} m "
+                f"(before the kill {np.linalg.norm(err_before):.2f} m; added {np.linalg.norm(added):.2f} m, "
+                f"{nees:.1f} in its own covariance), {np.linalg.norm(truth[:2]):.1f} m from the origin"
+            )
+            assert stamp > last_stamp  # one time line, going on
+            assert np.linalg.norm(truth[:2]) > 3.0  # far from the dive origin ...
             # ... and so is the estimate: a restart at the origin would put it near 0; its own drift (compared
             # with the covariance below) may leave it somewhat nearer than the truth
             assert np.linalg.norm(pos[:2]) > 0.5 * np.linalg.norm(truth[:2]), (pos, truth)
@@ -163,14 +194,15 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
             return int(text.split(" keyframes")[0].split()[-1]) if " keyframes" in text else 0
 
         if LONG:
-            wait_for(lambda: keyframes() >= 5 and (tmp_path / "state" / "mapper.ckpt.npz").exists(), 30,
-                     "mapper keyframes")
+            wait_for(
+                lambda: keyframes() >= 5 and (tmp_path / "state" / "mapper.ckpt.npz").exists(), 30, "mapper keyframes"
+            )
             mapper_pid = wait_for(lambda: ekf_workers(sup.pid, b"mapper"), 20, "the mapper worker")[0]
             before = keyframes()
             os.kill(mapper_pid, signal.SIGKILL)
             health.pop("mapper", None)
             wait_for(lambda: "resumed" in health.get("mapper", ""), 60, "health/mapper to say it resumed")
-            assert keyframes() >= before - 3          # at most a checkpoint interval of keyframes lost
+            assert keyframes() >= before - 3  # at most a checkpoint interval of keyframes lost
 
         # 3. kill -9 of the whole stack (supervisor first; its worker stops when its parent is gone), started again
         workers = ekf_workers(sup.pid) + ekf_workers(sup.pid, b"mapper")
@@ -182,7 +214,7 @@ def test_kill_9_of_the_ekf_worker_and_of_the_whole_stack_resume_mid_dive(tmp_pat
         killed = time.monotonic()
         stacks.append(_stack(port, tmp_path / "state", project_root))
         stamp, pos, cov = resumed_after(killed)
-        check(stamp, pos, cov, last)            # coasted over the whole stack's start-up (~10 s on 2 loaded cores)
+        check(stamp, pos, cov, last)  # coasted over the whole stack's start-up (~10 s on 2 loaded cores)
         wait_for(lambda: "resumed" in health.get("ekf", ""), 60, "health/ekf to say it resumed")
     finally:
         feed.stop()

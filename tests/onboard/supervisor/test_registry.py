@@ -24,7 +24,9 @@ def groups(plan: registry.Plan) -> list[list[str]]:
 
 
 def test_the_mavlink_units_share_a_process_with_the_alerts_and_the_rest_run_alone(monkeypatch):
-    monkeypatch.setattr(registry, "_drivers", lambda: {"oculus": "drivers.oculus.driver", "ardusub": "drivers.ardusub.driver"})
+    monkeypatch.setattr(
+        registry, "_drivers", lambda: {"oculus": "drivers.oculus.driver", "ardusub": "drivers.ardusub.driver"}
+    )
     plan = registry.plan(cfg('run.drivers=["oculus", "ardusub"]', 'run.components=["ekf", "autopilot_output"]'))
     assert groups(plan) == [["ardusub", "autopilot_output", "health_alerts"], ["oculus"], ["ekf"]]
     kinds = {u.name: (u.kind, u.health_name) for u in plan.units}
@@ -46,8 +48,13 @@ def test_replay_mode_keeps_the_output_and_its_alerts_together(monkeypatch):
 
 def test_unknown_and_unimportable_units_are_reported_before_anything_starts(monkeypatch):
     monkeypatch.setattr(registry, "_drivers", lambda: {"oculus": "drivers.oculus.driver"})
-    plan = registry.plan(cfg('run.drivers=["oculus", "sidescan"]', 'run.components=["x"]',
-                             'run.extra_components=["x=onboard.not_written_yet:Thing"]'))
+    plan = registry.plan(
+        cfg(
+            'run.drivers=["oculus", "sidescan"]',
+            'run.components=["x"]',
+            'run.extra_components=["x=onboard.not_written_yet:Thing"]',
+        )
+    )
     missing = plan.missing()
     assert set(missing) == {"sidescan", "x"}
     assert "unknown unit 'sidescan'" in missing["sidescan"]
@@ -78,8 +85,13 @@ def test_extra_components_and_their_errors():
 def test_a_unit_in_two_colocation_groups_is_refused(monkeypatch):
     monkeypatch.setattr(registry, "_drivers", lambda: {"ardusub": "m", "dvl": "m"})
     with pytest.raises(UnitError, match="in two groups"):
-        registry.plan(cfg('run.drivers=["ardusub", "dvl"]', 'run.components=["ekf", "autopilot_output"]',
-                          'run.colocate=["ardusub+autopilot_output", "dvl+ekf", "ekf+autopilot_output"]'))
+        registry.plan(
+            cfg(
+                'run.drivers=["ardusub", "dvl"]',
+                'run.components=["ekf", "autopilot_output"]',
+                'run.colocate=["ardusub+autopilot_output", "dvl+ekf", "ekf+autopilot_output"]',
+            )
+        )
 
 
 def test_workers_dial_the_supervisors_router():
@@ -111,9 +123,18 @@ def test_the_worker_command_line_carries_the_config(tmp_path):
 
 
 def test_oasis_run_refuses_to_start_with_missing_units_and_lists_the_plan(project_root):
-    base = [sys.executable, "-m", "onboard.cli.main", "run", "--set", "run.drivers=[]",
-            "--set", 'run.components=["beacon", "nope"]',
-            "--set", f'run.extra_components=["{BEACON}", "nope=onboard.nope:Nope"]']
+    base = [
+        sys.executable,
+        "-m",
+        "onboard.cli.main",
+        "run",
+        "--set",
+        "run.drivers=[]",
+        "--set",
+        'run.components=["beacon", "nope"]',
+        "--set",
+        f'run.extra_components=["{BEACON}", "nope=onboard.nope:Nope"]',
+    ]
     r = subprocess.run(base, cwd=project_root, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "nope: module onboard.nope is not installed" in r.stderr and "--skip-missing" in r.stderr

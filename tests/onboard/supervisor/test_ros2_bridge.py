@@ -24,17 +24,28 @@ VEHICLE = "bluerov2"
 
 
 def _odom(stamp: int, ned, yaw: float, frame: str = "world"):
-    return m.Odometry(header=m.header(stamp, frame), child_frame_id="body",
-                      pose=m.PoseWithCovariance(pose=m.Pose(position=m.point(ned), orientation=m.quaternion(quat_from_rpy(0, 0, yaw))),
-                                                covariance=m.f64(np.eye(6).reshape(-1) * 0.01, 36)),
-                      twist=m.TwistWithCovariance(twist=m.Twist(linear=m.vector3((0, 0, 0)), angular=m.vector3((0, 0, 0))),
-                                                  covariance=m.f64(np.zeros(36), 36)))
+    return m.Odometry(
+        header=m.header(stamp, frame),
+        child_frame_id="body",
+        pose=m.PoseWithCovariance(
+            pose=m.Pose(position=m.point(ned), orientation=m.quaternion(quat_from_rpy(0, 0, yaw))),
+            covariance=m.f64(np.eye(6).reshape(-1) * 0.01, 36),
+        ),
+        twist=m.TwistWithCovariance(
+            twist=m.Twist(linear=m.vector3((0, 0, 0)), angular=m.vector3((0, 0, 0))), covariance=m.f64(np.zeros(36), 36)
+        ),
+    )
 
 
 def _zc(port: int, mode: str) -> ZenohConfig:
-    return ZenohConfig(mode=mode, listen=[f"tcp/127.0.0.1:{port}"] if mode == "router" else [],
-                       connect=[] if mode == "router" else [f"tcp/127.0.0.1:{port}"],
-                       multicast_scouting=False, gossip_scouting=False, shared_memory=False)
+    return ZenohConfig(
+        mode=mode,
+        listen=[f"tcp/127.0.0.1:{port}"] if mode == "router" else [],
+        connect=[] if mode == "router" else [f"tcp/127.0.0.1:{port}"],
+        multicast_scouting=False,
+        gossip_scouting=False,
+        shared_memory=False,
+    )
 
 
 def _wait(predicate, timeout: float = 30.0) -> bool:
@@ -86,9 +97,18 @@ def test_ros2_node_sees_oasis_streams_tokens_and_the_correction():
             n, e = 10.0 + k, 5.0
             pc.put(_odom(stamp, (c * n - s * e + 1.0, s * n + c * e - 2.0, 3.0), 0.4))
 
-        lm = m.Landmark(id=1, position=m.point((1.0, 2.0, 9.0)), covariance=m.f64(np.eye(3).reshape(-1), 9), semantic_group=0,
-                        class_id=-1, observation_count=3, tentative=False, embedding_kind="", embedding_rows=0,
-                        embedding=m.f32([]))
+        lm = m.Landmark(
+            id=1,
+            position=m.point((1.0, 2.0, 9.0)),
+            covariance=m.f64(np.eye(3).reshape(-1), 9),
+            semantic_group=0,
+            class_id=-1,
+            observation_count=3,
+            tentative=False,
+            embedding_kind="",
+            embedding_rows=0,
+            embedding=m.f32([]),
+        )
         k = 0
         ok = False
         while k < 200 and not ok:
@@ -126,7 +146,9 @@ def test_ros2_node_sees_oasis_streams_tokens_and_the_correction():
         assert f"@ros2_lv/0/{zid}/0/0/NN/%/%bluerov2/oasis" in tokens
         mp = [t for t in tokens if "/MP/" in t and "%bluerov2%nav%odometry/" in t]
         assert len(mp) == 1 and ros2.gid_of(mp[0]) in gids
-        assert mp[0].endswith("/nav_msgs::msg::dds_::Odometry_/" + ros2.type_hash("nav_msgs/msg/Odometry") + "/::,10:,:,:,,")
+        assert mp[0].endswith(
+            "/nav_msgs::msg::dds_::Odometry_/" + ros2.type_hash("nav_msgs/msg/Odometry") + "/::,10:,:,:,,"
+        )
         assert any("%bluerov2%map%landmarks" in t and t.endswith("/:1:,1:,:,:,,") for t in tokens)
         # transient_local: a late joiner's query gets the newest map
         replies = [r.ok for r in ros.get(map_key, timeout=5.0) if r.ok is not None]
@@ -144,7 +166,9 @@ def test_ros2_node_sees_oasis_streams_tokens_and_the_correction():
 def test_the_header_is_read_from_cdr_without_decoding():
     from onboard.service.ros2_bridge import header_of
 
-    raw = m.encode(m.FluidPressure(header=m.header(1_700_000_000_250_000_000, "sonar"), fluid_pressure=1e5, variance=0.0),
-                   "sensor_msgs/msg/FluidPressure")
+    raw = m.encode(
+        m.FluidPressure(header=m.header(1_700_000_000_250_000_000, "sonar"), fluid_pressure=1e5, variance=0.0),
+        "sensor_msgs/msg/FluidPressure",
+    )
     assert header_of(raw) == (1_700_000_000_250_000_000, "sonar")
     assert header_of(raw[:10]) is None and header_of(b"\x00\x00\x00\x00" + raw[4:]) is None  # short; big-endian

@@ -99,15 +99,15 @@ def test_watchdog_keeper_pings_at_the_interval_and_withholds_when_unhealthy(path
     healthy = [True]
     n = SystemdNotifier(path, watchdog_usec=2_000_000)  # ping every 1 s
     keeper = WatchdogKeeper(n, lambda: healthy[0], clock=lambda: now[0])
-    assert keeper.poll()                      # first ping at once
+    assert keeper.poll()  # first ping at once
     assert recv_fields(s) == ["WATCHDOG=1"]
     now[0] += 0.5
-    assert not keeper.poll()                  # not yet due
+    assert not keeper.poll()  # not yet due
     now[0] += 0.6
     assert keeper.poll()
     healthy[0] = False
     now[0] += 1.1
-    assert not keeper.poll() and keeper.withheld == 1   # a stalled service gets no keep-alive
+    assert not keeper.poll() and keeper.withheld == 1  # a stalled service gets no keep-alive
     healthy[0] = True
     assert keeper.poll()
     assert keeper.pings == 3

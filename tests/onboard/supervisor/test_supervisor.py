@@ -65,8 +65,14 @@ class Datagrams:
 
 class HealthWatch:
     def __init__(self, port: int) -> None:
-        zc = ZenohConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False,
-                         gossip_scouting=False, shared_memory=False)
+        zc = ZenohConfig(
+            mode="client",
+            listen=[],
+            connect=[f"tcp/127.0.0.1:{port}"],
+            multicast_scouting=False,
+            gossip_scouting=False,
+            shared_memory=False,
+        )
         self.latest: dict[str, object] = {}
         self.pids: list[str] = []
         deadline = time.monotonic() + 20
@@ -82,7 +88,11 @@ class HealthWatch:
 
     def _on(self, msg) -> None:
         self.latest[msg.component] = msg
-        if msg.component == "beacon" and msg.status.startswith("pid ") and (not self.pids or self.pids[-1] != msg.status):
+        if (
+            msg.component == "beacon"
+            and msg.status.startswith("pid ")
+            and (not self.pids or self.pids[-1] != msg.status)
+        ):
             self.pids.append(msg.status)
 
     def close(self) -> None:
@@ -115,17 +125,28 @@ def test_supervisor_notifies_systemd_and_restarts_hung_and_crashed_workers(tmp_p
     control = tmp_path / "control"
     control.mkdir()
     notify = Datagrams(str(tmp_path / "notify.sock"))
-    env = dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock"), WATCHDOG_USEC="1000000",
-               OASIS_TEST_CONTROL_DIR=str(control))
+    env = dict(
+        os.environ,
+        NOTIFY_SOCKET=str(tmp_path / "notify.sock"),
+        WATCHDOG_USEC="1000000",
+        OASIS_TEST_CONTROL_DIR=str(control),
+    )
     env.pop("OASIS_CONFIG", None)
-    sets = ["run.drivers=[]", 'run.components=["beacon", "broken"]',
-            'run.extra_components=["beacon=tests.onboard.supervisor.beacon:Beacon", '
-            '"broken=tests.onboard.supervisor.beacon:NoSuchFactory"]',
-            "run.health_timeout_s=2.0", "run.restart_backoff_s=0.2", "run.stop_timeout_s=2.0",
-            f'zenoh.listen=["tcp/127.0.0.1:{port}"]', "zenoh.shared_memory=false"]
+    sets = [
+        "run.drivers=[]",
+        'run.components=["beacon", "broken"]',
+        'run.extra_components=["beacon=tests.onboard.supervisor.beacon:Beacon", '
+        '"broken=tests.onboard.supervisor.beacon:NoSuchFactory"]',
+        "run.health_timeout_s=2.0",
+        "run.restart_backoff_s=0.2",
+        "run.stop_timeout_s=2.0",
+        f'zenoh.listen=["tcp/127.0.0.1:{port}"]',
+        "zenoh.shared_memory=false",
+    ]
     argv = [sys.executable, "-m", "onboard.cli.main", "run", "-v"] + [a for s in sets for a in ("--set", s)]
-    proc = subprocess.Popen(argv, cwd=project_root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    proc = subprocess.Popen(
+        argv, cwd=project_root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     log_lines: list[str] = []
     reader = threading.Thread(target=lambda: log_lines.extend(proc.stdout), daemon=True)
     reader.start()
@@ -142,15 +163,25 @@ def test_supervisor_notifies_systemd_and_restarts_hung_and_crashed_workers(tmp_p
         pid2 = int(watch.pids[1].split()[1])
         assert pid2 != pid1
         wait_for(lambda: not alive(pid1), 10, "the hung worker to be gone")
-        sup = wait_for(lambda: watch.latest.get("supervisor") if int(getattr(watch.latest.get("supervisor"), "failed", 0)) >= 1 else None,
-                       10, "the supervisor to count the restart")
+        sup = wait_for(
+            lambda: (
+                watch.latest.get("supervisor")
+                if int(getattr(watch.latest.get("supervisor"), "failed", 0)) >= 1
+                else None
+            ),
+            10,
+            "the supervisor to count the restart",
+        )
         assert "health of beacon stopped" in sup.last_error
 
         # 2. the component crashes: the process exits 3 -> restarted after the backoff
         (control / "beacon.crash").touch()
         wait_for(lambda: len(watch.pids) >= 3, 30, "a restarted beacon after the crash")
-        sup = wait_for(lambda: watch.latest["supervisor"] if int(watch.latest["supervisor"].failed) >= 2 else None,
-                       10, "the supervisor to count the second restart")
+        sup = wait_for(
+            lambda: watch.latest["supervisor"] if int(watch.latest["supervisor"].failed) >= 2 else None,
+            10,
+            "the supervisor to count the second restart",
+        )
         assert "exited with code 3" in sup.last_error
         assert "restarts beacon=2" in sup.status
 

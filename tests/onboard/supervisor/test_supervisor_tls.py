@@ -22,22 +22,40 @@ def test_oasis_run_with_tls_serves_its_workers_and_a_read_only_topside(tmp_path,
     pki = create_pki(tmp_path / "pki")
     port = free_tcp_port()
     ep = f"tls/127.0.0.1:{port}"
-    sets = ["run.drivers=[]", 'run.components=["beacon"]',
-            'run.extra_components=["beacon=tests.onboard.supervisor.beacon:Beacon"]',
-            f'zenoh.listen=["{ep}"]', "zenoh.shared_memory=false", "zenoh.tls=true",
-            f'zenoh.ca_certificate="{pki.ca_pem}"', f'zenoh.certificate="{pki.vehicle_pem}"',
-            f'zenoh.private_key="{pki.vehicle_key}"']
+    sets = [
+        "run.drivers=[]",
+        'run.components=["beacon"]',
+        'run.extra_components=["beacon=tests.onboard.supervisor.beacon:Beacon"]',
+        f'zenoh.listen=["{ep}"]',
+        "zenoh.shared_memory=false",
+        "zenoh.tls=true",
+        f'zenoh.ca_certificate="{pki.ca_pem}"',
+        f'zenoh.certificate="{pki.vehicle_pem}"',
+        f'zenoh.private_key="{pki.vehicle_key}"',
+    ]
     env = dict(os.environ, OASIS_TEST_CONTROL_DIR=str(tmp_path))
     env.pop("OASIS_CONFIG", None)
     env.pop("NOTIFY_SOCKET", None)
-    proc = subprocess.Popen([sys.executable, "-m", "onboard.cli.main", "run"] + [a for s in sets for a in ("--set", s)],
-                            cwd=project_root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "onboard.cli.main", "run"] + [a for s in sets for a in ("--set", s)],
+        cwd=project_root,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     topside = None
     try:
-        top_cfg = config_mod.from_dict({"zenoh": {"tls": True, "ca_certificate": str(pki.ca_pem),
-                                                  "certificate": str(pki.topside_pem),
-                                                  "private_key": str(pki.topside_key)},
-                                        "monitor": {"connect": [ep]}})
+        top_cfg = config_mod.from_dict(
+            {
+                "zenoh": {
+                    "tls": True,
+                    "ca_certificate": str(pki.ca_pem),
+                    "certificate": str(pki.topside_pem),
+                    "private_key": str(pki.topside_key),
+                },
+                "monitor": {"connect": [ep]},
+            }
+        )
         zc = topside_zenoh(top_cfg)
         deadline = time.monotonic() + 30
         while topside is None:
@@ -48,8 +66,9 @@ def test_oasis_run_with_tls_serves_its_workers_and_a_read_only_topside(tmp_path,
                     raise
                 time.sleep(0.2)
         seen: dict[str, str] = {}
-        topside.subscribe("health/{component}", lambda m: seen.__setitem__(str(m.component), str(m.status)),
-                          component="*")
+        topside.subscribe(
+            "health/{component}", lambda m: seen.__setitem__(str(m.component), str(m.status)), component="*"
+        )
         deadline = time.monotonic() + 60
         while not (seen.get("beacon", "").startswith("pid ") and "supervisor" in seen):
             assert time.monotonic() < deadline, f"no health through the TLS router: {seen}"

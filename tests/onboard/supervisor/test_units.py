@@ -53,13 +53,23 @@ def test_systemd_accepts_the_unit(tmp_path):
 
 
 def oasis(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "onboard.cli.main", *args], capture_output=True, text=True,
-                          timeout=60, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "onboard.cli.main", *args], capture_output=True, text=True, timeout=60, cwd=cwd
+    )
 
 
 def test_install_dry_run_prints_both_files_and_writes_nothing(tmp_path):
-    r = oasis("service", "install", "--dry-run", "--prefix", str(tmp_path), "--exec", "/usr/bin/oasis",
-              "--set", 'zenoh.listen=["tcp/192.168.2.2:7448"]')
+    r = oasis(
+        "service",
+        "install",
+        "--dry-run",
+        "--prefix",
+        str(tmp_path),
+        "--exec",
+        "/usr/bin/oasis",
+        "--set",
+        'zenoh.listen=["tcp/192.168.2.2:7448"]',
+    )
     assert r.returncode == 0, r.stderr
     assert f"would write: {tmp_path}/etc/systemd/system/oasis.service" in r.stdout
     assert f"would write: {tmp_path}/etc/oasis/oasis.toml" in r.stdout
@@ -94,8 +104,9 @@ def test_the_unit_runs_as_a_system_user_with_least_privilege():
     assert d["StateDirectory"] == "oasis" and d["LogsDirectory"] == "oasis"
     assert set(d["RestrictAddressFamilies"].split()) == {"AF_INET", "AF_INET6", "AF_UNIX", "AF_NETLINK"}
     assert d["DevicePolicy"] == "closed"
-    assert {"char-ttyUSB rw", "char-video4linux rw"} <= {line.split("=", 1)[1] for line in text.splitlines()
-                                                         if line.startswith("DeviceAllow=")}
+    assert {"char-ttyUSB rw", "char-video4linux rw"} <= {
+        line.split("=", 1)[1] for line in text.splitlines() if line.startswith("DeviceAllow=")
+    }
     assert int(d["CPUWeight"]) < 100 and d["MemoryMax"]
     assert "Nice" not in d, "no negative Nice: the stack must not outrank mavlink-router"
 
@@ -104,16 +115,24 @@ def test_the_unit_runs_as_a_system_user_with_least_privilege():
 def test_systemd_analyze_rates_the_unit_ok(tmp_path):
     unit = tmp_path / "oasis.service"
     unit.write_text(render_unit(UnitOptions(exec_path=shutil.which("true"))))
-    r = subprocess.run(["systemd-analyze", "security", "--offline=true", f"--threshold={int(MAX_EXPOSURE * 10)}",
-                        str(unit)], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", f"--threshold={int(MAX_EXPOSURE * 10)}", str(unit)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     line = [x for x in r.stdout.splitlines() if "Overall exposure level" in x]
     assert r.returncode == 0 and line, (r.stdout[-2000:], r.stderr)
     exposure = float(line[0].split(":")[1].split()[0])
     assert exposure <= MAX_EXPOSURE, line[0]
     bare = tmp_path / "bare.service"  # the score is meaningful: an unhardened unit fails the same gate
     bare.write_text(f"[Service]\nExecStart={shutil.which('true')}\n")
-    r = subprocess.run(["systemd-analyze", "security", "--offline=true", f"--threshold={int(MAX_EXPOSURE * 10)}",
-                        str(bare)], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", f"--threshold={int(MAX_EXPOSURE * 10)}", str(bare)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode != 0
 
 

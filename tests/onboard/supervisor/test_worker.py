@@ -44,9 +44,9 @@ def test_a_slow_component_gets_three_of_its_own_latencies_before_it_counts_as_hu
     sup = Supervisor(c, registry.plan(c, components=["ekf"]))
     child = Child(sup.plan.groups[0])
     assert sup.health_allowance(child, "ekf") == 5.0
-    child.last_latency_s["ekf"] = 2.5                      # 2.5 s per message
+    child.last_latency_s["ekf"] = 2.5  # 2.5 s per message
     assert sup.health_allowance(child, "ekf") == pytest.approx(8.5)
-    child.last_latency_s["ekf"] = 100.0                    # capped by the start-up timeout
+    child.last_latency_s["ekf"] = 100.0  # capped by the start-up timeout
     assert sup.health_allowance(child, "ekf") == 60.0
 
 
@@ -69,11 +69,24 @@ def test_in_process_mode_notifies_and_stops_cleanly(tmp_path, project_root):
     env = dict(os.environ, NOTIFY_SOCKET=path, WATCHDOG_USEC="600000", OASIS_TEST_CONTROL_DIR=str(tmp_path))
     from onboard.bus.session import free_tcp_port
 
-    argv = [sys.executable, "-m", "onboard.cli.main", "run", "--in-process", "--set", "run.drivers=[]",
-            "--set", 'run.components=["beacon"]',
-            "--set", 'run.extra_components=["beacon=tests.onboard.supervisor.beacon:Beacon"]',
-            "--set", f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]']
-    proc = subprocess.Popen(argv, cwd=project_root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    argv = [
+        sys.executable,
+        "-m",
+        "onboard.cli.main",
+        "run",
+        "--in-process",
+        "--set",
+        "run.drivers=[]",
+        "--set",
+        'run.components=["beacon"]',
+        "--set",
+        'run.extra_components=["beacon=tests.onboard.supervisor.beacon:Beacon"]',
+        "--set",
+        f'zenoh.listen=["tcp/127.0.0.1:{free_tcp_port()}"]',
+    ]
+    proc = subprocess.Popen(
+        argv, cwd=project_root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     got: list[str] = []
     try:
         deadline = time.monotonic() + 30

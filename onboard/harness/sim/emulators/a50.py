@@ -49,8 +49,14 @@ class A50Emulator(Emulator):
         self.requested_port = port
         self.port = port
         self.counters = A50Counters()
-        self.config = {"speed_of_sound": 1475, "acoustic_enabled": True, "dark_mode_enabled": False,
-                       "mounting_rotation_offset": 0, "range_mode": "auto", "periodic_cycling_enabled": True}
+        self.config = {
+            "speed_of_sound": 1475,
+            "acoustic_enabled": True,
+            "dark_mode_enabled": False,
+            "mounting_rotation_offset": 0,
+            "range_mode": "auto",
+            "periodic_cycling_enabled": True,
+        }
         self._clients: list[socket.socket] = []
         self._lock = threading.Lock()
         self._server: socket.socket | None = None
@@ -153,8 +159,14 @@ class A50Emulator(Emulator):
 
     @staticmethod
     def _response(command: str, success: bool, error: str = "", result: object = None) -> dict:
-        return {"response_to": command, "success": success, "error_message": error, "result": result,
-                "format": FORMAT, "type": "response"}
+        return {
+            "response_to": command,
+            "success": success,
+            "error_message": error,
+            "result": result,
+            "format": FORMAT,
+            "type": "response",
+        }
 
     def handle_command(self, line: bytes) -> dict:
         """Answer one command line (JSON object with ``command`` and optional ``parameters``)."""
@@ -188,14 +200,31 @@ class A50Emulator(Emulator):
             self._triggers += 1
             return self._response(cmd, True)
         if cmd == "get_version_info":
-            return self._response(cmd, True, result={
-                "chipid": "0x0123456789abcdef", "hardware_revision": 3, "product_id": "21036",
-                "product_name": "DVL A50 (simulated)", "variant": "A50", "version_short": "2.7.2",
-                "version": "2.7.2 (oasis sim)", "is_ready": True})
+            return self._response(
+                cmd,
+                True,
+                result={
+                    "chipid": "0x0123456789abcdef",
+                    "hardware_revision": 3,
+                    "product_id": "21036",
+                    "product_name": "DVL A50 (simulated)",
+                    "variant": "A50",
+                    "version_short": "2.7.2",
+                    "version": "2.7.2 (oasis sim)",
+                    "is_ready": True,
+                },
+            )
         if cmd == "get_time_status":
-            return self._response(cmd, True, result={"system_time": self._rfc3339(self.clock.unix_s(self.clock.now_s())),
-                                                     "ntp_synced": True, "ntp_synced_to": "127.0.0.1",
-                                                     "ntp_seconds_since_last_sync": 12})
+            return self._response(
+                cmd,
+                True,
+                result={
+                    "system_time": self._rfc3339(self.clock.unix_s(self.clock.now_s())),
+                    "ntp_synced": True,
+                    "ntp_synced_to": "127.0.0.1",
+                    "ntp_seconds_since_last_sync": 12,
+                },
+            )
         if cmd in ("set_time_ntp", "set_time_manual", "force_sync_ntp"):
             return self._response(cmd, True)
         if cmd == "get_time_ntp":
@@ -248,14 +277,32 @@ class A50Emulator(Emulator):
         for k in range(4):
             d = float(smp.beam_distance[0, k])
             ok = d > 0 and valid
-            transducers.append({"id": k, "velocity": float(smp.beam_velocity[0, k]) if ok else 0.0,
-                                "distance": d if ok else -1.0, "rssi": -30.5 if ok else -95.0,
-                                "nsd": -88.0, "beam_valid": ok})
-        report = {"time": round(dt_ms, 3), "vx": float(v[0]), "vy": float(v[1]), "vz": float(v[2]),
-                  "fom": float(smp.fom[0]), "covariance": cov, "altitude": float(smp.altitude[0]),
-                  "transducers": transducers, "velocity_valid": valid, "status": 0,
-                  "time_of_validity": tov, "time_of_transmission": tov + 4000,
-                  "format": FORMAT, "type": "velocity"}
+            transducers.append(
+                {
+                    "id": k,
+                    "velocity": float(smp.beam_velocity[0, k]) if ok else 0.0,
+                    "distance": d if ok else -1.0,
+                    "rssi": -30.5 if ok else -95.0,
+                    "nsd": -88.0,
+                    "beam_valid": ok,
+                }
+            )
+        report = {
+            "time": round(dt_ms, 3),
+            "vx": float(v[0]),
+            "vy": float(v[1]),
+            "vz": float(v[2]),
+            "fom": float(smp.fom[0]),
+            "covariance": cov,
+            "altitude": float(smp.altitude[0]),
+            "transducers": transducers,
+            "velocity_valid": valid,
+            "status": 0,
+            "time_of_validity": tov,
+            "time_of_transmission": tov + 4000,
+            "format": FORMAT,
+            "type": "velocity",
+        }
         return report, smp.velocity_dvl[0], valid
 
     def _report_loop(self) -> None:
@@ -289,9 +336,18 @@ class A50Emulator(Emulator):
             if t >= t_pos:
                 t_pos = t + pos_period
                 p = self._rot(pos)
-                msg = {"ts": self.clock.unix_s(t), "x": float(p[0]), "y": float(p[1]), "z": float(p[2]),
-                       "std": 0.01 + 0.002 * t, "roll": math.degrees(att[0]), "pitch": math.degrees(att[1]),
-                       "yaw": math.degrees(att[2]) + float(self.config["mounting_rotation_offset"]), "status": 0,
-                       "format": FORMAT, "type": "position_local"}
+                msg = {
+                    "ts": self.clock.unix_s(t),
+                    "x": float(p[0]),
+                    "y": float(p[1]),
+                    "z": float(p[2]),
+                    "std": 0.01 + 0.002 * t,
+                    "roll": math.degrees(att[0]),
+                    "pitch": math.degrees(att[1]),
+                    "yaw": math.degrees(att[2]) + float(self.config["mounting_rotation_offset"]),
+                    "status": 0,
+                    "format": FORMAT,
+                    "type": "position_local",
+                }
                 if self._broadcast(msg):
                     self.counters.position_sent += 1

@@ -41,6 +41,7 @@ from onboard.harness.sim.nav_sensors import GRAVITY, AttitudeModel, ImuModel, Pr
 mavutil.set_dialect("ardupilotmega")
 ML = mavutil.mavlink
 
+
 class SampleAhead:
     """A stateful sensor model sampled a block ahead on a message's schedule.
 
@@ -90,8 +91,12 @@ DEFAULT_INTERVALS: dict[int, float | None] = {
     ML.MAVLINK_MSG_ID_VFR_HUD: 0.25,
 }
 STREAM_GROUPS = {
-    ML.MAV_DATA_STREAM_RAW_SENSORS: (ML.MAVLINK_MSG_ID_RAW_IMU, ML.MAVLINK_MSG_ID_SCALED_IMU2,
-                                     ML.MAVLINK_MSG_ID_SCALED_PRESSURE, ML.MAVLINK_MSG_ID_SCALED_PRESSURE2),
+    ML.MAV_DATA_STREAM_RAW_SENSORS: (
+        ML.MAVLINK_MSG_ID_RAW_IMU,
+        ML.MAVLINK_MSG_ID_SCALED_IMU2,
+        ML.MAVLINK_MSG_ID_SCALED_PRESSURE,
+        ML.MAVLINK_MSG_ID_SCALED_PRESSURE2,
+    ),
     ML.MAV_DATA_STREAM_EXTRA1: (ML.MAVLINK_MSG_ID_ATTITUDE,),
     ML.MAV_DATA_STREAM_EXTRA2: (ML.MAVLINK_MSG_ID_VFR_HUD,),
     ML.MAV_DATA_STREAM_EXTRA3: (ML.MAVLINK_MSG_ID_SYSTEM_TIME,),
@@ -100,16 +105,39 @@ STREAM_GROUPS = {
 # external navigation configured (AP_Int8 = 2, AP_Int16 = 4, AP_Float = 9). PARAM_REQUEST_READ,
 # PARAM_REQUEST_LIST and PARAM_SET work on them; an unknown name gets no answer, as on ArduPilot.
 DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
-    "AHRS_EKF_TYPE": (3, 2), "EK2_ENABLE": (0, 2), "EK3_ENABLE": (1, 2), "VISO_TYPE": (0, 2),
-    "VISO_DELAY_MS": (10, 4), "VISO_POS_M_NSE": (0.2, 9), "VISO_YAW_M_NSE": (0.2, 9),
-    "EK3_SRC1_POSXY": (3, 2), "EK3_SRC1_VELXY": (3, 2), "EK3_SRC1_POSZ": (1, 2), "EK3_SRC1_VELZ": (0, 2),
-    "EK3_SRC1_YAW": (1, 2), "EK3_VIS_VERR_MIN": (0.1, 9), "EK3_VIS_VERR_MAX": (0.9, 9), "GPS1_TYPE": (0, 2),
-    "RNGFND1_TYPE": (0, 2), "SYSID_THISMAV": (1, 4),
+    "AHRS_EKF_TYPE": (3, 2),
+    "EK2_ENABLE": (0, 2),
+    "EK3_ENABLE": (1, 2),
+    "VISO_TYPE": (0, 2),
+    "VISO_DELAY_MS": (10, 4),
+    "VISO_POS_M_NSE": (0.2, 9),
+    "VISO_YAW_M_NSE": (0.2, 9),
+    "EK3_SRC1_POSXY": (3, 2),
+    "EK3_SRC1_VELXY": (3, 2),
+    "EK3_SRC1_POSZ": (1, 2),
+    "EK3_SRC1_VELZ": (0, 2),
+    "EK3_SRC1_YAW": (1, 2),
+    "EK3_VIS_VERR_MIN": (0.1, 9),
+    "EK3_VIS_VERR_MAX": (0.9, 9),
+    "GPS1_TYPE": (0, 2),
+    "RNGFND1_TYPE": (0, 2),
+    "SYSID_THISMAV": (1, 4),
 }
 VISION_TYPES = ("VISION_POSITION_ESTIMATE", "GLOBAL_VISION_POSITION_ESTIMATE", "ODOMETRY")
-LOGGED_TYPES = VISION_TYPES + ("VISION_POSITION_DELTA", "VISION_SPEED_ESTIMATE", "SET_GPS_GLOBAL_ORIGIN",
-                               "STATUSTEXT", "HEARTBEAT", "SYSTEM_TIME", "TIMESYNC", "COMMAND_LONG",
-                               "REQUEST_DATA_STREAM", "GPS_INPUT", "DISTANCE_SENSOR", "PARAM_SET")
+LOGGED_TYPES = VISION_TYPES + (
+    "VISION_POSITION_DELTA",
+    "VISION_SPEED_ESTIMATE",
+    "SET_GPS_GLOBAL_ORIGIN",
+    "STATUSTEXT",
+    "HEARTBEAT",
+    "SYSTEM_TIME",
+    "TIMESYNC",
+    "COMMAND_LONG",
+    "REQUEST_DATA_STREAM",
+    "GPS_INPUT",
+    "DISTANCE_SENSOR",
+    "PARAM_SET",
+)
 
 
 @dataclass
@@ -128,10 +156,20 @@ class Received:
 class ArduSubEmulator(Emulator):
     name = "mavlink"
 
-    def __init__(self, sim: Simulation, clock: SimClock, *, endpoint: str = "udpout:127.0.0.1:14770",
-                 system_id: int = 1, component_id: int = 1, firmware: tuple[int, int, int] = (4, 5, 1),
-                 boot_offset_s: float = 30.0, params: dict[str, float] | None = None,
-                 signing_key: bytes | None = None, channel0: bool = False) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        clock: SimClock,
+        *,
+        endpoint: str = "udpout:127.0.0.1:14770",
+        system_id: int = 1,
+        component_id: int = 1,
+        firmware: tuple[int, int, int] = (4, 5, 1),
+        boot_offset_s: float = 30.0,
+        params: dict[str, float] | None = None,
+        signing_key: bytes | None = None,
+        channel0: bool = False,
+    ) -> None:
         """``signing_key``: ArduSub already holds this MAVLink 2 key (else it learns one from SETUP_SIGNING).
         ``channel0``: the link is ArduPilot's channel 0 (BlueOS' router, USB), where unsigned input is
         accepted even with a key (GCS_Signing.cpp accept_unsigned_callback); otherwise it is rejected."""
@@ -159,7 +197,7 @@ class ArduSubEmulator(Emulator):
         self.params: dict[str, tuple[float, int]] = dict(DEFAULT_PARAMS)
         for name, value in (params or {}).items():
             self.params[name] = (float(value), self.params.get(name, (0.0, 9))[1])
-        self.params_set: list[tuple[str, float]] = []   # PARAM_SETs applied, in order
+        self.params_set: list[tuple[str, float]] = []  # PARAM_SETs applied, in order
 
     # --- Python access (for tests) --------------------------------------------------------------
 
@@ -186,8 +224,9 @@ class ArduSubEmulator(Emulator):
     # --- life cycle -------------------------------------------------------------------------------
 
     def _open(self) -> None:
-        self._conn = mavutil.mavlink_connection(self.endpoint, source_system=self.system_id,
-                                                source_component=self.component_id, dialect="ardupilotmega")
+        self._conn = mavutil.mavlink_connection(
+            self.endpoint, source_system=self.system_id, source_component=self.component_id, dialect="ardupilotmega"
+        )
         if self.signing_key is not None:
             self._enable_signing(self._conn, self.signing_key)
         sc, traj = self.sim.scenario, self.sim.traj
@@ -197,7 +236,9 @@ class ArduSubEmulator(Emulator):
         for mid in (ML.MAVLINK_MSG_ID_RAW_IMU, ML.MAVLINK_MSG_ID_SCALED_IMU2, ML.MAVLINK_MSG_ID_HIGHRES_IMU):
             imu = ImuModel(sc, traj, name=imu_name.get(mid, "mav-imu"))
             baro = PressureModel(sc, traj, name="mav-baro") if mid == ML.MAVLINK_MSG_ID_HIGHRES_IMU else None
-            self._ahead[mid] = SampleAhead(lambda t, imu=imu, baro=baro: (imu.sample(t), None if baro is None else baro.sample(t)))
+            self._ahead[mid] = SampleAhead(
+                lambda t, imu=imu, baro=baro: (imu.sample(t), None if baro is None else baro.sample(t))
+            )
         for mid in (ML.MAVLINK_MSG_ID_ATTITUDE, ML.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             att = AttitudeModel(sc, traj, name="mav-att")
             self._ahead[mid] = SampleAhead(lambda t, att=att: (*att.sample(t), traj.state(t).omega_body))
@@ -223,7 +264,7 @@ class ArduSubEmulator(Emulator):
         self.stop()
         if down_s > 0:
             time.sleep(down_s)
-        self.boot_offset_s = 0.5 - self.clock.now_s()    # the boot clock reads 0.5 s when it is back
+        self.boot_offset_s = 0.5 - self.clock.now_s()  # the boot clock reads 0.5 s when it is back
         self.origin = None
         imu3 = self.intervals.get(ML.MAVLINK_MSG_ID_SCALED_IMU3)
         self.intervals = dict(DEFAULT_INTERVALS)
@@ -275,8 +316,9 @@ class ArduSubEmulator(Emulator):
 
     def _record(self, msg: Any) -> str:
         kind = msg.get_type()
-        rec = Received(self.clock.now_s(), time.time(), kind, msg.get_srcSystem(), msg.get_srcComponent(),
-                       msg.to_dict(), msg)
+        rec = Received(
+            self.clock.now_s(), time.time(), kind, msg.get_srcSystem(), msg.get_srcComponent(), msg.to_dict(), msg
+        )
         with self._lock:
             self.counts[kind] += 1
             self._last[kind] = rec
@@ -332,15 +374,25 @@ class ArduSubEmulator(Emulator):
         """Sign everything sent; accept unsigned input only on channel 0 and for RADIO_STATUS/RADIO, as ArduPilot."""
         radio = {ML.MAVLINK_MSG_ID_RADIO_STATUS, ML.MAVLINK_MSG_ID_RADIO}
         channel0 = self.channel0
-        conn.setup_signing(key, sign_outgoing=True, initial_timestamp=initial_timestamp or None, link_id=0,
-                           allow_unsigned_callback=lambda _mav, msg_id: channel0 or msg_id in radio)
+        conn.setup_signing(
+            key,
+            sign_outgoing=True,
+            initial_timestamp=initial_timestamp or None,
+            link_id=0,
+            allow_unsigned_callback=lambda _mav, msg_id: channel0 or msg_id in radio,
+        )
 
     def signing_counters(self) -> dict[str, int]:
         """good/bad signatures, unsigned seen and rejected frames of the emulator's link ({} without a key)."""
         s = getattr(getattr(self._conn, "mav", None), "signing", None)
         if s is None or s.secret_key is None:
             return {}
-        return {"good": s.goodsig_count, "bad": s.badsig_count, "unsigned": s.unsigned_count, "rejected": s.reject_count}
+        return {
+            "good": s.goodsig_count,
+            "bad": s.badsig_count,
+            "unsigned": s.unsigned_count,
+            "rejected": s.reject_count,
+        }
 
     def _param_value(self, conn: Any, name: str) -> None:
         names = list(self.params)
@@ -423,7 +475,11 @@ class ArduSubEmulator(Emulator):
         mav = conn.mav
         ms = self.boot_ms(t)
         if mid == ML.MAVLINK_MSG_ID_HEARTBEAT:
-            base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | ML.MAV_MODE_FLAG_STABILIZE_ENABLED | ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            base = (
+                ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                | ML.MAV_MODE_FLAG_STABILIZE_ENABLED
+                | ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            )
             mav.heartbeat_send(ML.MAV_TYPE_SUBMARINE, ML.MAV_AUTOPILOT_ARDUPILOTMEGA, base, 2, ML.MAV_STATE_ACTIVE)
         elif mid == ML.MAVLINK_MSG_ID_SYSTEM_TIME:
             mav.system_time_send(int(self.clock.unix_s(t) * 1e6), ms)
@@ -447,8 +503,19 @@ class ArduSubEmulator(Emulator):
             elif mid == ML.MAVLINK_MSG_ID_SCALED_IMU2:
                 mav.scaled_imu2_send(ms, *mg, *mrad, *mag, 2600)
             else:
-                mav.highres_imu_send(int((ts + self.boot_offset_s) * 1e6), *(float(x) for x in a), *(float(x) for x in g),
-                                     0.22, 0.02, 0.41, float(p_pa[i]) / 100.0, 0.0, 0.0, 26.0, 0x1FFF)
+                mav.highres_imu_send(
+                    int((ts + self.boot_offset_s) * 1e6),
+                    *(float(x) for x in a),
+                    *(float(x) for x in g),
+                    0.22,
+                    0.02,
+                    0.41,
+                    float(p_pa[i]) / 100.0,
+                    0.0,
+                    0.0,
+                    26.0,
+                    0x1FFF,
+                )
         elif mid == ML.MAVLINK_MSG_ID_SCALED_IMU3:
             # a vehicle without a third IMU (set intervals[SCALED_IMU3] to stream it): ArduSub sends zeros
             mav.scaled_imu3_send(ms, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -468,8 +535,12 @@ class ArduSubEmulator(Emulator):
         elif mid == ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             major, minor, patch = self.firmware
             sw = (major << 24) | (minor << 16) | (patch << 8) | ML.FIRMWARE_VERSION_TYPE_OFFICIAL
-            caps = (ML.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ML.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                    | ML.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | ML.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+            caps = (
+                ML.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | ML.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | ML.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            )
             mav.autopilot_version_send(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
         elif mid == ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             if self.origin is None:

@@ -73,8 +73,10 @@ class _Handler(BaseHTTPRequestHandler):
                 if frame is None:
                     continue
                 jpeg, seq, t_s = frame
-                part = (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"
-                        f"X-Timestamp: {t_s:.3f}\r\n\r\n").encode()
+                part = (
+                    f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"
+                    f"X-Timestamp: {t_s:.3f}\r\n\r\n"
+                ).encode()
                 self.wfile.write(part + jpeg + b"\r\n")
                 self.wfile.flush()
                 emu.frames_served += 1
@@ -87,9 +89,18 @@ class _Handler(BaseHTTPRequestHandler):
 class MjpegCamera(Emulator):
     name = "camera"
 
-    def __init__(self, sim: Simulation, clock: SimClock, *, host: str = "127.0.0.1", port: int = 8080,
-                 rate_hz: float | None = None, on_frame: Any = None, prerendered: PrerenderedFeed | None = None,
-                 on_recorded_masks: Any = None) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        clock: SimClock,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        rate_hz: float | None = None,
+        on_frame: Any = None,
+        prerendered: PrerenderedFeed | None = None,
+        on_recorded_masks: Any = None,
+    ) -> None:
         super().__init__()
         self.sim = sim
         self.clock = clock

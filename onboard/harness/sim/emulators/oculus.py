@@ -51,9 +51,18 @@ class OculusCounters:
 class OculusEmulator(Emulator):
     name = "oculus"
 
-    def __init__(self, sim: Simulation, clock: SimClock, *, host: str = "127.0.0.1", tcp_port: int = 52100,
-                 status_addr: tuple[str, int] = ("127.0.0.1", 52102), status_period_s: float = 1.0,
-                 dummy_period_s: float = 1.0, prerendered: PrerenderedFeed | None = None) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        clock: SimClock,
+        *,
+        host: str = "127.0.0.1",
+        tcp_port: int = 52100,
+        status_addr: tuple[str, int] = ("127.0.0.1", 52102),
+        status_period_s: float = 1.0,
+        dummy_period_s: float = 1.0,
+        prerendered: PrerenderedFeed | None = None,
+    ) -> None:
         super().__init__()
         self.sim = sim
         self.prerendered = prerendered  # pings of the dive rendered beforehand (onboard.harness.sim.prerendered)
@@ -122,10 +131,17 @@ class OculusEmulator(Emulator):
         while not self._stop.is_set():
             with self._lock:
                 peer = self._clients[0].getpeername()[0] if self._clients else "0.0.0.0"
-            info = ow.StatusInfo(device_id=self.device_id, part_number=PART_NUMBERS[self.model],
-                                 ip=self.host if self.host != "0.0.0.0" else "127.0.0.1", connected_ip=peer,
-                                 pressure_bar=1.013 + self.sim.scenario.water.density_kgm3 * 9.80665
-                                 * float(self.sim.traj.pose(self.clock.now_s())[0][0, 2]) / 1e5)
+            info = ow.StatusInfo(
+                device_id=self.device_id,
+                part_number=PART_NUMBERS[self.model],
+                ip=self.host if self.host != "0.0.0.0" else "127.0.0.1",
+                connected_ip=peer,
+                pressure_bar=1.013
+                + self.sim.scenario.water.density_kgm3
+                * 9.80665
+                * float(self.sim.traj.pose(self.clock.now_s())[0][0, 2])
+                / 1e5,
+            )
             try:
                 self._udp.sendto(ow.status_message(info), self.status_addr)  # type: ignore[union-attr]
                 self.counters.status_sent += 1
@@ -192,8 +208,8 @@ class OculusEmulator(Emulator):
                 body_len = payload if payload >= need else need  # v1 with payloadSize 0 still carries 37 bytes
                 if len(buf) < ow.HEADER.size + body_len:
                     return
-                body = bytes(buf[ow.HEADER.size:ow.HEADER.size + body_len])
-                del buf[:ow.HEADER.size + body_len]
+                body = bytes(buf[ow.HEADER.size : ow.HEADER.size + body_len])
+                del buf[: ow.HEADER.size + body_len]
                 self._on_fire(ow.parse_fire(version, body))
             else:
                 if payload > 1 << 20:
@@ -202,7 +218,7 @@ class OculusEmulator(Emulator):
                     continue
                 if len(buf) < ow.HEADER.size + payload:
                     return
-                del buf[:ow.HEADER.size + payload]
+                del buf[: ow.HEADER.size + payload]
                 self.counters.unknown_messages += 1
 
     def _on_fire(self, fire: ow.FireRequest) -> None:
@@ -223,12 +239,19 @@ class OculusEmulator(Emulator):
         rng_m = fire.range_value if fire.flags & ow.FLAG_RANGE_METRES else max_range * fire.range_value / 100.0
         rng_m = float(min(max(rng_m, 0.1), max_range))
         gain = float(min(max(fire.gain_percent, 0.0), 100.0))
-        return replace(base, master_mode=fire.master_mode, range_m=rng_m,
-                       range_resolution_m=device_range_resolution(rng_m, fire.master_mode), beams=fire.beams,
-                       gain_percent=gain, gamma=max(1, fire.gamma))
+        return replace(
+            base,
+            master_mode=fire.master_mode,
+            range_m=rng_m,
+            range_resolution_m=device_range_resolution(rng_m, fire.master_mode),
+            beams=fire.beams,
+            gain_percent=gain,
+            gamma=max(1, fire.gamma),
+        )
 
-    def encode_ping(self, fire: ow.FireRequest, t_s: float, image: np.ndarray | None = None,
-                    range_resolution_m: float | None = None) -> bytes:
+    def encode_ping(
+        self, fire: ow.FireRequest, t_s: float, image: np.ndarray | None = None, range_resolution_m: float | None = None
+    ) -> bytes:
         """Render and encode one ping at sim time ``t_s`` for a fire request (``image``: a quantised
         [ranges, beams] fan image rendered beforehand for that instant, at ``range_resolution_m``)."""
         st = self.settings_for(fire)
@@ -244,22 +267,34 @@ class OculusEmulator(Emulator):
             self.counters.pings_prerendered += 1
         gains = self.sim.sonar.row_gains(st) if fire.gain_rows else None
         h_deg, _v, freq, _bw, _max = st.mode
-        sos = fire.speed_of_sound if fire.speed_of_sound > 0 else speed_of_sound(
-            self.sim.scenario.water.temperature_c, fire.salinity, 1.0)
+        sos = (
+            fire.speed_of_sound
+            if fire.speed_of_sound > 0
+            else speed_of_sound(self.sim.scenario.water.temperature_c, fire.salinity, 1.0)
+        )
         _o, R_ws = self.sim.sonar_pose(t_s)
         yaw = math.degrees(math.atan2(R_ws[1, 0], R_ws[0, 0])) % 360.0
         pitch = math.degrees(math.asin(max(-1.0, min(1.0, -R_ws[2, 0]))))
         roll = math.degrees(math.atan2(R_ws[2, 1], R_ws[2, 2]))
         depth = float(self.sim.traj.pose(t_s)[0][0, 2])
         self._ping_id += 1
-        info = ow.PingInfo(ping_id=self._ping_id, frequency_hz=freq, temperature_c=self.sim.scenario.water.temperature_c,
-                           pressure_bar=1.013 + self.sim.scenario.water.density_kgm3 * 9.80665 * depth / 1e5,
-                           speed_of_sound_used=sos, ping_start_time_s=t_s + 600.0,
-                           range_resolution_m=st.range_resolution_m, heading_deg=yaw, pitch_deg=pitch, roll_deg=roll)
+        info = ow.PingInfo(
+            ping_id=self._ping_id,
+            frequency_hz=freq,
+            temperature_c=self.sim.scenario.water.temperature_c,
+            pressure_bar=1.013 + self.sim.scenario.water.density_kgm3 * 9.80665 * depth / 1e5,
+            speed_of_sound_used=sos,
+            ping_start_time_s=t_s + 600.0,
+            range_resolution_m=st.range_resolution_m,
+            heading_deg=yaw,
+            pitch_deg=pitch,
+            roll_deg=roll,
+        )
         echo_gain = 40.0 + 0.6 * st.gain_percent if fire.master_mode == 2 else st.gain_percent
         echo_range = fire.range_value
-        return ow.simple_ping_result(fire, info, bearing_table_cdeg(st.beams, h_deg), img, gains, self.device_id,
-                                     echo_gain, echo_range)
+        return ow.simple_ping_result(
+            fire, info, bearing_table_cdeg(st.beams, h_deg), img, gains, self.device_id, echo_gain, echo_range
+        )
 
     def _ping_bytes(self, fire: ow.FireRequest, t_s: float) -> bytes | None:
         """The next ping for ``fire``: the pre-rendered one of the newest recorded instant at or before

@@ -77,8 +77,17 @@ class FireRequest:
         return bool(self.flags & FLAG_GAIN_ROWS)
 
     def body_v1(self) -> bytes:
-        return FIRE_V1.pack(self.master_mode, self.ping_rate, self.network_speed, self.gamma, self.flags,
-                            self.range_value, self.gain_percent, self.speed_of_sound, self.salinity)
+        return FIRE_V1.pack(
+            self.master_mode,
+            self.ping_rate,
+            self.network_speed,
+            self.gamma,
+            self.flags,
+            self.range_value,
+            self.gain_percent,
+            self.speed_of_sound,
+            self.salinity,
+        )
 
 
 def fire_body_size(version: int) -> int:
@@ -133,8 +142,16 @@ class PingInfo:
     status: int = 0
 
 
-def simple_ping_result(fire: FireRequest, info: PingInfo, bearings_cdeg: np.ndarray, image: np.ndarray,
-                       row_gains: np.ndarray | None, src_device: int, echo_gain: float, echo_range: float) -> bytes:
+def simple_ping_result(
+    fire: FireRequest,
+    info: PingInfo,
+    bearings_cdeg: np.ndarray,
+    image: np.ndarray,
+    row_gains: np.ndarray | None,
+    src_device: int,
+    echo_gain: float,
+    echo_range: float,
+) -> bytes:
     """An ``OculusSimplePingResult`` (v1) or ``OculusSimplePingResult2`` (v2) message."""
     n_r, n_b = image.shape
     data_size = 1 if image.dtype == np.uint16 else 0
@@ -143,18 +160,59 @@ def simple_ping_result(fire: FireRequest, info: PingInfo, bearings_cdeg: np.ndar
     off = image_offset(version, n_b)
     total = off + len(img)
     hdr = header(src_device, 0, MSG_SIMPLE_PING_RESULT, version, total - HEADER.size)
-    echo = FIRE_V1.pack(fire.master_mode, fire.ping_rate, fire.network_speed, fire.gamma, fire.flags,
-                        echo_range, echo_gain, fire.speed_of_sound, fire.salinity)
+    echo = FIRE_V1.pack(
+        fire.master_mode,
+        fire.ping_rate,
+        fire.network_speed,
+        fire.gamma,
+        fire.flags,
+        echo_range,
+        echo_gain,
+        fire.speed_of_sound,
+        fire.salinity,
+    )
     if version == 2:
         echo += FIRE_V2_TAIL.pack(fire.ext_flags, *([0] * 8))
-        tail = PING_V2_TAIL.pack(info.ping_id, info.status, info.frequency_hz, info.temperature_c, info.pressure_bar,
-                                 info.heading_deg, info.pitch_deg, info.roll_deg, info.speed_of_sound_used,
-                                 info.ping_start_time_s, data_size, info.range_resolution_m, n_r, n_b,
-                                 0, 0, 0, 0, off, len(img), total)
+        tail = PING_V2_TAIL.pack(
+            info.ping_id,
+            info.status,
+            info.frequency_hz,
+            info.temperature_c,
+            info.pressure_bar,
+            info.heading_deg,
+            info.pitch_deg,
+            info.roll_deg,
+            info.speed_of_sound_used,
+            info.ping_start_time_s,
+            data_size,
+            info.range_resolution_m,
+            n_r,
+            n_b,
+            0,
+            0,
+            0,
+            0,
+            off,
+            len(img),
+            total,
+        )
     else:
-        tail = PING_V1_TAIL.pack(info.ping_id, info.status, info.frequency_hz, info.temperature_c, info.pressure_bar,
-                                 info.speed_of_sound_used, int(info.ping_start_time_s * 1000) & 0xFFFFFFFF, data_size,
-                                 info.range_resolution_m, n_r, n_b, off, len(img), total)
+        tail = PING_V1_TAIL.pack(
+            info.ping_id,
+            info.status,
+            info.frequency_hz,
+            info.temperature_c,
+            info.pressure_bar,
+            info.speed_of_sound_used,
+            int(info.ping_start_time_s * 1000) & 0xFFFFFFFF,
+            data_size,
+            info.range_resolution_m,
+            n_r,
+            n_b,
+            off,
+            len(img),
+            total,
+        )
     fixed = hdr + echo + tail
     table = bearing_table_bytes(bearings_cdeg)
     pad = off - len(fixed) - len(table)
@@ -184,9 +242,19 @@ class StatusInfo:
 
 def status_message(info: StatusInfo) -> bytes:
     """A 142-byte ``OculusStatusMsg`` (UDP 52102)."""
-    body = STATUS_BODY.pack(info.device_id, 1, info.part_number, info.status, *info.versions,
-                            socket.inet_aton(info.ip), socket.inet_aton(info.mask), socket.inet_aton(info.connected_ip),
-                            *info.mac, *(list(info.temperatures_c) + [0.0] * 8)[:8], info.pressure_bar)
+    body = STATUS_BODY.pack(
+        info.device_id,
+        1,
+        info.part_number,
+        info.status,
+        *info.versions,
+        socket.inet_aton(info.ip),
+        socket.inet_aton(info.mask),
+        socket.inet_aton(info.connected_ip),
+        *info.mac,
+        *(list(info.temperatures_c) + [0.0] * 8)[:8],
+        info.pressure_bar,
+    )
     msg = header(info.device_id & 0xFFFF, 0, MSG_STATUS, 0, STATUS_BODY.size) + body
     assert len(msg) == STATUS_SIZE
     return msg

@@ -6,12 +6,21 @@ from onboard.harness.bench.demo import run_row, table
 
 
 def _results(odo: float, sent: float, resets: int = 0) -> dict:
-    return {"wall_s": 250.0,
-            "methods": {"odometry": {"map": {}}, "semantic-pa": {"map": {"estimated": 11, "precision": 1.0, "recall": 0.9}}},
-            "integrity": {"streams": {"odometry": {"ape_rmse_m": odo, "rpe_per_m": 0.02},
-                                      "map": {"ape_rmse_m": sent * 0.95, "rpe_per_m": 0.1},
-                                      "sent": {"ape_rmse_m": sent, "rpe_per_m": 0.03}},
-                          "correction": {"resets": resets, "gate_enters": 1, "gate_leaves": 0, "flip_flops": 0}}}
+    return {
+        "wall_s": 250.0,
+        "methods": {
+            "odometry": {"map": {}},
+            "semantic-pa": {"map": {"estimated": 11, "precision": 1.0, "recall": 0.9}},
+        },
+        "integrity": {
+            "streams": {
+                "odometry": {"ape_rmse_m": odo, "rpe_per_m": 0.02},
+                "map": {"ape_rmse_m": sent * 0.95, "rpe_per_m": 0.1},
+                "sent": {"ape_rmse_m": sent, "rpe_per_m": 0.03},
+            },
+            "correction": {"resets": resets, "gate_enters": 1, "gate_leaves": 0, "flip_flops": 0},
+        },
+    }
 
 
 def test_a_row_carries_the_three_streams_the_correction_and_the_map():

@@ -10,8 +10,16 @@ from onboard.harness.bench import fuzz
 def test_every_parser_survives_a_thousand_generated_inputs():
     results = fuzz.run_all(1000, seed=7)
     names = {r.name for r in results}
-    assert {"oculus framer", "oculus ping", "a50 json stream", "pd0", "pd6 stream", "mavlink ingest", "cdr decode",
-            "config toml"} <= names
+    assert {
+        "oculus framer",
+        "oculus ping",
+        "a50 json stream",
+        "pd0",
+        "pd6 stream",
+        "mavlink ingest",
+        "cdr decode",
+        "config toml",
+    } <= names
     for r in results:
         assert r.inputs == 1000, r.name
         assert not r.unhandled, f"{r.name}: {dict(r.unhandled)} e.g. {r.examples}"

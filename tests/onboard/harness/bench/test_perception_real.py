@@ -7,8 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from onboard.harness.bench.perception_real import (FoundObject, FrameResult, box_iou, greedy_match, reid_pairs,
-                                                   score_frames)
+from onboard.harness.bench.perception_real import (
+    FoundObject,
+    FrameResult,
+    box_iou,
+    greedy_match,
+    reid_pairs,
+    score_frames,
+)
 from onboard.harness.realdata import LabelledImage, LabelledObject
 
 
@@ -28,15 +34,17 @@ def test_greedy_match_is_one_to_one_best_first():
 
 
 def _img(frame: int, boxes: list[tuple], sequence: int = 1, masks: list | None = None) -> LabelledImage:
-    objs = tuple(LabelledObject(bbox=b, label="x", track_id=t, mask=None if masks is None else masks[i])
-                 for i, (b, t) in enumerate(boxes))
+    objs = tuple(
+        LabelledObject(bbox=b, label="x", track_id=t, mask=None if masks is None else masks[i])
+        for i, (b, t) in enumerate(boxes)
+    )
     return LabelledImage(path=Path("none.jpg"), width=40, height=40, sequence=sequence, frame=frame, objects=objs)
 
 
 def _found(box: tuple, emb: list[float], shape=(40, 40)) -> FoundObject:
     m = np.zeros(shape, bool)
     x, y, w, h = box
-    m[y:y + h, x:x + w] = True
+    m[y : y + h, x : x + w] = True
     return FoundObject(bbox=box, mask=m, embedding=np.asarray([emb], np.float32))
 
 

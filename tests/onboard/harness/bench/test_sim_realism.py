@@ -37,7 +37,7 @@ def test_vignetting_reads_darker_corners():
     img = np.full((WORK_H, WORK_W, 3), 150, np.float32)
     yy, xx = np.mgrid[0:WORK_H, 0:WORK_W]
     r = np.hypot((xx - WORK_W / 2) / (WORK_W / 2), (yy - WORK_H / 2) / (WORK_H / 2)) / np.sqrt(2)
-    dark = (img * (1 - 0.4 * r ** 2)[..., None]).astype(np.uint8)
+    dark = (img * (1 - 0.4 * r**2)[..., None]).astype(np.uint8)
     assert image_stats(img.astype(np.uint8))["vignetting"] == pytest.approx(1.0, abs=0.01)
     assert image_stats(dark)["vignetting"] < 0.8
 

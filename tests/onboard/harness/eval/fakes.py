@@ -45,19 +45,31 @@ def load_scenario(name: str, overrides: list[str] | None = None) -> FakeScenario
 
 def _odometry(stamp: int, p: np.ndarray, yaw: float, frame: str = "world") -> object:
     pose = msgs.Pose(position=msgs.point(p), orientation=msgs.quaternion([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]))
-    return msgs.Odometry(header=msgs.header(stamp, frame), child_frame_id="body",
-                         pose=msgs.PoseWithCovariance(pose=pose, covariance=np.zeros(36)),
-                         twist=msgs.TwistWithCovariance(twist=msgs.Twist(linear=msgs.vector3([0, 0, 0]),
-                                                                         angular=msgs.vector3([0, 0, 0])),
-                                                        covariance=np.zeros(36)))
+    return msgs.Odometry(
+        header=msgs.header(stamp, frame),
+        child_frame_id="body",
+        pose=msgs.PoseWithCovariance(pose=pose, covariance=np.zeros(36)),
+        twist=msgs.TwistWithCovariance(
+            twist=msgs.Twist(linear=msgs.vector3([0, 0, 0]), angular=msgs.vector3([0, 0, 0])), covariance=np.zeros(36)
+        ),
+    )
 
 
 def write_recording(sc: FakeScenario, path, progress=None) -> None:
     n = 1200 if not sc.duration_s else int(sc.duration_s * 10)
     rng = np.random.default_rng(sc.seed)
     with RecordingWriter(path) as w:
-        objs = [msgs.TruthObject(id=i, class_id=i % 2, class_name=["tire", "crate"][i % 2], position=msgs.point(o),
-                                 size=msgs.vector3([1, 1, 0.5]), yaw_rad=0.0) for i, o in enumerate(OBJECTS)]
+        objs = [
+            msgs.TruthObject(
+                id=i,
+                class_id=i % 2,
+                class_name=["tire", "crate"][i % 2],
+                position=msgs.point(o),
+                size=msgs.vector3([1, 1, 0.5]),
+                yaw_rad=0.0,
+            )
+            for i, o in enumerate(OBJECTS)
+        ]
         w.write("sim/truth_objects", msgs.TruthObjects(header=msgs.header(T0), objects=objs))
         for k in range(n):
             s = 2 * math.pi * k / 600
@@ -65,8 +77,10 @@ def write_recording(sc: FakeScenario, path, progress=None) -> None:
             w.write("sim/truth_pose", _odometry(T0 + k * 100_000_000, p, s + math.pi / 2))
 
 
-SIM = (SimpleNamespace(BUILTIN=("run1", "run2", "run3", "run4", "run5"), load_scenario=load_scenario),
-       SimpleNamespace(write_recording=write_recording))
+SIM = (
+    SimpleNamespace(BUILTIN=("run1", "run2", "run3", "run4", "run5"), load_scenario=load_scenario),
+    SimpleNamespace(write_recording=write_recording),
+)
 
 
 class FakeFrontendPart:
@@ -123,7 +137,10 @@ class FakeMapper:
         q = msg.pose.pose.orientation
         yaw = 2 * math.atan2(q.z, q.w)
         pose = _odometry(msgs.stamp_ns(msg), out, yaw)
-        outputs = [("nav/map_estimate", pose), ("nav/corrected", pose)]   # sent = the map's (FakeCorrection adds nothing)
+        outputs = [
+            ("nav/map_estimate", pose),
+            ("nav/corrected", pose),
+        ]  # sent = the map's (FakeCorrection adds nothing)
         if self.n % 100 == 0:
             lms = []
             for i, o in enumerate(OBJECTS):
@@ -132,15 +149,30 @@ class FakeMapper:
                 if self.method == "odometry":
                     lms.append(self._lm(100 + i, pos + [0.4, 0.0, 0.0], group=i % 2))
             lms.append(self._lm(999, np.array([20.0, 20.0, 3.0]), group=5, tentative=True))
-            outputs.append(("map/landmarks", msgs.LandmarkMap(header=msgs.header(msgs.stamp_ns(msg), "world"),
-                                                              keyframe_count=self.n, landmarks=lms)))
+            outputs.append(
+                (
+                    "map/landmarks",
+                    msgs.LandmarkMap(
+                        header=msgs.header(msgs.stamp_ns(msg), "world"), keyframe_count=self.n, landmarks=lms
+                    ),
+                )
+            )
         return outputs
 
     @staticmethod
     def _lm(i, pos, group, tentative=False):
-        return msgs.Landmark(id=i, position=msgs.point(pos), covariance=np.eye(3).reshape(-1) * 0.01,
-                             semantic_group=group, class_id=-1, observation_count=5, tentative=tentative,
-                             embedding_kind="pa", embedding_rows=0, embedding=np.zeros(0, np.float32))
+        return msgs.Landmark(
+            id=i,
+            position=msgs.point(pos),
+            covariance=np.eye(3).reshape(-1) * 0.01,
+            semantic_group=group,
+            class_id=-1,
+            observation_count=5,
+            tentative=tentative,
+            embedding_kind="pa",
+            embedding_rows=0,
+            embedding=np.zeros(0, np.float32),
+        )
 
 
 class FakeCorrection:

@@ -12,10 +12,13 @@ PROJECT_ROOT = Path(__file__).resolve().parents[4]
 
 
 def _digest_in_fresh_process(preimport: str) -> str:
-    code = (f"{preimport}\nfrom onboard.harness.eval import pipeline\n"
-            "print(pipeline.module_digest(pipeline.FRONTEND_MODULES))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=PROJECT_ROOT, capture_output=True, text=True,
-                         timeout=300, check=True)
+    code = (
+        f"{preimport}\nfrom onboard.harness.eval import pipeline\n"
+        "print(pipeline.module_digest(pipeline.FRONTEND_MODULES))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=300, check=True
+    )
     return out.stdout.strip().splitlines()[-1]
 
 
@@ -29,8 +32,9 @@ def test_a_package_prefix_covers_every_source_file_below_it_imported_or_not() ->
 def test_exclusions_leave_out_a_module_and_change_the_digest() -> None:
     names = [n for n, _ in pipeline.module_sources(["onboard.mapping"], exclude=["onboard.mapping.correction"])]
     assert "onboard.mapping.correction" not in names and "onboard.mapping.mapper" in names
-    assert (pipeline.module_digest(["onboard.mapping"], exclude=["onboard.mapping.correction"])
-            != pipeline.module_digest(["onboard.mapping"]))
+    assert pipeline.module_digest(
+        ["onboard.mapping"], exclude=["onboard.mapping.correction"]
+    ) != pipeline.module_digest(["onboard.mapping"])
 
 
 def test_the_front_end_digest_is_the_same_whatever_was_imported_first() -> None:

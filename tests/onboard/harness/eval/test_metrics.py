@@ -96,8 +96,9 @@ def test_nearest_association_pairs_within_max_diff_only():
 
 
 def test_interpolated_association_interpolates_the_reference_linearly():
-    ref = M.Trajectory([0, 1_000_000_000], [[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]],
-                       [quat_from_rpy(0, 0, 0), quat_from_rpy(0, 0, 1.0)])
+    ref = M.Trajectory(
+        [0, 1_000_000_000], [[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]], [quat_from_rpy(0, 0, 0), quat_from_rpy(0, 0, 1.0)]
+    )
     est = M.Trajectory([250_000_000, 1_000_000_000, 3_000_000_000], np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (3, 1)))
     a = M.associate(ref, est, max_diff_s=1.0, method="interpolate")
     np.testing.assert_allclose(a.ref.positions, [[0.25, 0.5, 0.75], [1.0, 2.0, 3.0]])
@@ -114,18 +115,20 @@ def test_rpe_per_metre_of_a_perfect_copy_is_zero_and_of_a_scale_error_is_the_sca
     assert res.per_metre == pytest.approx(0.02, rel=0.05)
     assert res.stats.rmse > res.per_metre  # segments overshoot 1 m a little
     for i, j in res.pairs:
-        assert np.linalg.norm(np.diff(ref.positions[i:j + 1], axis=0), axis=1).sum() >= 1.0
+        assert np.linalg.norm(np.diff(ref.positions[i : j + 1], axis=0), axis=1).sum() >= 1.0
 
 
 def test_map_precision_recall_hand_placed():
     truth = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [0.0, 10.0, 5.0], [10.0, 10.0, 5.0]])
-    est = np.array([
-        [0.3, 0.0, 5.0],      # correct for object 0 (0.3 m)
-        [0.0, -0.6, 5.0],     # duplicate of object 0 (0.6 m, object 0 taken by the nearer one)
-        [10.0, 0.0, 5.4],     # correct for object 1 (0.4 m)
-        [0.0, 12.0, 5.0],     # misplaced: 2 m from object 2
-        [30.0, 30.0, 5.0],    # false positive: nothing near
-    ])
+    est = np.array(
+        [
+            [0.3, 0.0, 5.0],  # correct for object 0 (0.3 m)
+            [0.0, -0.6, 5.0],  # duplicate of object 0 (0.6 m, object 0 taken by the nearer one)
+            [10.0, 0.0, 5.4],  # correct for object 1 (0.4 m)
+            [0.0, 12.0, 5.0],  # misplaced: 2 m from object 2
+            [30.0, 30.0, 5.0],  # false positive: nothing near
+        ]
+    )
     m = M.match_map(est, truth, radius_m=1.0)
     assert m.pairs == [(0, 0), (2, 1)]
     assert m.labels == [M.CORRECT, M.DUPLICATE, M.CORRECT, M.MISPLACED, M.FALSE_POSITIVE]
@@ -133,7 +136,7 @@ def test_map_precision_recall_hand_placed():
     assert m.recall == pytest.approx(2 / 4)
     assert m.f1 == pytest.approx(2 * 0.4 * 0.5 / 0.9)
     assert m.duplicates == 1 and m.misplaced == 1 and m.false_positives == 3
-    assert m.rmse_m == pytest.approx(math.sqrt((0.3 ** 2 + 0.4 ** 2) / 2))
+    assert m.rmse_m == pytest.approx(math.sqrt((0.3**2 + 0.4**2) / 2))
 
 
 def test_map_matching_is_one_to_one_and_maximises_the_number_of_matches():
@@ -186,11 +189,11 @@ def test_lap_boundaries_of_two_loops():
 
 def test_distractors_excluded_from_the_score_count_neither_way():
     truth = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
-    scored = np.array([True, True, False])          # the third is an algae marking
+    scored = np.array([True, True, False])  # the third is an algae marking
     est = np.array([[0.1, 0.0, 0.0], [10.2, 0.0, 0.0], [9.8, 0.3, 0.0], [20.0, 0.0, 0.0]])
     m = M.match_map(est, truth, radius_m=1.0, scored=scored)
     assert m.labels[1] == M.EXCLUDED and m.labels[2] == M.EXCLUDED and m.excluded == 2
     assert (m.n_estimated, m.n_truth, m.tp) == (2, 2, 1)
-    assert m.precision == 0.5 and m.recall == 0.5       # the landmark at 20 m is a false positive, object 1 missed
+    assert m.precision == 0.5 and m.recall == 0.5  # the landmark at 20 m is a false positive, object 1 missed
     plain = M.match_map(est, truth, radius_m=1.0)
     assert (plain.n_estimated, plain.n_truth, plain.tp) == (4, 3, 2)

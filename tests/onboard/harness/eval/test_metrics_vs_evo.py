@@ -39,8 +39,11 @@ def _dive(seed: int) -> tuple[M.Trajectory, M.Trajectory]:
 
 
 def _evo(traj: M.Trajectory) -> PoseTrajectory3D:
-    return PoseTrajectory3D(positions_xyz=traj.positions.copy(), orientations_quat_wxyz=traj.quats_wxyz.copy(),
-                            timestamps=traj.times_s.copy())
+    return PoseTrajectory3D(
+        positions_xyz=traj.positions.copy(),
+        orientations_quat_wxyz=traj.quats_wxyz.copy(),
+        timestamps=traj.times_s.copy(),
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -63,8 +66,13 @@ def test_rpe_per_metre_matches_evo(seed):
     ref, est = _dive(seed)
     ours = M.rpe_translation(ref, est, delta_m=1.0, max_diff_s=0.01)
     r, e = sync.associate_trajectories(_evo(ref), _evo(est), max_diff=0.01)
-    rpe = evo_metrics.RPE(evo_metrics.PoseRelation.translation_part, delta=1.0, delta_unit=evo_metrics.Unit.meters,
-                          all_pairs=False, pairs_from_reference=True)
+    rpe = evo_metrics.RPE(
+        evo_metrics.PoseRelation.translation_part,
+        delta=1.0,
+        delta_unit=evo_metrics.Unit.meters,
+        all_pairs=False,
+        pairs_from_reference=True,
+    )
     rpe.process_data((r, e))
     assert ours.stats.n == len(rpe.error)
     assert ours.stats.rmse == pytest.approx(rpe.get_statistic(evo_metrics.StatisticsType.rmse), rel=1e-9)

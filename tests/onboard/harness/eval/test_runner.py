@@ -19,8 +19,14 @@ def fake_pipeline(monkeypatch):
 
 
 def _opts(tmp_path, **kw):
-    base = dict(out=tmp_path / "out", cache=tmp_path / "cache", runs=["3"], progress=False,
-                methods=["odometry", "semantic-pa", "oracle"], jobs=1)
+    base = dict(
+        out=tmp_path / "out",
+        cache=tmp_path / "cache",
+        runs=["3"],
+        progress=False,
+        methods=["odometry", "semantic-pa", "oracle"],
+        jobs=1,
+    )
     base.update(kw)
     return runner.EvalOptions(**base)
 
@@ -53,8 +59,9 @@ def test_eval_writes_tables_json_and_figures_and_reuses_the_front_end(fake_pipel
 
 
 def test_quick_gates_pass_and_fail(fake_pipeline, tmp_path, monkeypatch):
-    code, res = runner.evaluate(_opts(tmp_path, quick=True, methods=None, runs=runner.EvalOptions().runs, figures=False),
-                                log=lambda s: None)
+    code, res = runner.evaluate(
+        _opts(tmp_path, quick=True, methods=None, runs=runner.EvalOptions().runs, figures=False), log=lambda s: None
+    )
     assert list(res["runs"]) == ["run3"]
     assert res["runs"]["run3"]["duration_s"] == pytest.approx(89.9)
     assert code == 0 and all(g["ok"] for g in res["gates"])
@@ -69,6 +76,7 @@ def _no_correction(handle):
     def wrapped(self, stream, msg):
         self.method = "odometry"
         return handle(self, stream, msg)
+
     return wrapped
 
 
@@ -87,10 +95,13 @@ def test_write_docs_copies_the_figures_and_links_them(fake_pipeline, tmp_path):
     docs = tmp_path / "docs"
     (docs / "eval").mkdir(parents=True)
     (docs / "eval" / "run9_map_gone.png").write_bytes(b"an earlier evaluation's figure")
-    code, res = runner.evaluate(_opts(tmp_path, write_docs=True, docs_dir=docs, methods=["odometry", "semantic-pa"]),
-                                log=lambda s: None)
+    code, res = runner.evaluate(
+        _opts(tmp_path, write_docs=True, docs_dir=docs, methods=["odometry", "semantic-pa"]), log=lambda s: None
+    )
     md = (docs / "RESULTS.md").read_text()
-    assert "Regenerate with `oasis eval --runs 3 --methods odometry,semantic-pa --write-docs`" in md and "Table III" in md
+    assert (
+        "Regenerate with `oasis eval --runs 3 --methods odometry,semantic-pa --write-docs`" in md and "Table III" in md
+    )
     assert "![run3_map_semantic-pa](eval/run3_map_semantic-pa.png)" in md
     assert (docs / "eval" / "run3_map_semantic-pa.png").is_file()
     assert not (docs / "eval" / "run9_map_gone.png").exists()
@@ -98,9 +109,13 @@ def test_write_docs_copies_the_figures_and_links_them(fake_pipeline, tmp_path):
 
 
 def test_the_cost_of_a_run_adds_simulation_front_end_and_back_ends_and_extrapolates_to_all_runs():
-    run = {"duration_s": 100.0, "sim_made": {"wall_s": 50.0, "cpu_s": 40.0}, "frontend_s": 90.0,
-           "frontend_cpu_s": 150.0, "methods": {"odometry": {"wall_s": 6.0, "cpu_s": 4.0},
-                                                "semantic-pa": {"wall_s": 8.0, "cpu_s": 6.0}}}
+    run = {
+        "duration_s": 100.0,
+        "sim_made": {"wall_s": 50.0, "cpu_s": 40.0},
+        "frontend_s": 90.0,
+        "frontend_cpu_s": 150.0,
+        "methods": {"odometry": {"wall_s": 6.0, "cpu_s": 4.0}, "semantic-pa": {"wall_s": 8.0, "cpu_s": 6.0}},
+    }
     cost = runner.run_cost(run)
     assert cost["cpu_s"] == pytest.approx(200.0) and cost["wall_s"] == pytest.approx(154.0)
     assert cost["cpu_per_recorded_s"] == pytest.approx(2.0)
@@ -110,8 +125,13 @@ def test_the_cost_of_a_run_adds_simulation_front_end_and_back_ends_and_extrapola
 
 
 def test_a_run_whose_cached_parts_have_no_cpu_measurement_has_an_unknown_cost():
-    run = {"duration_s": 100.0, "sim_made": {}, "frontend_s": 90.0, "frontend_cpu_s": 150.0,
-           "methods": {"semantic-pa": {"wall_s": 8.0, "cpu_s": 6.0}}}
+    run = {
+        "duration_s": 100.0,
+        "sim_made": {},
+        "frontend_s": 90.0,
+        "frontend_cpu_s": 150.0,
+        "methods": {"semantic-pa": {"wall_s": 8.0, "cpu_s": 6.0}},
+    }
     assert runner.run_cost(run)["cpu_s"] is None
     assert runner.cost_estimate({"runs": {"run3": run}}, {"run3": 100.0}) is None
 
@@ -122,7 +142,7 @@ def test_worker_processes_give_the_serial_results_and_seeds_give_mean_and_spread
     assert serial_code == par_code == 0
     assert par["execution"] == {"executor": "process", "jobs": 2, "seeds": 2}
     a, b = serial["runs"]["run3"], par["runs"]["run3"]
-    assert a["seeds"] == b["seeds"] == [1, 2]    # the fake scenario's seed 1, then 2
+    assert a["seeds"] == b["seeds"] == [1, 2]  # the fake scenario's seed 1, then 2
     for k in ("odometry", "semantic-pa", "oracle"):
         assert a["methods"][k]["over_seeds"] == b["methods"][k]["over_seeds"]
         assert a["methods"][k]["map"] == b["methods"][k]["map"]

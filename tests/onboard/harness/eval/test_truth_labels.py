@@ -11,11 +11,26 @@ from onboard.harness.eval.truth_labels import TruthLabeller, label_observations
 
 def _obs(index, mask, truth_id=-1, class_id=-1, name=""):
     h, w = mask.shape
-    return msgs.ObjectObservation(index=index, truth_id=truth_id, class_id=class_id, class_name=name, centroid_u=0.0,
-                                  centroid_v=0.0, bbox_x=0, bbox_y=0, bbox_width=0, bbox_height=0,
-                                  area_px=int(mask.sum()), score=1.0, mask_width=w, mask_height=h,
-                                  mask_rle=rle_encode(mask), embedding_kind="pa", embedding_rows=1,
-                                  embedding=np.ones(4, np.float32))
+    return msgs.ObjectObservation(
+        index=index,
+        truth_id=truth_id,
+        class_id=class_id,
+        class_name=name,
+        centroid_u=0.0,
+        centroid_v=0.0,
+        bbox_x=0,
+        bbox_y=0,
+        bbox_width=0,
+        bbox_height=0,
+        area_px=int(mask.sum()),
+        score=1.0,
+        mask_width=w,
+        mask_height=h,
+        mask_rle=rle_encode(mask),
+        embedding_kind="pa",
+        embedding_rows=1,
+        embedding=np.ones(4, np.float32),
+    )
 
 
 def _frame(stamp, objs, w=40, h=30):
@@ -29,15 +44,24 @@ def _box(h, w, r0, r1, c0, c1):
 
 
 def test_labels_go_to_the_best_overlap_one_to_one_and_low_overlap_stays_unlabelled():
-    truth = _frame(5, [_obs(0, _box(30, 40, 0, 10, 0, 10), 7, 2, "tire"), _obs(1, _box(30, 40, 15, 30, 20, 40), 8, 4, "cage")])
-    found = _frame(5, [
-        _obs(0, _box(30, 40, 16, 30, 22, 40)),      # mostly the cage
-        _obs(1, _box(30, 40, 0, 9, 0, 9)),          # mostly the tire
-        _obs(2, _box(30, 40, 0, 10, 30, 40)),       # nothing there
-    ])
+    truth = _frame(
+        5, [_obs(0, _box(30, 40, 0, 10, 0, 10), 7, 2, "tire"), _obs(1, _box(30, 40, 15, 30, 20, 40), 8, 4, "cage")]
+    )
+    found = _frame(
+        5,
+        [
+            _obs(0, _box(30, 40, 16, 30, 22, 40)),  # mostly the cage
+            _obs(1, _box(30, 40, 0, 9, 0, 9)),  # mostly the tire
+            _obs(2, _box(30, 40, 0, 10, 30, 40)),  # nothing there
+        ],
+    )
     out, n = label_observations(found, truth, 0.3)
     assert n == 2
-    assert [(o.truth_id, o.class_id, o.class_name) for o in out.objects] == [(8, 4, "cage"), (7, 2, "tire"), (-1, -1, "")]
+    assert [(o.truth_id, o.class_id, o.class_name) for o in out.objects] == [
+        (8, 4, "cage"),
+        (7, 2, "tire"),
+        (-1, -1, ""),
+    ]
     np.testing.assert_array_equal(out.objects[0].embedding, found.objects[0].embedding)
 
 
@@ -60,7 +84,7 @@ def test_the_output_of_a_frame_waits_for_its_truth_masks():
     lab = TruthLabeller(_Perception(), 0.3)
     assert lab.inputs == ("camera/image", "sim/truth_masks")
     image = msgs.CompressedImage(header=msgs.header(100, "camera"), format="jpeg", data=np.zeros(1, np.uint8))
-    assert lab.handle("camera/image", image) == []   # held: the truth of stamp 100 has not come yet
+    assert lab.handle("camera/image", image) == []  # held: the truth of stamp 100 has not come yet
     out = lab.handle("sim/truth_masks", _frame(100, [_obs(0, _box(30, 40, 0, 10, 0, 10), 9, 5, "net")]))
     assert len(out) == 1 and out[0][1].objects[0].class_name == "net"
     # a later frame whose truth is already known goes straight through

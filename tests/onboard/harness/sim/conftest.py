@@ -6,10 +6,22 @@ import pytest
 
 from onboard.harness.sim.scenario import load_scenario
 
-SMALL_CAMERA = ["camera.width=320", "camera.height=240", "camera.fx=190.7", "camera.fy=192.05",
-                "camera.cx=160.0", "camera.cy=120.0"]
-TINY_CAMERA = ["camera.width=160", "camera.height=120", "camera.fx=95.35", "camera.fy=96.025",
-               "camera.cx=80.0", "camera.cy=60.0"]
+SMALL_CAMERA = [
+    "camera.width=320",
+    "camera.height=240",
+    "camera.fx=190.7",
+    "camera.fy=192.05",
+    "camera.cx=160.0",
+    "camera.cy=120.0",
+]
+TINY_CAMERA = [
+    "camera.width=160",
+    "camera.height=120",
+    "camera.fx=95.35",
+    "camera.fy=96.025",
+    "camera.cx=80.0",
+    "camera.cy=60.0",
+]
 
 
 @pytest.fixture(scope="session")

@@ -38,7 +38,7 @@ def test_projected_centres_fall_inside_masks(frames):
                 continue
             if fr.ids[iv, iu] not in (-1, v.id):  # the centre is hidden behind another object
                 continue
-            assert v.mask[iv - 1:iv + 2, iu - 1:iu + 2].any(), (t, obj.class_name, (u, vv), v.bbox)
+            assert v.mask[iv - 1 : iv + 2, iu - 1 : iu + 2].any(), (t, obj.class_name, (u, vv), v.bbox)
             checked += 1
     assert checked >= 8
 
@@ -50,8 +50,8 @@ def test_masks_boxes_and_depth_are_consistent(frames):
         for v in visible:
             assert v.mask.sum() == v.area
             x, y, w, h = v.bbox
-            assert v.mask[y:y + h, x:x + w].sum() == v.area
-            assert v.mask[y, x:x + w].any() and v.mask[y + h - 1, x:x + w].any()  # the box is tight
+            assert v.mask[y : y + h, x : x + w].sum() == v.area
+            assert v.mask[y, x : x + w].any() and v.mask[y + h - 1, x : x + w].any()  # the box is tight
             cu, cv = np.nonzero(v.mask)[1].mean(), np.nonzero(v.mask)[0].mean()
             assert (v.centroid_u, v.centroid_v) == pytest.approx((cu, cv))
         assert np.isfinite(fr.depth).all() and (fr.depth > 0).all()

@@ -78,7 +78,8 @@ def test_run5_wide_aperture_ranges_the_scored_objects():
     sim = Simulation(load_scenario("run5"))
     assert (sim.scenario.sonar.model, sim.scenario.sonar.frequency_mode) == ("M750d", 1)
     rep = coverage(sim, 1.0)
-    scored = CoverageReport(rep.scenario, rep.frames, [s for s in rep.sightings if sim.objects[s.obj].scored],
-                            rep.gap_frames)
+    scored = CoverageReport(
+        rep.scenario, rep.frames, [s for s in rep.sightings if sim.objects[s.obj].scored], rep.gap_frames
+    )
     assert scored.visible >= 50
     assert scored.pass_share >= 0.9  # 1.0 measured

@@ -30,21 +30,59 @@ def parse_ping(msg: bytes) -> dict:
     flags = msg[20]
     if ver == 2:
         t = TAIL2.unpack_from(msg, 89)
-        fixed, ping_id, data_size, res, n_r, n_b, off, size, total = 202, t[0], t[10], t[11], t[12], t[13], t[18], t[19], t[20]
+        fixed, ping_id, data_size, res, n_r, n_b, off, size, total = (
+            202,
+            t[0],
+            t[10],
+            t[11],
+            t[12],
+            t[13],
+            t[18],
+            t[19],
+            t[20],
+        )
     else:
         t = TAIL1.unpack_from(msg, 53)
-        fixed, ping_id, data_size, res, n_r, n_b, off, size, total = 122, t[0], t[7], t[8], t[9], t[10], t[11], t[12], t[13]
+        fixed, ping_id, data_size, res, n_r, n_b, off, size, total = (
+            122,
+            t[0],
+            t[7],
+            t[8],
+            t[9],
+            t[10],
+            t[11],
+            t[12],
+            t[13],
+        )
     bps = (1, 2, 3, 4)[data_size]
     gain = bool(flags & 0x04)
     stride = n_b * bps + (4 if gain else 0)
     rows = np.frombuffer(msg, np.uint8, n_r * stride, off).reshape(n_r, stride)
     body = rows[:, 4:] if gain else rows
     img = body.copy().view("<u2" if bps == 2 else np.uint8)
-    return {"magic": magic, "src": src, "msg_id": mid, "version": ver, "payload": payload, "flags": flags,
-            "ping_id": ping_id, "bps": bps, "res": res, "n_r": n_r, "n_b": n_b, "offset": off, "size": size,
-            "total": total, "fixed": fixed, "image": img, "gains": rows[:, :4].copy().view("<f4")[:, 0] if gain else None,
-            "bearings": np.frombuffer(msg, "<i2", n_b, fixed), "range": struct.unpack_from("<d", msg, 21)[0],
-            "gain": struct.unpack_from("<d", msg, 29)[0], "master_mode": msg[16]}
+    return {
+        "magic": magic,
+        "src": src,
+        "msg_id": mid,
+        "version": ver,
+        "payload": payload,
+        "flags": flags,
+        "ping_id": ping_id,
+        "bps": bps,
+        "res": res,
+        "n_r": n_r,
+        "n_b": n_b,
+        "offset": off,
+        "size": size,
+        "total": total,
+        "fixed": fixed,
+        "image": img,
+        "gains": rows[:, :4].copy().view("<f4")[:, 0] if gain else None,
+        "bearings": np.frombuffer(msg, "<i2", n_b, fixed),
+        "range": struct.unpack_from("<d", msg, 21)[0],
+        "gain": struct.unpack_from("<d", msg, 29)[0],
+        "master_mode": msg[16],
+    }
 
 
 def test_ping_framing_matches_real_capture(shared_data):
@@ -62,8 +100,18 @@ def test_ping_framing_matches_real_capture(shared_data):
     assert np.array_equal(o["bearings"], r["bearings"])
     # the same arithmetic for the other versions and layouts
     for version, n_b, gain_rows, bits in ((2, 512, False, 8), (1, 512, True, 16), (2, 256, True, 16)):
-        fire = ow.FireRequest(version, 1, 0, 0xFF, 127, 0x09 | (0x40 if n_b == 512 else 0) | (0x04 if gain_rows else 0)
-                              | (0x02 if bits == 16 else 0), 5.0, 50.0, 0.0, 0.0)
+        fire = ow.FireRequest(
+            version,
+            1,
+            0,
+            0xFF,
+            127,
+            0x09 | (0x40 if n_b == 512 else 0) | (0x04 if gain_rows else 0) | (0x02 if bits == 16 else 0),
+            5.0,
+            50.0,
+            0.0,
+            0.0,
+        )
         img = np.arange(300 * n_b, dtype=np.uint16 if bits == 16 else np.uint8).reshape(300, n_b)
         gains = np.linspace(1, 2, 300).astype(np.float32) if gain_rows else None
         msg = ow.simple_ping_result(fire, info, np.zeros(n_b, np.int16), img, gains, 7892, 50.0, 5.0)
@@ -81,8 +129,13 @@ def runner():
     udp.bind(("127.0.0.1", 0))
     udp.settimeout(3.0)
     mport = free_tcp_port()
-    ports = Ports(oculus_tcp=0, oculus_status_port=udp.getsockname()[1], dvl_tcp=0, camera_http=0,
-                  mavlink=f"udpout:127.0.0.1:{mport}")
+    ports = Ports(
+        oculus_tcp=0,
+        oculus_status_port=udp.getsockname()[1],
+        dvl_tcp=0,
+        camera_http=0,
+        mavlink=f"udpout:127.0.0.1:{mport}",
+    )
     r = SimulationRunner(load_scenario("run3", SMALL_CAMERA), ports, rate=1.0, status_period_s=0.2)
     r.start()
     r.status_socket = udp
@@ -201,14 +254,16 @@ def test_ardusub_endpoint(runner):
     from pymavlink import mavutil
 
     ml = mavutil.mavlink
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{runner.mavlink_port}", source_system=1, source_component=197,
-                                     dialect="ardupilotmega")
+    gcs = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{runner.mavlink_port}", source_system=1, source_component=197, dialect="ardupilotmega"
+    )
     try:
         hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
         assert hb.type == ml.MAV_TYPE_SUBMARINE and hb.autopilot == ml.MAV_AUTOPILOT_ARDUPILOTMEGA
         assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1 and gcs.WIRE_PROTOCOL_VERSION == "2.0"
-        gcs.mav.command_long_send(1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0, ml.MAVLINK_MSG_ID_SCALED_PRESSURE2,
-                                  20000, 0, 0, 0, 0, 0)
+        gcs.mav.command_long_send(
+            1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0, ml.MAVLINK_MSG_ID_SCALED_PRESSURE2, 20000, 0, 0, 0, 0, 0
+        )
         ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
         assert ack.command == ml.MAV_CMD_SET_MESSAGE_INTERVAL and ack.result == ml.MAV_RESULT_ACCEPTED
         t0, n = time.monotonic(), 0
@@ -219,7 +274,9 @@ def test_ardusub_endpoint(runner):
         assert m.press_abs == pytest.approx((101325 + 997 * 9.80665 * 1.7) / 100, abs=8)
         imu = gcs.recv_match(type="RAW_IMU", blocking=True, timeout=3)
         assert imu.zacc == pytest.approx(-1000, abs=60)  # mG, level at rest
-        gcs.mav.command_long_send(1, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        gcs.mav.command_long_send(
+            1, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+        )
         ver = gcs.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=3)
         assert ver.flight_sw_version >> 24 == 4
         gcs.mav.timesync_send(0, 12345)
@@ -228,8 +285,23 @@ def test_ardusub_endpoint(runner):
         for k in range(3):
             gcs.mav.vision_position_estimate_send(1000 + k, 1.0, 2.0, 1.7, 0, 0, 0.3)
         gcs.mav.odometry_send(5, 7, 0, 1, 2, 3, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21)  # wrong frames
-        gcs.mav.odometry_send(5, ml.MAV_FRAME_LOCAL_FRD, ml.MAV_FRAME_BODY_FRD, 1, 2, 3, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
-                              [0] * 21, [0] * 21)
+        gcs.mav.odometry_send(
+            5,
+            ml.MAV_FRAME_LOCAL_FRD,
+            ml.MAV_FRAME_BODY_FRD,
+            1,
+            2,
+            3,
+            [1, 0, 0, 0],
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            [0] * 21,
+            [0] * 21,
+        )
         gcs.mav.vision_position_delta_send(0, 100000, [0, 0, 0], [0.03, 0, 0], 80)
         gcs.mav.set_gps_global_origin_send(1, 423600000, -710900000, 10000)
         text = gcs.recv_match(type="GPS_GLOBAL_ORIGIN", blocking=True, timeout=3)
@@ -264,7 +336,7 @@ def test_mjpeg_camera_opens_with_opencv_and_multipart(runner):
     assert b"multipart/x-mixed-replace; boundary=oasisframe" in head
     part_head, _, part = rest.split(b"--oasisframe", 2)[1].partition(b"\r\n\r\n")
     length = int([ln for ln in part_head.split(b"\r\n") if ln.lower().startswith(b"content-length")][0].split(b":")[1])
-    assert part[:2] == b"\xff\xd8" and part[length - 2:length] == b"\xff\xd9"
+    assert part[:2] == b"\xff\xd8" and part[length - 2 : length] == b"\xff\xd9"
 
 
 def test_forced_disconnect_and_restart(runner):
@@ -322,14 +394,14 @@ def test_sample_ahead_serves_a_schedule_from_blocks_with_increasing_model_times(
 
     calls: list[np.ndarray] = []
     ahead = SampleAhead(lambda t: calls.append(t.copy()) or t * 10.0, block_s=0.1)
-    got = [ahead.at(1.0 + 0.01 * k + 0.002, 0.01) for k in range(25)]   # due 2 ms late, as a loop is
-    assert [len(c) for c in calls] == [10, 10, 10]                      # 25 messages from 3 blocks
+    got = [ahead.at(1.0 + 0.01 * k + 0.002, 0.01) for k in range(25)]  # due 2 ms late, as a loop is
+    assert [len(c) for c in calls] == [10, 10, 10]  # 25 messages from 3 blocks
     times = [ts for ts, _, _ in got]
-    np.testing.assert_allclose(np.diff(times), 0.01, atol=1e-12)        # on the grid, stamped at the sample
+    np.testing.assert_allclose(np.diff(times), 0.01, atol=1e-12)  # on the grid, stamped at the sample
     assert all(data[i] == pytest.approx(10.0 * ts) for ts, i, data in got)
     last = calls[-1][-1]
-    ts, i, _ = ahead.at(times[-1] + 0.005, 0.1)                         # the rate changes mid-block
-    assert calls[-1][0] > last and i == 0                               # the new grid starts after the old
-    assert ts <= times[-1] + 0.005                                      # never stamped ahead of the clock
+    ts, i, _ = ahead.at(times[-1] + 0.005, 0.1)  # the rate changes mid-block
+    assert calls[-1][0] > last and i == 0  # the new grid starts after the old
+    assert ts <= times[-1] + 0.005  # never stamped ahead of the clock
     flat = np.concatenate(calls)
     assert np.all(np.diff(flat) > 0)

@@ -7,8 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from onboard.harness.sim.geometry import (Material, Primitive, cull_boxes, hit_distances, intersect, outward_normal,
-                                  rotate)
+from onboard.harness.sim.geometry import (
+    Material,
+    Primitive,
+    cull_boxes,
+    hit_distances,
+    intersect,
+    outward_normal,
+    rotate,
+)
 
 MAT = Material("test", np.zeros((4, 4, 3), np.float32), 0.01, 0.5)
 
@@ -81,8 +88,15 @@ def test_world_rays_through_a_rotated_primitive():
     assert np.allclose(rotate(R, v), R @ v, atol=1e-6)
 
 
-@pytest.mark.parametrize("kind, size", [("cylinder", (0.025, 0.025, 2.0)), ("box", (0.6, 0.02, 0.02)),
-                                        ("annulus", (0.332, 0.308, 0.012)), ("box", (0.3, 0.3, 0.2))])
+@pytest.mark.parametrize(
+    "kind, size",
+    [
+        ("cylinder", (0.025, 0.025, 2.0)),
+        ("box", (0.6, 0.02, 0.02)),
+        ("annulus", (0.332, 0.308, 0.012)),
+        ("box", (0.3, 0.3, 0.2)),
+    ],
+)
 def test_cull_boxes_contain_the_solid(kind, size):
     p = prim(kind, size)
     boxes = cull_boxes(kind, p.size, p.half_extent)

@@ -35,7 +35,7 @@ def test_magnetic_field_is_smooth_has_the_rms_and_depends_on_position():
     field = MagneticDisturbance(3.0, 9.0, 4, np.random.default_rng(0))
     g = np.stack(np.meshgrid(np.linspace(-200, 200, 401), np.linspace(-200, 200, 401)), axis=-1).reshape(-1, 2)
     values = field(g)
-    assert math.degrees(float(np.sqrt(np.mean(values ** 2)))) == pytest.approx(3.0, rel=0.1)
+    assert math.degrees(float(np.sqrt(np.mean(values**2)))) == pytest.approx(3.0, rel=0.1)
     pool = np.stack(np.meshgrid(np.linspace(-6, 6, 25), np.linspace(-3, 3, 13)), axis=-1).reshape(-1, 2)
     assert math.degrees(float(np.std(field(pool)))) > 1.0  # varies over one pool
     # smooth: 10 cm apart, the error changes by at most amplitude x k x 0.1 m
@@ -64,8 +64,11 @@ def test_heading_error_follows_the_field_at_the_vehicle_position_and_is_the_pool
 
 
 def test_heading_walk_is_reproducible_batch_independent_and_grows_like_sqrt_time():
-    over = QUIET_HEADING + ["attitude.magnetic_disturbance_deg=0", "attitude.heading_walk_deg_per_sqrt_min=2.0",
-                            "attitude.heading_walk_correlation_min=0"]
+    over = QUIET_HEADING + [
+        "attitude.magnetic_disturbance_deg=0",
+        "attitude.heading_walk_deg_per_sqrt_min=2.0",
+        "attitude.heading_walk_correlation_min=0",
+    ]
     t = np.arange(0.0, 200.0, 0.05)
     once = heading_error(over, t)
     np.testing.assert_array_equal(once, heading_error(over, t))
@@ -80,8 +83,11 @@ def test_heading_walk_is_reproducible_batch_independent_and_grows_like_sqrt_time
 
 
 def test_heading_walk_with_a_correlation_time_stays_bounded():
-    over = QUIET_HEADING + ["attitude.magnetic_disturbance_deg=0", "attitude.heading_walk_deg_per_sqrt_min=2.0",
-                            "attitude.heading_walk_correlation_min=2.0"]
+    over = QUIET_HEADING + [
+        "attitude.magnetic_disturbance_deg=0",
+        "attitude.heading_walk_deg_per_sqrt_min=2.0",
+        "attitude.heading_walk_correlation_min=2.0",
+    ]
     # stationary spread q sqrt(tau / 2) = 2 deg/sqrt(min) x 1 sqrt(min), after 1 h as after 20 min
     for t_end in (1200.0, 3600.0):
         ends = np.array([heading_error(over + [f"seed={k}"], np.array([0.0, t_end]))[-1] for k in range(120)])
@@ -145,8 +151,11 @@ def test_dvl_errors_do_not_change_the_noise_and_are_reproducible():
     expected = (1 + sc.dvl.scale_error_percent / 100) * v_true @ rot_z(-math.radians(sc.dvl.mount_yaw_error_deg)).T
     ok = a.valid
     # the same unit-variance draws (the sigma grows with altitude, which the turned beams see a hair differently)
-    np.testing.assert_allclose(((a.velocity_body - expected) / a.sigma[:, None])[ok],
-                               ((off.velocity_body - v_true) / off.sigma[:, None])[ok], atol=1e-9)
+    np.testing.assert_allclose(
+        ((a.velocity_body - expected) / a.sigma[:, None])[ok],
+        ((off.velocity_body - v_true) / off.sigma[:, None])[ok],
+        atol=1e-9,
+    )
 
 
 @pytest.mark.slow
@@ -166,7 +175,7 @@ def test_oasis_config_gets_a_heading_error_magnitude_not_the_errors():
     sc = load_scenario("run3")
     a, d = sc.attitude, sc.dvl
     ekf = sc.oasis_config().ekf
-    rss = math.sqrt(a.heading_bias_deg ** 2 + a.magnetic_disturbance_deg ** 2 + d.mount_yaw_error_deg ** 2)
+    rss = math.sqrt(a.heading_bias_deg**2 + a.magnetic_disturbance_deg**2 + d.mount_yaw_error_deg**2)
     assert ekf.heading_bias_sigma_deg == pytest.approx(rss, abs=0.05)
     # without the drift sources the EKF keeps its default compass-error sigma; the DVL mount it is given is nominal
     plain = load_scenario("run3", ["attitude.heading_bias_deg=0", *NO_DRIFT, *NO_DVL_ERRORS]).oasis_config()

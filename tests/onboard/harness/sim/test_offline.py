@@ -34,9 +34,18 @@ def test_streams_types_and_rates(recording):
         streams = r.streams()
         for name, (msgtype, count) in streams.items():
             assert STREAMS[name].msgtype == msgtype and count > 0
-        assert {"camera/image", "camera/info", "sonar/ping", "autopilot/imu", "autopilot/attitude",
-                "autopilot/pressure", "dvl/velocity", "sim/truth_pose", "sim/truth_objects",
-                "sim/truth_masks"} <= set(streams)
+        assert {
+            "camera/image",
+            "camera/info",
+            "sonar/ping",
+            "autopilot/imu",
+            "autopilot/attitude",
+            "autopilot/pressure",
+            "dvl/velocity",
+            "sim/truth_pose",
+            "sim/truth_objects",
+            "sim/truth_masks",
+        } <= set(streams)
         assert "nav/fix" not in streams
         assert streams["autopilot/imu"][1] == pytest.approx(300, abs=2)
         assert streams["camera/image"][1] == 7 and streams["sonar/ping"][1] == 12

@@ -26,8 +26,10 @@ def recording(tmp_path_factory):
     path = tmp_path_factory.mktemp("prerendered") / "dive.mcap"
     write_recording(load_scenario("run3", OVERRIDES), path)
     with RecordingReader(path) as r:
-        recorded = {"frames": [bytes(m.data) for _s, _t, m in r.decoded(["camera/image"])],
-                    "pings": [ping_image(m) for _s, _t, m in r.decoded(["sonar/ping"])]}
+        recorded = {
+            "frames": [bytes(m.data) for _s, _t, m in r.decoded(["camera/image"])],
+            "pings": [ping_image(m) for _s, _t, m in r.decoded(["sonar/ping"])],
+        }
     return path, recorded
 
 
@@ -60,10 +62,16 @@ def test_feed_hands_out_the_newest_due_item_once_and_counts_the_skipped(recordin
 
 def test_runner_streams_the_recorded_frames_and_pings_without_rendering(recording):
     path, recorded = recording
-    ports = Ports(oculus_tcp=free_tcp_port(), oculus_status_port=free_tcp_port(), dvl_tcp=0, camera_http=0,
-                  mavlink="udpout:127.0.0.1:9")
-    runner = SimulationRunner(load_scenario("run3", OVERRIDES), ports, enable=("oculus", "camera"),
-                              prerendered=path).start()
+    ports = Ports(
+        oculus_tcp=free_tcp_port(),
+        oculus_status_port=free_tcp_port(),
+        dvl_tcp=0,
+        camera_http=0,
+        mavlink="udpout:127.0.0.1:9",
+    )
+    runner = SimulationRunner(
+        load_scenario("run3", OVERRIDES), ports, enable=("oculus", "camera"), prerendered=path
+    ).start()
     try:
         s = socket.create_connection(("127.0.0.1", runner.camera.port), timeout=10)
         s.sendall(b"GET /stream.mjpg HTTP/1.0\r\n\r\n")
@@ -73,7 +81,7 @@ def test_runner_streams_the_recorded_frames_and_pings_without_rendering(recordin
             data += s.recv(65536)
         s.close()
         parts = [p.partition(b"\r\n\r\n")[2] for p in data.split(b"--oasisframe")[1:-1]]
-        served = [p[:p.rfind(b"\xff\xd9") + 2] for p in parts]
+        served = [p[: p.rfind(b"\xff\xd9") + 2] for p in parts]
         assert served and all(f in recorded["frames"] for f in served)
         o = socket.create_connection(("127.0.0.1", runner.oculus.port), timeout=10)
         buf = bytearray()

@@ -22,14 +22,63 @@ def test_builtins_load_and_round_trip(name):
 # The paper's Table I: objects per run (class -> count), laps, and the sonar (model, masterMode):
 # indoor runs 1-4 an Oculus M1200d at 2.1 MHz (mode 2), the outdoor run 5 an M750d at 750 kHz (mode 1).
 TABLE_ONE = {
-    "run1": ({"hand_net": 1, "large_hand_net": 1, "stairs": 2, "recycling_bin": 2, "towfish_a": 1, "towfish_b": 1,
-              "trash_bin": 2, "paddle": 2}, 2, ("M1200d", 2)),
-    "run2": ({"model_submarine": 1, "seaweed_green": 1, "pipe": 1, "towfish_a": 1, "star_lobster_cage": 1, "tire": 1,
-              "hand_net": 1}, 2, ("M1200d", 2)),
-    "run3": ({"round_lobster_cage": 2, "tire": 2, "pipe_anchor": 2, "seaweed_green": 1, "seaweed_blue": 1,
-              "hand_net": 1, "towfish_a": 1, "towfish_b": 1, "star_lobster_cage": 1}, 2, ("M1200d", 2)),
-    "run4": ({"round_lobster_cage": 2, "tire": 2, "pipe_anchor": 2, "seaweed_green": 1, "seaweed_blue": 1,
-              "hand_net": 1, "towfish_a": 1, "towfish_b": 1, "star_lobster_cage": 1}, 4, ("M1200d", 2)),
+    "run1": (
+        {
+            "hand_net": 1,
+            "large_hand_net": 1,
+            "stairs": 2,
+            "recycling_bin": 2,
+            "towfish_a": 1,
+            "towfish_b": 1,
+            "trash_bin": 2,
+            "paddle": 2,
+        },
+        2,
+        ("M1200d", 2),
+    ),
+    "run2": (
+        {
+            "model_submarine": 1,
+            "seaweed_green": 1,
+            "pipe": 1,
+            "towfish_a": 1,
+            "star_lobster_cage": 1,
+            "tire": 1,
+            "hand_net": 1,
+        },
+        2,
+        ("M1200d", 2),
+    ),
+    "run3": (
+        {
+            "round_lobster_cage": 2,
+            "tire": 2,
+            "pipe_anchor": 2,
+            "seaweed_green": 1,
+            "seaweed_blue": 1,
+            "hand_net": 1,
+            "towfish_a": 1,
+            "towfish_b": 1,
+            "star_lobster_cage": 1,
+        },
+        2,
+        ("M1200d", 2),
+    ),
+    "run4": (
+        {
+            "round_lobster_cage": 2,
+            "tire": 2,
+            "pipe_anchor": 2,
+            "seaweed_green": 1,
+            "seaweed_blue": 1,
+            "hand_net": 1,
+            "towfish_a": 1,
+            "towfish_b": 1,
+            "star_lobster_cage": 1,
+        },
+        4,
+        ("M1200d", 2),
+    ),
     "run5": ({"fish_cage": 1, "ladder": 1, "pipe": 1, "t_slot_structure": 1}, 3, ("M750d", 1)),
 }
 
@@ -47,14 +96,14 @@ def test_table_one_contents(name):
     assert sc.trajectory.laps == laps
     assert (sc.sonar.model, sc.sonar.frequency_mode) == (model, mode)
     h_deg, v_deg, freq, beam_deg, _ = MODES[(model, mode)]
-    if name == "run5":   # 130 x 20 deg, 1 deg, 750 kHz, 5 Hz
+    if name == "run5":  # 130 x 20 deg, 1 deg, 750 kHz, 5 Hz
         assert (h_deg, v_deg, freq, beam_deg, sc.sonar.rate_hz) == (130.0, 20.0, 750e3, 1.0, 5.0)
         assert sc.pool.shape == "circle" and math.pi * (sc.pool.diameter_m / 2) ** 2 == pytest.approx(64, abs=2)
         assert sc.fix.enabled and not sc.dvl.enabled and sc.lighting.caustics > 0
         # the paper excluded algae markings on the tank wall from its map score
         distractors = [o for o in sc.objects if o.excluded_from_score]
         assert distractors and all(o.cls == "algae_marking" and o.lean_against_wall for o in distractors)
-    else:                # 60 x 12 deg, 0.4 deg, 2.1 MHz, a range the mode reaches
+    else:  # 60 x 12 deg, 0.4 deg, 2.1 MHz, a range the mode reaches
         assert (h_deg, v_deg, freq, beam_deg) == (60.0, 12.0, 2.1e6, 0.4)
         assert sc.sonar.range_m <= 10.0 and sc.sonar.range_resolution_m >= 0.0025
         assert sc.dvl.enabled and not any(o.excluded_from_score for o in sc.objects)
@@ -75,25 +124,32 @@ def test_wall_markings_sit_on_the_wall_above_the_floor_and_are_not_scored():
 def test_new_object_classes_are_as_large_as_the_real_objects():
     from onboard.harness.sim.catalog import CLASSES, class_size
 
-    sizes = {n: class_size(n, 1.0, 3.0) for n in ("large_hand_net", "stairs", "recycling_bin", "trash_bin", "paddle",
-                                                   "model_submarine")}
-    assert sizes["large_hand_net"][0] > class_size("hand_net", 1.0, 3.0)[0]   # same shape, larger
-    assert 0.3 < sizes["stairs"][2] < 0.8 and 0.3 < sizes["recycling_bin"][2] < 0.5 and 0.5 < sizes["trash_bin"][2] < 0.8
+    sizes = {
+        n: class_size(n, 1.0, 3.0)
+        for n in ("large_hand_net", "stairs", "recycling_bin", "trash_bin", "paddle", "model_submarine")
+    }
+    assert sizes["large_hand_net"][0] > class_size("hand_net", 1.0, 3.0)[0]  # same shape, larger
+    assert (
+        0.3 < sizes["stairs"][2] < 0.8 and 0.3 < sizes["recycling_bin"][2] < 0.5 and 0.5 < sizes["trash_bin"][2] < 0.8
+    )
     assert 1.2 < sizes["paddle"][0] < 1.6 and 1.0 < sizes["model_submarine"][0] < 1.5
-    for name in sizes:   # every primitive lies inside the nominal extent (plus a wire's width)
+    for name in sizes:  # every primitive lies inside the nominal extent (plus a wire's width)
         sx, sy, sz = sizes[name]
         for prim in CLASSES[name].build(1.0, 3.0):
             z_top = prim.t[2] - (prim.size[2] if prim.kind != "cylinder" or prim.R[2, 2] > 0.5 else prim.size[0])
             assert -z_top <= sz + 0.02, (name, prim)
 
 
-@pytest.mark.parametrize("override, key", [
-    (["sonar.beams=300"], "sonar.beams"),
-    (["camera.rate_hz=-1"], "camera.rate_hz"),
-    (["pool.floor='lava'"], "pool.floor"),
-    (["trajectory.depth_m=2.95"], "trajectory.depth_m"),
-    (["water.attenuation_rgb=[0.1, 0.2]"], "water.attenuation_rgb"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        (["sonar.beams=300"], "sonar.beams"),
+        (["camera.rate_hz=-1"], "camera.rate_hz"),
+        (["pool.floor='lava'"], "pool.floor"),
+        (["trajectory.depth_m=2.95"], "trajectory.depth_m"),
+        (["water.attenuation_rgb=[0.1, 0.2]"], "water.attenuation_rgb"),
+    ],
+)
 def test_bad_values_name_key_and_value(override, key):
     with pytest.raises(ScenarioError) as exc:
         load_scenario("run3", override)
@@ -114,7 +170,11 @@ def test_unknown_key_and_class_and_position():
 def test_oasis_config_matches_the_simulation():
     sc = load_scenario("run2", ['sonar.model="M750d"', "sonar.frequency_mode=1"])
     cfg = sc.oasis_config()
-    assert (cfg.camera.fx, cfg.camera.width, cfg.camera.distortion) == (sc.camera.fx, sc.camera.width, sc.camera.distortion)
+    assert (cfg.camera.fx, cfg.camera.width, cfg.camera.distortion) == (
+        sc.camera.fx,
+        sc.camera.width,
+        sc.camera.distortion,
+    )
     assert cfg.sonar.model == "M750d" and cfg.sonar.frequency_mode == 1 and cfg.sonar.range_m == sc.sonar.range_m
     assert load_scenario("run2").oasis_config().sonar.model == "M1200d"
     assert cfg.ekf.mode == "dvl" and load_scenario("run5").oasis_config().ekf.mode == "absolute"

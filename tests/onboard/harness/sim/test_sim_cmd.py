@@ -16,8 +16,20 @@ def test_list(capsys):
 
 def test_offline(tmp_path, capsys):
     out = tmp_path / "d.mcap"
-    rc = main(["sim", "run1", "--offline", str(out), "--duration", "1.0", "--camera-rate", "1",
-               "--scenario-set", "sonar.rate_hz=2"])
+    rc = main(
+        [
+            "sim",
+            "run1",
+            "--offline",
+            str(out),
+            "--duration",
+            "1.0",
+            "--camera-rate",
+            "1",
+            "--scenario-set",
+            "sonar.rate_hz=2",
+        ]
+    )
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"]["camera/image"] == 2
@@ -28,8 +40,21 @@ def test_offline(tmp_path, capsys):
 
 def test_live_stops_cleanly_when_the_dive_ends(capsys):
     """Default --at-end stop: the emulators run until the scenario's end, then stop with a message."""
-    rc = main(["sim", "run1", "--no-bus", "--only", "dvl", "--dvl-port", "0", "--rate", "4",
-               "--scenario-set", "duration_s=1.0"])
+    rc = main(
+        [
+            "sim",
+            "run1",
+            "--no-bus",
+            "--only",
+            "dvl",
+            "--dvl-port",
+            "0",
+            "--rate",
+            "4",
+            "--scenario-set",
+            "duration_s=1.0",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 0
     assert "dive 1 s simulated, stops at 1 s simulated" in err and "the dive ended at 1 s simulated" in err

@@ -32,12 +32,19 @@ def _in_aperture_events(sim: Simulation, classes: set[str]):
         polar = []
         for obj in sim.objects:
             d = R_ws.T @ (np.asarray(obj.position) - o)
-            polar.append((obj, float(np.linalg.norm(d)), math.atan2(d[1], d[0]), math.atan2(d[2], math.hypot(d[0], d[1]))))
+            polar.append(
+                (obj, float(np.linalg.norm(d)), math.atan2(d[1], d[0]), math.atan2(d[2], math.hypot(d[0], d[1])))
+            )
         for obj, rng, bearing, elev in polar:
             if obj.class_name not in classes:
                 continue
-            crowded = any(other is not obj and abs(b - bearing) < math.radians(4) + math.atan(0.6 * max(other.size) / r)
-                          and abs(e) < v_ap + 0.1 and r < settings.range_m for other, r, b, e in polar)
+            crowded = any(
+                other is not obj
+                and abs(b - bearing) < math.radians(4) + math.atan(0.6 * max(other.size) / r)
+                and abs(e) < v_ap + 0.1
+                and r < settings.range_m
+                for other, r, b, e in polar
+            )
             if abs(bearing) < 0.8 * h_ap and abs(elev) < 0.5 * v_ap and 1.5 < rng < 6.0 and not crowded:
                 yield float(t), obj, rng, bearing
 
@@ -73,12 +80,12 @@ def test_return_peaks_at_true_range(run3_sim, speckle):
         n = 1 if speckle == 0 else 3
         img = np.mean([sim.render_ping(t, settings, np.random.default_rng([k, j])) for j in range(n)], axis=0)
         beam = int(np.argmin(np.abs(bearings - bearing)))
-        col = img[:, max(0, beam - 1):beam + 2].mean(axis=1)
+        col = img[:, max(0, beam - 1) : beam + 2].mean(axis=1)
         r_axis = (np.arange(col.size) + 0.5) * settings.range_resolution_m
         col[r_axis < 0.5] = 0
         r_peak = float(r_axis[int(np.argmax(col))])
         # the true range of the echo: the nearest surface of the object that the fan reaches on these beams
-        r_near = _nearest_surface_in_beam(sim, t, obj, bearings[max(0, beam - 1):beam + 2], settings)
+        r_near = _nearest_surface_in_beam(sim, t, obj, bearings[max(0, beam - 1) : beam + 2], settings)
         r_true = r_near if r_near is not None else rng - 0.5 * obj.size[0]
         errors.append(r_peak - r_true)
         # on the object: between its near surface and its far side (speckle can favour the far rim)
@@ -97,7 +104,7 @@ def test_pings_are_deterministic_by_generator_and_speckle_varies(run3_sim):
     assert a.dtype == np.float32 and a.shape == (st.n_ranges, st.beams)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     # the speckle is multiplicative with unit mean power: the image's mean level is the same ping to ping
-    assert np.mean(a ** 2) == pytest.approx(np.mean(c ** 2), rel=0.05)
+    assert np.mean(a**2) == pytest.approx(np.mean(c**2), rel=0.05)
 
 
 def test_windowed_cast_matches_the_full_cast(run3_sim):
