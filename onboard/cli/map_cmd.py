@@ -8,6 +8,9 @@ from pathlib import Path
 
 from onboard.cli.common import add_action
 
+# The command's implementation is imported inside run() so that `oasis --help` and every other command start
+# fast (docs/architecture.md, CLI layer).
+
 # Commands import their implementation inside the functions: `oasis --help` imports every command module,
 # so a top-level import here would slow every oasis command (start-up time).
 

@@ -18,6 +18,9 @@ import threading
 import time
 from pathlib import Path
 
+# The command's implementation is imported inside run() so that `oasis --help` and every other command start
+# fast (docs/architecture.md, CLI layer).
+
 # Commands import their implementation inside the functions: `oasis --help` imports every command module,
 # so a top-level import here would slow every oasis command (start-up time).
 

@@ -14,6 +14,9 @@ import signal
 import sys
 import threading
 
+# The command's implementation is imported inside run() so that `oasis --help` and every other command start
+# fast (docs/architecture.md, CLI layer).
+
 # Commands import their implementation inside the functions: `oasis --help` imports every command module,
 # so a top-level import here would slow every oasis command (start-up time).
 

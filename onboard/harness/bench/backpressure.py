@@ -25,6 +25,10 @@ from onboard.bus import Bus
 from onboard.bus import types as msgs
 from onboard.bus.session import free_tcp_port, loopback, open_session
 
+# The modules a benchmark measures are imported inside the functions that run it: `oasis` builds every
+# benchmark's parser at start-up (onboard/cli/bench_cmd.py), and importing the stack here would add seconds
+# to every command.
+
 HELP = "nav/corrected delay to the output while a topside subscriber stalls: registry DROP vs all BLOCK"
 
 

@@ -16,6 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
+# The modules a benchmark measures are imported inside the functions that run it: `oasis` builds every
+# benchmark's parser at start-up (onboard/cli/bench_cmd.py), and importing the stack here would add seconds
+# to every command.
+
 HELP = "cost of the EKF and mapper checkpoints (convert, write, resume) against the size of the graph"
 
 

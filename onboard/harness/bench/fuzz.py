@@ -45,6 +45,10 @@ from onboard.bus.streams import STREAMS
 from onboard.clock import ManualClock
 from onboard.harness.sim.emulators import oculus_wire as ow
 
+# The modules a benchmark measures are imported inside the functions that run it: `oasis` builds every
+# benchmark's parser at start-up (onboard/cli/bench_cmd.py), and importing the stack here would add seconds
+# to every command.
+
 HELP = "fuzz every wire parser with generated inputs (default 100000 each): inputs/s and unhandled exceptions"
 DEFAULT_DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 _INTERESTING = (0, 1, 0x7F, 0x80, 0xFF, 0x7FFF, 0x8000, 0xFFFF, 0x7FFFFFFF, 0x80000000, 0xFFFFFFFF)
