@@ -147,6 +147,8 @@ def feature_contrast(unit_tokens: np.ndarray, grid: tuple[int, int], mask: np.nd
 class ObjectDiscoverer:
     """MaskCut object discovery with per-object embeddings, configured by ``[perception]``."""
 
+    record_candidates: bool = False  # diagnostics: keep every cut's mask and verdict (the real-imagery bench)
+
     def __init__(self, config: Any, backbone: DinoBackbone | None = None) -> None:
         cfg = getattr(config, "perception", config)  # an OasisConfig or its PerceptionConfig
         self.cfg = cfg
@@ -169,7 +171,6 @@ class ObjectDiscoverer:
                 "perception.embedding = 'umap' needs the optional umap-learn package (pip install 'oasis-slam[umap]')"
             )
         self.timing = DiscoveryTiming()
-        self.record_candidates = False  # diagnostics (the real-imagery bench's miss analysis)
 
     def warm_up(self) -> None:
         """One forward pass (and the UMAP JIT when configured) so the first frame is not slow."""
