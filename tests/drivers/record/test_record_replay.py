@@ -150,7 +150,13 @@ def test_record_replay_round_trip_is_bit_identical(zenoh_pair, tmp_path) -> None
     for name, msg in messages:
         key = concrete(name, msg)
         if key not in pubs:
-            pubs[key] = a.publisher(name, component=msg.component) if "{" in name else a.publisher(name)
+            # lossless (BLOCK): this test is about the recorder's round trip, not the streams' DROP policy, which
+            # drops a burst like this one when a loaded machine leaves the transmit queue full
+            pubs[key] = (
+                a.publisher(name, component=msg.component, lossless=True)
+                if "{" in name
+                else a.publisher(name, lossless=True)
+            )
         raw = msgs.encode(msg)
         pubs[key].put_raw(raw)
         sent.setdefault(key, []).append(raw)
