@@ -1,17 +1,20 @@
 """Discovery and re-identification on simulator frames with ground-truth masks (onboard/harness/sim).
 
-Frames of the run1 pool scenario (6 objects on a tiled floor, 2 laps on offset paths, so lap 2
-sees the objects from other viewpoints) go through the simulator's own message path
-(camera/image JPEG + sim/truth_masks RLE, onboard/harness/sim/messages.py) and the PerceptionComponent in a
-LockstepPipeline, exactly as an offline evaluation of a recording does. Evaluated objects: ground
-truth of at least 1500 px not touching the image border (border masks are dropped by design).
+Frames of the run1 pool scenario (Table I's 12 objects on a tiled floor, 2 laps on offset paths, so lap 2
+sees the objects from other viewpoints), one every 4.6 s over the whole dive, go through the simulator's own message
+path (camera/image JPEG + sim/truth_masks RLE, onboard/harness/sim/messages.py) and the PerceptionComponent in a
+LockstepPipeline, exactly as an offline evaluation of a recording does. Evaluated objects: ground truth of at least
+1500 px not touching the image border (border masks are dropped by design).
 
-Thresholds (measured 2026-12-12 on 20 frames / 21 objects: median IoU 0.46, 48 % found at IoU >= 0.5,
-PA re-identification ROC AUC 0.98 over 6 same-object pairs): median IoU >= 0.4 and >= 40 % found;
-AUC >= 0.8 (few same-object pairs, so it is noisy; chance is 0.5). The pool is harder than the
-synthetic sand: the regular tiles make the DINOv2 patch graph nearly complete (what the
-min_eigenvalue filter guards against), and the thin pipe and see-through mesh cages are cut
-together with the tiles behind them or leak to the image border.
+Thresholds: median IoU >= 0.4 and >= 40 % found at IoU >= 0.5 (measured 2026-12-12: 0.46, 48 %). Re-identification:
+PA (the mean token under the mask) ROC AUC >= 0.6 and the crop re-encoding >= 0.8 (chance is 0.5). Measured
+2026-12-20: this sample (38 frames, 15 same-object pairs) PA 0.65, crop 0.91; frames every 4 s (43 frames, 17-18
+pairs) PA 0.71 with the current camera model and 0.74 with the previous one. So PA separates the pool's objects
+across views only weakly (the earlier 20-frame sample, 4-6 same-object pairs, had measured 0.98 and then 0.64: too
+few pairs to gate on). The pool
+is harder than the synthetic sand: the regular tiles make the DINOv2 patch graph nearly complete (what the
+min_eigenvalue filter guards against), and the thin pipe and see-through mesh cages are cut together with the tiles
+behind them or leak to the image border.
 """
 
 from __future__ import annotations
@@ -25,10 +28,10 @@ from onboard.perception import embeddings, quality
 from onboard.perception.component import PerceptionComponent, decode_image
 from onboard.runtime import LockstepPipeline
 
-LAP1_TIMES_S = (11.5, 16.1, 20.7, 46.0, 50.6, 55.2, 59.8, 64.4, 75.9, 87.4)
+FRAME_PERIOD_S = 4.6  # one frame every 4.6 s of the dive, both laps
 MIN_AREA_PX = 1500
 
-pytestmark = pytest.mark.slow  # renders ~20 simulator frames (about 10 s) and runs the model on them
+pytestmark = pytest.mark.slow  # renders ~38 simulator frames (about 20 s) and runs the model on them
 
 
 @pytest.fixture(scope="module")
@@ -43,11 +46,8 @@ def sim_messages():
         pytest.skip(f"simulator (onboard/harness/sim) not usable here: {exc}")
     sc = load_scenario("run1")
     sim = Simulation(sc)
-    half = sim.duration_s / 2.0
     out = []
-    for k, t in enumerate(sorted(LAP1_TIMES_S + tuple(t + half for t in LAP1_TIMES_S))):
-        if t > sim.duration_s:
-            continue
+    for k, t in enumerate(np.arange(FRAME_PERIOD_S, sim.duration_s - 1.0, FRAME_PERIOD_S)):
         frame = sim.render_frame(float(t), k)
         visible = sim.visible_objects(float(t), frame)
         s = sim.stamp_ns(float(t))
@@ -133,5 +133,7 @@ def test_sim_reidentification_across_views(sim_results, sim_messages, default_di
         f"different {np.mean(diff):.3f}, {len(diff)} pairs; {len(set(ids))} identities); crop re-encoding "
         f"ROC AUC {auc_c:.3f} (same {np.mean(same_c):.3f}, different {np.mean(diff_c):.3f})"
     )
+    assert len(same) >= 8, f"only {len(same)} same-object pairs: too few to measure re-identification"
     assert np.mean(same) > np.mean(diff)
-    assert auc >= 0.8
+    assert auc >= 0.6
+    assert auc_c >= 0.8
