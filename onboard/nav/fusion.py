@@ -365,19 +365,10 @@ class FusionComponent:
         c = self.cfg
         ranges = [] if centre_ret is None else [centre_ret.range_m]
         rets = [] if centre_ret is None else [centre_ret]
-        try:
-            mask = rle_decode(obs.mask_rle, int(obs.mask_height), int(obs.mask_width))
-            ys, xs = np.nonzero(mask)
-        except (MaskError, ValueError):
-            xs = np.zeros(0, dtype=int)
-        if xs.size == 0:  # no mask to sample (a point detection): the centroid ray alone
+        angles = self._mask_ray_angles(obs, camera, int(c.consensus_samples))
+        if not angles:  # no mask to sample (a point detection): the centroid ray alone
             return centre_ret, 0.0, ""
-        n = min(int(c.consensus_samples), xs.size)
-        pick = np.unique(np.linspace(0, xs.size - 1, n).round().astype(int))
-        us = (xs[pick] + 0.5) * camera.width / mask.shape[1]
-        vs = (ys[pick] + 0.5) * camera.height / mask.shape[0]
-        for x_n, y_n in camera.undistort(us, vs):
-            th, ph = camera_angles(float(x_n), float(y_n))
+        for th, ph in angles:
             ret, _reason, _below = self._return_on_ray(th, ph, rows, image, ping, seabed_z)
             if ret is not None:
                 ranges.append(ret.range_m)
@@ -411,21 +402,7 @@ class FusionComponent:
         are tried; the first return found gives the sonar range, which is then put on the centroid ray. Returns
         (return, extra isotropic variance m^2): the object's parts lie at different ranges, so the 3-D offset
         between the ranged part and the centroid at that range, halved, is added as a 1-sigma."""
-        try:
-            mask = rle_decode(obs.mask_rle, int(obs.mask_height), int(obs.mask_width))
-        except (MaskError, ValueError):
-            return None, 0.0
-        ys, xs = np.nonzero(mask)
-        if xs.size == 0:
-            return None, 0.0
-        us = (xs + 0.5) * camera.width / mask.shape[1]
-        vs = (ys + 0.5) * camera.height / mask.shape[0]
-        order = np.argsort((us - obs.centroid_u) ** 2 + (vs - obs.centroid_v) ** 2)
-        n = int(self.cfg.extent_samples)
-        pick = order[np.unique(np.linspace(0, order.size - 1, min(n, order.size)).round().astype(int))]
-        norm = camera.undistort(us[pick], vs[pick])
-        for x_n, y_n in norm:
-            th, ph = camera_angles(float(x_n), float(y_n))
+        for th, ph in self._mask_ray_angles(obs, camera, int(self.cfg.extent_samples), nearest_centre_first=True):
             ret, _reason, _below = self._return_on_ray(th, ph, rows, image, ping, seabed_z)
             if ret is None:
                 continue
@@ -437,6 +414,28 @@ class FusionComponent:
             self.stats.ranged_by_extent += 1
             return ret, (0.5 * float(np.linalg.norm(p_centre - p_part))) ** 2
         return None, 0.0
+
+    @staticmethod
+    def _mask_ray_angles(
+        obs: Any, camera: CameraModel, n: int, *, nearest_centre_first: bool = False
+    ) -> list[tuple[float, float]]:
+        """Camera angles (bearing, elevation; rad) of up to ``n`` pixels of the object's mask, spread evenly over its
+        pixels in image order, or over them ordered by distance to the centroid (``nearest_centre_first``: the
+        nearest come first); [] without a decodable, non-empty mask."""
+        try:
+            mask = rle_decode(obs.mask_rle, int(obs.mask_height), int(obs.mask_width))
+        except (MaskError, ValueError):
+            return []
+        ys, xs = np.nonzero(mask)
+        if xs.size == 0:
+            return []
+        us = (xs + 0.5) * camera.width / mask.shape[1]
+        vs = (ys + 0.5) * camera.height / mask.shape[0]
+        order = np.argsort((us - obs.centroid_u) ** 2 + (vs - obs.centroid_v) ** 2) if nearest_centre_first else None
+        pick = np.unique(np.linspace(0, xs.size - 1, min(n, xs.size)).round().astype(int))
+        if order is not None:
+            pick = order[pick]
+        return [camera_angles(float(x_n), float(y_n)) for x_n, y_n in camera.undistort(us[pick], vs[pick])]
 
     def _return_on_ray(
         self, theta: float, phi: float, rows: np.ndarray, image: SonarImage, ping: _Ping | None, seabed_z: float | None
