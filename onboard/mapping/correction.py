@@ -378,9 +378,9 @@ class AppliedCorrection:
             + k * yaw_sigma_growth
         )
         if c.convergence_time_s > 0.0:
-            k = c.convergence_deadband_sigma
-            band_m = max(c.convergence_deadband_m, k * map_sigma[0])
-            band_yaw = max(math.radians(c.convergence_deadband_deg), k * map_sigma[1])
+            n_sigma = c.convergence_deadband_sigma
+            band_m = max(c.convergence_deadband_m, n_sigma * map_sigma[0])
+            band_yaw = max(math.radians(c.convergence_deadband_deg), n_sigma * map_sigma[1])
             pos = max(pos, max(gap_m - band_m, 0.0) * dt / c.convergence_time_s)
             yaw = max(yaw, max(gap_yaw - band_yaw, 0.0) * dt / c.convergence_time_s)
         return min(c.max_translation_rate_mps * dt, pos), min(math.radians(c.max_yaw_rate_deg_s) * dt, yaw)
