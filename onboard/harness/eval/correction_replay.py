@@ -10,8 +10,8 @@ whole run) and :func:`score_replay` scores what it sends exactly as ``oasis eval
 a command yet: call it from Python (tests/onboard/harness/eval/test_correction_replay.py shows the use).
 
 The cache file is ``<front end stem>-mapper-<digest>.mcap`` next to the front end; the digest covers the front-end
-file, the configuration without ``[correction]`` (and the other sections the mapper does not read) and the source of
-every loaded module the mapper's output depends on except the correction's own, so a changed mapper never hits a
+file, the configuration without ``[correction]`` (and the other sections the mapper does not read) and the source
+(on disk, pipeline.module_digest) of every module under MAPPER_MODULES except the correction's own, so a changed mapper never hits a
 stale entry.
 """
 
