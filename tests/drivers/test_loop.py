@@ -293,6 +293,11 @@ def test_serve_withholds_health_when_the_driver_stalls(zenoh_pair) -> None:
     try:
         assert wait_until(lambda: len(reports) >= 1, 10.0)  # published while the last beat is recent (1 Hz)
         assert not wait_until(lambda: len(reports) >= 6, 6.0)  # then withheld: the supervisor would restart it
+        # withheld for as long as the loop is hung: a silence opens and stays (a publisher still reporting at 1 Hz
+        # would send again within the next 3 s; load can delay a report, never invent one)
+        assert wait_until(lambda: time.monotonic() - reports[-1] > 2.5, 15.0)
+        n = len(reports)
+        assert not wait_until(lambda: len(reports) > n, 3.0)
     finally:
         release.set()
         stop.set()
