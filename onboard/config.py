@@ -996,6 +996,15 @@ class CorrectionConfig:
         min=0.0,
         max=3600.0,
     )
+    convergence_distance_m: float = opt(
+        0.0,
+        "and, if larger, the part of the gap beyond the deadband closes over this distance travelled "
+        "(a first-order convergence per metre: the correction is spread over the vehicle's own motion, "
+        "where it costs least drift per metre). 0 = off",
+        "m",
+        min=0.0,
+        max=10000.0,
+    )
     convergence_deadband_m: float = opt(
         0.2,
         "the part of the gap within this distance closes only at the slow budgets: "
@@ -1019,6 +1028,35 @@ class CorrectionConfig:
     max_yaw_rate_deg_s: float = opt(
         0.5, "its heading moves by at most this much per second", "deg/s", min=0.001, max=90.0
     )
+    filter_map_noise_m: float = opt(
+        0.0,
+        "the applied correction converges on a Kalman filter of the map's corrections (the map->odom "
+        "offset at the vehicle) instead of the newest one; this is the filter's measurement 1-sigma "
+        "for the position: how much the map's correction jitters from keyframe to keyframe (its "
+        "marginal covariance is dominated by the unobservable global heading and cannot say). "
+        "0 = no filter (the newest trusted estimate)",
+        "m",
+        min=0.0,
+        max=100.0,
+    )
+    filter_map_noise_deg: float = opt(
+        2.0, "the filter's measurement 1-sigma for the heading", "deg", min=0.01, max=180.0
+    )
+    filter_drift_m_per_sqrt_m: float = opt(
+        0.05,
+        "the filter's process noise: the odometry's position drift as a random walk per "
+        "square root of the distance travelled (how fast the true offset can change)",
+        "m/sqrt(m)",
+        min=0.0,
+        max=10.0,
+    )
+    filter_drift_m_per_sqrt_s: float = opt(
+        0.005, "and per square root of time (drift while holding station)", "m/sqrt(s)", min=0.0, max=10.0
+    )
+    filter_drift_deg_per_sqrt_m: float = opt(
+        0.3, "the odometry's heading drift per square root of the distance travelled", "deg/sqrt(m)", min=0.0, max=90.0
+    )
+    filter_drift_deg_per_sqrt_s: float = opt(0.02, "and per square root of time", "deg/sqrt(s)", min=0.0, max=90.0)
     yaw_per_metre_deg: float = opt(
         0.3,
         "and by at most this much per metre travelled (plus hold_yaw_rate_deg_s): a heading "

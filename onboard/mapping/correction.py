@@ -35,6 +35,18 @@ translation ``t`` (world NED, m) and a rotation ``yaw`` about world down (rad): 
   followed by a step) is closed at once as a *declared reset*, at most one per ``reset_min_interval_s``; ``reset_count`` counts them and the MAVLink output bumps its ``reset_counter`` on each
   (and on nothing else).
 
+Optional, off by default (``filter_map_noise_m`` 0): a :class:`CorrectionFilter` between the gate and the applied
+correction, a Kalman filter on the map->odom offset at the vehicle (process noise the odometry's drift per metre and
+per second, measurement noise the map correction's keyframe-to-keyframe jitter), so what the applied correction
+converges on is an average of the trusted estimates rather than the newest; and ``convergence_distance_m``, a
+first-order convergence per metre travelled (the RPE is scored per metre, so a correction spread over the motion
+costs least). A declared reset is still decided on the map's own estimate, and closes onto it (the filter restarts
+there). Measured (correction replay, parameters chosen on Runs 1-2, Runs 3-5 held out): a filter of 0.6 m / 5 deg
+with a 5 m convergence distance and no deadband gave Run 4 +21 % sent APE over the map's (from +32 %) but Run 3
++21 % (from +14 %) at 1.50x the odometry's RPE, so it is not the default: the lag after a persistent loop-closure
+step (Run 4 at ~100 s: 0.8 m within 1 s, held after) is what the sent APE pays, and no fixed gain told that step from
+the map's heading flips on these runs.
+
 Covariance of what is sent (ROS order x, y, z, rx, ry, rz, world axes): the sent position differs from the map's
 estimate by the remaining gap ``d_m`` and from the odometry by the applied offset ``d_o``; both
 ``P_map(t) + d_m d_m^T`` and ``P_odom(t) + d_o d_o^T`` bound its error, and the one with the smaller trace is
@@ -207,6 +219,91 @@ class ConsistencyGate:
             self.last_leave_ns = stamp_ns
 
 
+class CorrectionFilter:
+    """Kalman filter on the map->odom offset at the vehicle: what the applied correction converges on.
+
+    State: the offset ``d = p_map - p_odom`` (world NED, m) at the vehicle's odometry position and the heading offset
+    ``psi`` (rad), kept as a :class:`PlanarCorrection` plus its 4x4 covariance (x, y, z, yaw) at the position
+    ``p_ref`` where it was last updated. Carried to the vehicle's new position ``p`` (the correction itself fixed),
+    the offset moves by ``(Rz(psi) - I)(p - p_ref)``, so the heading's uncertainty reaches the position through that
+    lever arm (F = [[I, dRz/dpsi (p - p_ref)], [0, 1]]). Process noise is the odometry's drift since the last update
+    (``filter_drift_m_per_sqrt_m`` and ``_per_sqrt_s``, heading ``filter_drift_deg_*``: a random walk per metre
+    travelled and per second), measurement noise the map correction's jitter between keyframes
+    (``filter_map_noise_m`` / ``_deg``): the map's own marginal covariance is dominated by the unobservable global
+    heading and cannot tell a real gap from noise. A map that keeps saying the same thing is followed; one that jumps
+    back and forth is averaged. The first update starts from ``prior`` (the applied correction, with the odometry's
+    covariance at that keyframe: before the map, the offset is the odometry's drift), so the first trusted map
+    estimate is taken almost whole.
+    """
+
+    def __init__(self, cfg: CorrectionConfig) -> None:
+        self.cfg = cfg
+        self.correction: PlanarCorrection | None = None
+        self.cov = np.zeros((4, 4))
+        self.p_ref = np.zeros(3)
+        self.travelled_m = 0.0  # since the last update
+        self.elapsed_s = 0.0
+        self.updates = 0
+        self.last_nis = math.nan  # normalised innovation squared of the last update (chi-square 4 when tuned)
+
+    @property
+    def enabled(self) -> bool:
+        return self.cfg.filter_map_noise_m > 0.0
+
+    def advance(self, dt: float, travelled_m: float) -> None:
+        """The odometry moved ``travelled_m`` over ``dt`` seconds (accumulated until the next update)."""
+        self.travelled_m += travelled_m
+        self.elapsed_s += dt
+
+    def _process_cov(self) -> np.ndarray:
+        c = self.cfg
+        q_p = c.filter_drift_m_per_sqrt_m**2 * self.travelled_m + c.filter_drift_m_per_sqrt_s**2 * self.elapsed_s
+        q_y = (
+            math.radians(c.filter_drift_deg_per_sqrt_m) ** 2 * self.travelled_m
+            + math.radians(c.filter_drift_deg_per_sqrt_s) ** 2 * self.elapsed_s
+        )
+        return np.diag([q_p, q_p, q_p, q_y])
+
+    def update(self, est: CorrectionEstimate, p_odom: np.ndarray, prior: PlanarCorrection) -> PlanarCorrection:
+        """Fuse one trusted estimate with the vehicle at odometry position ``p_odom``; returns the filtered one."""
+        p = np.asarray(p_odom, dtype=float)
+        if self.correction is None:
+            self.correction = prior
+            self.cov = _psd(est.odom_cov)
+            self.p_ref = p
+        c = self.correction
+        lever = p - self.p_ref
+        dR = rot_z(c.yaw + math.pi / 2)  # d Rz / d yaw
+        dR[2, 2] = 0.0
+        F = np.eye(4)
+        F[:3, 3] = dR @ lever
+        P = F @ self.cov @ F.T + self._process_cov()
+        d = c.position(p) - p
+        z = est.correction.position(p) - p
+        innov = np.append(z - d, wrap(est.correction.yaw - c.yaw))
+        r_p, r_y = self.cfg.filter_map_noise_m, math.radians(self.cfg.filter_map_noise_deg)
+        S = P + np.diag([r_p**2] * 3 + [r_y**2])
+        K = np.linalg.solve(S, P).T  # P S^-1 (both symmetric)
+        x = K @ innov
+        self.last_nis = float(innov @ np.linalg.solve(S, innov))
+        yaw = wrap(c.yaw + float(x[3]))
+        d_new = d + x[:3]
+        self.correction = PlanarCorrection(p + d_new - rot_z(yaw) @ p, yaw)
+        self.cov = _psd((np.eye(4) - K) @ P)
+        self.p_ref = p
+        self.travelled_m = self.elapsed_s = 0.0
+        self.updates += 1
+        return self.correction
+
+    def reset_to(self, est: CorrectionEstimate, p_odom: np.ndarray) -> None:
+        """After a declared reset the applied correction is the map's: so is the filter's, at the map's noise."""
+        r_p, r_y = self.cfg.filter_map_noise_m, math.radians(self.cfg.filter_map_noise_deg)
+        self.correction = est.correction
+        self.cov = np.diag([r_p**2] * 3 + [r_y**2])
+        self.p_ref = np.asarray(p_odom, dtype=float)
+        self.travelled_m = self.elapsed_s = 0.0
+
+
 @dataclass(frozen=True)
 class SentPose:
     """One corrected pose: world_T_body (position m, rotation matrix), ROS 6x6 covariance, and the state."""
@@ -228,6 +325,8 @@ class AppliedCorrection:
         self.applied = PlanarCorrection()
         self.estimate: CorrectionEstimate | None = None  # the newest valid estimate
         self.trusted_estimate: CorrectionEstimate | None = None  # the newest one the gate accepted
+        self.smoother = CorrectionFilter(cfg)
+        self.filtered: PlanarCorrection | None = None  # the smoother's correction (None before the first trusted one)
         self.ever_corrected = False
         self.reset_count = 0
         self.reset_stamp_ns = 0
@@ -257,6 +356,9 @@ class AppliedCorrection:
         before = self.gate.trusted
         if self.gate.update(est.stamp_ns, stat):
             self.trusted_estimate = est
+            if self.smoother.enabled:
+                p = est.odom_position if self._last_odom_position is None else self._last_odom_position
+                self.filtered = self.smoother.update(est, p, self.applied)
         if before and not self.gate.trusted:
             log.warning(
                 "map pose %.1f sigma from the odometry: holding the applied correction", math.sqrt(max(stat, 0.0))
@@ -290,22 +392,28 @@ class AppliedCorrection:
             else (max(sigma[0] - self._last_odom_sigma[0], 0.0), max(sigma[1] - self._last_odom_sigma[1], 0.0))
         )
         self._last_odom_sigma = sigma
+        self.smoother.advance(dt, travelled)
         est = self.estimate
         if self.gate.trusted and est is not None and stamp_ns - est.stamp_ns > int(self.cfg.estimate_max_age_s * 1e9):
             self.gate.distrust(stamp_ns)
             self.counters["estimate_stale"] += 1
             log.warning("no map estimate for %.0f s: holding the applied correction", self.cfg.estimate_max_age_s)
         reset = False
-        target = self.trusted_estimate.correction if self.gate.trusted and self.trusted_estimate is not None else None
-        if target is None:
+        raw = self.trusted_estimate.correction if self.gate.trusted and self.trusted_estimate is not None else None
+        target = raw if raw is None or not self.smoother.enabled or self.filtered is None else self.filtered
+        if raw is None:
             self._big_gap_since_ns = None
         p_app = self.applied.position(p_odom)
-        if target is not None:
+        if target is not None and raw is not None:
             self.ever_corrected = True
             p_tgt = target.position(p_odom)
             gap = p_tgt - p_app
             gap_yaw = wrap(target.yaw - self.applied.yaw)
-            big = np.linalg.norm(gap) > self.cfg.reset_gap_m or abs(gap_yaw) > math.radians(self.cfg.reset_gap_deg)
+            raw_gap = raw.position(p_odom) - p_app  # a reset is decided on the map's own estimate, not the filter's
+            raw_gap_yaw = wrap(raw.yaw - self.applied.yaw)
+            big = np.linalg.norm(raw_gap) > self.cfg.reset_gap_m or abs(raw_gap_yaw) > math.radians(
+                self.cfg.reset_gap_deg
+            )
             if not big:
                 self._big_gap_since_ns = None
             elif self._big_gap_since_ns is None:
@@ -315,7 +423,10 @@ class AppliedCorrection:
                 self.cfg.reset_min_interval_s * 1e9
             )
             if confirmed and allowed:
-                self.applied = target
+                self.applied = raw
+                if self.smoother.enabled and self.trusted_estimate is not None:
+                    self.smoother.reset_to(self.trusted_estimate, p_odom)
+                    self.filtered = raw
                 self.reset_count += 1
                 self.reset_stamp_ns = stamp_ns
                 self._last_reset_ns = stamp_ns
@@ -323,9 +434,10 @@ class AppliedCorrection:
                 log.warning(
                     "declared reset %d: applied correction off by %.2f m / %.1f deg, closed at once",
                     self.reset_count,
-                    float(np.linalg.norm(gap)),
-                    math.degrees(gap_yaw),
+                    float(np.linalg.norm(raw_gap)),
+                    math.degrees(raw_gap_yaw),
                 )
+                target = raw
             elif dt > 0.0:
                 ref = self.trusted_estimate
                 self.applied = self._toward(
@@ -339,16 +451,24 @@ class AppliedCorrection:
                         *growth,
                         gap_m=float(np.linalg.norm(gap)),
                         gap_yaw=abs(gap_yaw),
-                        map_sigma=ref.position_sigma() if ref is not None else (0.0, 0.0),
+                        map_sigma=self._target_sigma(ref),
                     ),
                 )
             p_app = self.applied.position(p_odom)
-            self.gap_m = float(np.linalg.norm(p_tgt - p_app))
+            self.gap_m = float(np.linalg.norm(target.position(p_odom) - p_app))
             self.gap_yaw = wrap(target.yaw - self.applied.yaw)
         R_sent = self.applied.rotation(R_odom)
         return SentPose(
             stamp_ns, p_app, R_sent, self._covariance(p_odom, R_odom, p_app, cov_odom_ros), self.state, reset
         )
+
+    def _target_sigma(self, ref: CorrectionEstimate | None) -> tuple[float, float]:
+        """1-sigma (position m, heading rad) of what the applied correction converges on: the smoother's when it
+        runs, else the map's at its keyframe."""
+        if self.smoother.enabled and self.filtered is not None:
+            P = self.smoother.cov
+            return math.sqrt(max(float(np.trace(P[:3, :3])), 0.0)), math.sqrt(max(float(P[3, 3]), 0.0))
+        return ref.position_sigma() if ref is not None else (0.0, 0.0)
 
     def step_limits(
         self,
@@ -377,12 +497,16 @@ class AppliedCorrection:
             + math.radians(c.yaw_per_metre_deg) * travelled_m
             + k * yaw_sigma_growth
         )
+        n_sigma = c.convergence_deadband_sigma
+        band_m = max(c.convergence_deadband_m, n_sigma * map_sigma[0])
+        band_yaw = max(math.radians(c.convergence_deadband_deg), n_sigma * map_sigma[1])
+        excess_m, excess_yaw = max(gap_m - band_m, 0.0), max(gap_yaw - band_yaw, 0.0)
         if c.convergence_time_s > 0.0:
-            n_sigma = c.convergence_deadband_sigma
-            band_m = max(c.convergence_deadband_m, n_sigma * map_sigma[0])
-            band_yaw = max(math.radians(c.convergence_deadband_deg), n_sigma * map_sigma[1])
-            pos = max(pos, max(gap_m - band_m, 0.0) * dt / c.convergence_time_s)
-            yaw = max(yaw, max(gap_yaw - band_yaw, 0.0) * dt / c.convergence_time_s)
+            pos = max(pos, excess_m * dt / c.convergence_time_s)
+            yaw = max(yaw, excess_yaw * dt / c.convergence_time_s)
+        if c.convergence_distance_m > 0.0:
+            pos = max(pos, excess_m * travelled_m / c.convergence_distance_m)
+            yaw = max(yaw, excess_yaw * travelled_m / c.convergence_distance_m)
         return min(c.max_translation_rate_mps * dt, pos), min(math.radians(c.max_yaw_rate_deg_s) * dt, yaw)
 
     def _toward(
