@@ -94,6 +94,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override a scenario key, e.g. --scenario-set trajectory.laps=1 (repeatable)",
     )
+    p.add_argument(
+        "--replay-correction",
+        action="store_true",
+        help="re-run only the applied correction over the cached mapper outputs of --runs / --methods "
+        "(default +Semantics (PA)) and print the sent-vs-map table: seconds per run, for trying "
+        "--set correction.KEY=VALUE (front end and mapper are made and cached when missing)",
+    )
     p.add_argument("--no-figures", dest="figures", action="store_false", help="tables only")
     p.add_argument("--write-docs", action="store_true", help="also write docs/RESULTS.md and docs/figures/")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
@@ -122,5 +129,10 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.runs:
         opts.runs = args.runs
+    if args.replay_correction:
+        from onboard.harness.eval.correction_replay import replay_runs, replay_table
+
+        print(replay_table(replay_runs(opts, log=print)))
+        return 0
     code, _ = evaluate(opts)
     return code

@@ -6,8 +6,9 @@ in the order the lockstep pipeline dispatched them, exactly what the correction 
 ``nav/map_correction``) plus the map's own estimate (``nav/map_estimate``, for the score). :func:`replay` then runs
 the real :class:`~onboard.mapping.correction.CorrectionComponent` over that file in lockstep (a few seconds for a
 whole run) and :func:`score_replay` scores what it sends exactly as ``oasis eval`` does (``trajectory_errors``,
-``correction_events``): ``[correction]`` settings compare in seconds per run instead of a back end per setting. Not
-a command yet: call it from Python (tests/onboard/harness/eval/test_correction_replay.py shows the use).
+``correction_events``): ``[correction]`` settings compare in seconds per run instead of a back end per setting.
+``oasis eval --replay-correction`` (:func:`replay_runs`, :func:`replay_table`) does it for the runs and methods given,
+with ``--set correction.KEY=VALUE`` to try a setting.
 
 The cache file is ``<front end stem>-mapper-<digest>.mcap`` next to the front end; the digest covers the front-end
 file, the configuration without ``[correction]`` (and the other sections the mapper does not read) and the source
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -116,3 +118,65 @@ def score_replay(rep: Replay, truth: Trajectory, config: OasisConfig) -> dict[st
         "streams": streams,
         "correction": correction_events(rep.collector.correction_statuses, dive_s, settings.gate_flip_flop_s),
     }
+
+
+@dataclass
+class ReplayRow:
+    """One run x method of :func:`replay_runs`: :func:`score_replay`'s streams and events, and the replay's cost."""
+
+    run: str
+    method: str
+    scores: dict[str, Any]
+    cpu_s: float
+
+
+def replay_runs(opts: Any, log: Callable[[str], None] = print) -> list[ReplayRow]:
+    """For each run and (non-visual) method of ``opts`` (runner.EvalOptions; default method +Semantics (PA)): the
+    cached front end (made if missing), the cached mapper output (made if missing), then the correction alone."""
+    from onboard.harness.eval import dataset, methods, runner  # runner imports the whole evaluation: only here
+
+    chosen, notes = methods.select(opts.methods or ["semantic-pa"])  # raises on an unknown method
+    for note in notes:
+        log(f"[eval] {note}")
+    overrides = list(opts.scenario_overrides)
+    if opts.duration_s:
+        overrides.append(f"duration_s={opts.duration_s}")
+    if opts.seed is not None:
+        overrides.append(f"seed={opts.seed}")
+    rows: list[ReplayRow] = []
+    for raw in opts.runs:
+        name = dataset.run_name(raw)
+        dive = dataset.load_dive(name, opts.cache, overrides=overrides, log=log, progress=opts.progress)
+        dt = runner.dive_truth(dive, opts)
+        for method in (m for m in chosen if not m.visual):
+            mcfg = method.config(dt.config)
+            frontend, _ = runner.frontend_for(dive, mcfg, opts, log)
+            rep = replay(mapper_output(frontend, mcfg), mcfg)
+            rows.append(ReplayRow(dive.title, method.label, score_replay(rep, dt.truth, mcfg), rep.cpu_s))
+    return rows
+
+
+def _m(v: Any, fmt: str) -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def replay_table(rows: list[ReplayRow]) -> str:
+    """Markdown: APE (m) of the odometry, the map's estimate and the sent stream, the sent APE over the map's, the
+    sent RPE over the odometry's, declared resets (per 10 minutes) and gate enters / leaves / flip-flops."""
+    out = [
+        "| Run | method | odometry APE | map APE | sent APE | sent vs map | sent RPE / odometry's "
+        "| resets (/10 min) | gate in / out / flip-flops | replay CPU s |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        st, ev = r.scores["streams"], r.scores["correction"]
+        o, m, s = (st[k]["ape_rmse_m"] for k in ("odometry", "map", "sent"))
+        ro, rs = st["odometry"]["rpe_per_m"], st["sent"]["rpe_per_m"]
+        rel = None if s is None or not m else s / m - 1.0
+        rpe = None if rs is None or not ro else rs / ro
+        out.append(
+            f"| {r.run} | {r.method} | {_m(o, '.3f')} | {_m(m, '.3f')} | {_m(s, '.3f')} | {_m(rel, '+.1%')} "
+            f"| {_m(rpe, '.2f')}x | {ev['resets']} ({ev['resets_per_10min']:.1f}) "
+            f"| {ev['gate_enters']} / {ev['gate_leaves']} / {ev['flip_flops']} | {r.cpu_s:.1f} |"
+        )
+    return "\n".join(out)

@@ -9,7 +9,7 @@ from onboard.bus import types as msgs
 from onboard.bus.recording import RecordingWriter
 from onboard.config import OasisConfig
 from onboard.frames import quat_from_rot, rot_z
-from onboard.harness.eval.correction_replay import replay
+from onboard.harness.eval.correction_replay import ReplayRow, replay, replay_table
 from onboard.mapping.correction import CorrectionComponent
 
 NS = 1_000_000_000
@@ -67,3 +67,33 @@ def test_replay_matches_the_component_run_directly(tmp_path):
     assert np.isfinite(rep.sent.positions).all()
     assert 0.0 < ys[-1] < 1.0 and np.all(np.diff(ys) >= 0.0)  # converging on the 1 m, at a bounded rate
     assert np.max(np.diff(ys)) <= cfg.correction.max_translation_rate_mps * 0.1 + 1e-12
+
+
+def _scores(odo, mp, sent, rpe_odo, rpe_sent, resets=0, flips=0):
+    st = lambda a, r: {"poses": 10, "ape_rmse_m": a, "rpe_per_m": r}  # noqa: E731
+    return {
+        "streams": {"odometry": st(odo, rpe_odo), "map": st(mp, 0.1), "sent": st(sent, rpe_sent)},
+        "correction": {
+            "resets": resets,
+            "resets_per_10min": resets * 1.0,
+            "gate_enters": 1,
+            "gate_leaves": flips,
+            "flip_flops": flips,
+        },
+    }
+
+
+def test_the_replay_table_states_sent_against_map_and_rpe_against_odometry():
+    rows = [
+        ReplayRow("Run 4", "+Semantics (PA)", _scores(0.55, 0.29, 0.38, 0.030, 0.037), 8.9),
+        ReplayRow("Run 5", "+Semantics (PA)", _scores(0.22, None, 0.22, 0.5, None, resets=1, flips=1), 4.0),
+    ]
+    lines = replay_table(rows).splitlines()
+    assert len(lines) == 4
+    run4 = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert run4[2:6] == ["0.550", "0.290", "0.380", "+31.0%"]  # 0.38 / 0.29 - 1
+    assert run4[6] == "1.23x"  # 0.037 / 0.030
+    assert run4[7] == "0 (0.0)" and run4[8] == "1 / 0 / 0"
+    run5 = [c.strip() for c in lines[3].strip("|").split("|")]
+    assert run5[3] == "-" and run5[5] == "-" and run5[6] == "-x"  # not computable, not invented
+    assert run5[7] == "1 (1.0)" and run5[8] == "1 / 1 / 1"
