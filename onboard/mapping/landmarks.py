@@ -150,6 +150,7 @@ class LandmarkTable:
         self.landmarks: dict[int, Landmark] = {}
         self._next_id = 0
         self.discarded = 0
+        self.discarded_truth: Counter = Counter()  # evaluation only: majority truth id of each discarded tentative
 
     def __len__(self) -> int:
         return len(self.landmarks)
@@ -173,6 +174,7 @@ class LandmarkTable:
         """Drop tentative landmarks not observed for ``max_age_ns``; returns their ids."""
         gone = [i for i, lm in self.landmarks.items() if lm.tentative and now_ns - lm.last_ns > max_age_ns]
         for i in gone:
+            self.discarded_truth[self.landmarks[i].truth_id] += 1
             del self.landmarks[i]
         self.discarded += len(gone)
         return gone

@@ -172,6 +172,9 @@ class Mapper:
         self._kf_stamps: list[int] = []
         self._pending: deque[tuple[int, list[Measurement]]] = deque()
         self.counters: Counter = Counter()
+        # evaluation only (the association never reads it): (truth id, outcome) of every measurement the association
+        # saw, outcome one of matched / new / ambiguous / uncertain / dropped (onboard/harness/eval/audit.py)
+        self.truth_outcomes: Counter = Counter()
         self.update_times_s: deque[float] = deque(maxlen=2000)
         self._floor_rot = math.radians(self.mcfg.odometry_floor_sigma_deg)
         self._depth_noise = gtsam.noiseModel.Diagonal.Precisions(
@@ -756,6 +759,15 @@ class Mapper:
                 self._promote(lm)
         self.counters["ambiguous"] += len(result.ambiguous)
         self.counters["dropped"] += len(result.dropped)
+        for outcome, idx in (
+            ("matched", [mt.measurement for mt in result.matches]),
+            ("new", result.new),
+            ("ambiguous", result.ambiguous),
+            ("uncertain", result.uncertain),
+            ("dropped", result.dropped),
+        ):
+            for i in idx:
+                self.truth_outcomes[(meas[i].truth_id, outcome)] += 1
 
     def _promotable(self, lm: Landmark) -> bool:
         """k consistent observations (``promote_after``) from views ``promote_min_baseline_m`` apart."""

@@ -89,3 +89,132 @@ def audit_components(
         chosen = [lm for lm in landmarks.values() if include_tentative or not lm.tentative]
         return audit_truth_counts([lm.truth_counts for lm in chosen], scored_ids)
     return None
+
+
+# --- why an object is missing from the map, why a landmark is a false positive ------------------------------------
+
+MISSED_CAUSES = ("never_ranged", "never_associated", "not_confirmed", "merged_into_other", "misplaced")
+FALSE_CAUSES = ("split", "misplaced", "wrong_object", "phantom")
+OUTCOMES = ("matched", "new", "ambiguous", "uncertain", "dropped")
+
+
+@dataclass(frozen=True)
+class BackendTrace:
+    """What the audit needs from the mapper once the back end has run (read by :func:`trace_components`).
+
+    ``landmarks``: id -> (tentative, Counter of the truth ids of its observations); ``outcomes``: (truth id,
+    association outcome) -> measurements (:attr:`onboard.mapping.mapper.Mapper.truth_outcomes`); ``discarded``:
+    truth id -> tentative landmarks of that majority object discarded unconfirmed."""
+
+    landmarks: dict[int, tuple[bool, Counter]]
+    outcomes: Counter
+    discarded: Counter
+
+
+def trace_components(components: Iterable[Any]) -> BackendTrace | None:
+    """The :class:`BackendTrace` of the first back-end component with a landmark table (the mapper); None if none."""
+    for comp in components:
+        table = getattr(comp, "table", None)
+        landmarks = getattr(table, "landmarks", None)
+        if not isinstance(landmarks, dict):
+            continue
+        return BackendTrace(
+            {int(i): (bool(lm.tentative), Counter(lm.truth_counts)) for i, lm in landmarks.items()},
+            Counter(getattr(comp, "truth_outcomes", Counter())),
+            Counter(getattr(table, "discarded_truth", Counter())),
+        )
+    return None
+
+
+def _majority(counts: Counter) -> int:
+    known = [(n, int(t)) for t, n in counts.items() if int(t) >= 0 and n > 0]
+    return max(known)[1] if known else -1
+
+
+def map_causes(
+    trace: BackendTrace,
+    scored_ids: Iterable[int],
+    map_ids: Iterable[int],
+    map_labels: Iterable[str],
+    matched_objects: Iterable[int],
+) -> dict[str, Any]:
+    """Counted causes of the map's misses (recall) and false positives (precision).
+
+    ``scored_ids``: the true objects the score counts; ``map_ids`` / ``map_labels``: the scored map's landmark ids and
+    their match labels (onboard/harness/eval/metrics.py ``MapMatch.labels``); ``matched_objects``: the truth ids the
+    score matched. Each scored object not matched gets the first cause that holds, in the order of the pipeline:
+
+    - ``never_ranged``: no 3-D measurement carries it (the front end never discovered or never ranged it);
+    - ``never_associated``: measured, but every measurement was discarded (ambiguous, uncertain, dropped) or went to
+      landmarks of other objects by ones (fewer than :data:`MERGE_MIN_OBSERVATIONS`);
+    - ``not_confirmed``: it is the majority of a tentative landmark only (still tentative or discarded unconfirmed:
+      too few observations for ``association.promote_after``);
+    - ``merged_into_other``: no confirmed landmark of its own, and >= :data:`MERGE_MIN_OBSERVATIONS` of its
+      observations sit in another object's landmark (a wrong association);
+    - ``misplaced``: a confirmed landmark of its own, but beyond the match radius (or matched to another object).
+
+    Each false positive of the map (label not correct, not excluded) gets: ``phantom`` (no labelled observation),
+    ``split`` (its majority object has another confirmed landmark: a duplicate), ``wrong_object`` (its majority
+    object is its only one, yet the score matched that object to a landmark of another object: associations crossed),
+    else ``misplaced`` (the object's only landmark, beyond the radius).
+    """
+    scored = {int(i) for i in scored_ids}
+    matched = {int(i) for i in matched_objects}
+    confirmed = {i: c for i, (tent, c) in trace.landmarks.items() if not tent}
+    owners: Counter = Counter(_majority(c) for c in confirmed.values())
+    tentative_owned = {_majority(c) for tent, c in trace.landmarks.values() if tent}
+    measured: Counter = Counter()
+    outcomes: dict[str, int] = {k: 0 for k in OUTCOMES}
+    background: dict[str, int] = {k: 0 for k in OUTCOMES}
+    for (tid, outcome), n in trace.outcomes.items():
+        if int(tid) in scored:
+            measured[int(tid)] += n
+            outcomes[outcome] = outcomes.get(outcome, 0) + n
+        elif int(tid) < 0:
+            background[outcome] = background.get(outcome, 0) + n
+    missed: dict[str, int] = {k: 0 for k in MISSED_CAUSES}
+    for o in sorted(scored - matched):
+        if measured[o] == 0:
+            missed["never_ranged"] += 1
+        elif owners[o] > 0:
+            missed["misplaced"] += 1
+        elif any(c.get(o, 0) >= MERGE_MIN_OBSERVATIONS for c in confirmed.values()):
+            missed["merged_into_other"] += 1
+        elif o in tentative_owned or trace.discarded.get(o, 0) > 0:
+            missed["not_confirmed"] += 1
+        else:
+            missed["never_associated"] += 1
+    false: dict[str, int] = {k: 0 for k in FALSE_CAUSES}
+    for lid, label in zip(map_ids, map_labels):
+        if label in ("correct", "excluded"):
+            continue
+        counts = confirmed.get(int(lid))
+        majority = _majority(counts) if counts is not None else -1
+        if majority < 0:
+            false["phantom"] += 1
+        elif owners[majority] >= 2:
+            false["split"] += 1
+        elif majority in matched:
+            false["wrong_object"] += 1
+        else:
+            false["misplaced"] += 1
+    return {
+        "objects": len(scored),
+        "mapped": len(matched & scored),
+        "missed": missed,
+        "false_positives": false,
+        "measurements": outcomes,  # of the scored objects, by association outcome
+        "background_measurements": background,  # on no object (-1)
+        "discarded_tentatives": int(sum(trace.discarded.values())),
+    }
+
+
+def causes_summary(c: dict[str, Any]) -> str:
+    """One line of :func:`map_causes`."""
+    missed = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in c["missed"].items() if v) or "none"
+    false = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in c["false_positives"].items() if v) or "none"
+    meas = c["measurements"]
+    return (
+        f"causes: {c['mapped']}/{c['objects']} objects mapped; missed: {missed}; false positives: {false}; "
+        f"measurements of objects: " + ", ".join(f"{k} {meas.get(k, 0)}" for k in OUTCOMES)
+    )

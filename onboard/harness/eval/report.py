@@ -209,6 +209,36 @@ def table_association(results: dict) -> str:
     return "\n".join(lines) if len(lines) > 4 else ""
 
 
+def table_causes(results: dict) -> str:
+    """Why objects are missing from each map and why landmarks are false, counted (audit.map_causes)."""
+    lines = [
+        "**Why the map misses objects and holds false landmarks** (from the simulator's truth labels, summed over the "
+        "seeds): each object not matched, by the first cause that holds along the pipeline: never ranged (no 3-D "
+        "measurement of it: the front end), never associated (every measurement discarded as ambiguous or "
+        "uncertain), not confirmed (only tentative landmarks: too few observations), merged into another object's "
+        "landmark, misplaced (its own landmark is beyond the radius); each false positive: split (a second landmark "
+        "of an object), misplaced, wrong object (associations crossed), phantom (on no object); the association "
+        "outcome of the objects' measurements",
+        "",
+        "| Run | method | mapped | never ranged | never associated | not confirmed | merged into other | misplaced | "
+        "FP split | FP misplaced | FP wrong object | FP phantom | measurements matched / new / ambiguous / uncertain |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for _, r in _run_rows(results):
+        for key, label in _methods(results):
+            c = ((r["methods"].get(key) or {}).get("causes")) or {}
+            if not c:
+                continue
+            mi, fp, me = c["missed"], c["false_positives"], c["measurements"]
+            lines.append(
+                f"| {r['title']} | {label} | {c['mapped']}/{c['objects']} | {mi['never_ranged']} | "
+                f"{mi['never_associated']} | {mi['not_confirmed']} | {mi['merged_into_other']} | {mi['misplaced']} | "
+                f"{fp['split']} | {fp['misplaced']} | {fp['wrong_object']} | {fp['phantom']} | "
+                f"{me['matched']} / {me['new']} / {me['ambiguous']} / {me['uncertain']} |"
+            )
+    return "\n".join(lines) if len(lines) > 4 else ""
+
+
 def table_visual(results: dict) -> str:
     """The visual-odometry baseline per run: how much it tracked, why it lost track, and its inlier counts."""
     visual = _visual_keys(results)
@@ -405,6 +435,8 @@ def render_markdown(
         table_map_details(results),
         "",
         table_association(results),
+        "",
+        table_causes(results),
         "",
         ablation.explain(results),
         "",

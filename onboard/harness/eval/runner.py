@@ -275,18 +275,30 @@ def score_backend(
     mcfg = method.config(cfg)
     col = Collector()
     audits: list[audit.AssociationAudit | None] = []
+    traces: list[audit.BackendTrace | None] = []
     scored_ids = scored_object_ids(dive.scenario)
+
+    def inspect(comps: list) -> None:
+        audits.append(audit.audit_components(comps, scored_ids, settings.include_tentative))
+        traces.append(audit.trace_components(comps))
+
     stats = pipeline.run_backend(
         path,
         mcfg,
         [col.tap],
         progress_factory=_progress_factory(f"{dive.title} {method.label}", opts.progress),
-        inspect=lambda comps: audits.append(audit.audit_components(comps, scored_ids, settings.include_tentative)),
+        inspect=inspect,
     )
     _warn_failures(log, f"{dive.title} {method.label}", stats)
     est = col.trajectory(method.trajectory_stream)
     sc = score_method(method.key, method.label, truth, est, col.landmarks(), objects, settings)
     sc.association = audits[0].as_dict() if audits and audits[0] is not None else {}
+    if traces and traces[0] is not None and objects is not None:
+        ids = [int(i) for i in objects.ids]
+        scored = [i for i, keep in zip(ids, objects.scored_mask) if keep]
+        sc.causes = audit.map_causes(
+            traces[0], scored, sc.landmarks.ids.tolist(), sc.match.labels, [ids[c] for _, c in sc.match.pairs]
+        )
     sc.streams = {k: trajectory_errors(truth, col.trajectory(s), settings) for k, s in SCORED_STREAMS.items()}
     dive_s = (truth.stamps_ns[-1] - truth.stamps_ns[0]) * 1e-9
     sc.correction = correction_events(col.correction_statuses, dive_s, settings.gate_flip_flop_s)
@@ -308,6 +320,8 @@ def score_backend(
     log(f"[eval] {dive.title} {method.label:<20} {sent_summary(sc.as_dict())}")
     if sc.association:
         log(f"[eval] {dive.title} {method.label:<20} {association_summary(sc.association)}")
+    if sc.causes:
+        log(f"[eval] {dive.title} {method.label:<20} {audit.causes_summary(sc.causes)}")
     return sc
 
 

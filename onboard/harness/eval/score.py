@@ -48,6 +48,7 @@ class MethodScore:
     streams: dict[str, dict] = field(default_factory=dict)  # odometry / map / sent: APE and RPE (trajectory_errors)
     correction: dict = field(default_factory=dict)  # declared resets and gate switches (correction_events)
     association: dict = field(default_factory=dict)  # association errors from truth labels (audit.py)
+    causes: dict = field(default_factory=dict)  # why objects are missed and landmarks false (audit.map_causes)
     visual: dict = field(
         default_factory=dict
     )  # a visual-odometry baseline: tracked fraction, inliers (visual_baseline.py)
@@ -87,6 +88,7 @@ class MethodScore:
             "streams": self.streams,
             "correction": self.correction,
             "association": self.association,
+            "causes": self.causes,
             "visual": self.visual,
         }
 

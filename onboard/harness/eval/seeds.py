@@ -63,9 +63,25 @@ def combine(summaries: list[dict]) -> dict:
             if _get(method, path) is not None:
                 _set(method, path, sp["mean"])
         method["over_seeds"] = over
+        causes = [s.get("methods", {}).get(key, {}).get("causes") for s in summaries]
+        if len(summaries) > 1 and all(isinstance(c, dict) and c for c in causes):
+            method["causes"] = _summed(causes)
+            method["causes"]["seeds"] = len(causes)
     for k in ("frontend_s", "frontend_cpu_s", "sim_s"):
         if all(isinstance(s.get(k), (int, float)) for s in summaries):
             out[k] = sum(s[k] for s in summaries)
+    return out
+
+
+def _summed(dicts: list[dict]) -> dict:
+    """Nested dicts of counts added key by key (the cause counts of the seeds: onboard/harness/eval/audit.py)."""
+    out: dict = {}
+    for d in dicts:
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out[k] = _summed([out.get(k, {}), v])
+            elif isinstance(v, (int, float)):
+                out[k] = out.get(k, 0) + v
     return out
 
 

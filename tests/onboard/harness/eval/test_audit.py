@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from types import SimpleNamespace
 
-from onboard.harness.eval.audit import audit_components, audit_truth_counts
+from onboard.harness.eval.audit import BackendTrace, audit_components, audit_truth_counts, map_causes
 
 
 def test_merges_duplicates_phantoms_and_distractors_are_counted():
@@ -33,3 +33,38 @@ def test_the_mapper_table_is_audited_without_tentative_landmarks():
     assert a.landmarks == 2 and a.duplicate_landmarks == 0 and a.merged_landmarks == 1
     assert audit_components(comps, include_tentative=True).duplicate_landmarks == 1
     assert audit_components([SimpleNamespace(name="x")]) is None
+
+
+def test_each_missed_object_and_false_landmark_gets_its_cause():
+    trace = BackendTrace(
+        landmarks={
+            10: (False, Counter({0: 6})),  # object 0, matched
+            11: (False, Counter({0: 3})),  # object 0 again: a split
+            12: (False, Counter({1: 5, 2: 3})),  # object 1, holding 3 of object 2: 2 merged into it
+            13: (True, Counter({3: 2})),  # object 3 only tentative
+            14: (False, Counter({4: 4})),  # object 4's landmark, beyond the radius
+            15: (False, Counter({-1: 3})),  # a phantom
+        },
+        outcomes=Counter(
+            {(0, "matched"): 9, (1, "matched"): 5, (2, "matched"): 3, (3, "new"): 1, (3, "matched"): 1,
+             (4, "matched"): 4, (5, "ambiguous"): 2, (-1, "new"): 3}
+        ),
+        discarded=Counter({6: 1}),
+    )
+    c = map_causes(
+        trace,
+        scored_ids=[0, 1, 2, 3, 4, 5, 6, 7],
+        map_ids=[10, 11, 12, 14, 15],
+        map_labels=["correct", "duplicate", "correct", "misplaced", "false_positive"],
+        matched_objects=[0, 1],
+    )
+    assert c["mapped"] == 2 and c["objects"] == 8
+    assert c["missed"] == {
+        "never_ranged": 2,  # 6 and 7: no measurement of them reached the association
+        "never_associated": 1,  # 5: every measurement ambiguous
+        "not_confirmed": 1,  # 3: only a tentative landmark
+        "merged_into_other": 1,  # 2: its observations sit in object 1's landmark
+        "misplaced": 1,  # 4: its own landmark, beyond the radius
+    }
+    assert c["false_positives"] == {"split": 1, "misplaced": 1, "wrong_object": 0, "phantom": 1}
+    assert c["measurements"]["ambiguous"] == 2 and c["background_measurements"]["new"] == 3
