@@ -781,6 +781,25 @@ class AssociationConfig:
         "m",
         min=0.0,
     )
+    merge_on_promotion: bool = opt(
+        True,
+        "a tentative landmark earning promotion is first tested as a whole against the confirmed landmarks with the "
+        "method's own test (Mahalanobis gate on the position difference; the cosine of its mean embedding for "
+        "semantic, the class for oracle) and, when one passes, its observations join that landmark instead of "
+        "making a duplicate (Mahalanobis methods only; the Euclidean baselines keep their plain rule)",
+    )
+    object_min_separation_m: float = opt(
+        0.5,
+        "two distinct objects' centres are at least this far apart (about the half-sum of their sizes; the "
+        "paper's objects are 0.3-2 m across, the simulated Runs 1-5 place them 1.3-3.1 m apart). A tentative "
+        "landmark earning promotion that fails the appearance test of merge_on_promotion but passes the "
+        "geometric gate of a confirmed landmark within this distance is the same object seen from another side "
+        "(the same PA-embedded object from two views can have cosine 0.5-0.8) and joins it (semantic and oracle; "
+        "0 = off)",
+        "m",
+        min=0.0,
+        max=5.0,
+    )
     new_landmark_confidence: float = opt(
         0.999,
         "a measurement failing every gate starts a new landmark only if it is also outside this "

@@ -110,6 +110,24 @@ class Landmark:
         elif self._emb_sum.shape == embedding.shape:
             self._emb_sum += embedding
 
+    def absorb(self, other: Landmark) -> None:
+        """Fold ``other``'s observation counts, class and truth votes, embedding sum and views into this landmark
+        (a tentative found to be this landmark again: :meth:`onboard.mapping.mapper.Mapper._merge_target`); the
+        position is not touched (the mapper adds ``other``'s observations as factors)."""
+        self.count += other.count
+        self.last_ns = max(self.last_ns, other.last_ns)
+        self.last_keyframe = max(self.last_keyframe, other.last_keyframe)
+        self.class_counts.update(other.class_counts)
+        self.truth_counts.update(other.truth_counts)
+        if other._emb_sum is not None:
+            if self._emb_sum is None:
+                self._emb_sum, self.embedding_kind = other._emb_sum.copy(), other.embedding_kind
+            elif self._emb_sum.shape == other._emb_sum.shape:
+                self._emb_sum = self._emb_sum + other._emb_sum
+        if other.view_min is not None and other.view_max is not None:
+            self.note_view(other.view_min)
+            self.note_view(other.view_max)
+
     def note_view(self, vehicle_world: np.ndarray) -> None:
         """Record the world position (NED, m) of the vehicle at an observation (for :attr:`baseline_m`)."""
         v = np.asarray(vehicle_world, dtype=float)

@@ -64,6 +64,7 @@ built from odometry (nearest neighbour, world-point fusion), see :mod:`onboard.m
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import logging
 import math
 import time
@@ -164,6 +165,8 @@ class Mapper:
         self.method = self.acfg.method
         self.uses_graph = self.method != "odometry"
         self.associator = Associator(self.acfg)
+        # the copy-merge's appearance-free test (see _merge_target): the same gate without the cosine or class test
+        self._place_associator = Associator(dataclasses.replace(self.acfg, method="uncertainty"))
         self.table = LandmarkTable(self.acfg.group_cosine_min)
         self.odom = OdometryBuffer(self.mcfg.odometry_buffer_s)
         self.acc = navrel.RelativeMotionAccumulator.from_config(config)  # motion since the newest keyframe
@@ -748,7 +751,7 @@ class Mapper:
             if lm.tentative:
                 lm.note_view(pose.t)
                 if self._promotable(lm):
-                    self._promote(lm)
+                    self._promote_or_merge(lm)
         for i in result.new:
             m = meas[i]
             lm = self.table.create(stamp, *world[i])
@@ -756,7 +759,7 @@ class Mapper:
             lm.observe(stamp, kf.index, m.embedding, m.embedding_kind, m.class_id, m.truth_id)
             lm.note_view(pose.t)
             if self._promotable(lm):
-                self._promote(lm)
+                self._promote_or_merge(lm)
         self.counters["ambiguous"] += len(result.ambiguous)
         self.counters["dropped"] += len(result.dropped)
         for outcome, idx in (
@@ -772,6 +775,73 @@ class Mapper:
     def _promotable(self, lm: Landmark) -> bool:
         """k consistent observations (``promote_after``) from views ``promote_min_baseline_m`` apart."""
         return lm.count >= self.acfg.promote_after and lm.baseline_m >= self.acfg.promote_min_baseline_m
+
+    def _promote_or_merge(self, lm: Landmark) -> None:
+        """A tentative landmark that has earned promotion becomes a landmark, unless it is a landmark already seen."""
+        target = self._merge_target(lm)
+        if target is None:
+            self._promote(lm)
+        else:
+            self._merge(lm, target)
+
+    def _merge_target(self, lm: Landmark) -> Landmark | None:
+        """The confirmed landmark that tentative ``lm`` is a second copy of, or None (``association.merge_on_promotion``).
+
+        Single measurements get split off their object by the gates (a view whose embedding fails the cosine test,
+        a range on another part of the object); the copy they start gathers observations of its own and would become
+        a duplicate. At promotion the copy is the fusion of several observations, so it is associated as a whole,
+        exactly like one measurement (:class:`onboard.mapping.association.Associator`: the method's appearance test,
+        the Mahalanobis gate with the iSAM2 joint marginal of the pose and the landmarks, the maximum-likelihood
+        choice) from the newest of its keyframes in the graph: its fused position in that keyframe's body frame, with
+        the information sum of its observations' own covariances (no pose term: the joint marginal brings the pose
+        and landmark uncertainty, cross terms included), its mean embedding and majority class. The relative motion
+        between its keyframes is left out of that covariance, which makes the test stricter, not looser. Mahalanobis
+        methods only; the Euclidean baselines keep their plain rule (no merge)."""
+        if not self.acfg.merge_on_promotion or not self.associator.uses_marginals or self.isam is None:
+            return None
+        cands = [c for c in self._candidates() if c.in_graph and c.id != lm.id]
+        kfs = [o.keyframe for o in lm.pending if o.keyframe >= self._live_from and self.isam.valueExists(X(o.keyframe))]
+        if not cands or not kfs:
+            return None
+        k = max(kfs)
+        pose = self._keyframe_pose(self.keyframes[k])
+        info = np.zeros((3, 3))
+        for o in lm.pending:  # observation covariances in world axes (odometry attitude: only relative turns matter)
+            Ro = self.keyframes[o.keyframe].odom.pose.rotation().matrix()
+            info += np.linalg.inv(Ro @ o.cov @ Ro.T)
+        R_k = self.keyframes[k].odom.pose.rotation().matrix()
+        cov = R_k.T @ np.linalg.inv(info) @ R_k
+        point = pose.R.T @ (lm.position - pose.t)
+        whole = Measurement(point, 0.5 * (cov + cov.T), lm.embedding, lm.embedding_kind, lm.class_id, lm.truth_id)
+        joint = lambda ids: self._joint_existing(k, ids)  # noqa: E731
+        result = self.associator.associate([whole], pose, cands, joint)
+        if result.matches:
+            return self.table.landmarks.get(result.matches[0].landmark)
+        if self.associator.method not in ("semantic", "oracle") or self.acfg.object_min_separation_m <= 0:
+            return None
+        # appearance changes with the view (the same object from its other side); two distinct objects cannot
+        # share a place: a copy passing the geometric gate within object_min_separation_m is the landmark
+        result = self._place_associator.associate([whole], pose, cands, joint)
+        if not result.matches:
+            return None
+        target = self.table.landmarks.get(result.matches[0].landmark)
+        if target is None or np.linalg.norm(target.position - lm.position) >= self.acfg.object_min_separation_m:
+            return None
+        self.counters["merged_by_place"] += 1
+        return target
+
+    def _merge(self, lm: Landmark, into: Landmark) -> None:
+        """Tentative ``lm``'s observations become factors on landmark ``into`` and ``lm`` is forgotten."""
+        if self.uses_graph:
+            for obs in lm.pending:
+                if obs.keyframe < self._live_from:
+                    self.counters["observations_behind_window"] += 1
+                    continue
+                self._add_observation_factor(obs.keyframe, into.id, Measurement(obs.point, obs.cov))
+            self._cov_stale.add(into.id)
+        into.absorb(lm)
+        del self.table.landmarks[lm.id]
+        self.counters["merged_on_promotion"] += 1
 
     def _promote(self, lm: Landmark) -> None:
         lm.tentative = False

@@ -13,6 +13,7 @@ from gtsam.symbol_shorthand import L, X
 from onboard.bus import types as msgs
 from onboard.config import OasisConfig
 from onboard.mapping.mapper import Mapper, bearing_range_noise
+from onboard.mapping.landmarks import PendingObservation
 from onboard.mapping.odometry import odometry_msg, sample_from_msg
 from onboard.harness.synthetic.mapping import DiveSpec, ape_rmse, make_dive
 
@@ -471,3 +472,70 @@ def test_the_smoother_window_bounds_the_live_graph_and_a_late_loop_closure_still
     assert r["lap2_corrected"] < 1.5 * unbounded["lap2_corrected"] + 0.05, (r, unbounded)
     assert r["smoothed"] < 0.8 * r["odometry"], r  # the frozen poses included
     assert r["landmarks"] == unbounded["landmarks"], (r, unbounded)
+
+
+def _landmark_and_copy(method: str, offset: np.ndarray, copy_emb: np.ndarray, **assoc):
+    """A still vehicle that confirmed a landmark of ``obj`` (3 observations, embedding e), then a tentative copy at
+    ``obj + offset`` (3 observations on the same keyframes, embedding ``copy_emb``) that has earned promotion."""
+    cfg = _config(method)
+    cfg.association = dataclasses.replace(cfg.association, promote_min_baseline_m=0.0, **assoc)
+    m = Mapper(cfg)
+    odo, pose = _still_odometry(200)
+    obj = pose.transformFrom(np.array([5.0, 0.5, 0.5]))
+    e = np.zeros(8)
+    e[0] = 1.0
+    frames = [_object_frame((10 + 10 * i) * 50_000_000, pose, obj, e, truth_id=0) for i in range(3)]
+    _run(m, _merge(odo[:100], frames))
+    (a,) = m.table.landmarks.values()
+    assert not a.tentative
+    p = obj + offset
+    copy = m.table.create(a.last_ns, p, np.eye(3) * 0.03**2)
+    for kf in (1, 2, 3):
+        copy.observe(a.last_ns, kf, (copy_emb / np.linalg.norm(copy_emb)).reshape(1, -1), "pa", 1, 0)
+        copy.pending.append(PendingObservation(kf, m.keyframes[kf].odom.pose.transformTo(p), np.eye(3) * 0.05**2))
+    m._promote_or_merge(copy)
+    _run(m, odo[100:])  # the next keyframe's update carries the staged factors
+    return m, a
+
+
+def _factors_on(m: Mapper, lm_id: int) -> int:
+    g = m.isam.getFactorsUnsafe()
+    return sum(
+        1 for i in range(g.size()) if isinstance(g.at(i), gtsam.BearingRangeFactor3D) and L(lm_id) in g.at(i).keys()
+    )
+
+
+def test_a_tentative_copy_of_a_landmark_joins_it_at_promotion():
+    """Hand-worked: the copy lies 0.1 m from the landmark (the landmark fused 3 observations of 0.05 m sigma plus
+    the 0.2 m object extent: ~0.014 m^2 per axis, the copy's ~0.001: d^2 ~ 0.7 < 7.8) and its mean embedding has cosine 0.89 (> 0.8) with the landmark's: associated as a whole, its 3
+    observations become factors of the landmark; one landmark with 6 observations, no duplicate."""
+    emb = np.zeros(8)
+    emb[0], emb[1] = 1.0, 0.5  # cosine 1 / sqrt(1.25) = 0.894
+    m, a = _landmark_and_copy("semantic", np.array([0.1, 0.0, 0.0]), emb)
+    assert m.counters["merged_on_promotion"] == 1 and m.counters["promoted"] == 1
+    assert m.counters["merged_by_place"] == 0  # the appearance test passed
+    assert list(m.table.landmarks) == [a.id] and a.count == 6 and a.truth_counts[0] == 6
+    assert _factors_on(m, a.id) == 6
+
+
+def test_a_neighbour_is_promoted_on_its_own_and_a_copy_that_looks_different_joins_by_place():
+    """A tentative 1 m away (d^2 ~ 65 > 7.8) is another object, whatever it looks like. One 0.05 m away that looks
+    different (cosine 0.45 < 0.8, the object's other side) fails the appearance test but lies within
+    object_min_separation_m (0.5 m) and the gate: two objects cannot share a place, it joins (semantic); with the
+    separation off it stays apart; +Uncertainty (no appearance) merges it by its gate; with the merge off it is always
+    promoted."""
+    same = np.zeros(8)
+    same[0] = 1.0
+    other = np.zeros(8)
+    other[0], other[2] = 0.5, 1.0  # cosine 0.447
+    m, a = _landmark_and_copy("semantic", np.array([1.0, 0.0, 0.0]), same)
+    assert m.counters["merged_on_promotion"] == 0 and len(m.table.promoted()) == 2
+    m, a = _landmark_and_copy("semantic", np.array([0.05, 0.0, 0.0]), other)
+    assert (m.counters["merged_on_promotion"], m.counters["merged_by_place"]) == (1, 1)
+    assert len(m.table.promoted()) == 1 and a.count == 6
+    m, a = _landmark_and_copy("semantic", np.array([0.05, 0.0, 0.0]), other, object_min_separation_m=0.0)
+    assert m.counters["merged_on_promotion"] == 0 and len(m.table.promoted()) == 2
+    m, a = _landmark_and_copy("uncertainty", np.array([0.05, 0.0, 0.0]), other)
+    assert m.counters["merged_on_promotion"] == 1 and m.counters["merged_by_place"] == 0
+    m, a = _landmark_and_copy("semantic", np.array([0.05, 0.0, 0.0]), same, merge_on_promotion=False)
+    assert m.counters["merged_on_promotion"] == 0 and len(m.table.promoted()) == 2

@@ -46,8 +46,16 @@ def test_each_missed_object_and_false_landmark_gets_its_cause():
             15: (False, Counter({-1: 3})),  # a phantom
         },
         outcomes=Counter(
-            {(0, "matched"): 9, (1, "matched"): 5, (2, "matched"): 3, (3, "new"): 1, (3, "matched"): 1,
-             (4, "matched"): 4, (5, "ambiguous"): 2, (-1, "new"): 3}
+            {
+                (0, "matched"): 9,
+                (1, "matched"): 5,
+                (2, "matched"): 3,
+                (3, "new"): 1,
+                (3, "matched"): 1,
+                (4, "matched"): 4,
+                (5, "ambiguous"): 2,
+                (-1, "new"): 3,
+            }
         ),
         discarded=Counter({6: 1}),
     )
