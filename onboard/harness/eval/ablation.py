@@ -29,6 +29,31 @@ def _errors(m: dict) -> str:
     )
 
 
+def _counted(d: dict) -> str:
+    return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in d.items() if v) or "none"
+
+
+def _cause_notes(by: dict[str, tuple[dict, float | None]]) -> list[str]:
+    """What the cause counts (audit.map_causes) say: the recall the front end leaves to any back end, and what the
+    misses and false landmarks of +Semantics and +Uncertainty are made of."""
+    notes = []
+    for key in ("semantic-pa", "uncertainty"):
+        m = (by.get(key) or ({}, None))[0]
+        c = m.get("causes") or {}
+        if not c or not c.get("objects"):
+            continue
+        n, never = c["objects"], c["missed"]["never_ranged"]
+        if key == "semantic-pa":
+            notes.append(
+                f"the front end never ranged {never} of {n} objects (no 3-D measurement of them), so no back end "
+                f"can reach a recall above {(n - never) / n:.2f} here"
+            )
+        notes.append(
+            f"{m.get('label', key)} misses: {_counted(c['missed'])}; false landmarks: {_counted(c['false_positives'])}"
+        )
+    return notes
+
+
 def explain(results: dict[str, Any]) -> str:
     """Markdown: per run, each associating method against odometry, with its association errors."""
     lines: list[str] = []
@@ -81,6 +106,7 @@ def explain(results: dict[str, Any]) -> str:
                     f"(+Uncertainty {ua['merged_landmarks']} -> +Semantics {sa['merged_landmarks']}) and changes "
                     f"the duplicates by {sa['duplicate_landmarks'] - ua['duplicate_landmarks']:+d}"
                 )
+        notes += _cause_notes(by)
         for n in notes:
             lines.append(f"  - {n}.")
     if not lines:

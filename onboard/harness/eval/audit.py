@@ -201,6 +201,9 @@ def map_causes(
     return {
         "objects": len(scored),
         "mapped": len(matched & scored),
+        # matched by position to a landmark although no measurement of the object reached the back end: the landmark
+        # is another object's, lying within the radius (the score counts it, the association did not earn it)
+        "mapped_unobserved": sum(1 for o in matched & scored if measured[o] == 0),
         "missed": missed,
         "false_positives": false,
         "measurements": outcomes,  # of the scored objects, by association outcome
@@ -215,6 +218,7 @@ def causes_summary(c: dict[str, Any]) -> str:
     false = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in c["false_positives"].items() if v) or "none"
     meas = c["measurements"]
     return (
-        f"causes: {c['mapped']}/{c['objects']} objects mapped; missed: {missed}; false positives: {false}; "
+        f"causes: {c['mapped']}/{c['objects']} objects mapped ({c.get('mapped_unobserved', 0)} of them never "
+        f"measured: another object's landmark within the radius); missed: {missed}; false positives: {false}; "
         f"measurements of objects: " + ", ".join(f"{k} {meas.get(k, 0)}" for k in OUTCOMES)
     )

@@ -213,7 +213,9 @@ def table_causes(results: dict) -> str:
     """Why objects are missing from each map and why landmarks are false, counted (audit.map_causes)."""
     lines = [
         "**Why the map misses objects and holds false landmarks** (from the simulator's truth labels, summed over the "
-        "seeds): each object not matched, by the first cause that holds along the pipeline: never ranged (no 3-D "
+        "seeds): mapped = matched by the score (in brackets: objects never measured, matched by another object's "
+        "landmark lying within the radius); each object not matched, by the first cause that holds along the "
+        "pipeline: never ranged (no 3-D "
         "measurement of it: the front end), never associated (every measurement discarded as ambiguous or "
         "uncertain), not confirmed (only tentative landmarks: too few observations), merged into another object's "
         "landmark, misplaced (its own landmark is beyond the radius); each false positive: split (a second landmark "
@@ -231,7 +233,8 @@ def table_causes(results: dict) -> str:
                 continue
             mi, fp, me = c["missed"], c["false_positives"], c["measurements"]
             lines.append(
-                f"| {r['title']} | {label} | {c['mapped']}/{c['objects']} | {mi['never_ranged']} | "
+                f"| {r['title']} | {label} | {c['mapped']}/{c['objects']} ({c.get('mapped_unobserved', 0)}) | "
+                f"{mi['never_ranged']} | "
                 f"{mi['never_associated']} | {mi['not_confirmed']} | {mi['merged_into_other']} | {mi['misplaced']} | "
                 f"{fp['split']} | {fp['misplaced']} | {fp['wrong_object']} | {fp['phantom']} | "
                 f"{me['matched']} / {me['new']} / {me['ambiguous']} / {me['uncertain']} |"

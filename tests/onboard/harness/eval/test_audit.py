@@ -66,7 +66,9 @@ def test_each_missed_object_and_false_landmark_gets_its_cause():
         map_labels=["correct", "duplicate", "correct", "misplaced", "false_positive"],
         matched_objects=[0, 1],
     )
-    assert c["mapped"] == 2 and c["objects"] == 8
+    assert c["mapped"] == 2 and c["objects"] == 8 and c["mapped_unobserved"] == 0
+    lucky = map_causes(trace, [0, 7], [10], ["correct"], matched_objects=[7])  # object 0's landmark matched to 7
+    assert lucky["mapped_unobserved"] == 1 and lucky["missed"]["misplaced"] == 1
     assert c["missed"] == {
         "never_ranged": 2,  # 6 and 7: no measurement of them reached the association
         "never_associated": 1,  # 5: every measurement ambiguous
