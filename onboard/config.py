@@ -336,9 +336,15 @@ class PerceptionConfig:
     )
     input_height: int = opt(336, "network input height (multiple of the patch size)", "px", min=56, max=2048)
     threads: int = opt(
-        2,
+        1,
         "onnxruntime intra-op threads (they never busy-wait: idle threads sleep and leave the cores to "
-        "the rest of the stack)",
+        "the rest of the stack). 1 by evidence on the 2-core machine (2026-12-20, tokens_int8 448x336, "
+        "the same features bit for bit): oasis bench perception --threads 1,2 --overlap, load 12-16: "
+        "CPU-ms per frame forward 351 vs 377, whole frame 546 vs 576, over a 16-frame sequence 542 vs 564; "
+        "a forward alone (interleaved, load 10-13) 349 vs 366, with 2 spinning threads 522. The second "
+        "core is left to the cut and the rest of the stack; a backbone overlapping the previous frame's "
+        "cut (onboard/perception/overlap.py) uses it. More threads only shorten a lone forward on an "
+        "otherwise idle CPU",
         min=1,
         max=64,
     )

@@ -178,13 +178,19 @@ class ObjectDiscoverer:
         if self.cfg.embedding == "umap":
             embeddings.warm_up_umap(self.backbone.dim, self.cfg.umap_random_state)
 
-    def discover(self, image_bgr: np.ndarray) -> list[DiscoveredObject]:
-        """The objects in a BGR uint8 image (any size)."""
+    def discover(self, image_bgr: np.ndarray, feats: PatchFeatures | None = None) -> list[DiscoveredObject]:
+        """The objects in a BGR uint8 image (any size). ``feats``: this image's backbone features when
+        they were computed beforehand (:mod:`onboard.perception.overlap`); its forward time is then the
+        one recorded in them."""
         t0 = time.perf_counter()
         timing = DiscoveryTiming()
-        feats = self.backbone.encode(image_bgr)
-        t1 = time.perf_counter()
-        timing.forward_s = t1 - t0
+        if feats is None:
+            feats = self.backbone.encode(image_bgr)
+            t1 = time.perf_counter()
+            timing.forward_s = t1 - t0
+        else:
+            t1 = time.perf_counter()
+            timing.forward_s = feats.forward_s
         with single_threaded_blas():
             kept, cuts, tokens = self._cut(feats, image_bgr, timing)
             t2 = time.perf_counter()
@@ -192,7 +198,7 @@ class ObjectDiscoverer:
             objects = [self._object(image_bgr, tokens, pc, mask) for pc, mask in zip(cuts, kept)]
         t3 = time.perf_counter()
         timing.embed_s = t3 - t2
-        timing.total_s = t3 - t0
+        timing.total_s = timing.forward_s + (t3 - t1)  # t3 - t0 when the forward ran here
         self.timing = timing
         return objects
 

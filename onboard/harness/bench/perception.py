@@ -6,8 +6,11 @@ through the same path as the perception component: JPEG decode, backbone forward
 preprocessing), MaskCut (artefact handling, cuts, upsampling, filters) and embeddings. Variants are
 interleaved frame by frame so that load from other processes on the shared CPU hits them alike;
 the table gives the median wall-clock and process CPU time (all threads; inflated far less than
-wall-clock time by other processes' load) per stage, the input size, patch grid, model and execution
-provider of each row, and each row's ratio of the medians to the first row's.
+wall-clock time by other processes' load) per stage, the input size, patch grid, model, execution
+provider and onnxruntime thread count of each row (``--threads 1,2`` times each count), and each
+row's ratio of the medians to the first row's. ``--overlap`` also times each row over the whole frame
+sequence, serially and with the backbone of frame k+1 overlapping the cut of frame k
+(:mod:`onboard.perception.overlap`): the wall time between finished frames and the CPU per frame.
 """
 
 from __future__ import annotations
@@ -49,6 +52,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="WxH[,WxH...]",
         help="network input size(s) (default: perception.input_width x input_height); with several, every "
         "model is timed at each size, interleaved",
+    )
+    p.add_argument(
+        "--threads",
+        metavar="N[,N...]",
+        help="onnxruntime intra-op threads (default: perception.threads); with several, every model is timed "
+        "with each, interleaved",
+    )
+    p.add_argument(
+        "--overlap",
+        action="store_true",
+        help="also time each row with the backbone of frame k+1 overlapping the cut of frame k "
+        "(onboard/perception/overlap.py): frame interval and CPU per frame over the whole sequence",
     )
     p.add_argument("--json", action="store_true", help="also print the numbers as JSON")
     p.add_argument(
@@ -167,16 +182,19 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
         else:
             variants.append((Path(name).stem, model_setup.resolve_model_path(name)))
     sizes = (parse_sizes(args.input) if args.input else []) or [(pc.input_width, pc.input_height)]
+    thread_counts = parse_threads(args.threads) if getattr(args, "threads", None) else [pc.threads]
     discoverers: dict[str, Any] = {}
     for provider in _available_providers(args.providers):
         for name, path in variants:
             for size in sizes:
-                bb = DinoBackbone(path, input_size=size, threads=pc.threads, providers=[provider])
-                if bb.provider_notices:  # asked for a provider the build lacks: that row would only time the CPU again
-                    print(f"skipped {name} on {provider}: " + "; ".join(bb.provider_notices))
-                    break
-                key = f"{name}@{bb.input_size[0]}x{bb.input_size[1]}@{provider}"
-                discoverers[key] = ObjectDiscoverer(pc, backbone=bb)
+                for threads in thread_counts:
+                    bb = DinoBackbone(path, input_size=size, threads=threads, providers=[provider])
+                    if bb.provider_notices:  # a provider the build lacks: that row would only time the CPU again
+                        print(f"skipped {name} on {provider}: " + "; ".join(bb.provider_notices))
+                        break
+                    key = f"{name}@{bb.input_size[0]}x{bb.input_size[1]}@{provider}"
+                    key += f"@t{threads}" if len(thread_counts) > 1 else ""
+                    discoverers[key] = ObjectDiscoverer(pc, backbone=bb)
     if not discoverers:
         print("nothing to time")
         return 1
@@ -196,7 +214,8 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
             objects[key] += len(found)
     load_after = os.getloadavg()
     head = (
-        f"perception per 640x480 frame, {pc.threads} onnxruntime threads, embedding {pc.embedding}, "
+        f"perception per 640x480 frame, onnxruntime threads {','.join(map(str, thread_counts))}, spinning off, "
+        f"embedding {pc.embedding}, "
         f"{args.frames} frames per row (+{args.warmup} warm-up), {os.cpu_count()} CPUs, onnxruntime {_ort_version()}"
     )
     load = (
@@ -210,7 +229,7 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
         "model, ncut = artefacts + MaskCut + mask filters, embed = embeddings"
     )
     header = (
-        f"{'model':20s}{'input':>9s}{'grid':>7s}{'provider':>10s}"
+        f"{'model':20s}{'input':>9s}{'grid':>7s}{'provider':>10s}{'threads':>8s}"
         + "".join(f"{'wall ' + s:>13s}" for s in STAGES)
         + f"{'wall p95':>10s}"
         + "".join(f"{'cpu ' + s:>12s}" for s in STAGES)
@@ -225,6 +244,7 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
             "model": name,
             "file": bb.path.name,
             "provider": bb.provider,
+            "threads": bb.threads,
             "input": list(bb.input_size),
             "grid": [bb.input_size[1] // bb.patch, bb.input_size[0] // bb.patch],
             "attention": manifest.get("models", {}).get(name, {}).get("attention", "?"),
@@ -237,7 +257,7 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
         result[key] = entry
         print(
             f"{name:20s}{bb.input_size[0]:>5d}x{bb.input_size[1]:<3d}{entry['grid'][0]:>4d}x{entry['grid'][1]:<2d}"
-            f"{bb.provider.replace('ExecutionProvider', ''):>10s}"
+            f"{bb.provider.replace('ExecutionProvider', ''):>10s}{bb.threads:>8d}"
             + "".join(f"{entry[s]['median_ms']:13.1f}" for s in STAGES)
             + f"{entry['total']['p95_ms']:10.1f}"
             + "".join(f"{entry['cpu_' + s]['median_ms']:12.1f}" for s in STAGES)
@@ -255,6 +275,8 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
             "reference": ref_key,
             **{f"{k}_{s}": v for s, r in ratios.items() for k, v in zip(("wall", "cpu"), r)},
         }
+    if getattr(args, "overlap", False):
+        _time_overlapped(discoverers, frames[args.warmup :], result)
     if args.json:
         print(json.dumps({"frames": args.frames, "load": [load_before[0], load_after[0]], "results": result}, indent=2))
     if getattr(args, "write_docs", False):
@@ -263,6 +285,57 @@ def time_models(args: argparse.Namespace, cfg: Any) -> int:
 
 
 STAGES = ("decode", "forward", "ncut", "embed", "total")
+
+
+def parse_threads(text: str) -> list[int]:
+    """``"1,2"`` -> [1, 2] (onnxruntime intra-op threads, each at least 1)."""
+    counts = []
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        if not item.isdigit() or int(item) < 1:
+            raise ValueError(f"thread count {item!r} is not a positive integer")
+        counts.append(int(item))
+    return counts
+
+
+def _time_overlapped(discoverers: dict[str, Any], jpegs: list[bytes], result: dict[str, Any], passes: int = 2) -> None:
+    """Each row over the whole frame sequence, serially and with the backbone of frame k+1 overlapping the
+    cut of frame k; rows and modes alternate pass by pass (ABBA) against drifting load. Prints and stores
+    the wall-clock interval between finished frames and the process CPU per frame, medians over passes."""
+    from onboard.perception.overlap import discover_overlapped  # loads onnxruntime (start-up time)
+
+    images = [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR) for j in jpegs]
+    runs: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for p in range(passes):
+        keys = list(discoverers) if p % 2 == 0 else list(reversed(discoverers))
+        for key in keys:
+            d = discoverers[key]
+            for mode in ("serial", "overlapped") if p % 2 == 0 else ("overlapped", "serial"):
+                c0, t0 = time.process_time(), time.perf_counter()
+                if mode == "serial":
+                    for im in images:
+                        d.discover(im)
+                else:
+                    for _ in discover_overlapped(d, images):
+                        pass
+                n = max(1, len(images))
+                runs.setdefault((key, mode), []).append(
+                    ((time.perf_counter() - t0) / n, (time.process_time() - c0) / n)
+                )
+    print(
+        f"whole sequence of {len(images)} decoded frames, {passes} passes (ABBA), median: wall ms between finished "
+        "frames and process CPU ms per frame, serial vs backbone of frame k+1 overlapping the cut of frame k"
+    )
+    print(f"{'row':44s}{'serial wall':>13s}{'serial cpu':>12s}{'overlap wall':>14s}{'overlap cpu':>13s}")
+    for key in discoverers:
+        ser = 1e3 * np.median(np.asarray(runs[(key, "serial")]), axis=0)
+        ovl = 1e3 * np.median(np.asarray(runs[(key, "overlapped")]), axis=0)
+        result[key]["sequence"] = {
+            "serial_interval_ms": round(float(ser[0]), 1),
+            "serial_cpu_ms": round(float(ser[1]), 1),
+            "overlapped_interval_ms": round(float(ovl[0]), 1),
+            "overlapped_cpu_ms": round(float(ovl[1]), 1),
+        }
+        print(f"{key:44s}{ser[0]:13.1f}{ser[1]:12.1f}{ovl[0]:14.1f}{ovl[1]:13.1f}")
 
 
 def _ratio(entry: dict[str, Any], ref: dict[str, Any], stage: str) -> tuple[float, float]:
@@ -336,21 +409,29 @@ def _write_timing_doc(head: str, load: str, result: dict[str, Any], input_size: 
         f"`oasis bench perception` (timing mode) on this machine: {head}; {load}.",
         "",
         (
-            "| model | input (grid) | provider | attention | total wall median (p95) ms | forward wall ms | "
-            "CPU ms per frame (forward / ncut / embed) | CPU vs first row | objects per frame |"
+            "| model | input (grid) | provider | threads | attention | total wall median (p95) ms | forward wall ms | "
+            "CPU ms per frame (forward / ncut / embed) | CPU vs first row | objects per frame | "
+            "sequence: ms between frames serial / overlapped (CPU ms per frame) |"
         ),
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for entry in result.values():
         ratio = entry.get("ratio_to_reference", {}).get("cpu_total")
+        seq = entry.get("sequence")
+        sequence = (
+            f"{seq['serial_interval_ms']:.0f} / {seq['overlapped_interval_ms']:.0f} ({seq['serial_cpu_ms']:.0f} / "
+            f"{seq['overlapped_cpu_ms']:.0f})"
+            if seq
+            else "not timed (--overlap)"
+        )
         lines.append(
             f"| {entry['model']} | {entry['input'][0]}x{entry['input'][1]} ({entry['grid'][0]}x"
-            f"{entry['grid'][1]}) | {entry['provider']} | {entry['attention']} | "
+            f"{entry['grid'][1]}) | {entry['provider']} | {entry['threads']} | {entry['attention']} | "
             f"{entry['total']['median_ms']:.0f} ({entry['total']['p95_ms']:.0f}) | "
             f"{entry['forward']['median_ms']:.0f} | {entry['cpu_total']['median_ms']:.0f} "
             f"({entry['cpu_forward']['median_ms']:.0f} / {entry['cpu_ncut']['median_ms']:.0f} / "
             f"{entry['cpu_embed']['median_ms']:.0f}) | {'1.00' if ratio is None else f'{ratio:.2f}'} | "
-            f"{entry['objects_per_frame']:.2f} |"
+            f"{entry['objects_per_frame']:.2f} | {sequence} |"
         )
     lines += [
         "",
