@@ -336,15 +336,16 @@ class PerceptionConfig:
     )
     input_height: int = opt(336, "network input height (multiple of the patch size)", "px", min=56, max=2048)
     threads: int = opt(
-        1,
+        2,
         "onnxruntime intra-op threads (they never busy-wait: idle threads sleep and leave the cores to "
-        "the rest of the stack). 1 by evidence on the 2-core machine (2026-12-20, tokens_int8 448x336, "
-        "the same features bit for bit): oasis bench perception --threads 1,2 --overlap, load 12-16: "
-        "CPU-ms per frame forward 351 vs 377, whole frame 546 vs 576, over a 16-frame sequence 542 vs 564; "
-        "a forward alone (interleaved, load 10-13) 349 vs 366, with 2 spinning threads 522. The second "
-        "core is left to the cut and the rest of the stack; a backbone overlapping the previous frame's "
-        "cut (onboard/perception/overlap.py) uses it. More threads only shorten a lone forward on an "
-        "otherwise idle CPU",
+        "the rest of the stack). Measured 2026-12-20 on the 2-core machine (tokens_int8 448x336; the "
+        "features are the same bit for bit at any count): 1 thread costs less CPU (oasis bench "
+        "perception --threads 1,2 --overlap, load 12-16: CPU-ms per frame forward 351 vs 377, whole frame "
+        "546 vs 576; 2 spinning threads 522 vs 366 for a forward alone) but gets half the CPU share "
+        "when the cores are contended (oasis eval --quick at load 11-18: front end 1275 s wall / 124 "
+        "CPU-s with 1 thread, 404 s / 131 CPU-s with 2; not the same load) and a lone forward on an idle "
+        "CPU takes longer: 2 stays the default. 1 suits a process that runs the backbone of the next "
+        "frame beside the cut (onboard/perception/overlap.py) or several perception processes on 2 cores",
         min=1,
         max=64,
     )
