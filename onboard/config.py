@@ -338,7 +338,14 @@ class PerceptionConfig:
     threads: int = opt(
         2,
         "onnxruntime intra-op threads (they never busy-wait: idle threads sleep and leave the cores to "
-        "the rest of the stack)",
+        "the rest of the stack). Measured 2026-12-20 on the 2-core machine (tokens_int8 448x336; the "
+        "features are the same bit for bit at any count): 1 thread costs less CPU (oasis bench "
+        "perception --threads 1,2 --overlap, load 12-16: CPU-ms per frame forward 351 vs 377, whole frame "
+        "546 vs 576; 2 spinning threads 522 vs 366 for a forward alone) but gets half the CPU share "
+        "when the cores are contended (oasis eval --quick at load 11-18: front end 1275 s wall / 124 "
+        "CPU-s with 1 thread, 404 s / 131 CPU-s with 2; not the same load) and a lone forward on an idle "
+        "CPU takes longer: 2 stays the default. 1 suits a process that runs the backbone of the next "
+        "frame beside the cut (onboard/perception/overlap.py) or several perception processes on 2 cores",
         min=1,
         max=64,
     )
