@@ -520,6 +520,23 @@ class PerceptionConfig:
         min=0.0,
         max=2.0,
     )
+    rare_patch_neighbours: int = opt(
+        0,
+        "rare-patch proposals before the MaskCut cuts (0 = off): a patch whose cosine to its "
+        "N-th most similar patch of the frame is low has few look-alikes (the water column, floor and "
+        "surface have hundreds), so connected groups of such patches are small objects, offered to the "
+        "same filters as the cuts (not the eigenvalue test)",
+        "patches",
+        min=0,
+        max=4096,
+    )
+    rare_patch_z: float = opt(
+        3.0,
+        "rare-patch proposals: a patch is rare this many robust sigmas (1.4826 MAD) above the frame's median rarity",
+        min=0.0,
+        max=50.0,
+    )
+    max_rare_proposals: int = opt(6, "rare-patch proposals offered to the filters per frame at most", min=0, max=50)
 
 
 @dataclass

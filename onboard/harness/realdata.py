@@ -99,6 +99,15 @@ class ImageSet:
         picked = self.images[offset :: max(1, step)]
         return ImageSet(self.name, self.kind, self.root, picked[:limit] if limit else picked)
 
+    def sequences(self, ids: set[int] | frozenset[int]) -> ImageSet:
+        """The images of the given sequences (clip ids) only, in order; a :class:`DatasetError` when
+        an id is not in the set (a typo would otherwise score an empty or partial set)."""
+        have = {im.sequence for im in self.images}
+        missing = sorted(set(ids) - have)
+        if missing:
+            raise DatasetError(f"{self.name}: no sequence (clip id) {missing}; it has {sorted(have)}")
+        return ImageSet(self.name, self.kind, self.root, tuple(im for im in self.images if im.sequence in ids))
+
 
 def _coco_mask(seg: object, width: int, height: int) -> np.ndarray | None:
     if not seg:

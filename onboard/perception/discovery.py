@@ -158,6 +158,9 @@ class ObjectDiscoverer:
             max_objects=cfg.max_objects,
             max_cuts=max(cfg.max_cuts, cfg.max_objects),
             tau_quantile=cfg.affinity_tau_quantile,
+            rare_neighbours=cfg.rare_patch_neighbours,
+            rare_z=cfg.rare_patch_z,
+            max_proposals=cfg.max_rare_proposals,
         )
         self.use_saliency = bool(cfg.saliency_prior and self.backbone.has_saliency)
         if cfg.saliency_prior and not self.backbone.has_saliency:
@@ -237,7 +240,7 @@ class ObjectDiscoverer:
             mask = upsample_mask(pc.mask, (width, height))
             n = np.count_nonzero(mask)
             reason = None
-            if pc.eigenvalue < cfg.min_eigenvalue:
+            if pc.source == "ncut" and pc.eigenvalue < cfg.min_eigenvalue:
                 reason = "no_cluster"
             elif n == 0 or n < cfg.min_area_fraction * area:
                 reason = "small"

@@ -44,6 +44,9 @@ class MaskCutParams:
     corner_limit: int = 3  # this many corners in the chosen side reverses it
     saliency_margin: float = 0.1  # mean-saliency advantage the other side needs to override the rule
     tau_quantile: float = 0.0  # > 0: per frame, tau = max(tau, this quantile of the frame's pairwise cosines)
+    rare_neighbours: int = 0  # > 0: rare-patch proposals before the cuts (see rare_patch_proposals)
+    rare_z: float = 3.0  # a patch is rare this many robust sigmas above the frame's median rarity
+    max_proposals: int = 6  # rare-patch proposals offered to the caller at most
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,7 @@ class PatchCut:
     cut: int  # index of the cut that found it (0-based)
     saliency: float  # mean saliency inside the mask, NaN without a saliency map
     reversed: bool  # the side opposite to argmax |y| was taken
+    source: str = "ncut"  # "ncut" (a Normalized Cut) or "rare" (a rare-patch proposal: no eigenvalue test)
 
 
 def l2_normalise(x: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -160,6 +164,58 @@ def cut_once(
     )
 
 
+def patch_rarity(similarity: np.ndarray, neighbours: int) -> np.ndarray:
+    """Per patch, 1 - cosine to its ``neighbours``-th most similar other patch of the frame [n].
+
+    The frame's background (water column, floor, surface) is most of its patches, so a background
+    patch has many look-alikes and a low rarity; a patch of an object a few patches large has at
+    most that many, so past them its neighbours are background and its rarity is high. A
+    density-based background model: no colour or class assumption."""
+    n = similarity.shape[0]
+    k = int(np.clip(neighbours, 1, n - 1))
+    kth = np.partition(similarity, n - 1 - k, axis=1)[:, n - 1 - k]  # the largest, n-1, is the patch itself
+    return (1.0 - kth).astype(np.float64)
+
+
+def rare_patch_proposals(
+    similarity: np.ndarray,
+    grid: tuple[int, int],
+    params: MaskCutParams,
+    saliency: np.ndarray | None = None,
+) -> list[PatchCut]:
+    """Connected groups of rare patches (:func:`patch_rarity` more than ``rare_z`` robust sigmas,
+    1.4826 MAD, above the frame's median), rarest first, at most ``max_proposals``. Each is a
+    :class:`PatchCut` with ``source = "rare"`` and, as eigenvalue, its mean robust z-score over
+    ``2 * rare_z`` clipped to [0, 1] (1 = far out of the background)."""
+    rows, cols = grid
+    rarity = patch_rarity(similarity, params.rare_neighbours).reshape(rows, cols)
+    med = float(np.median(rarity))
+    sigma = 1.4826 * float(np.median(np.abs(rarity - med))) + 1e-6
+    z = (rarity - med) / sigma
+    labels, n = ndimage.label(z > params.rare_z, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return []
+    idx = np.arange(1, n + 1)
+    strength = ndimage.mean(z, labels, idx)
+    out = []
+    for rank, k in enumerate(idx[np.argsort(-np.asarray(strength))][: params.max_proposals]):
+        comp = labels == k
+        seed = _cell(np.argmax(np.where(comp, z, -np.inf)), comp.shape)
+        out.append(
+            PatchCut(
+                mask=comp,
+                fiedler=np.where(comp, z, 0.0),
+                seed=seed,
+                eigenvalue=float(np.clip(strength[k - 1] / (2.0 * params.rare_z), 0.0, 1.0)),
+                cut=rank,
+                saliency=_mean_or_nan(saliency, comp),
+                reversed=False,
+                source="rare",
+            )
+        )
+    return out
+
+
 def maskcut(
     features: np.ndarray,
     grid: tuple[int, int],
@@ -187,6 +243,17 @@ def maskcut(
         params = dataclasses.replace(params, tau=tau)
     act = np.ones((rows, cols), dtype=bool) if active is None else active.copy()
     found: list[PatchCut] = []
+    if params.rare_neighbours > 0:
+        # small objects first: a few patches unlike the frame's background, which a cut of the whole
+        # graph splits off only with a region around them; then the cuts look at the rest
+        for pc in rare_patch_proposals(similarity, grid, params, saliency):
+            if len(found) >= params.max_objects:
+                break
+            if not (pc.mask & act).any():
+                continue
+            act &= ~pc.mask
+            if accept is None or accept(pc):
+                found.append(pc)
     for cut in range(params.max_cuts):
         if len(found) >= params.max_objects:
             break

@@ -71,6 +71,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--limit", type=int, default=None, help="--dataset: at most this many images")
     p.add_argument(
+        "--clips",
+        metavar="IDS",
+        help="--dataset: only these sequences (clip ids, comma-separated, e.g. 1,5,8: tune on some clips, "
+        "report the others)",
+    )
+    p.add_argument(
+        "--diagnose",
+        action="store_true",
+        help="--dataset: sort every labelled object by why it was missed (no cut there, cut rejected by "
+        "which filter, cut too large / merged / too small), per clip",
+    )
+    p.add_argument(
         "--min-gap",
         type=int,
         default=10,

@@ -18,7 +18,17 @@ scored against the labels:
   frames, same track = positive, different track = negative (:func:`onboard.perception.quality.roc_auc`);
   and over pairs at least ``--min-gap`` frames apart (frame numbers of the source video; images of
   different clips count as far apart);
-- **timing**: wall-clock and process CPU seconds per frame (decode + discovery, all threads), median.
+- **timing**: wall-clock and process CPU seconds per frame (decode + discovery, all threads), median;
+  and the CPU of the discoverer's cut stage alone (artefacts + MaskCut + filters + refinement, single
+  threaded), median, which a cached backbone does not change.
+
+``--clips 1,5,8`` scores only those sequences (clip ids) of the set, so that parameters chosen on some
+clips can be reported on the others. ``--diagnose`` records every cut's box and verdict and sorts each
+labelled object into one cause (:func:`miss_causes`), per clip: found; a cut matching its box at IoU >=
+0.3 rejected by a filter (by the filter's name); a kept cut matching it but matched one-to-one to
+another label (``taken``); a cut covering the box but too large (``merged`` when
+it also covers another labelled box, else ``too_large``); a cut inside the box but too small; no cut
+there, with the frame's cut budget used up (``no_cut_budget``) or not (``no_cut``).
 
 Backbone outputs of whole frames can be cached on disk (``--cache DIR``, keyed by the image content,
 model file and input size) so that experiments with discovery settings do not re-run the network;
@@ -90,6 +100,19 @@ class FoundObject:
     embedding: np.ndarray  # [rows, D]
 
 
+Box = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One cut of a frame (``--diagnose``): its mask's box (x, y, w, h) px, verdict ("kept" or the
+    filter that rejected it) and eigenvalue."""
+
+    bbox: Box
+    verdict: str
+    eigenvalue: float
+
+
 @dataclass
 class FrameResult:
     image: LabelledImage
@@ -97,6 +120,9 @@ class FrameResult:
     wall_s: float
     cpu_s: float
     rejected: dict[str, int] = field(default_factory=dict)  # discovery's rejected cuts by reason
+    ncut_cpu_s: float = float("nan")  # CPU of the discoverer's cut stage
+    candidates: list[Candidate] = field(default_factory=list)  # with diagnose: every cut
+    budget_used: bool = False  # the frame used all its cuts or found max_objects
 
 
 @dataclass
@@ -117,6 +143,7 @@ class RealImageryScore:
     min_gap: int = 10
     wall_ms: float = float("nan")
     cpu_ms: float = float("nan")
+    ncut_cpu_ms: float = float("nan")
 
     @property
     def objects_per_image(self) -> float:
@@ -168,7 +195,74 @@ def score_frames(results: list[FrameResult], min_gap: int = 10) -> RealImagerySc
     if results:
         score.wall_ms = 1e3 * float(np.median([r.wall_s for r in results]))
         score.cpu_ms = 1e3 * float(np.median([r.cpu_s for r in results]))
+        score.ncut_cpu_ms = 1e3 * float(np.median([r.ncut_cpu_s for r in results]))
     return score
+
+
+MISS_CAUSE_ORDER = ("found", "taken", "rejected:*", "merged", "too_large", "too_small", "no_cut_budget", "no_cut")
+
+
+def _cover(inner: Box, outer: Box) -> float:
+    """Share of box ``inner``'s area inside box ``outer``."""
+    iw = max(0.0, min(inner[0] + inner[2], outer[0] + outer[2]) - max(inner[0], outer[0]))
+    ih = max(0.0, min(inner[1] + inner[3], outer[1] + outer[3]) - max(inner[1], outer[1]))
+    return iw * ih / max(inner[2] * inner[3], 1e-9)
+
+
+def miss_causes(result: FrameResult, min_iou: float = 0.3, cover: float = 0.5) -> list[str]:
+    """One cause per labelled object of a frame (see the module docstring), from the frame's
+    recorded candidates. ``cover``: share of a box that counts as covered/inside."""
+    truth = [o.bbox for o in result.image.objects]
+    matched = greedy_match(truth, [f.bbox for f in result.found], min_iou)
+    causes = []
+    for i, t in enumerate(truth):
+        if i in matched:
+            causes.append("found")
+            continue
+        best = max(
+            ((box_iou(t, c.bbox), c) for c in result.candidates if c.verdict != "kept"),
+            default=(0.0, None),
+            key=lambda p: p[0],
+        )
+        if best[1] is not None and best[0] >= min_iou:
+            causes.append(f"rejected:{best[1].verdict}")
+            continue
+        if any(box_iou(t, c.bbox) >= min_iou for c in result.candidates):
+            causes.append("taken")  # a kept cut matches it, one-to-one matched to another label instead
+            continue
+        large = [c for c in result.candidates if _cover(t, c.bbox) >= cover and c.bbox[2] * c.bbox[3] > t[2] * t[3]]
+        if large:
+            others = [b for j, b in enumerate(truth) if j != i]
+            merged = any(_cover(b, c.bbox) >= cover for c in large for b in others)
+            causes.append("merged" if merged else "too_large")
+        elif any(_cover(c.bbox, t) >= cover for c in result.candidates):
+            causes.append("too_small")
+        else:
+            causes.append("no_cut_budget" if result.budget_used else "no_cut")
+    return causes
+
+
+def miss_cause_table(results: list[FrameResult]) -> str:
+    """Counts of :func:`miss_causes` per sequence (clip) and in total, as a markdown table."""
+    per: dict[int, dict[str, int]] = {}
+    for r in results:
+        row = per.setdefault(r.image.sequence, {})
+        for c in miss_causes(r):
+            row[c] = row.get(c, 0) + 1
+    names = sorted({c for row in per.values() for c in row}, key=_cause_rank)
+    total = {c: sum(row.get(c, 0) for row in per.values()) for c in names}
+    lines = [
+        "| clip | labelled | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 2) + "|",
+    ]
+    for seq, row in sorted(per.items()) + [("all", total)]:  # type: ignore[list-item]
+        lines.append(f"| {seq} | {sum(row.values())} | " + " | ".join(str(row.get(c, 0)) for c in names) + " |")
+    return "\n".join(lines)
+
+
+def _cause_rank(cause: str) -> tuple[int, str]:
+    key = "rejected:*" if cause.startswith("rejected:") else cause
+    return (MISS_CAUSE_ORDER.index(key) if key in MISS_CAUSE_ORDER else len(MISS_CAUSE_ORDER), cause)
 
 
 def reid_pairs(
@@ -252,22 +346,50 @@ class CachedBackbone:
         return pf
 
 
+def _mask_box(mask: np.ndarray) -> Box:
+    ys, xs = np.nonzero(mask)
+    if ys.size == 0:
+        return (0.0, 0.0, 0.0, 0.0)
+    return (float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1), float(ys.max() - ys.min() + 1))
+
+
 def run_frames(
-    image_set: ImageSet, cfg: Any, *, cache_dir: Path | None = None, progress: bool = True
+    image_set: ImageSet,
+    cfg: Any,
+    *,
+    cache_dir: Path | None = None,
+    progress: bool = True,
+    diagnose: bool = False,
 ) -> list[FrameResult]:
-    """Each image through the PerceptionComponent; the published objects per image."""
+    """Each image through the PerceptionComponent; the published objects per image (with
+    ``diagnose``: every cut's box and verdict too)."""
 
     backbone: Any = DinoBackbone.from_config(cfg.perception)
     if cache_dir is not None:
         backbone = CachedBackbone(backbone, cache_dir)
-    component = PerceptionComponent(cfg, ObjectDiscoverer(cfg, backbone=backbone))
+    discoverer = ObjectDiscoverer(cfg, backbone=backbone)
+    cut_cpu: list[float] = []
+    cut = discoverer._cut
+
+    def timed_cut(*a: Any, **k: Any) -> Any:  # the cut stage's CPU time (it runs single-threaded)
+        c = time.process_time()
+        try:
+            return cut(*a, **k)
+        finally:
+            cut_cpu.append(time.process_time() - c)
+
+    discoverer._cut = timed_cut  # type: ignore[method-assign]
+    discoverer.record_candidates = diagnose
+    component = PerceptionComponent(cfg, discoverer)
     component.warm_up()
+    max_cuts = max(cfg.perception.max_cuts, cfg.perception.max_objects)
     period_ns = int(1e9 / cfg.perception.rate_hz) + 1
     bar = Progress(len(image_set.images), f"perception {image_set.name}", enabled=progress)
     out: list[FrameResult] = []
     found_total = 0
     for k, im in enumerate(image_set.images):
         msg = compressed_image((k + 1) * period_ns, im.jpeg_bytes())
+        cut_cpu.clear()
         c0, t0 = time.process_time(), time.perf_counter()
         outputs = component.handle(IMAGE_STREAM, msg)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -284,9 +406,17 @@ def run_frames(
                     )
                 )
         found_total += len(found)
+        timing = component.discoverer.timing
         out.append(
             FrameResult(
-                image=im, found=found, wall_s=wall, cpu_s=cpu, rejected=dict(component.discoverer.timing.rejected)
+                image=im,
+                found=found,
+                wall_s=wall,
+                cpu_s=cpu,
+                rejected=dict(timing.rejected),
+                ncut_cpu_s=sum(cut_cpu) if cut_cpu else float("nan"),
+                candidates=[Candidate(_mask_box(m), v, float(e)) for m, v, e in timing.candidates],
+                budget_used=timing.cuts >= max_cuts or len(found) >= cfg.perception.max_objects,
             )
         )
         bar.update(k + 1, f"{found_total / (k + 1):.2f} objects/image")
@@ -316,7 +446,8 @@ def markdown_table(name: str, score: RealImageryScore, cached: bool) -> list[str
     timing = "cached" if cached else f"{score.wall_ms:.0f} / {score.cpu_ms:.0f}"
     return [
         f"| {name} | {score.images} | {score.labelled} | {_fmt(score.recall[0.3])} | {_fmt(score.recall[0.5])} | "
-        f"{score.objects_per_image:.2f} | {100 * score.on_box:.0f} % | {mask} | {auc} | {aucg} | {timing} |"
+        f"{score.objects_per_image:.2f} | {100 * score.on_box:.0f} % | {mask} | {auc} | {aucg} | {timing} | "
+        f"{score.ncut_cpu_ms:.0f} |"
     ]
 
 
@@ -325,8 +456,9 @@ def markdown(rows: list[str], min_gap: int, header_note: str) -> str:
         header_note,
         "",
         f"| set | images | labelled | recall @0.3 | recall @0.5 | objects/image | on a labelled box | "
-        f"mask IoU (mean) | re-ID AUC (pos/neg pairs) | re-ID AUC >= {min_gap} frames | wall / CPU ms per frame |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        f"mask IoU (mean) | re-ID AUC (pos/neg pairs) | re-ID AUC >= {min_gap} frames | wall / CPU ms per frame | "
+        "cut stage CPU ms per frame |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     return "\n".join(head + rows) + "\n"
 
@@ -339,12 +471,21 @@ def run_dataset(args: argparse.Namespace, cfg: Any) -> int:
     load0 = os.getloadavg()[0]
     for d in args.dataset:
         try:
-            image_set = load_image_set(d).subset(args.every, args.offset, args.limit)
+            image_set = load_image_set(d)
+            clips = parse_clips(getattr(args, "clips", None))
+            if clips:
+                image_set = image_set.sequences(clips)
+            image_set = image_set.subset(args.every, args.offset, args.limit)
         except DatasetError as exc:
             print(f"error: {exc}")
             return 2
+        diagnose = bool(getattr(args, "diagnose", False))
         results = run_frames(
-            image_set, cfg, cache_dir=Path(args.cache) if cached else None, progress=not getattr(args, "quiet", False)
+            image_set,
+            cfg,
+            cache_dir=Path(args.cache) if cached else None,
+            progress=not getattr(args, "quiet", False),
+            diagnose=diagnose,
         )
         score = score_frames(results, args.min_gap)
         print_score(image_set, score, cached)
@@ -353,7 +494,12 @@ def run_dataset(args: argparse.Namespace, cfg: Any) -> int:
             for k, v in r.rejected.items():
                 rejected[k] = rejected.get(k, 0) + v
         print("  rejected cuts: " + (", ".join(f"{k} {v}" for k, v in sorted(rejected.items())) or "none"))
+        if diagnose:
+            print("  labelled objects by cause (--diagnose; see onboard/harness/bench/perception_real.py):")
+            print(miss_cause_table(results))
         name = image_set.name if args.every == 1 else f"{image_set.name} (every {args.every}, from {args.offset})"
+        if clips:
+            name += f" clips {','.join(str(c) for c in sorted(clips))}"
         rows += markdown_table(name, score, cached)
     load1 = os.getloadavg()[0]
     pc = cfg.perception
@@ -363,7 +509,8 @@ def run_dataset(args: argparse.Namespace, cfg: Any) -> int:
         f"{os.cpu_count()} CPUs, load average {load0:.1f} -> {load1:.1f} (shared machine). Recall: labelled "
         f"boxes matched one-to-one at box IoU >= 0.3 / 0.5; on a labelled box: discovered boxes with IoU >= "
         f"{ON_BOX_IOU} to a label; re-ID: cosine of embeddings of matched objects, same track vs different "
-        f"track, pairs from different frames; timing: decode + discovery per frame, median."
+        f"track, pairs from different frames; timing: decode + discovery per frame, median; cut stage: "
+        f"artefacts + MaskCut + filters + refinement (one thread)."
     )
     table = markdown(rows, args.min_gap, note)
     print(table)
@@ -371,6 +518,16 @@ def run_dataset(args: argparse.Namespace, cfg: Any) -> int:
         results_doc.write_section(Path("docs/RESULTS.md"), SECTION, "## Perception on real images\n\n" + table)
         print(f"wrote section {SECTION} of docs/RESULTS.md")
     return 0
+
+
+def parse_clips(text: str | None) -> frozenset[int]:
+    """``"1,5,8"`` -> {1, 5, 8} (empty for None or "")."""
+    if not text:
+        return frozenset()
+    try:
+        return frozenset(int(v) for v in text.split(",") if v.strip())
+    except ValueError as exc:
+        raise DatasetError(f"--clips {text!r}: comma-separated integer clip ids expected") from exc
 
 
 def print_score(image_set: ImageSet, s: RealImageryScore, cached: bool) -> None:
@@ -397,3 +554,4 @@ def print_score(image_set: ImageSet, s: RealImageryScore, cached: bool) -> None:
         if cached
         else f"  timing per frame: wall {s.wall_ms:.0f} ms, CPU {s.cpu_ms:.0f} ms (median)"
     )
+    print(f"  cut stage CPU per frame: {s.ncut_cpu_ms:.1f} ms (median; artefacts + MaskCut + filters + refinement)")

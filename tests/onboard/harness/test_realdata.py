@@ -90,3 +90,13 @@ def test_suim_object_regions_are_connected_components_of_the_object_classes(tmp_
     assert s.kind == "suim" and s.has_masks and not s.has_tracks
     assert sorted(o.label for o in s.images[0].objects) == ["diver", "fish"]
     assert len(s.subset(step=2, offset=1).images) == 0 and len(s.subset().images) == 1
+
+
+def test_sequences_keep_the_given_clips_and_reject_unknown_ids(tmp_path):
+    from onboard.harness.realdata import ImageSet, LabelledImage
+
+    ims = tuple(LabelledImage(tmp_path / f"{k}.jpg", 8, 8, sequence=k % 3, frame=k, objects=()) for k in range(6))
+    s = ImageSet("x", "coco", tmp_path, ims)
+    assert [im.frame for im in s.sequences({0, 2}).images] == [0, 2, 3, 5]
+    with pytest.raises(DatasetError, match=r"\[7\]"):
+        s.sequences({1, 7})

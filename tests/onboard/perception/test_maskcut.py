@@ -138,3 +138,28 @@ def test_adaptive_tau_separates_an_object_from_look_alike_background():
     adaptive = mc.maskcut(feats, (rows, cols), mc.MaskCutParams(tau=0.4, max_objects=1, max_cuts=1, tau_quantile=0.5))
     assert fixed and fixed[0].eigenvalue < 0.2
     assert adaptive and np.array_equal(adaptive[0].mask, obj) and adaptive[0].eigenvalue > 0.9
+
+
+def test_patch_rarity_is_one_minus_the_kth_neighbour_cosine():
+    # hand-worked: 4 patches, 3 alike (cosine 1) and one orthogonal (cosine 0 to all)
+    f = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    s = f @ f.T
+    # 2nd neighbour: a background patch has 2 look-alikes besides itself (cosine 1), the odd one none
+    assert np.allclose(mc.patch_rarity(s, 2), [0.0, 0.0, 0.0, 1.0])
+    # 3rd neighbour: every background patch's 3rd is the odd one (cosine 0)
+    assert np.allclose(mc.patch_rarity(s, 3), [1.0, 1.0, 1.0, 1.0])
+
+
+def test_rare_patch_proposals_are_the_small_objects_rarest_first_and_skip_the_eigenvalue_test():
+    """Two small objects (2 and 4 patches) on a background of look-alike patches: each is a proposal
+    taken before any cut; a big object (48 patches > neighbours) is not rare."""
+    f, truth = planted(grid=(12, 16), boxes=(((1, 1), (2, 3)), ((9, 13), (11, 15)), ((2, 5), (8, 13))), noise=0.05)
+    params = mc.MaskCutParams(max_objects=2, max_cuts=1, rare_neighbours=12, rare_z=3.0)
+    sim = (mc.l2_normalise(f) @ mc.l2_normalise(f).T).astype(np.float32)
+    props = mc.rare_patch_proposals(sim, (12, 16), params)
+    masks = {tuple(map(tuple, np.argwhere(p.mask))) for p in props}
+    assert masks == {tuple(map(tuple, np.argwhere(t))) for t in truth[:2]}
+    assert all(p.source == "rare" and 0.0 <= p.eigenvalue <= 1.0 for p in props)
+    found = mc.maskcut(f, (12, 16), params)
+    assert [p.source for p in found] == ["rare", "rare"]  # max_objects reached before the cut
+    assert not mc.maskcut(f, (12, 16), mc.MaskCutParams(max_objects=2, max_cuts=1))[0].source == "rare"

@@ -83,3 +83,24 @@ def test_reid_pairs_by_frame_gap_and_sequence():
     assert len(same) + len(diff) == 9 and len(same) == 3
     # >= 10 frames apart: (0,3), (1,3), (2,3) within sequence 1, and every pair with sequence 2
     assert len(same_g) == 2 and len(diff_g) == 1 + 4
+
+
+def test_miss_causes_sort_each_label_into_one_cause():
+    """Hand-placed cuts, one per cause, on a 40x40 frame with 6 labelled boxes."""
+    from onboard.harness.bench.perception_real import Candidate, miss_causes
+
+    labels = [(0, 0, 4, 4), (10, 0, 4, 4), (20, 0, 4, 4), (26, 0, 4, 4), (0, 20, 10, 10), (30, 30, 4, 4)]
+    found = [(0, 0, 4, 4)]
+    cands = [
+        Candidate((0, 0, 4, 4), "kept", 0.9),  # label 0: found
+        Candidate((10, 0, 4, 5), "border", 0.8),  # label 1: IoU 0.8, rejected by the border filter
+        Candidate((19, 0, 12, 6), "no_cluster", 0.1),  # labels 2, 3: covered by one larger cut: merged
+        Candidate((2, 22, 2, 2), "small", 1.0),  # label 4: a cut inside it, too small
+    ]
+    frame = FrameResult(_img(0, [(b, None) for b in labels]), [_found(b, [1.0]) for b in found], 0, 0)
+    frame.candidates = cands
+    # label 5: nothing there; the frame did not use up its cuts
+    assert miss_causes(frame) == ["found", "rejected:border", "merged", "merged", "too_small", "no_cut"]
+    frame.budget_used = True
+    frame.candidates = [Candidate((0, 0, 4, 4), "kept", 0.9), Candidate((9, 0, 10, 10), "large", 0.5)]
+    assert miss_causes(frame)[1:3] == ["too_large", "no_cut_budget"]
