@@ -522,10 +522,20 @@ class PerceptionConfig:
     )
     rare_patch_neighbours: int = opt(
         0,
-        "rare-patch proposals before the MaskCut cuts (0 = off): a patch whose cosine to its "
+        "rare-patch proposals after the MaskCut cuts (0 = off): a patch whose cosine to its "
         "N-th most similar patch of the frame is low has few look-alikes (the water column, floor and "
         "surface have hundreds), so connected groups of such patches are small objects, offered to the "
-        "same filters as the cuts (not the eigenvalue test)",
+        "same filters as the cuts (not the eigenvalue test) until max_objects. Why: oasis bench "
+        "perception --diagnose on robosub_transdec tuning clips 1/5/8 (defaults, 517 boxes): 71 found, "
+        "168 inside a too-large cut together with another prop, 168 with no cut there and the cut "
+        "budget used up (props are 1-3 patches). Measured (all frames, 16 neighbours, rare_patch_z 4, "
+        "else defaults; z 4-6 chosen on the tuning clips, equal within a box or two): tuning clips "
+        "recall @0.3 0.14 -> 0.44, @0.5 0.10 -> 0.30, on a labelled box 82 % -> 59 %; held-out clips "
+        "2/11/12 recall @0.3 0.34 -> 0.56, @0.5 0.31 -> 0.48, on a box 64 % -> 37 %, re-ID AUC >= 10 "
+        "frames 0.87 -> 0.82; SUIM mask IoU 0.27 -> 0.28; cut stage CPU 63 -> 121 ms (tuning) / 64 "
+        "-> 105 ms (held-out) per frame (more masks refined); simulator oasis eval --quick: 46 % of "
+        "544 objects on a true object (defaults 93 %), map precision 0.13: fails. Off by default; "
+        "see rare_patch_fallback",
         "patches",
         min=0,
         max=4096,
@@ -537,6 +547,17 @@ class PerceptionConfig:
         max=50.0,
     )
     max_rare_proposals: int = opt(6, "rare-patch proposals offered to the filters per frame at most", min=0, max=50)
+    rare_patch_fallback: bool = opt(
+        False,
+        "rare-patch proposals only in a frame where the cuts found no object (every cut rejected: "
+        "typically a graph of look-alike patches, the eigenvalue test's no cluster). Measured as "
+        "rare_patch_neighbours (all frames, 16 neighbours, z 4): tuning clips 1/5/8 recall @0.3 0.14 "
+        "-> 0.39, @0.5 0.10 -> 0.26, on a box 82 % -> 60 %; held-out clips 2/11/12 recall @0.3 0.34 -> "
+        "0.51, @0.5 0.31 -> 0.44, on a box 64 % -> 46 %, re-ID AUC >= 10 frames 0.87 -> 0.87; SUIM "
+        "unchanged (0.27); cut stage CPU 63 -> 107 / 64 -> 86 ms per frame; simulator oasis eval "
+        "--quick: 63 % of 351 objects on a true object (defaults 93 %), +Semantics APE 0.26 m vs "
+        "odometry 0.37 m, map precision 0.53 < 0.8: fails. Off by default",
+    )
 
 
 @dataclass

@@ -13,7 +13,9 @@ image as given (distorted, as captured; x right, y down). Steps:
    than ``max_span_fraction`` of the image width or height (a band of floor or wall); touching the image border
    with more than ``border_fraction`` of its area within one patch of it (``drop_border_masks``);
    IoU with an accepted mask above ``duplicate_iou``; mean saliency below ``min_saliency``.
-   Rejected components are still removed from the graph before the next cut.
+   Rejected components are still removed from the graph before the next cut. With
+   ``rare_patch_neighbours`` > 0, rare-patch proposals (:func:`onboard.perception.maskcut.rare_patch_proposals`)
+   follow the cuts through the same filters, except the eigenvalue test (they are not cuts).
    ``affinity_tau_quantile`` > 0 raises tau per frame to that quantile of the frame's patch cosines
    (:func:`onboard.perception.maskcut.maskcut`), so a frame of look-alike patches (open water, a
    tiled floor) still has a sparse graph and its eigenvalue test means the same in every frame.
@@ -161,6 +163,7 @@ class ObjectDiscoverer:
             rare_neighbours=cfg.rare_patch_neighbours,
             rare_z=cfg.rare_patch_z,
             max_proposals=cfg.max_rare_proposals,
+            rare_fallback=cfg.rare_patch_fallback,
         )
         self.use_saliency = bool(cfg.saliency_prior and self.backbone.has_saliency)
         if cfg.saliency_prior and not self.backbone.has_saliency:

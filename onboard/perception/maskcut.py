@@ -19,6 +19,13 @@ original zeroes their features, which disconnects them the same way) and the cut
 ``max_objects`` components were accepted by the caller or ``max_cuts`` cuts were made. Components the
 caller rejects (background, border, tiny) are removed too, so the next cut looks at the rest. Works
 on any grid shape (the original assumes a square grid).
+
+Rare-patch proposals (OASIS's addition, ``rare_neighbours`` > 0; not in MaskCut): after the cuts,
+connected groups of patches that have few look-alikes in the frame (:func:`patch_rarity`, a
+density-based background model: the water column, floor and surface are hundreds of alike patches)
+are offered to the caller too, until ``max_objects``. On real pool frames a prop is often one to a
+few patches, and a cut of the whole graph splits it off only together with a region of water
+around it (the ``merged`` / ``too_large`` causes of ``oasis bench perception --diagnose``).
 """
 
 from __future__ import annotations
@@ -47,6 +54,7 @@ class MaskCutParams:
     rare_neighbours: int = 0  # > 0: rare-patch proposals before the cuts (see rare_patch_proposals)
     rare_z: float = 3.0  # a patch is rare this many robust sigmas above the frame's median rarity
     max_proposals: int = 6  # rare-patch proposals offered to the caller at most
+    rare_fallback: bool = False  # rare-patch proposals only in a frame where no cut was accepted
 
 
 @dataclass(frozen=True)
@@ -243,17 +251,6 @@ def maskcut(
         params = dataclasses.replace(params, tau=tau)
     act = np.ones((rows, cols), dtype=bool) if active is None else active.copy()
     found: list[PatchCut] = []
-    if params.rare_neighbours > 0:
-        # small objects first: a few patches unlike the frame's background, which a cut of the whole
-        # graph splits off only with a region around them; then the cuts look at the rest
-        for pc in rare_patch_proposals(similarity, grid, params, saliency):
-            if len(found) >= params.max_objects:
-                break
-            if not (pc.mask & act).any():
-                continue
-            act &= ~pc.mask
-            if accept is None or accept(pc):
-                found.append(pc)
     for cut in range(params.max_cuts):
         if len(found) >= params.max_objects:
             break
@@ -263,4 +260,18 @@ def maskcut(
         act &= ~pc.mask
         if accept is None or accept(pc):
             found.append(pc)
+    if params.rare_neighbours > 0 and not (params.rare_fallback and found):
+        # then small objects: a few patches unlike the frame's background, which a cut of the whole
+        # graph splits off only with a region around them (the cuts' rejected regions do not hide them)
+        taken = np.logical_or.reduce([pc.mask for pc in found]) if found else np.zeros((rows, cols), bool)
+        if active is not None:
+            taken |= ~active
+        for pc in rare_patch_proposals(similarity, grid, params, saliency):
+            if len(found) >= params.max_objects:
+                break
+            if (pc.mask & taken).any():
+                continue
+            taken |= pc.mask
+            if accept is None or accept(pc):
+                found.append(pc)
     return found

@@ -93,3 +93,16 @@ def test_weak_cuts_and_bands_are_rejected_and_a_separated_object_kept(monkeypatc
     assert rejected == {"no_cluster": 1, "spans_frame": 1}
     kept, rejected = _cut_with(monkeypatch, [obj, weak, band], min_eigenvalue=0.05, max_span_fraction=1.0)
     assert len(kept) == 3 and not rejected
+
+
+def test_a_rare_patch_proposal_skips_the_eigenvalue_test_but_not_the_others(monkeypatch):
+    """A proposal's 'eigenvalue' is its rarity score, not a cut's: the no-cluster test does not apply."""
+    rows, cols = 24, 32
+    rare = dataclasses.replace(_pc(_mask(rows, cols, slice(8, 10), slice(10, 12)), 0.1), source="rare")
+    rare_band = dataclasses.replace(_pc(_mask(rows, cols, slice(2, 4), slice(1, 31)), 0.9), source="rare")
+    weak_cut = _pc(_mask(rows, cols, slice(16, 20), slice(20, 24)), 0.1)
+    kept, rejected = _cut_with(
+        monkeypatch, [rare, rare_band, weak_cut], min_eigenvalue=0.25, max_span_fraction=0.75, refine_masks=False
+    )
+    assert len(kept) == 1 and kept[0][8 * 14 + 7, 10 * 14 + 7]
+    assert rejected == {"no_cluster": 1, "spans_frame": 1}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import linalg
@@ -150,9 +152,10 @@ def test_patch_rarity_is_one_minus_the_kth_neighbour_cosine():
     assert np.allclose(mc.patch_rarity(s, 3), [1.0, 1.0, 1.0, 1.0])
 
 
-def test_rare_patch_proposals_are_the_small_objects_rarest_first_and_skip_the_eigenvalue_test():
-    """Two small objects (2 and 4 patches) on a background of look-alike patches: each is a proposal
-    taken before any cut; a big object (48 patches > neighbours) is not rare."""
+def test_rare_patch_proposals_are_the_small_objects_and_fill_the_budget_after_the_cuts():
+    """Two small objects (2 and 4 patches) and a big one (48 patches > neighbours) on a background of
+    look-alike patches: the small ones are the proposals, the big one is not rare; the cuts come
+    first (the big object), then the proposals fill max_objects."""
     f, truth = planted(grid=(12, 16), boxes=(((1, 1), (2, 3)), ((9, 13), (11, 15)), ((2, 5), (8, 13))), noise=0.05)
     params = mc.MaskCutParams(max_objects=2, max_cuts=1, rare_neighbours=12, rare_z=3.0)
     sim = (mc.l2_normalise(f) @ mc.l2_normalise(f).T).astype(np.float32)
@@ -161,5 +164,14 @@ def test_rare_patch_proposals_are_the_small_objects_rarest_first_and_skip_the_ei
     assert masks == {tuple(map(tuple, np.argwhere(t))) for t in truth[:2]}
     assert all(p.source == "rare" and 0.0 <= p.eigenvalue <= 1.0 for p in props)
     found = mc.maskcut(f, (12, 16), params)
-    assert [p.source for p in found] == ["rare", "rare"]  # max_objects reached before the cut
-    assert not mc.maskcut(f, (12, 16), mc.MaskCutParams(max_objects=2, max_cuts=1))[0].source == "rare"
+    assert [p.source for p in found] == ["ncut", "rare"]  # max_objects reached after one proposal
+    assert not (found[0].mask & found[1].mask).any()
+    assert [p.source for p in mc.maskcut(f, (12, 16), dataclasses.replace(params, rare_neighbours=0))] == ["ncut"]
+
+
+def test_rare_fallback_offers_proposals_only_when_no_cut_was_accepted():
+    f, _ = planted(grid=(12, 16), boxes=(((1, 1), (2, 3)), ((9, 13), (11, 15)), ((2, 5), (8, 13))), noise=0.05)
+    params = mc.MaskCutParams(max_objects=3, max_cuts=1, rare_neighbours=12, rare_z=3.0, rare_fallback=True)
+    assert [p.source for p in mc.maskcut(f, (12, 16), params)] == ["ncut"]
+    rejected_cuts = mc.maskcut(f, (12, 16), params, accept=lambda pc: pc.source == "rare")
+    assert [p.source for p in rejected_cuts] == ["rare", "rare"]
