@@ -63,7 +63,7 @@ def mapper_output(frontend: Path, config: OasisConfig) -> Path:
     out = frontend.with_name(f"{frontend.stem}-mapper-{_mapper_digest(frontend, config)}.mcap")
     if out.is_file():
         return out
-    tmp = out.with_suffix(".partial")
+    tmp = pipeline.partial_path(out)
     writer = RecordingWriter(tmp, metadata={"stage": "mapper", "source": frontend.name})
 
     def keep(stream: str, stamp_ns: int, msg: Any) -> None:
@@ -76,6 +76,10 @@ def mapper_output(frontend: Path, config: OasisConfig) -> Path:
             t0, t1 = reader.time_range_ns()
             # the mapper's own tick rate, as in the full back end (nav/map_estimate comes from its tick)
             pipeline.run_stage([mapper], reader.decoded(), taps=[keep], start_ns=t0, end_ns=t1)
+    except BaseException:
+        writer.close()
+        tmp.unlink(missing_ok=True)
+        raise
     finally:
         writer.close()
     tmp.replace(out)

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from onboard.harness.eval.metrics import lap_boundaries
-from onboard.harness.eval.pipeline import MissingComponent, module_digest
+from onboard.harness.eval.pipeline import MissingComponent, module_digest, partial_path
 from onboard.harness.eval.progress import Progress
 
 PROJECT_ROOT = Path(__file__).resolve().parents[3]
@@ -90,7 +90,7 @@ def load_dive(
     generated = 0.0
     if not path.is_file():
         cache_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".partial.mcap")
+        tmp = partial_path(path)
         if log:
             log(f"[eval] {title_of(stem)}: simulating the dive (seed {getattr(sc, 'seed', '?')}) -> {path}")
         t0, c0 = time.perf_counter(), time.process_time()
@@ -99,6 +99,9 @@ def load_dive(
             offline.write_recording(sc, tmp, progress=lambda t, total: bar.update(int(1000 * t / max(total, 1e-9))))
         except TypeError:  # a simulator without the progress callback
             offline.write_recording(sc, tmp)
+        except BaseException:
+            tmp.unlink(missing_ok=True)  # an interrupted simulation leaves no partial file behind
+            raise
         finally:
             bar.close()
         generated = time.perf_counter() - t0

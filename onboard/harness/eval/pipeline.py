@@ -13,6 +13,8 @@ import hashlib
 import importlib
 import importlib.util
 import json
+import os
+import secrets
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -27,6 +29,16 @@ from onboard.runtime import LockstepPipeline
 
 FRONTEND = ("perception", "fusion", "ekf")
 BACKEND = ("mapper", "correction")  # the map, then the applied map->odom correction (what is sent)
+
+
+def partial_path(final: Path) -> Path:
+    """A temporary name beside ``final`` that belongs to this writer only (process id and a random tag).
+
+    Cache files are written there and renamed onto ``final`` when complete (an atomic replace), so two
+    processes that make the same cache entry at once never write into one file: each finishes its own and the
+    last rename wins, both complete and equal by the cache key.
+    """
+    return final.with_name(f"{final.stem}.{os.getpid()}-{secrets.token_hex(4)}.partial{final.suffix}")
 
 
 def _registered() -> dict[str, tuple[str, str]]:
@@ -331,7 +343,7 @@ def run_frontend(
         available = set(reader.streams())
         wanted = sorted(s for s in available if s in consumed)
         progress = progress_factory((t_end - t_start) * 1e-9) if progress_factory else None
-        tmp = out_path.with_suffix(".partial")
+        tmp = partial_path(out_path)
         writer = RecordingWriter(tmp, metadata={"oasis_eval": {"stage": "frontend", "source": recording.name}})
 
         measured = [0]
@@ -352,6 +364,10 @@ def run_frontend(
                 end_ns=t_end,
                 progress=progress,
             )
+        except BaseException:
+            writer.close()
+            tmp.unlink(missing_ok=True)  # an interrupted stage leaves no partial file behind
+            raise
         finally:
             writer.close()
             if progress is not None:

@@ -6,7 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from onboard.harness.eval import pipeline
+import pytest
+
+from onboard.harness.eval import dataset, pipeline
+from onboard.harness.sim import offline
 
 PROJECT_ROOT = Path(__file__).resolve().parents[4]
 
@@ -41,3 +44,23 @@ def test_the_front_end_digest_is_the_same_whatever_was_imported_first() -> None:
     bare = _digest_in_fresh_process("")
     loaded = _digest_in_fresh_process("import onboard.perception.discovery, onboard.nav.fusion, onboard.bus.ros2")
     assert bare == loaded == pipeline.module_digest(pipeline.FRONTEND_MODULES)
+
+
+def test_each_writer_of_a_cache_entry_gets_its_own_partial_file(tmp_path: Path) -> None:
+    final = tmp_path / "run3-frontend-pa-0123456789ab.mcap"
+    a, b = pipeline.partial_path(final), pipeline.partial_path(final)
+    assert a != b  # two processes (or two calls) making the same entry never share a file
+    for p in (a, b):
+        assert p.parent == final.parent and p.name.startswith(final.stem + ".") and p.name.endswith(".partial.mcap")
+        assert p != final
+
+
+def test_an_interrupted_dive_simulation_leaves_no_partial_file(tmp_path: Path, monkeypatch) -> None:
+    def interrupted(scenario, path, progress=None):
+        Path(path).write_bytes(b"half a recording")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(offline, "write_recording", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        dataset.load_dive("run3", tmp_path, progress=False)
+    assert list(tmp_path.iterdir()) == []  # nothing half-written is left for a later run to trip over
