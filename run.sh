@@ -84,7 +84,8 @@ case "$cmd" in
     setup
     setup_browser
     cd "$ROOT"
-    exec "$VENV/bin/python" -m pytest "$@"
+    # 2 worker processes, each test file on one worker (OASIS_TEST_WORKERS=0: in this process)
+    exec "$VENV/bin/python" -m pytest -n "${OASIS_TEST_WORKERS:-2}" --dist loadfile "$@"
     ;;
   oasis)
     setup

@@ -10,6 +10,21 @@ PROJECT_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = PROJECT_ROOT.parent / "shared" / "data"
 
 
+def pytest_collection_modifyitems(config, items) -> None:
+    """With worker processes (pytest-xdist, as ./run.sh test runs it), the files that hold a ``slow`` test go
+    first, the costliest (``slow(seconds=...)``) first, so the long ones start early and the short ones fill in
+    beside them instead of trailing at the end on one worker. The order within a file is kept; a run in one
+    process keeps the collection order."""
+    if not getattr(config.option, "numprocesses", None):
+        return
+    cost: dict[object, float] = {}  # file -> its slowest test's rough cost (s): slow(seconds=...), 10 if not given
+    for item in items:
+        marker = item.get_closest_marker("slow")
+        if marker is not None:
+            cost[item.path] = max(cost.get(item.path, 0.0), float(marker.kwargs.get("seconds", 10)))
+    items.sort(key=lambda item: -cost.get(item.path, 0.0))  # stable: files and their tests keep their order
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _private_state_dir(tmp_path_factory):
     """Dive identity and checkpoints (onboard/state.py) go to a per-session directory, never ~/.local/state."""

@@ -17,7 +17,7 @@ def test_demo_command_is_registered(capsys):
     assert "--duration" in capsys.readouterr().out
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=45)
 def test_short_live_dive_reaches_the_autopilot_and_is_scored(tmp_path, capsys):
     out = tmp_path / "demo"
     code = main(

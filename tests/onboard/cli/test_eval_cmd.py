@@ -68,7 +68,7 @@ _SCORES = {
 }
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=140)
 def test_quick_eval_passes_its_gates(project_root, tmp_path, capsys):
     problems = pipeline.check_components()
     assert not problems, "pipeline components missing: " + "; ".join(problems)

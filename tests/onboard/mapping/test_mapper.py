@@ -17,6 +17,8 @@ from onboard.mapping.landmarks import PendingObservation
 from onboard.mapping.odometry import odometry_msg, sample_from_msg
 from onboard.harness.synthetic.mapping import DiveSpec, ape_rmse, make_dive
 
+pytestmark = pytest.mark.slow(seconds=40)  # runs the real mapper (gtsam) over simulated dives
+
 NS = 1_000_000_000
 
 

@@ -49,7 +49,7 @@ class TruthMasksAsObjects:
         return [("perception/objects", msg)]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=40)
 def test_simulated_two_lap_dive_through_ekf_fusion_and_mapper(tmp_path):
     sc = scenario_mod.load_scenario(
         str(Path(__file__).with_name("pool_dive.toml")),

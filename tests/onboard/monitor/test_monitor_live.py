@@ -116,13 +116,13 @@ def test_the_dashboard_renders_a_live_replay_and_survives_the_vehicle_restarting
             "health/* (11)",
             "associated 41, new 6",
         )  # the last: the mapper's association stats
-        term.wait(lambda t: all(e in t for e in expected), 40, f"all of {expected}")
+        term.wait(lambda t: all(e in t for e in expected), 150, f"all of {expected}")
         assert b"\x1b[32m" in term.raw  # it is in colour on a terminal
 
         vehicle.stop()  # the vehicle disappears
         term.wait(
             lambda t: "NO DATA FROM THE VEHICLE" in t and "STALE" in t and "no data from the vehicle" in t,
-            30,
+            120,
             "the lost-vehicle banner, stale components and the warning event",
         )
 
@@ -134,7 +134,7 @@ def test_the_dashboard_renders_a_live_replay_and_survives_the_vehicle_restarting
                 and "mapper           OK" in t
                 and "vehicle data back" in t
             ),
-            40,
+            150,
             "the vehicle back",
         )
     finally:

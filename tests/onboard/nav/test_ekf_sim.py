@@ -12,6 +12,8 @@ from onboard.harness.eval.metrics import Trajectory, ape_translation
 from onboard.nav.ekf import EkfComponent
 from onboard.runtime import HEALTH_OK, LockstepPipeline
 
+pytestmark = pytest.mark.slow(seconds=40)  # simulates whole dives through the EKF
+
 offline = pytest.importorskip(
     "onboard.harness.sim.offline", reason="the simulator (onboard/harness/sim) is not available"
 )

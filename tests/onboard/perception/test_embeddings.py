@@ -41,7 +41,7 @@ def test_mask_to_grid_keeps_covered_patches_or_the_best_one():
     np.testing.assert_array_equal(emb.mask_to_grid(m2, (2, 2)), [[True, False], [False, False]])
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=100)  # numba compiles umap-learn and pynndescent on the first import
 def test_umap_embedding_shape_and_repeatability():
     pytest.importorskip("umap", reason="umap-learn (optional extra 'umap') not installed")
     rng = np.random.default_rng(0)

@@ -25,6 +25,8 @@ from onboard.config import OasisConfig
 from onboard.harness.bench.perception_real import run_frames, score_frames
 from onboard.harness.realdata import load_image_set
 
+pytestmark = pytest.mark.slow(seconds=60)  # runs the real model over ~56 real frames, twice
+
 
 # measured 2026-12-20 (REAL_WATER: adaptive tau, 6 objects / 12 cuts, colour and feature contrast filters;
 # int8 model, 448x336, 52 frames): recall 0.45 / 0.25, 1.69 objects per image, 31 % on a labelled box (these frames'

@@ -31,7 +31,7 @@ from onboard.runtime import LockstepPipeline
 FRAME_PERIOD_S = 4.6  # one frame every 4.6 s of the dive, both laps
 MIN_AREA_PX = 1500
 
-pytestmark = pytest.mark.slow  # renders ~38 simulator frames (about 20 s) and runs the model on them
+pytestmark = pytest.mark.slow(seconds=60)  # renders ~38 simulator frames (about 20 s) and runs the model on them
 
 
 @pytest.fixture(scope="module")

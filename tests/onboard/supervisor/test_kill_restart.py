@@ -32,7 +32,7 @@ from onboard.config import OasisConfig, ZenohConfig
 from onboard.harness.synthetic.nav import simulate
 from tests.onboard.supervisor.test_supervisor import alive, wait_for
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow(seconds=50)
 NS = 1_000_000_000
 
 
