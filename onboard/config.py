@@ -1106,6 +1106,28 @@ class CorrectionConfig:
     filter_map_noise_deg: float = opt(
         2.0, "the filter's measurement 1-sigma for the heading", "deg", min=0.01, max=180.0
     )
+    filter_step_false_alarm_updates: float = opt(
+        0.0,
+        "the filter also tests its innovation sequence for a persistent step (a loop closure the map "
+        "keeps saying): a two-sided CUSUM per axis (x, y, z, heading) of the innovations normalised by "
+        "their predicted 1-sigma. This is the mean number of filter updates between false alarms while "
+        "the map only jitters as filter_map_noise_m / _deg say (all 8 one-sided tests together); the "
+        "alarm threshold follows from it (Siegmund's approximation of the CUSUM's run length). On an "
+        "alarm the filter takes the newest estimate (its gain rises to one) and the applied correction "
+        "closes the gap at the maximum rates, deadbands aside, until it is within convergence_deadband_m "
+        "/ _deg; alternating flips cancel in the sums and keep the gain low. 0 = off",
+        "updates",
+        min=0.0,
+        max=1e9,
+    )
+    filter_step_shift_sigma: float = opt(
+        1.0,
+        "the smallest persistent step the CUSUM is designed to detect quickly, in 1-sigma of the "
+        "innovation (its reference value is half of it: a bias below that never accumulates)",
+        "sigma",
+        min=0.1,
+        max=10.0,
+    )
     filter_drift_m_per_sqrt_m: float = opt(
         0.05,
         "the filter's process noise: the odometry's position drift as a random walk per "

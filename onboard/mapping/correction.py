@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.optimize import brentq
 from scipy.stats import chi2
 
 from onboard.bus import types as msgs
@@ -219,6 +220,51 @@ class ConsistencyGate:
             self.last_leave_ns = stamp_ns
 
 
+def cusum_run_length(k: float, h: float) -> float:
+    """Mean run length (samples) to a false alarm of a one-sided CUSUM ``g = max(0, g + x - k)``, alarm at ``g > h``,
+    on unit-variance white normal ``x`` of mean zero: Siegmund's approximation
+    ``(exp(2 k b) - 2 k b - 1) / (2 k^2)``, ``b = h + 1.166``."""
+    b = h + 1.166
+    return (math.exp(2 * k * b) - 2 * k * b - 1) / (2 * k * k)
+
+
+def cusum_threshold(k: float, run_length: float) -> float:
+    """The threshold ``h`` at which a one-sided CUSUM of reference ``k`` (sigma) raises a false alarm once per
+    ``run_length`` samples of white unit-variance noise (:func:`cusum_run_length` inverted)."""
+    if run_length <= cusum_run_length(k, 0.0):
+        return 0.0
+    upper = math.log(2 * k * k * run_length + 10.0) / (2 * k) + 10.0  # exp(2 k b) past 2 k^2 L there: a bracket
+    return float(brentq(lambda h: cusum_run_length(k, h) - run_length, 0.0, upper))
+
+
+class StepDetector:
+    """Two-sided CUSUM per axis on normalised innovations: a persistent same-sign bias (a step the filter trails)
+    accumulates, alternating flips cancel. ``k`` is half the designed shift (sigma); the threshold ``h`` makes the
+    ``2 * axes`` one-sided tests together raise a false alarm once per ``false_alarm_updates`` on white noise."""
+
+    def __init__(self, axes: int, shift_sigma: float, false_alarm_updates: float) -> None:
+        self.k = 0.5 * shift_sigma
+        self.h = cusum_threshold(self.k, 2 * axes * false_alarm_updates)
+        self.high = np.zeros(axes)
+        self.low = np.zeros(axes)
+        self.alarms = 0
+
+    def update(self, normalised: np.ndarray) -> bool:
+        """Feed one update's normalised innovations; True (and the sums restart) on an alarm."""
+        x = np.nan_to_num(np.asarray(normalised, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+        self.high = np.maximum(0.0, self.high + x - self.k)
+        self.low = np.maximum(0.0, self.low - x - self.k)
+        if max(float(self.high.max()), float(self.low.max())) > self.h:
+            self.alarms += 1
+            self.restart()
+            return True
+        return False
+
+    def restart(self) -> None:
+        self.high[:] = 0.0
+        self.low[:] = 0.0
+
+
 class CorrectionFilter:
     """Kalman filter on the map->odom offset at the vehicle: what the applied correction converges on.
 
@@ -234,6 +280,12 @@ class CorrectionFilter:
     back and forth is averaged. The first update starts from ``prior`` (the applied correction, with the odometry's
     covariance at that keyframe: before the map, the offset is the odometry's drift), so the first trusted map
     estimate is taken almost whole.
+
+    With ``filter_step_false_alarm_updates`` > 0 a :class:`StepDetector` watches the innovations, each divided by its
+    predicted 1-sigma (white, unit variance while the map only jitters as the measurement noise says): when one
+    axis's same-sign sum passes the threshold, the map's offset has moved for real (a loop closure it keeps
+    saying), the filter takes that estimate (gain one, covariance the measurement noise) and ``step_detected`` is
+    set for the applied correction, which then closes the gap at its maximum rates.
     """
 
     def __init__(self, cfg: CorrectionConfig) -> None:
@@ -245,6 +297,12 @@ class CorrectionFilter:
         self.elapsed_s = 0.0
         self.updates = 0
         self.last_nis = math.nan  # normalised innovation squared of the last update (chi-square 4 when tuned)
+        self.detector = (
+            StepDetector(4, cfg.filter_step_shift_sigma, cfg.filter_step_false_alarm_updates)
+            if cfg.filter_step_false_alarm_updates > 0.0
+            else None
+        )
+        self.step_detected = False  # the last update raised a step alarm (the filter jumped to the estimate)
 
     @property
     def enabled(self) -> bool:
@@ -286,6 +344,16 @@ class CorrectionFilter:
         K = np.linalg.solve(S, P).T  # P S^-1 (both symmetric)
         x = K @ innov
         self.last_nis = float(innov @ np.linalg.solve(S, innov))
+        self.step_detected = self.detector is not None and self.detector.update(
+            innov / np.sqrt(np.maximum(np.diag(S), 1e-18))
+        )
+        if self.step_detected:  # a persistent step: take the estimate whole
+            self.correction = est.correction
+            self.cov = np.diag([r_p**2] * 3 + [r_y**2])
+            self.p_ref = p
+            self.travelled_m = self.elapsed_s = 0.0
+            self.updates += 1
+            return self.correction
         yaw = wrap(c.yaw + float(x[3]))
         d_new = d + x[:3]
         self.correction = PlanarCorrection(p + d_new - rot_z(yaw) @ p, yaw)
@@ -302,6 +370,9 @@ class CorrectionFilter:
         self.cov = np.diag([r_p**2] * 3 + [r_y**2])
         self.p_ref = np.asarray(p_odom, dtype=float)
         self.travelled_m = self.elapsed_s = 0.0
+        self.step_detected = False
+        if self.detector is not None:
+            self.detector.restart()
 
 
 @dataclass(frozen=True)
@@ -327,6 +398,7 @@ class AppliedCorrection:
         self.trusted_estimate: CorrectionEstimate | None = None  # the newest one the gate accepted
         self.smoother = CorrectionFilter(cfg)
         self.filtered: PlanarCorrection | None = None  # the smoother's correction (None before the first trusted one)
+        self.closing_step = False  # the smoother detected a persistent step: close it at the maximum rates
         self.ever_corrected = False
         self.reset_count = 0
         self.reset_stamp_ns = 0
@@ -359,6 +431,10 @@ class AppliedCorrection:
             if self.smoother.enabled:
                 p = est.odom_position if self._last_odom_position is None else self._last_odom_position
                 self.filtered = self.smoother.update(est, p, self.applied)
+                if self.smoother.step_detected:
+                    self.closing_step = True
+                    self.counters["steps_detected"] += 1
+                    log.info("persistent step in the map's correction: closing it at the maximum rate")
         if before and not self.gate.trusted:
             log.warning(
                 "map pose %.1f sigma from the odometry: holding the applied correction", math.sqrt(max(stat, 0.0))
@@ -403,6 +479,7 @@ class AppliedCorrection:
         target = raw if raw is None or not self.smoother.enabled or self.filtered is None else self.filtered
         if raw is None:
             self._big_gap_since_ns = None
+            self.closing_step = False
         p_app = self.applied.position(p_odom)
         if target is not None and raw is not None:
             self.ever_corrected = True
@@ -427,6 +504,7 @@ class AppliedCorrection:
                 if self.smoother.enabled and self.trusted_estimate is not None:
                     self.smoother.reset_to(self.trusted_estimate, p_odom)
                     self.filtered = raw
+                self.closing_step = False
                 self.reset_count += 1
                 self.reset_stamp_ns = stamp_ns
                 self._last_reset_ns = stamp_ns
@@ -440,20 +518,26 @@ class AppliedCorrection:
                 target = raw
             elif dt > 0.0:
                 ref = self.trusted_estimate
-                self.applied = self._toward(
-                    p_odom,
-                    p_app,
-                    gap,
-                    gap_yaw,
-                    self.step_limits(
+                gap_n = float(np.linalg.norm(gap))
+                max_step = (self.cfg.max_translation_rate_mps * dt, math.radians(self.cfg.max_yaw_rate_deg_s) * dt)
+                if self.closing_step and (
+                    gap_n <= max(self.cfg.convergence_deadband_m, max_step[0])
+                    and abs(gap_yaw) <= max(math.radians(self.cfg.convergence_deadband_deg), max_step[1])
+                ):
+                    self.closing_step = False  # the step is closed (within the deadband or one step): filter's gain
+                limits = (
+                    max_step
+                    if self.closing_step
+                    else self.step_limits(
                         dt,
                         travelled,
                         *growth,
-                        gap_m=float(np.linalg.norm(gap)),
+                        gap_m=gap_n,
                         gap_yaw=abs(gap_yaw),
                         map_sigma=self._target_sigma(ref),
-                    ),
+                    )
                 )
+                self.applied = self._toward(p_odom, p_app, gap, gap_yaw, limits)
             p_app = self.applied.position(p_odom)
             self.gap_m = float(np.linalg.norm(target.position(p_odom) - p_app))
             self.gap_yaw = wrap(target.yaw - self.applied.yaw)
