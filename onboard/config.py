@@ -1114,11 +1114,20 @@ class CorrectionConfig:
         "the map only jitters as filter_map_noise_m / _deg say (all 8 one-sided tests together); the "
         "alarm threshold follows from it (Siegmund's approximation of the CUSUM's run length). On an "
         "alarm the filter takes the newest estimate (its gain rises to one) and the applied correction "
-        "closes the gap at the maximum rates, deadbands aside, until it is within convergence_deadband_m "
-        "/ _deg; alternating flips cancel in the sums and keep the gain low. 0 = off",
+        "closes the gap without the sigma deadband (convergence_deadband_sigma), still at most at the "
+        "maximum rates, until it is within convergence_deadband_m / _deg; alternating flips cancel in "
+        "the sums and keep the gain low. 0 = off (measured on the correction replay at 3600: no alarm on "
+        "Runs 1-3 and 5; Run 4's sent APE over the map's +32 % -> +22.5 % as a detector only, still above "
+        "+10 %: see onboard/mapping/correction.py)",
         "updates",
         min=0.0,
         max=1e9,
+    )
+    filter_as_target: bool = opt(
+        True,
+        "with the filter on, the applied correction converges on its estimate; False = on the newest "
+        "trusted estimate as without the filter, the filter then only watches for persistent steps "
+        "(filter_step_false_alarm_updates)",
     )
     filter_step_shift_sigma: float = opt(
         1.0,

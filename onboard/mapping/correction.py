@@ -47,6 +47,20 @@ with a 5 m convergence distance and no deadband gave Run 4 +21 % sent APE over t
 step (Run 4 at ~100 s: 0.8 m within 1 s, held after) is what the sent APE pays, and no fixed gain told that step from
 the map's heading flips on these runs.
 
+Also optional, off by default (``filter_step_false_alarm_updates`` 0): a :class:`StepDetector` in the filter, a two-
+sided CUSUM per axis (x, y, z, heading) on the innovations divided by their predicted 1-sigma. A persistent step
+gives a run of same-sign innovations, whose sum passes the threshold; flips alternate and cancel. The reference
+``k`` is half ``filter_step_shift_sigma``; the threshold ``h`` gives one false alarm per
+``filter_step_false_alarm_updates`` on white noise over the eight one-sided tests (Siegmund's run-length
+approximation, :func:`cusum_threshold`; k 0.5 and one false alarm per 3600 updates give h 8.4). On an alarm the filter
+takes the estimate (gain one), and the applied correction closes the gap without the sigma deadband, still at most
+at the maximum rates, until it is within ``convergence_deadband_m`` / ``_deg``. With ``filter_as_target`` False the
+target stays the newest trusted estimate (as without the filter) and the filter only watches for steps. Measured
+(correction replay, filter 0.6 m / 5 deg, one false alarm per 3600 updates, k 0.5 sigma; no alarm on Runs 1-3 and 5,
+whose sent streams are unchanged): as a detector only, Run 4 one alarm at 110 s (the step at ~100 s), sent APE +22.5 %
+over the map's (from +32 %) at 1.34x the odometry's RPE (from 1.24x); with the filter as target Run 3 +21.9 % and Run 4
++23.0 %. Run 3's +13.9 % (heading flips, no step) is untouched and Run 4 stays above +10 %, so it is not the default.
+
 Covariance of what is sent (ROS order x, y, z, rx, ry, rz, world axes): the sent position differs from the map's
 estimate by the remaining gap ``d_m`` and from the odometry by the applied offset ``d_o``; both
 ``P_map(t) + d_m d_m^T`` and ``P_odom(t) + d_o d_o^T`` bound its error, and the one with the smaller trace is
@@ -476,7 +490,8 @@ class AppliedCorrection:
             log.warning("no map estimate for %.0f s: holding the applied correction", self.cfg.estimate_max_age_s)
         reset = False
         raw = self.trusted_estimate.correction if self.gate.trusted and self.trusted_estimate is not None else None
-        target = raw if raw is None or not self.smoother.enabled or self.filtered is None else self.filtered
+        use_filter = self.smoother.enabled and self.cfg.filter_as_target and self.filtered is not None
+        target = self.filtered if raw is not None and use_filter else raw
         if raw is None:
             self._big_gap_since_ns = None
             self.closing_step = False
@@ -524,18 +539,14 @@ class AppliedCorrection:
                     gap_n <= max(self.cfg.convergence_deadband_m, max_step[0])
                     and abs(gap_yaw) <= max(math.radians(self.cfg.convergence_deadband_deg), max_step[1])
                 ):
-                    self.closing_step = False  # the step is closed (within the deadband or one step): filter's gain
-                limits = (
-                    max_step
-                    if self.closing_step
-                    else self.step_limits(
-                        dt,
-                        travelled,
-                        *growth,
-                        gap_m=gap_n,
-                        gap_yaw=abs(gap_yaw),
-                        map_sigma=self._target_sigma(ref),
-                    )
+                    self.closing_step = False  # the step is closed (within the deadband or one step)
+                limits = self.step_limits(
+                    dt,
+                    travelled,
+                    *growth,
+                    gap_m=gap_n,
+                    gap_yaw=abs(gap_yaw),
+                    map_sigma=(0.0, 0.0) if self.closing_step else self._target_sigma(ref),  # a real step is chased
                 )
                 self.applied = self._toward(p_odom, p_app, gap, gap_yaw, limits)
             p_app = self.applied.position(p_odom)
@@ -549,7 +560,7 @@ class AppliedCorrection:
     def _target_sigma(self, ref: CorrectionEstimate | None) -> tuple[float, float]:
         """1-sigma (position m, heading rad) of what the applied correction converges on: the smoother's when it
         runs, else the map's at its keyframe."""
-        if self.smoother.enabled and self.filtered is not None:
+        if self.smoother.enabled and self.cfg.filter_as_target and self.filtered is not None:
             P = self.smoother.cov
             return math.sqrt(max(float(np.trace(P[:3, :3])), 0.0)), math.sqrt(max(float(P[3, 3]), 0.0))
         return ref.position_sigma() if ref is not None else (0.0, 0.0)

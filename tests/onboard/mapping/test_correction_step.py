@@ -44,12 +44,12 @@ def _cfg(**kw) -> CorrectionConfig:
     return dataclasses.replace(CorrectionConfig(), **base)
 
 
-def _estimate(stamp_ns: int, t=(0.0, 0.0, 0.0), yaw: float = 0.0) -> CorrectionEstimate:
+def _estimate(stamp_ns: int, t=(0.0, 0.0, 0.0), yaw: float = 0.0, map_sigma: float = 0.1) -> CorrectionEstimate:
     return CorrectionEstimate(
         stamp_ns,
         True,
         PlanarCorrection(np.array(t, float), yaw),
-        np.diag([0.1**2] * 3 + [1e-4]),
+        np.diag([map_sigma**2] * 3 + [1e-4]),
         np.zeros(3),
         np.diag([0.1**2] * 3 + [1e-4]),
     )
@@ -90,32 +90,43 @@ def test_a_sustained_flip_leg_within_the_noise_does_not_alarm():
         assert not f.step_detected
 
 
-def _close_step(cfg: CorrectionConfig) -> tuple[float, np.ndarray]:
+def _close_step(cfg: CorrectionConfig, map_sigma: float = 0.1) -> tuple[float, np.ndarray]:
     """Vehicle holding at (5, 0, 3); the map says 0 m for 30 s, then a persistent 1 m step in x (estimates at 1 Hz,
-    odometry at 10 Hz). Returns the seconds after the step until the sent x is within 0.25 m of it, and sent x."""
+    odometry at 10 Hz). Returns the seconds after the step until the sent x is within 0.5 m of it, and sent x."""
     f = AppliedCorrection(cfg)
     p = np.array([5.0, 0.0, 3.0])
     xs = []
     for i in range(0, 1500):
         if i % 10 == 0:
-            f.on_estimate(_estimate(i * STEP, t=(1.0 if i >= 300 else 0.0, 0.0, 0.0)))
+            f.on_estimate(_estimate(i * STEP, t=(1.0 if i >= 300 else 0.0, 0.0, 0.0), map_sigma=map_sigma))
         sent = f.step(i * STEP, p, np.eye(3), COV)
         assert np.isfinite(sent.position).all() and np.isfinite(sent.cov_ros).all()
         xs.append(sent.position[0] - p[0])
     x = np.array(xs)
-    closed = np.nonzero(x[300:] >= 0.75)[0]
+    closed = np.nonzero(x[300:] >= 0.5)[0]
     return (closed[0] / 10.0 if closed.size else math.inf), x
 
 
 def test_a_persistent_step_closes_faster_than_with_the_fixed_gain_and_never_faster_than_the_max_rate():
     """Fixed gain (no detector): steady-state P ~ sqrt(q r) = 0.003 m^2, gain ~3 % per update, and the deadband is
-    the filter's sigma: the 1 m step is followed over a minute and more (not within the 2 min here). With the detector the step (3.3 sigma)
-    alarms after ~3 updates and closes at 5 cm/s: 0.75 m in ~15 s + ~3 s; per 0.1 s never more than 5 mm."""
+    the filter's sigma: the 1 m step is 0.5 m closed after ~56 s. With the detector the step (3.3 sigma)
+    alarms after ~3 updates and the sigma deadband is lifted: the 0.8 m beyond the 0.2 m deadband closes with the
+    20 s time constant, 0.5 m after ~3 s + 20 ln(0.8 / 0.3) = 20 s, never more than 5 cm/s (5 mm per 0.1 s)."""
     t_fixed, _ = _close_step(_cfg(filter_step_false_alarm_updates=0.0))
     t_adapt, x = _close_step(_cfg())
-    assert t_adapt < 25.0 and t_adapt < 0.5 * t_fixed
+    assert t_adapt < 30.0 and t_adapt < 0.5 * t_fixed, (t_adapt, t_fixed)
     assert np.max(np.abs(np.diff(x))) <= 0.05 * 0.1 + 1e-12
     assert abs(x[-1] - 1.0) < 0.25 and np.max(x) < 1.0 + 1e-9  # closed, no overshoot
+
+
+def test_with_the_newest_estimate_as_target_a_detected_step_is_chased_past_the_map_sigma_deadband():
+    """filter_as_target False: the target is the map's newest estimate, whose 1.5 m 1-sigma per axis (2.6 m root
+    trace) puts the 1 m step inside the sigma deadband: without the detector only the 5 mm/s hold budget closes it
+    (0.5 m after ~100 s); the detector (the filter watching in the background) lifts the deadband: ~20 s."""
+    t_fixed, _ = _close_step(_cfg(filter_as_target=False, filter_step_false_alarm_updates=0.0), map_sigma=1.5)
+    t_adapt, x = _close_step(_cfg(filter_as_target=False), map_sigma=1.5)
+    assert t_adapt < 30.0 and t_fixed > 80.0, (t_adapt, t_fixed)
+    assert np.max(np.abs(np.diff(x))) <= 0.05 * 0.1 + 1e-12
 
 
 def test_never_nan_with_the_detector_on_degenerate_covariances():
