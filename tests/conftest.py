@@ -27,13 +27,18 @@ def pytest_collection_modifyitems(config, items) -> None:
 
 @pytest.fixture(scope="session", autouse=True)
 def _private_state_dir(tmp_path_factory):
-    """Dive identity and checkpoints (onboard/state.py) go to a per-session directory, never ~/.local/state."""
+    """Dive identity and checkpoints (onboard/state.py) go to a per-session directory, never ~/.local/state;
+    the terminal size comes from the terminal, not from the environment."""
     import os
 
-    saved = {k: os.environ.get(k) for k in ("XDG_STATE_HOME", "OASIS_DIVE_ID", "OASIS_NEW_DIVE")}
+    saved = {k: os.environ.get(k) for k in ("XDG_STATE_HOME", "OASIS_DIVE_ID", "OASIS_NEW_DIVE", "COLUMNS", "LINES")}
     os.environ["XDG_STATE_HOME"] = str(tmp_path_factory.mktemp("xdg-state"))
     os.environ.pop("OASIS_DIVE_ID", None)
     os.environ.pop("OASIS_NEW_DIVE", None)
+    # pytest-xdist's workers set COLUMNS=80 / LINES=24; a program started on a test's pseudo-terminal must read
+    # the terminal's own size, as it does outside the tests
+    os.environ.pop("COLUMNS", None)
+    os.environ.pop("LINES", None)
     yield
     for k, v in saved.items():
         if v is None:

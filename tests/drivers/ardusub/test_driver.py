@@ -49,9 +49,14 @@ def test_driver_publishes_streams_and_health(zenoh_pair) -> None:
         th.join(5.0)
         peer.stop()
     assert not th.is_alive()
+
+    def stopped_reported() -> bool:
+        with lock:
+            return got["health"][-1].state == 4  # the last report: STOPPED (delivered asynchronously)
+
+    assert wait_until(stopped_reported, 20.0)
     with lock:
         imu = got["autopilot/imu"][-1]
-        assert got["health"][-1].state == 4  # the last report: STOPPED
         health = got["health"][-2]
         att = got["autopilot/attitude"][-1]
     assert imu.header.frame_id == "body" and imu.linear_acceleration.z == pytest.approx(-9.80665)
