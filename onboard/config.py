@@ -616,6 +616,16 @@ class FusionConfig:
     default_vertical_aperture_deg: float = opt(
         20.0, "vertical aperture used when a ping does not state one", "deg", min=0.1, max=180.0
     )
+    vertical_aperture_factor: float = opt(
+        1.0,
+        "check_vertical_aperture: returns are searched where the ray's elevation in the sonar frame lies within "
+        "this times half the stated vertical aperture. The stated aperture is the beam pattern's -3 dB width: "
+        "a target beyond its edge still echoes (the main lobe's skirt), and the camera, not the sonar, fixes "
+        "the elevation, so reading the range there is sound; intensity_threshold, the seabed check and the "
+        "consensus over the mask reject what is only noise",
+        min=0.1,
+        max=5.0,
+    )
     consensus_samples: int = opt(
         24,
         "range an object on this many rays through its mask (spread evenly over it) besides "

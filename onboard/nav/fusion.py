@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -61,6 +61,28 @@ log = logging.getLogger("oasis.nav.fusion")
 OBJECTS, PING, MEASUREMENTS, DVL = "perception/objects", "sonar/ping", "perception/measurements", "dvl/velocity"
 
 
+# what became of one observation: ranged, or the check that left it without a range
+OUTCOMES = (
+    "ranged",
+    "unpaired",  # no sonar ping within fusion.max_skew_s of the image
+    "bad_ping",
+    "bad_centroid",
+    "outside_fov",  # every ray through the mask outside the fan (bearing, vertical aperture) or the range window
+    "below_seabed",
+    "no_return",  # rays in the fan, none above fusion.intensity_threshold / min_contrast
+    "too_few_rays",  # fewer than fusion.consensus_min_rays rays through the mask ranged
+    "inconsistent",  # the rays' ranges spread over fusion.consensus_max_spread_m
+)
+_STAT_OF_OUTCOME = {
+    "bad_centroid": "bad_centroid",
+    "outside_fov": "outside_fov",
+    "below_seabed": "below_seabed",
+    "no_return": "no_return",
+    "too_few_rays": "too_few_rays",
+    "inconsistent": "inconsistent_range",
+}
+
+
 @dataclass
 class FusionStats:
     frames: int = 0
@@ -77,9 +99,17 @@ class FusionStats:
     below_seabed: int = 0  # objects whose whole ray in the sonar fan lies below the seabed (DVL altitude)
     ranged_by_extent: int = 0  # centroid ray outside the fan, another part of the object's mask ranged
     inconsistent_range: int = 0  # the rays through the object's mask disagree on its range (fusion.consensus_*)
+    too_few_rays: int = 0  # some rays through the mask ranged, fewer than fusion.consensus_min_rays
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _truth_id(obs: Any) -> int:
+    try:
+        return int(obs.truth_id)
+    except (AttributeError, TypeError, ValueError):
+        return -1
 
 
 class _Ping:
@@ -133,6 +163,9 @@ class FusionComponent:
         self._skew_ns = int(self.cfg.max_skew_s * 1e9)
         self._cameras: dict[tuple[int, int], CameraModel] = {}
         self._last_reason = ""
+        # (truth id, outcome) -> observations: what became of each observation (evaluation audit only; the truth id
+        # is -1 outside a simulation). Outcomes: OUTCOMES.
+        self.truth_outcomes: Counter = Counter()
         self._dvl_z = float(cfg.frames.body_T_dvl.z)
         self._altitude: tuple[int, float] | None = None  # (stamp ns, m below the DVL) of the newest valid altitude
 
@@ -262,16 +295,22 @@ class FusionComponent:
             if ping is None:
                 s.unpaired_frames += 1
             unranged = len(objects)
+            for obs in objects:
+                self.truth_outcomes[(_truth_id(obs), "unpaired" if ping is None else "bad_ping")] += 1
         else:
             unranged = 0
             camera = self._camera_for(msg.image_width, msg.image_height)
             seabed = self.seabed_z_body(stamp)
             for obs in objects:
+                before = {k: getattr(s, v) for k, v in _STAT_OF_OUTCOME.items()}
                 m = self._measure(obs, camera, image, ping, seabed)
                 if m is None:
                     unranged += 1
+                    why = next((k for k, v in _STAT_OF_OUTCOME.items() if getattr(s, v) > before[k]), "no_return")
                 else:
                     measurements.append(m)
+                    why = "ranged"
+                self.truth_outcomes[(_truth_id(obs), why)] += 1
         s.unranged += unranged
         s.measured += len(measurements)
         return (
@@ -316,6 +355,9 @@ class FusionComponent:
         if ret is None:
             if reason.startswith("inconsistent"):
                 s.inconsistent_range += 1
+                return None
+            if reason.startswith("too few"):
+                s.too_few_rays += 1
                 return None
             if reason.startswith("outside"):
                 if below:
@@ -374,7 +416,7 @@ class FusionComponent:
                 ranges.append(ret.range_m)
                 rets.append(ret)
         if len(ranges) < max(1, int(c.consensus_min_rays)):
-            return None, 0.0, ""
+            return None, 0.0, "too few rays" if ranges else ""
         r = np.asarray(ranges)
         med = float(np.median(r))
         spread = 1.4826 * float(np.median(np.abs(r - med)))
@@ -448,7 +490,8 @@ class FusionComponent:
         ray = ray_at_ranges(d, self.sonar_T_camera, (rows + 0.5) * res)
         aperture = None
         if c.check_vertical_aperture:
-            aperture = image.vertical_aperture_rad or math.radians(c.default_vertical_aperture_deg)
+            nominal = image.vertical_aperture_rad or math.radians(c.default_vertical_aperture_deg)
+            aperture = nominal * c.vertical_aperture_factor
         allowed = None
         if seabed_z is not None:  # the camera cannot see below the seabed: no range may put the object there
             rho = np.where(ray.valid, ray.rho_m, 0.0)

@@ -25,6 +25,8 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 MERGE_MIN_OBSERVATIONS = 2
 
 
@@ -173,9 +175,11 @@ def map_causes(
         elif int(tid) < 0:
             background[outcome] = background.get(outcome, 0) + n
     missed: dict[str, int] = {k: 0 for k in MISSED_CAUSES}
+    never_ranged_ids = []
     for o in sorted(scored - matched):
         if measured[o] == 0:
             missed["never_ranged"] += 1
+            never_ranged_ids.append(o)
         elif owners[o] > 0:
             missed["misplaced"] += 1
         elif any(c.get(o, 0) >= MERGE_MIN_OBSERVATIONS for c in confirmed.values()):
@@ -205,6 +209,7 @@ def map_causes(
         # is another object's, lying within the radius (the score counts it, the association did not earn it)
         "mapped_unobserved": sum(1 for o in matched & scored if measured[o] == 0),
         "missed": missed,
+        "never_ranged_ids": never_ranged_ids,
         "false_positives": false,
         "measurements": outcomes,  # of the scored objects, by association outcome
         "background_measurements": background,  # on no object (-1)
@@ -222,3 +227,96 @@ def causes_summary(c: dict[str, Any]) -> str:
         f"measured: another object's landmark within the radius); missed: {missed}; false positives: {false}; "
         f"measurements of objects: " + ", ".join(f"{k} {meas.get(k, 0)}" for k in OUTCOMES)
     )
+
+
+# --- where the front end loses an object: view, discovery, fusion ----------------------------------------------------
+
+FRONTEND_STAGES = ("not_in_view", "not_discovered", "not_ranged", "ranged")
+
+
+def frontend_causes(
+    truth_stats: dict[str, dict[str, Any]],
+    object_ids: Iterable[int],
+    object_positions: Any,
+    truth_stamps_ns: Any,
+    truth_positions: Any,
+    range_window_m: tuple[float, float],
+) -> dict[str, Any]:
+    """Per true object, the first front-end stage that loses it, from the front end's ``StageStats.truth``
+    (onboard/harness/eval/pipeline.py: the truth labeller's per-object frames and the fusion's outcomes).
+
+    ``object_positions`` (K, 3) world NED m of ``object_ids``; ``truth_stamps_ns`` / ``truth_positions`` the true body
+    trajectory; ``range_window_m`` the fusion's (range_min_m, range_max_m). Stages, in pipeline order:
+
+    - ``not_in_view``: in no processed frame is its true mask in the image with the vehicle within the range window of
+      the object's centre (the nearest true pose in time);
+    - ``not_discovered``: in view, but no found mask labelled it (``overlapped``: frames where a found mask overlapped
+      its true mask without reaching ``eval.truth_label_min_iou``, a partial or merged mask);
+    - ``not_ranged``: discovered, but the fusion ranged none of its observations (``fusion``: the outcome counts,
+      onboard/nav/fusion.py ``OUTCOMES``; ``cause``: its most frequent rejecting check);
+    - ``ranged``: at least one measurement left the fusion.
+    """
+    ts = np.asarray(truth_stamps_ns, dtype=np.int64)
+    tp = np.asarray(truth_positions, dtype=float)
+    lo, hi = range_window_m
+    rows = []
+    counts: dict[str, int] = {k: 0 for k in FRONTEND_STAGES}
+    checks: Counter = Counter()
+    for oid, pos in zip(object_ids, np.asarray(object_positions, dtype=float)):
+        entry = truth_stats.get(str(int(oid)), {})
+        fusion = {k: int(v) for k, v in entry.get("fusion", {}).items()}
+        in_view = 0
+        stamps = np.asarray(entry.get("visible_ns", []), dtype=np.int64)
+        if stamps.size and ts.size:
+            idx = np.clip(np.searchsorted(ts, stamps), 0, ts.size - 1)
+            prev = np.clip(idx - 1, 0, ts.size - 1)
+            idx = np.where(np.abs(ts[prev] - stamps) < np.abs(ts[idx] - stamps), prev, idx)
+            dist = np.linalg.norm(tp[idx] - pos[None, :], axis=1)
+            in_view = int(np.count_nonzero((dist >= lo) & (dist <= hi)))
+        cause = ""
+        if fusion.get("ranged", 0) > 0:
+            stage = "ranged"
+        elif in_view == 0:
+            stage = "not_in_view"
+        elif int(entry.get("discovered", 0)) == 0 and sum(fusion.values()) == 0:
+            stage = "not_discovered"
+        else:
+            stage = "not_ranged"
+            rejected = {k: v for k, v in fusion.items() if k != "ranged" and v > 0}
+            cause = max(rejected, key=lambda k: rejected[k]) if rejected else ""
+            checks[cause] += 1
+        counts[stage] += 1
+        rows.append(
+            {
+                "id": int(oid),
+                "stage": stage,
+                "cause": cause,
+                "frames_in_view": in_view,
+                "frames_discovered": int(entry.get("discovered", 0)),
+                "frames_overlapped": int(entry.get("overlapped", 0)),
+                "fusion": fusion,
+            }
+        )
+    return {"stages": counts, "not_ranged_by": dict(checks), "objects": rows}
+
+
+def frontend_summary(c: dict[str, Any], names: dict[int, str] | None = None) -> str:
+    """One line of :func:`frontend_causes`, then the objects it lost (id, class, stage, counts)."""
+    st = c["stages"]
+    by = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in sorted(c["not_ranged_by"].items())) or "-"
+    lost = []
+    for r in c["objects"]:
+        if r["stage"] == "ranged":
+            continue
+        name = (names or {}).get(r["id"], "")
+        fusion = " ".join(f"{k}={v}" for k, v in sorted(r["fusion"].items())) or "-"
+        lost.append(
+            f"#{r['id']} {name} {r['stage'].replace('_', ' ')}{' (' + r['cause'] + ')' if r['cause'] else ''}: "
+            f"frames in view {r['frames_in_view']}, discovered {r['frames_discovered']}, overlapped unlabelled "
+            f"{r['frames_overlapped']}, fusion {fusion}"
+        )
+    head = (
+        f"front end: {st['ranged']}/{sum(st.values())} objects ranged; lost: not in view {st['not_in_view']}, "
+        f"not discovered {st['not_discovered']}, not ranged {st['not_ranged']} (by {by})"
+    )
+    return "; ".join([head, *lost])

@@ -220,6 +220,10 @@ class StageStats:
     recorded_s: float = 0.0
     cached: bool = False
     status: dict[str, str] = field(default_factory=dict)  # each component's health_status() at the end
+    # simulated dives (front-end audit, onboard/harness/eval/audit.py ``frontend_causes``): per true object id,
+    # "visible_ns" (stamps of processed frames with its true mask), "overlapped" / "discovered" (frames), and the
+    # fusion's outcome counts of its labelled observations ("fusion": {outcome: n})
+    truth: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -364,6 +368,14 @@ def run_frontend(
         if isinstance(c, TruthLabeller):
             stats.counts["_truth_labelled"] = c.labelled
             stats.counts["_observations"] = c.observations
+            for tid, stamps in c.visible_ns.items():
+                stats.truth.setdefault(str(tid), {})["visible_ns"] = [int(t) for t in stamps]
+            for key, counter in (("overlapped", c.overlapped), ("discovered", c.discovered)):
+                for tid, n in counter.items():
+                    stats.truth.setdefault(str(tid), {})[key] = int(n)
+        for (tid, outcome), n in getattr(c, "truth_outcomes", {}).items():
+            entry = stats.truth.setdefault(str(tid), {}).setdefault("fusion", {})
+            entry[outcome] = entry.get(outcome, 0) + int(n)
     if missing:
         stats.last_errors["_frontend"] = "back-end inputs never produced: " + ", ".join(missing)
     return stats

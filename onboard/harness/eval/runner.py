@@ -240,6 +240,7 @@ def evaluate_dive(
 ) -> RunEvaluation:
     dt = dive_truth(dive, opts)
     frontends: dict[str, tuple[Path, pipeline.StageStats]] = {}
+    fe_causes: dict[str, dict | None] = {}
     scores: dict[str, MethodScore] = {}
     for method in methods:
         if method.visual:
@@ -249,7 +250,17 @@ def evaluate_dive(
         emb = mcfg.perception.embedding
         if emb not in frontends:
             frontends[emb] = frontend_for(dive, mcfg, opts, log)
+            fe_causes[emb] = log_frontend_causes(dive, dt, mcfg, frontends[emb][1], log)
         scores[method.key] = score_backend(dive, method, dt, frontends[emb][0], opts, log)
+        sc = scores[method.key]
+        fe = fe_causes.get(emb)
+        if fe is not None and sc.causes:
+            ranged = {r["id"] for r in fe["objects"] if r["stage"] == "ranged"}
+            dropped = [o for o in sc.causes.get("never_ranged_ids", []) if o in ranged]
+            log(
+                f"[eval] {dive.title} {method.label:<20} never ranged at the back end but ranged by the front end "
+                f"(dropped between): {len(dropped)}" + (f" ({', '.join(f'#{o}' for o in dropped)})" if dropped else "")
+            )
     return RunEvaluation(
         dive,
         dt.config,
@@ -260,6 +271,28 @@ def evaluate_dive(
         {k: v[1] for k, v in frontends.items()},
         scores,
     )
+
+
+def log_frontend_causes(
+    dive: dataset.Dive, dt: DiveTruth, cfg: OasisConfig, stats: pipeline.StageStats, log: Callable[[str], None]
+) -> dict | None:
+    """Where the front end lost each scored object (audit.frontend_causes), logged; None when the front end holds no
+    per-object truth counts (a real dive, or a front end cached before they were recorded)."""
+    if not stats.truth or dt.objects is None:
+        return None
+    keep = dt.objects.scored_mask
+    ids = [int(i) for i, k in zip(dt.objects.ids, keep) if k]
+    fe = audit.frontend_causes(
+        stats.truth,
+        ids,
+        dt.objects.positions[keep],
+        dt.truth.stamps_ns,
+        dt.truth.positions,
+        (cfg.fusion.range_min_m, cfg.fusion.range_max_m),
+    )
+    names = {int(i): str(n) for i, n in zip(dt.objects.ids, dt.objects.class_names)}
+    log(f"[eval] {dive.title} {cfg.perception.embedding} {audit.frontend_summary(fe, names)}")
+    return fe
 
 
 def score_visual(dive: dataset.Dive, method: Method, dt: DiveTruth, log: Callable[[str], None]) -> MethodScore:

@@ -15,7 +15,7 @@ perception's output of a frame is held until that frame's masks arrive (or a lat
 from __future__ import annotations
 
 import dataclasses
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from typing import Any
 
 import numpy as np
@@ -47,8 +47,14 @@ def label_observations(found: Any, truth: Any, min_iou: float) -> tuple[Any, int
     Returns the relabelled message and how many observations got a label. One-to-one: each true
     object labels at most one observation (the best overlapping one).
     """
+    labelled, n, _ = label_observations_iou(found, truth, min_iou)
+    return labelled, n
+
+
+def label_observations_iou(found: Any, truth: Any, min_iou: float) -> tuple[Any, int, np.ndarray]:
+    """:func:`label_observations`, and the IoU matrix (found x true masks; zeros without masks)."""
     if not found.objects or not truth.objects:
-        return found, 0
+        return found, 0, np.zeros((len(found.objects), len(truth.objects)))
     ref = truth.objects[0]
     h, w = int(ref.mask_height), int(ref.mask_width)
     true_masks = [_mask(t, h, w) for t in truth.objects]
@@ -73,7 +79,7 @@ def label_observations(found: Any, truth: Any, min_iou: float) -> tuple[Any, int
             t = truth.objects[best[i]]
             o = dataclasses.replace(o, truth_id=int(t.truth_id), class_id=int(t.class_id), class_name=str(t.class_name))
         objects.append(o)
-    return dataclasses.replace(found, objects=objects), len(best)
+    return dataclasses.replace(found, objects=objects), len(best), iou
 
 
 class TruthLabeller:
@@ -88,6 +94,12 @@ class TruthLabeller:
         self._held: list[tuple[int, str, Any]] = []
         self.labelled = 0
         self.observations = 0
+        # per true object id, over the frames perception processed (front-end audit, onboard/harness/eval/audit.py):
+        # stamps of the frames with its true mask in view; frames where a found mask overlaps it (IoU > 0) without
+        # labelling it (IoU under min_iou, or another object's mask won it); frames where it labelled an observation
+        self.visible_ns: dict[int, list[int]] = {}
+        self.overlapped: Counter = Counter()
+        self.discovered: Counter = Counter()
         if callable(getattr(inner, "tick", None)):
             self.tick = lambda now_ns: self._route(inner.tick(now_ns))
         if callable(getattr(inner, "health_status", None)):
@@ -132,6 +144,15 @@ class TruthLabeller:
         self.observations += len(out.objects)
         if truth is None:
             return out
-        labelled, n = label_observations(out, truth, self.min_iou)
+        labelled, n, iou = label_observations_iou(out, truth, self.min_iou)
         self.labelled += n
+        stamp = msgs.stamp_ns(out)
+        got = {int(o.truth_id) for o in labelled.objects}
+        for j, t in enumerate(truth.objects):
+            tid = int(t.truth_id)
+            self.visible_ns.setdefault(tid, []).append(stamp)
+            if tid in got:
+                self.discovered[tid] += 1
+            elif iou.shape[0] and iou[:, j].max() > 0:
+                self.overlapped[tid] += 1
         return labelled

@@ -347,3 +347,42 @@ def test_rays_that_disagree_on_the_range_give_no_measurement():
     ((_, m),) = fusion.handle("perception/objects", frame(10 * S, obs))
     assert m.measurements == [] and m.unranged_count == 1
     assert fusion.stats.inconsistent_range == 1
+
+
+def sonar_elevation_deg(cfg: OasisConfig, p_body: np.ndarray) -> float:
+    """Elevation (deg, + down) of a body-frame point in the sonar frame (x forward, z down)."""
+    p_s = RigidTransform.from_config(cfg.frames.body_T_sonar).inverse().apply(p_body)
+    return math.degrees(math.atan2(p_s[2], math.hypot(p_s[0], p_s[1])))
+
+
+def test_vertical_aperture_factor_reads_returns_beyond_the_nominal_edge():
+    """The stated aperture (20 deg here) is the -3 dB width: an object 12-13 deg off the fan's plane is outside it
+    (factor 1: outside the fan, no range) but inside 1.5 x its half width (15 deg), where the ping has its echo: the
+    range is read there, on the camera's elevation, and the outcome is counted per truth id either way."""
+    target = np.array([3.0, 0.3, 0.5])
+    elevation = abs(sonar_elevation_deg(OasisConfig(), target))
+    assert 10.0 < elevation < 15.0  # the hand-worked premise: between the nominal and the widened half aperture
+    results = {}
+    for factor in (1.0, 1.5):
+        cfg = from_dict({"fusion": {"vertical_aperture_factor": factor}})
+        fusion = FusionComponent(cfg)
+        u, v = project(cfg, target)
+        fusion.handle("sonar/ping", ping_with(cfg, 10 * S, target))
+        ((_, m),) = fusion.handle("perception/objects", frame(10 * S, observation(u, v, truth_id=4)))
+        results[factor] = (m, fusion)
+    m1, f1 = results[1.0]
+    assert m1.measurements == [] and f1.stats.outside_fov == 1
+    assert f1.truth_outcomes == {(4, "outside_fov"): 1}
+    m15, f15 = results[1.5]
+    (meas,) = m15.measurements
+    np.testing.assert_allclose([meas.point_body.x, meas.point_body.y, meas.point_body.z], target, atol=0.01)
+    assert f15.truth_outcomes == {(4, "ranged"): 1}
+
+
+def test_unpaired_observations_are_counted_per_truth_id():
+    cfg = OasisConfig()
+    fusion = FusionComponent(cfg)
+    u, v = project(cfg, np.array([3.0, 0.0, 0.0]))
+    fusion.handle("perception/objects", frame(10 * S, observation(u, v, truth_id=2), observation(u, v, 1, -1)))
+    fusion.tick(10 * S + 200_000_000)  # no ping at all within the skew
+    assert fusion.truth_outcomes == {(2, "unpaired"): 1, (-1, "unpaired"): 1}

@@ -5,7 +5,16 @@ from __future__ import annotations
 from collections import Counter
 from types import SimpleNamespace
 
-from onboard.harness.eval.audit import BackendTrace, audit_components, audit_truth_counts, map_causes
+import numpy as np
+
+from onboard.harness.eval.audit import (
+    BackendTrace,
+    audit_components,
+    audit_truth_counts,
+    frontend_causes,
+    frontend_summary,
+    map_causes,
+)
 
 
 def test_merges_duplicates_phantoms_and_distractors_are_counted():
@@ -78,3 +87,31 @@ def test_each_missed_object_and_false_landmark_gets_its_cause():
     }
     assert c["false_positives"] == {"split": 1, "misplaced": 1, "wrong_object": 0, "phantom": 1}
     assert c["measurements"]["ambiguous"] == 2 and c["background_measurements"]["new"] == 3
+
+
+def test_the_front_end_stage_that_loses_each_object():
+    """Object 0 ranged; 1 in view only from 30 m (beyond the 20 m window); 2 in view, never labelled (a found mask
+    touched it twice); 3 discovered, its observations mostly outside the sonar's fan; 4 never in a frame."""
+    stamps = [0, 1_000, 2_000]
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    objects = np.array([[3.0, 0, 0], [31.0, 0, 0], [5.0, 0, 0], [4.0, 0, 0], [6.0, 0, 0]])
+    truth = {
+        "0": {"visible_ns": [0, 1_000], "discovered": 2, "fusion": {"ranged": 1, "outside_fov": 1}},
+        "1": {"visible_ns": [0, 1_100], "discovered": 1, "fusion": {"outside_fov": 1}},
+        "2": {"visible_ns": [900, 2_000], "overlapped": 2},
+        "3": {"visible_ns": [0, 1_000, 2_000], "discovered": 3, "fusion": {"outside_fov": 2, "too_few_rays": 1}},
+    }
+    c = frontend_causes(truth, [0, 1, 2, 3, 4], objects, stamps, poses, (0.5, 20.0))
+    assert c["stages"] == {"not_in_view": 2, "not_discovered": 1, "not_ranged": 1, "ranged": 1}
+    assert c["not_ranged_by"] == {"outside_fov": 1}
+    rows = {r["id"]: r for r in c["objects"]}
+    assert [rows[i]["stage"] for i in range(5)] == [
+        "ranged",
+        "not_in_view",
+        "not_discovered",
+        "not_ranged",
+        "not_in_view",
+    ]
+    assert rows[1]["frames_in_view"] == 0 and rows[2]["frames_overlapped"] == 2 and rows[3]["cause"] == "outside_fov"
+    line = frontend_summary(c, {3: "paddle"})
+    assert "1/5 objects ranged" in line and "#3 paddle not ranged (outside_fov)" in line

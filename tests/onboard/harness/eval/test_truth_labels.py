@@ -90,3 +90,20 @@ def test_the_output_of_a_frame_waits_for_its_truth_masks():
     # a later frame whose truth is already known goes straight through
     image2 = msgs.CompressedImage(header=msgs.header(100, "camera"), format="jpeg", data=np.zeros(1, np.uint8))
     assert lab.handle("camera/image", image2)[0][1].objects[0].truth_id == 9
+
+
+def test_per_object_view_discovery_and_partial_overlap_are_counted():
+    """Per true object: the frames its mask is in view, those where it labelled a found mask, and those where a found
+    mask only touched it (IoU under the threshold): what the front-end audit tells apart."""
+    lab = TruthLabeller(_Perception(), 0.3)  # finds the box rows 0-10, cols 0-10 in every frame
+    truth = [
+        _obs(0, _box(30, 40, 0, 10, 0, 10), 9, 5, "net"),  # found exactly
+        _obs(1, _box(30, 40, 8, 30, 8, 40), 4, 2, "tire"),  # the found box touches it: IoU 4 / 800
+        _obs(2, _box(30, 40, 20, 30, 30, 40), 6, 1, "pipe"),  # nothing found there
+    ]
+    for stamp in (100, 200):
+        lab.handle("sim/truth_masks", _frame(stamp, truth))
+        image = msgs.CompressedImage(header=msgs.header(stamp, "camera"), format="jpeg", data=np.zeros(1, np.uint8))
+        lab.handle("camera/image", image)
+    assert lab.visible_ns == {9: [100, 200], 4: [100, 200], 6: [100, 200]}
+    assert lab.discovered == {9: 2} and lab.overlapped == {4: 2}
