@@ -240,7 +240,6 @@ def evaluate_dive(
 ) -> RunEvaluation:
     dt = dive_truth(dive, opts)
     frontends: dict[str, tuple[Path, pipeline.StageStats]] = {}
-    fe_causes: dict[str, dict | None] = {}
     scores: dict[str, MethodScore] = {}
     for method in methods:
         if method.visual:
@@ -250,17 +249,8 @@ def evaluate_dive(
         emb = mcfg.perception.embedding
         if emb not in frontends:
             frontends[emb] = frontend_for(dive, mcfg, opts, log)
-            fe_causes[emb] = log_frontend_causes(dive, dt, mcfg, frontends[emb][1], log)
         scores[method.key] = score_backend(dive, method, dt, frontends[emb][0], opts, log)
-        sc = scores[method.key]
-        fe = fe_causes.get(emb)
-        if fe is not None and sc.causes:
-            ranged = {r["id"] for r in fe["objects"] if r["stage"] == "ranged"}
-            dropped = [o for o in sc.causes.get("never_ranged_ids", []) if o in ranged]
-            log(
-                f"[eval] {dive.title} {method.label:<20} never ranged at the back end but ranged by the front end "
-                f"(dropped between): {len(dropped)}" + (f" ({', '.join(f'#{o}' for o in dropped)})" if dropped else "")
-            )
+    log_frontend_audit(dive, dt, methods, {k: v[1] for k, v in frontends.items()}, scores, log)
     return RunEvaluation(
         dive,
         dt.config,
@@ -293,6 +283,33 @@ def log_frontend_causes(
     names = {int(i): str(n) for i, n in zip(dt.objects.ids, dt.objects.class_names)}
     log(f"[eval] {dive.title} {cfg.perception.embedding} {audit.frontend_summary(fe, names)}")
     return fe
+
+
+def log_frontend_audit(
+    dive: dataset.Dive,
+    dt: DiveTruth,
+    methods: list[Method],
+    frontends: dict[str, pipeline.StageStats],
+    scores: dict[str, MethodScore],
+    log: Callable[[str], None],
+) -> None:
+    """Per front end, where it lost each scored object; per method, the objects the front end ranged that never reached
+    its back end (dropped between, stage d)."""
+    for emb, stats in frontends.items():
+        mcfg = next((m.config(dt.config) for m in methods if not m.visual and m.embedding == emb), dt.config)
+        fe = log_frontend_causes(dive, dt, mcfg, stats, log)
+        if fe is None:
+            continue
+        ranged = {r["id"] for r in fe["objects"] if r["stage"] == "ranged"}
+        for m in methods:
+            sc = scores.get(m.key)
+            if m.visual or m.embedding != emb or sc is None or not sc.causes:
+                continue
+            dropped = [o for o in sc.causes.get("never_ranged_ids", []) if o in ranged]
+            log(
+                f"[eval] {dive.title} {m.label:<20} ranged by the front end but no measurement at the back end: "
+                f"{len(dropped)}" + (f" ({', '.join(f'#{o}' for o in dropped)})" if dropped else "")
+            )
 
 
 def score_visual(dive: dataset.Dive, method: Method, dt: DiveTruth, log: Callable[[str], None]) -> MethodScore:
@@ -634,7 +651,11 @@ def backend_job(item: tuple[str, list[str], str, str, EvalOptions]) -> MethodSco
 
 
 def evaluate_parallel(
-    plan: list[tuple[str, list[str]]], methods: list[Method], opts: EvalOptions, n_jobs: int
+    plan: list[tuple[str, list[str]]],
+    methods: list[Method],
+    opts: EvalOptions,
+    n_jobs: int,
+    log: Callable[[str], None] | None = None,
 ) -> list[RunEvaluation]:
     """Every dive x method of ``plan`` as jobs on ``opts.executor``: the simulations, then the front ends
     (one per dive and embedding), then the back ends; the same functions as the serial path, so the
@@ -661,6 +682,7 @@ def evaluate_parallel(
         dt = dive_truth(dive, opts)
         frontends = {emb: fe_of[(i, emb)][1] for emb in firsts}
         per = {m.key: scores[i * len(methods) + k] for k, m in enumerate(methods)}
+        log_frontend_audit(dive, dt, methods, frontends, per, log or Logger())
         out.append(RunEvaluation(dive, dt.config, dt.truth, dt.objects, dt.laps, dt.camera_frames, frontends, per))
     return out
 
@@ -730,7 +752,7 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
             all_evs.append(evaluate_dive(dive, methods, opts, log))
     else:
         log(f"[eval] {len(plan)} dives x {len(methods)} methods on {n_jobs} {opts.executor} workers")
-        all_evs = evaluate_parallel(plan, methods, opts, n_jobs)
+        all_evs = evaluate_parallel(plan, methods, opts, n_jobs, log)
     by_run: dict[str, list[RunEvaluation]] = {}
     for ev in all_evs:
         by_run.setdefault(ev.dive.name, []).append(ev)
