@@ -20,12 +20,15 @@ wrong place (a false loop closure), a duplicate is a false positive and a lost l
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+
+from onboard.frames import rot_from_quat
 
 MERGE_MIN_OBSERVATIONS = 2
 
@@ -231,7 +234,7 @@ def causes_summary(c: dict[str, Any]) -> str:
 
 # --- where the front end loses an object: view, discovery, fusion ----------------------------------------------------
 
-FRONTEND_STAGES = ("not_in_view", "not_discovered", "not_ranged", "ranged")
+FRONTEND_STAGES = ("not_in_view", "not_in_fan", "not_discovered", "not_ranged", "ranged")
 
 
 def frontend_causes(
@@ -241,6 +244,7 @@ def frontend_causes(
     truth_stamps_ns: Any,
     truth_positions: Any,
     range_window_m: tuple[float, float],
+    fan_frames: dict[int, tuple[int, int]] | None = None,
 ) -> dict[str, Any]:
     """Per true object, the first front-end stage that loses it, from the front end's ``StageStats.truth``
     (onboard/harness/eval/pipeline.py: the truth labeller's per-object frames and the fusion's outcomes).
@@ -255,6 +259,11 @@ def frontend_causes(
     - ``not_ranged``: discovered, but the fusion ranged none of its observations (``fusion``: the outcome counts,
       onboard/nav/fusion.py ``OUTCOMES``; ``cause``: its most frequent rejecting check);
     - ``ranged``: at least one measurement left the fusion.
+
+    ``fan_frames`` (optional, :func:`frames_in_fan`): per object, (frames in view, frames discovered) with its centre
+    inside the sonar's nominal fan. With it, an object never ranged whose centre was never in the fan while in view
+    is ``not_in_fan`` (the mount's geometry: the fusion may still range a part of it, it did not), checked before
+    discovery.
     """
     ts = np.asarray(truth_stamps_ns, dtype=np.int64)
     tp = np.asarray(truth_positions, dtype=float)
@@ -274,10 +283,13 @@ def frontend_causes(
             dist = np.linalg.norm(tp[idx] - pos[None, :], axis=1)
             in_view = int(np.count_nonzero((dist >= lo) & (dist <= hi)))
         cause = ""
+        in_fan, found_in_fan = (None, None) if fan_frames is None else fan_frames.get(int(oid), (0, 0))
         if fusion.get("ranged", 0) > 0:
             stage = "ranged"
         elif in_view == 0:
             stage = "not_in_view"
+        elif in_fan == 0:
+            stage = "not_in_fan"
         elif int(entry.get("discovered", 0)) == 0 and sum(fusion.values()) == 0:
             stage = "not_discovered"
         else:
@@ -294,6 +306,8 @@ def frontend_causes(
                 "frames_in_view": in_view,
                 "frames_discovered": int(entry.get("discovered", 0)),
                 "frames_overlapped": int(entry.get("overlapped", 0)),
+                "frames_in_fan": in_fan,
+                "frames_discovered_in_fan": found_in_fan,
                 "fusion": fusion,
             }
         )
@@ -312,11 +326,51 @@ def frontend_summary(c: dict[str, Any], names: dict[int, str] | None = None) -> 
         fusion = " ".join(f"{k}={v}" for k, v in sorted(r["fusion"].items())) or "-"
         lost.append(
             f"#{r['id']} {name} {r['stage'].replace('_', ' ')}{' (' + r['cause'] + ')' if r['cause'] else ''}: "
-            f"frames in view {r['frames_in_view']}, discovered {r['frames_discovered']}, overlapped unlabelled "
+            f"frames in view {r['frames_in_view']}"
+            + ("" if r.get("frames_in_fan") is None else f" (centre in the sonar fan {r['frames_in_fan']})")
+            + f", discovered {r['frames_discovered']}"
+            + ("" if r.get("frames_discovered_in_fan") is None else f" (in the fan {r['frames_discovered_in_fan']})")
+            + ", overlapped unlabelled "
             f"{r['frames_overlapped']}, fusion {fusion}"
         )
     head = (
         f"front end: {st['ranged']}/{sum(st.values())} objects ranged; lost: not in view {st['not_in_view']}, "
-        f"not discovered {st['not_discovered']}, not ranged {st['not_ranged']} (by {by})"
+        f"not in the sonar fan {st['not_in_fan']}, not discovered {st['not_discovered']}, not ranged {st['not_ranged']} (by {by})"
     )
     return "; ".join([head, *lost])
+
+
+def frames_in_fan(
+    visible_ns: Any,
+    position: Any,
+    truth_stamps_ns: Any,
+    truth_positions: Any,
+    truth_quats_wxyz: Any,
+    body_T_sonar: Any,
+    apertures_rad: tuple[float, float],
+    range_window_m: tuple[float, float],
+) -> int:
+    """How many of the frames ``visible_ns`` have the object's centre ``position`` (world NED m) inside the sonar's
+    nominal fan: |bearing| <= half the horizontal aperture, |elevation| <= half the vertical one (``apertures_rad``,
+    sonar frame x forward, z down) and range within ``range_window_m``, at the nearest true pose in time;
+    ``body_T_sonar`` an :class:`onboard.frames.RigidTransform`."""
+    stamps = np.asarray(visible_ns, dtype=np.int64)
+    ts = np.asarray(truth_stamps_ns, dtype=np.int64)
+    if not stamps.size or not ts.size or truth_quats_wxyz is None:
+        return 0
+    idx = np.clip(np.searchsorted(ts, stamps), 0, ts.size - 1)
+    sonar_T_body = body_T_sonar.inverse()
+    n = 0
+    for i in idx:
+        world_R_body = rot_from_quat(np.asarray(truth_quats_wxyz[i], dtype=float))
+        p_s = sonar_T_body.apply(world_R_body.T @ (np.asarray(position, dtype=float) - truth_positions[i]))
+        r = float(np.linalg.norm(p_s))
+        bearing = math.atan2(p_s[1], p_s[0])
+        elevation = math.atan2(p_s[2], math.hypot(p_s[0], p_s[1]))
+        if (
+            range_window_m[0] <= r <= range_window_m[1]
+            and abs(bearing) <= 0.5 * apertures_rad[0]
+            and abs(elevation) <= 0.5 * apertures_rad[1]
+        ):
+            n += 1
+    return n

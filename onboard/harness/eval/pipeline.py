@@ -221,7 +221,8 @@ class StageStats:
     cached: bool = False
     status: dict[str, str] = field(default_factory=dict)  # each component's health_status() at the end
     # simulated dives (front-end audit, onboard/harness/eval/audit.py ``frontend_causes``): per true object id,
-    # "visible_ns" (stamps of processed frames with its true mask), "overlapped" / "discovered" (frames), and the
+    # "visible_ns" / "discovered_ns" (stamps of processed frames with its true mask / where it labelled a found mask),
+    # "overlapped" / "discovered" (frames), and the
     # fusion's outcome counts of its labelled observations ("fusion": {outcome: n})
     truth: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -368,8 +369,9 @@ def run_frontend(
         if isinstance(c, TruthLabeller):
             stats.counts["_truth_labelled"] = c.labelled
             stats.counts["_observations"] = c.observations
-            for tid, stamps in c.visible_ns.items():
-                stats.truth.setdefault(str(tid), {})["visible_ns"] = [int(t) for t in stamps]
+            for key, stamps_of in (("visible_ns", c.visible_ns), ("discovered_ns", c.discovered_ns)):
+                for tid, stamps in stamps_of.items():
+                    stats.truth.setdefault(str(tid), {})[key] = [int(t) for t in stamps]
             for key, counter in (("overlapped", c.overlapped), ("discovered", c.discovered)):
                 for tid, n in counter.items():
                     stats.truth.setdefault(str(tid), {})[key] = int(n)

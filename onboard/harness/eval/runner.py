@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import json
 import shutil
 import sys
@@ -24,6 +25,7 @@ from onboard import __version__
 from onboard import config as cfgmod
 from onboard.bus.recording import RecordingReader
 from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
+from onboard.frames import RigidTransform
 from onboard.harness.eval import audit, dataset, jobs, pipeline, report, results_doc, seeds, visual_baseline
 from onboard.harness.eval.collect import SCORED_STREAMS, Collector, TruthArrays
 from onboard.harness.eval.methods import BY_KEY, Method, select
@@ -263,6 +265,17 @@ def evaluate_dive(
     )
 
 
+def sonar_apertures_rad(scenario: Any) -> tuple[float, float] | None:
+    """(horizontal, vertical) nominal aperture (rad) of a scenario's simulated sonar, or None (not simulated)."""
+    try:  # imported here: a missing simulator only leaves the fan counts out (as in dataset._sim)
+        from onboard.harness.sim.sonar import MODES
+    except ImportError:
+        return None
+    son = getattr(scenario, "sonar", None)
+    mode = MODES.get((str(getattr(son, "model", "")), int(getattr(son, "frequency_mode", 0) or 0)))
+    return None if mode is None else (math.radians(mode[0]), math.radians(mode[1]))
+
+
 def log_frontend_causes(
     dive: dataset.Dive, dt: DiveTruth, cfg: OasisConfig, stats: pipeline.StageStats, log: Callable[[str], None]
 ) -> dict | None:
@@ -272,13 +285,29 @@ def log_frontend_causes(
         return None
     keep = dt.objects.scored_mask
     ids = [int(i) for i, k in zip(dt.objects.ids, keep) if k]
+    window = (cfg.fusion.range_min_m, min(cfg.fusion.range_max_m, cfg.sonar.range_m))
+    fan = None
+    apertures = sonar_apertures_rad(dive.scenario)
+    if apertures is not None:
+        b_T_s = RigidTransform.from_config(cfg.frames.body_T_sonar)
+        fan = {
+            i: tuple(
+                audit.frames_in_fan(
+                    stats.truth.get(str(i), {}).get(key, []),
+                    p,
+                    dt.truth.stamps_ns,
+                    dt.truth.positions,
+                    dt.truth.quats_wxyz,
+                    b_T_s,
+                    apertures,
+                    window,
+                )
+                for key in ("visible_ns", "discovered_ns")
+            )
+            for i, p in zip(ids, dt.objects.positions[keep])
+        }
     fe = audit.frontend_causes(
-        stats.truth,
-        ids,
-        dt.objects.positions[keep],
-        dt.truth.stamps_ns,
-        dt.truth.positions,
-        (cfg.fusion.range_min_m, cfg.fusion.range_max_m),
+        stats.truth, ids, dt.objects.positions[keep], dt.truth.stamps_ns, dt.truth.positions, window, fan
     )
     names = {int(i): str(n) for i, n in zip(dt.objects.ids, dt.objects.class_names)}
     log(f"[eval] {dive.title} {cfg.perception.embedding} {audit.frontend_summary(fe, names)}")

@@ -100,6 +100,7 @@ class TruthLabeller:
         self.visible_ns: dict[int, list[int]] = {}
         self.overlapped: Counter = Counter()
         self.discovered: Counter = Counter()
+        self.discovered_ns: dict[int, list[int]] = {}
         if callable(getattr(inner, "tick", None)):
             self.tick = lambda now_ns: self._route(inner.tick(now_ns))
         if callable(getattr(inner, "health_status", None)):
@@ -153,6 +154,7 @@ class TruthLabeller:
             self.visible_ns.setdefault(tid, []).append(stamp)
             if tid in got:
                 self.discovered[tid] += 1
+                self.discovered_ns.setdefault(tid, []).append(stamp)
             elif iou.shape[0] and iou[:, j].max() > 0:
                 self.overlapped[tid] += 1
         return labelled

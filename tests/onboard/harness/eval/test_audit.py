@@ -5,12 +5,16 @@ from __future__ import annotations
 from collections import Counter
 from types import SimpleNamespace
 
+import math
+
 import numpy as np
 
+from onboard.frames import RigidTransform
 from onboard.harness.eval.audit import (
     BackendTrace,
     audit_components,
     audit_truth_counts,
+    frames_in_fan,
     frontend_causes,
     frontend_summary,
     map_causes,
@@ -102,7 +106,7 @@ def test_the_front_end_stage_that_loses_each_object():
         "3": {"visible_ns": [0, 1_000, 2_000], "discovered": 3, "fusion": {"outside_fov": 2, "too_few_rays": 1}},
     }
     c = frontend_causes(truth, [0, 1, 2, 3, 4], objects, stamps, poses, (0.5, 20.0))
-    assert c["stages"] == {"not_in_view": 2, "not_discovered": 1, "not_ranged": 1, "ranged": 1}
+    assert c["stages"] == {"not_in_view": 2, "not_in_fan": 0, "not_discovered": 1, "not_ranged": 1, "ranged": 1}
     assert c["not_ranged_by"] == {"outside_fov": 1}
     rows = {r["id"]: r for r in c["objects"]}
     assert [rows[i]["stage"] for i in range(5)] == [
@@ -115,3 +119,28 @@ def test_the_front_end_stage_that_loses_each_object():
     assert rows[1]["frames_in_view"] == 0 and rows[2]["frames_overlapped"] == 2 and rows[3]["cause"] == "outside_fov"
     line = frontend_summary(c, {3: "paddle"})
     assert "1/5 objects ranged" in line and "#3 paddle not ranged (outside_fov)" in line
+    # with the sonar-fan counts (frames in view, frames discovered): 2 never had its centre in the fan, 3 had
+    fan = {0: (1, 1), 1: (0, 0), 2: (0, 0), 3: (2, 0), 4: (0, 0)}
+    c = frontend_causes(truth, [0, 1, 2, 3, 4], objects, stamps, poses, (0.5, 20.0), fan)
+    assert c["stages"] == {"not_in_view": 2, "not_in_fan": 1, "not_discovered": 0, "not_ranged": 1, "ranged": 1}
+    assert "(centre in the sonar fan 2), discovered 3 (in the fan 0)" in frontend_summary(c)
+
+
+def test_frames_with_the_object_centre_in_the_sonar_fan():
+    """Sonar at the body origin, level; the vehicle at the origin heading north, then east (yaw 90 deg). A 60 x 12 deg
+    fan: an object 3 m north, 0.2 m below (elevation 3.8 deg) is in it heading north, not heading east (bearing -90
+    deg); 0.5 m below (9.5 deg) it is out of it; 12 m away it is beyond the 10 m range window."""
+    ident = RigidTransform(np.eye(3), np.zeros(3))
+    stamps = [0, 10]
+    poses = np.zeros((2, 3))
+    c, s = math.cos(math.pi / 4), math.sin(math.pi / 4)
+    quats = np.array([[1.0, 0, 0, 0], [c, 0, 0, s]])
+    fan = (math.radians(60), math.radians(12))
+
+    def n(pos, visible):
+        return frames_in_fan(visible, np.array(pos), stamps, poses, quats, ident, fan, (0.5, 10.0))
+
+    assert n([3.0, 0, 0.2], [0, 10]) == 1
+    assert n([3.0, 0, 0.5], [0, 10]) == 0
+    assert n([12.0, 0, 0.2], [0]) == 0
+    assert n([0.0, 3.0, 0.2], [0, 10]) == 1  # east of the vehicle: in the fan once it heads east

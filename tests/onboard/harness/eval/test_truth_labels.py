@@ -106,4 +106,4 @@ def test_per_object_view_discovery_and_partial_overlap_are_counted():
         image = msgs.CompressedImage(header=msgs.header(stamp, "camera"), format="jpeg", data=np.zeros(1, np.uint8))
         lab.handle("camera/image", image)
     assert lab.visible_ns == {9: [100, 200], 4: [100, 200], 6: [100, 200]}
-    assert lab.discovered == {9: 2} and lab.overlapped == {4: 2}
+    assert lab.discovered == {9: 2} and lab.overlapped == {4: 2} and lab.discovered_ns == {9: [100, 200]}
