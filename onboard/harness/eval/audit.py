@@ -244,7 +244,7 @@ def frontend_causes(
     truth_stamps_ns: Any,
     truth_positions: Any,
     range_window_m: tuple[float, float],
-    fan_frames: dict[int, tuple[int, int]] | None = None,
+    fan_frames: dict[int, tuple[int, int | None]] | None = None,
 ) -> dict[str, Any]:
     """Per true object, the first front-end stage that loses it, from the front end's ``StageStats.truth``
     (onboard/harness/eval/pipeline.py: the truth labeller's per-object frames and the fusion's outcomes).

@@ -292,7 +292,9 @@ def log_frontend_causes(
         b_T_s = RigidTransform.from_config(cfg.frames.body_T_sonar)
         fan = {
             i: tuple(
-                audit.frames_in_fan(
+                None  # a front end cached before discovered stamps were recorded
+                if key == "discovered_ns" and key not in stats.truth.get(str(i), {"discovered_ns": []})
+                else audit.frames_in_fan(
                     stats.truth.get(str(i), {}).get(key, []),
                     p,
                     dt.truth.stamps_ns,
