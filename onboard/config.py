@@ -617,12 +617,18 @@ class FusionConfig:
         20.0, "vertical aperture used when a ping does not state one", "deg", min=0.1, max=180.0
     )
     vertical_aperture_factor: float = opt(
-        1.0,
+        1.5,
         "check_vertical_aperture: returns are searched where the ray's elevation in the sonar frame lies within "
         "this times half the stated vertical aperture. The stated aperture is the beam pattern's -3 dB width: "
-        "a target beyond its edge still echoes (the main lobe's skirt), and the camera, not the sonar, fixes "
-        "the elevation, so reading the range there is sound; intensity_threshold, the seabed check and the "
-        "consensus over the mask reject what is only noise",
+        "a target beyond its edge still echoes (the main lobe's skirt; 1.5 x the -3 dB half width of a Gaussian "
+        "lobe is -7 dB one way), and the camera, not the sonar, fixes the elevation, so reading the range there "
+        "is sound; intensity_threshold, the seabed check and the consensus over the mask reject what is only "
+        "noise. Chosen from the beam pattern, not swept; measured with oasis eval --runs 1,3 --methods "
+        "odometry,semantic-pa (M1200d, 12 deg; seeds 1 and 3), 1.0 -> 1.5: measurements 110 -> 158 (Run 1) and "
+        "141 -> 196 (Run 3); objects ranged 7 -> 9 / 12 and 10 -> 10 / 12; +Semantics (PA) P/R 0.60/0.50 -> "
+        "0.78/0.58 (Run 1) and 0.80/0.67 -> 0.75/0.75 (Run 3, held out); map-estimate APE 0.26 -> 0.27 and "
+        "0.26 -> 0.25 m, sent APE 0.24 -> 0.23 and 0.30 -> 0.34 m (the applied correction, not the map, got worse "
+        "on Run 3)",
         min=0.1,
         max=5.0,
     )
