@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import json
 import shutil
 import sys
@@ -24,6 +25,7 @@ from onboard import __version__
 from onboard import config as cfgmod
 from onboard.bus.recording import RecordingReader
 from onboard.config import OasisConfig, apply_overrides, asdict, from_dict
+from onboard.frames import RigidTransform
 from onboard.harness.eval import audit, dataset, jobs, pipeline, report, results_doc, seeds, visual_baseline
 from onboard.harness.eval.collect import SCORED_STREAMS, Collector, TruthArrays
 from onboard.harness.eval.methods import BY_KEY, Method, select
@@ -250,6 +252,7 @@ def evaluate_dive(
         if emb not in frontends:
             frontends[emb] = frontend_for(dive, mcfg, opts, log)
         scores[method.key] = score_backend(dive, method, dt, frontends[emb][0], opts, log)
+    log_frontend_audit(dive, dt, methods, {k: v[1] for k, v in frontends.items()}, scores, log)
     return RunEvaluation(
         dive,
         dt.config,
@@ -260,6 +263,84 @@ def evaluate_dive(
         {k: v[1] for k, v in frontends.items()},
         scores,
     )
+
+
+def sonar_apertures_rad(scenario: Any) -> tuple[float, float] | None:
+    """(horizontal, vertical) nominal aperture (rad) of a scenario's simulated sonar, or None (not simulated)."""
+    try:  # imported here: a missing simulator only leaves the fan counts out (as in dataset._sim)
+        from onboard.harness.sim.sonar import MODES
+    except ImportError:
+        return None
+    son = getattr(scenario, "sonar", None)
+    mode = MODES.get((str(getattr(son, "model", "")), int(getattr(son, "frequency_mode", 0) or 0)))
+    return None if mode is None else (math.radians(mode[0]), math.radians(mode[1]))
+
+
+def log_frontend_causes(
+    dive: dataset.Dive, dt: DiveTruth, cfg: OasisConfig, stats: pipeline.StageStats, log: Callable[[str], None]
+) -> dict | None:
+    """Where the front end lost each scored object (audit.frontend_causes), logged; None when the front end holds no
+    per-object truth counts (a real dive, or a front end cached before they were recorded)."""
+    if not stats.truth or dt.objects is None:
+        return None
+    keep = dt.objects.scored_mask
+    ids = [int(i) for i, k in zip(dt.objects.ids, keep) if k]
+    window = (cfg.fusion.range_min_m, min(cfg.fusion.range_max_m, cfg.sonar.range_m))
+    fan = None
+    apertures = sonar_apertures_rad(dive.scenario)
+    if apertures is not None:
+        b_T_s = RigidTransform.from_config(cfg.frames.body_T_sonar)
+        fan = {
+            i: tuple(
+                None  # a front end cached before discovered stamps were recorded
+                if key == "discovered_ns" and key not in stats.truth.get(str(i), {"discovered_ns": []})
+                else audit.frames_in_fan(
+                    stats.truth.get(str(i), {}).get(key, []),
+                    p,
+                    dt.truth.stamps_ns,
+                    dt.truth.positions,
+                    dt.truth.quats_wxyz,
+                    b_T_s,
+                    apertures,
+                    window,
+                )
+                for key in ("visible_ns", "discovered_ns")
+            )
+            for i, p in zip(ids, dt.objects.positions[keep])
+        }
+    fe = audit.frontend_causes(
+        stats.truth, ids, dt.objects.positions[keep], dt.truth.stamps_ns, dt.truth.positions, window, fan
+    )
+    names = {int(i): str(n) for i, n in zip(dt.objects.ids, dt.objects.class_names)}
+    log(f"[eval] {dive.title} {cfg.perception.embedding} {audit.frontend_summary(fe, names)}")
+    return fe
+
+
+def log_frontend_audit(
+    dive: dataset.Dive,
+    dt: DiveTruth,
+    methods: list[Method],
+    frontends: dict[str, pipeline.StageStats],
+    scores: dict[str, MethodScore],
+    log: Callable[[str], None],
+) -> None:
+    """Per front end, where it lost each scored object; per method, the objects the front end ranged that never reached
+    its back end (dropped between, stage d)."""
+    for emb, stats in frontends.items():
+        mcfg = next((m.config(dt.config) for m in methods if not m.visual and m.embedding == emb), dt.config)
+        fe = log_frontend_causes(dive, dt, mcfg, stats, log)
+        if fe is None:
+            continue
+        ranged = {r["id"] for r in fe["objects"] if r["stage"] == "ranged"}
+        for m in methods:
+            sc = scores.get(m.key)
+            if m.visual or m.embedding != emb or sc is None or not sc.causes:
+                continue
+            dropped = [o for o in sc.causes.get("never_ranged_ids", []) if o in ranged]
+            log(
+                f"[eval] {dive.title} {m.label:<20} ranged by the front end but no measurement at the back end: "
+                f"{len(dropped)}" + (f" ({', '.join(f'#{o}' for o in dropped)})" if dropped else "")
+            )
 
 
 def score_visual(dive: dataset.Dive, method: Method, dt: DiveTruth, log: Callable[[str], None]) -> MethodScore:
@@ -601,7 +682,11 @@ def backend_job(item: tuple[str, list[str], str, str, EvalOptions]) -> MethodSco
 
 
 def evaluate_parallel(
-    plan: list[tuple[str, list[str]]], methods: list[Method], opts: EvalOptions, n_jobs: int
+    plan: list[tuple[str, list[str]]],
+    methods: list[Method],
+    opts: EvalOptions,
+    n_jobs: int,
+    log: Callable[[str], None] | None = None,
 ) -> list[RunEvaluation]:
     """Every dive x method of ``plan`` as jobs on ``opts.executor``: the simulations, then the front ends
     (one per dive and embedding), then the back ends; the same functions as the serial path, so the
@@ -628,6 +713,7 @@ def evaluate_parallel(
         dt = dive_truth(dive, opts)
         frontends = {emb: fe_of[(i, emb)][1] for emb in firsts}
         per = {m.key: scores[i * len(methods) + k] for k, m in enumerate(methods)}
+        log_frontend_audit(dive, dt, methods, frontends, per, log or Logger())
         out.append(RunEvaluation(dive, dt.config, dt.truth, dt.objects, dt.laps, dt.camera_frames, frontends, per))
     return out
 
@@ -697,7 +783,7 @@ def evaluate(opts: EvalOptions, log: Callable[[str], None] | None = None) -> tup
             all_evs.append(evaluate_dive(dive, methods, opts, log))
     else:
         log(f"[eval] {len(plan)} dives x {len(methods)} methods on {n_jobs} {opts.executor} workers")
-        all_evs = evaluate_parallel(plan, methods, opts, n_jobs)
+        all_evs = evaluate_parallel(plan, methods, opts, n_jobs, log)
     by_run: dict[str, list[RunEvaluation]] = {}
     for ev in all_evs:
         by_run.setdefault(ev.dive.name, []).append(ev)
