@@ -475,17 +475,21 @@ def quick_gates(results: dict) -> list[dict]:
                 f"({QUICK_RECALL_REASON})",
             }
         )
-        rpe = [g for g in sent_targets(r["title"], sem) if "sent RPE" in g["text"]]
+        rpe = [g for g in sent_targets(r["title"], sem, QUICK_SENT_RPE_FACTOR) if "sent RPE" in g["text"]]
         gates += rpe or [{"ok": False, "text": f"{r['title']}: the sent stream's RPE could not be computed"}]
     return gates
 
 
 SENT_RPE_FACTOR = 1.5  # issue 11: RPE of the sent stream at most 1.5x the odometry's
+# the --quick CI floor: the 130 s subset is dominated by the first convergence onto the map (on full Run 3 the
+# sent RPE is 1.4x), and one fresh clone measured 0.034 vs 0.022 m/m (1.55x) on code that passed 1.5x in another;
+# a sent stream that carries the map estimate's jumps (3-4x the odometry's) still fails it
+QUICK_SENT_RPE_FACTOR = 2.0
 SENT_APE_MARGIN = 0.10  # its APE within 10 % of the map estimate's
 RESETS_PER_10MIN_MAX = 1.0
 
 
-def sent_targets(title: str, m: dict) -> list[dict]:
+def sent_targets(title: str, m: dict, rpe_factor: float = SENT_RPE_FACTOR) -> list[dict]:
     """Issue 11's targets for the stream sent to the autopilot, on one method's scores."""
     st, c = m.get("streams") or {}, m.get("correction") or {}
     odo, mp, sent = st.get("odometry") or {}, st.get("map") or {}, st.get("sent") or {}
@@ -494,8 +498,8 @@ def sent_targets(title: str, m: dict) -> list[dict]:
     if r_s is not None and r_o:
         out.append(
             {
-                "ok": r_s <= SENT_RPE_FACTOR * r_o,
-                "text": f"{title}: sent RPE {r_s:.3f} <= {SENT_RPE_FACTOR:g} x odometry RPE {r_o:.3f} m/m",
+                "ok": r_s <= rpe_factor * r_o,
+                "text": f"{title}: sent RPE {r_s:.3f} <= {rpe_factor:g} x odometry RPE {r_o:.3f} m/m",
             }
         )
     a_s, a_m = sent.get("ape_rmse_m"), mp.get("ape_rmse_m")
